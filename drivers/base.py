@@ -1,0 +1,162 @@
+"""The two driver families and their small base classes.
+
+* :class:`MocapSource` delivers :class:`~ground_station.messages.MocapFrame` objects, latest-only.
+* :class:`Transport` carries commands to one vehicle and brings back its reports.
+
+Subclasses implement two or three methods; the base owns statistics, context management and the
+"closed" guard. Drivers are picked by URL through :mod:`drivers.registry`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from types import TracebackType
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, Self
+
+from ground_station.messages import Command, MocapFrame, VehicleMessage
+
+from .url import DriverUrl
+
+if TYPE_CHECKING:
+    from ground_station.clock import Clock
+
+    from .codec import CodecContext
+
+
+class DriverError(RuntimeError):
+    """A driver could not be opened or failed while running."""
+
+
+@dataclass(frozen=True)
+class DriverContext:
+    """What the run gives every driver besides its URL."""
+
+    clock: Clock
+    run_dir: Path | None = None
+    medium: Any = None  # drivers.loopback.LoopbackMedium in lockstep
+    world: Any = None  # a pose provider for sim:// mocap (sim_backends.world.SimWorld)
+    codec: CodecContext | None = None
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Counters every driver keeps (mutable, owned by the driver; read them, never write)."""
+
+    sent: int = 0
+    received: int = 0
+    dropped: int = 0
+    decode_errors: int = 0
+    last_error: str = ""
+
+    def as_dict(self) -> dict[str, int | str]:
+        return {
+            "sent": self.sent,
+            "received": self.received,
+            "dropped": self.dropped,
+            "decode_errors": self.decode_errors,
+            "last_error": self.last_error,
+        }
+
+
+class _Lifetime:
+    _opened: bool = False
+    _closed: bool = False
+
+    def open(self) -> None:
+        if self._closed:
+            raise DriverError(f"{type(self).__name__}: cannot reopen a closed driver")
+        if not self._opened:
+            self._open()
+            self._opened = True
+
+    def close(self) -> None:
+        if self._opened and not self._closed:
+            try:
+                self._close()
+            finally:
+                self._closed = True
+        self._closed = True
+
+    @property
+    def is_open(self) -> bool:
+        return self._opened and not self._closed
+
+    def _open(self) -> None:
+        """Acquire sockets/sessions. Default: nothing to do."""
+
+    def _close(self) -> None:
+        """Release everything ``_open`` acquired. Default: nothing to do."""
+
+    def __enter__(self) -> Self:
+        self.open()
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+class MocapSource(_Lifetime, ABC):
+    """A motion-capture source. Implement :meth:`_poll` (and ``_open``/``_close`` if needed).
+
+    Delivery policy: latest-only. :meth:`latest` returns the newest frame received since the last
+    call, or ``None`` when nothing new arrived; older undelivered frames are counted in
+    ``stats.dropped`` by the subclass.
+    """
+
+    scheme: ClassVar[str] = ""
+
+    def __init__(self, url: DriverUrl, ctx: DriverContext) -> None:
+        self.url = url
+        self.ctx = ctx
+        self.stats = LinkStats()
+
+    def latest(self) -> MocapFrame | None:
+        if not self.is_open:
+            raise DriverError(f"{type(self).__name__}: latest() on a driver that is not open")
+        return self._poll()
+
+    @abstractmethod
+    def _poll(self) -> MocapFrame | None:
+        """Return the newest frame not yet delivered, or None. Never blocks."""
+
+
+class Transport(_Lifetime, ABC):
+    """A command link to one vehicle. Implement :meth:`_send` and :meth:`_poll`.
+
+    Queue policy: commands are sent immediately (no queueing in the ground station); received
+    reports are drained FIFO by :meth:`poll`. A transport never raises on a malformed incoming
+    packet: it counts it in ``stats.decode_errors`` and drops it.
+    """
+
+    scheme: ClassVar[str] = ""
+
+    def __init__(self, url: DriverUrl, vehicle: str, ctx: DriverContext) -> None:
+        self.url = url
+        self.vehicle = vehicle
+        self.ctx = ctx
+        self.stats = LinkStats()
+
+    def send(self, command: Command) -> None:
+        if not self.is_open:
+            raise DriverError(f"{type(self).__name__}[{self.vehicle}]: send() on a link that is not open")
+        self._send(command)
+        self.stats.sent += 1
+
+    def poll(self) -> list[VehicleMessage]:
+        if not self.is_open:
+            raise DriverError(f"{type(self).__name__}[{self.vehicle}]: poll() on a link that is not open")
+        msgs = self._poll()
+        self.stats.received += len(msgs)
+        return msgs
+
+    @abstractmethod
+    def _send(self, command: Command) -> None:
+        """Encode and send one command."""
+
+    @abstractmethod
+    def _poll(self) -> list[VehicleMessage]:
+        """Return every report received since the last call (decoded, valid ones only). Never blocks."""

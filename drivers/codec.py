@@ -1,0 +1,159 @@
+"""Codecs turn messages into the bytes of one protocol and back.
+
+A :class:`Codec` is built per vehicle (it may need a system id or CAN node id) and is used on both
+ends: the ground station encodes commands and decodes reports; a simulated vehicle does the
+reverse. ``decode_*`` raise :class:`DecodeError` with a reason; callers count and drop.
+"""
+
+from __future__ import annotations
+
+import struct
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+from ground_station.messages import (
+    Command,
+    FaultReport,
+    Heartbeat,
+    MotorPwmCommand,
+    StopCommand,
+    StopReason,
+    Telemetry,
+    VehicleMessage,
+    WheelSpeedCommand,
+)
+
+
+class DecodeError(ValueError):
+    """Bytes that are not a valid message of the protocol; the text says why."""
+
+
+@dataclass(frozen=True, slots=True)
+class CodecContext:
+    """What a codec may need to know about the vehicle at the other end."""
+
+    vehicle: str
+    kind: str  # "uav" | "ugv"
+    index: int = 0  # position of the vehicle in the config (0-based), for default ids
+
+
+class Codec(ABC):
+    name: ClassVar[str] = ""
+
+    def __init__(self, ctx: CodecContext) -> None:
+        self.ctx = ctx
+
+    @abstractmethod
+    def encode_command(self, cmd: Command) -> bytes: ...
+
+    @abstractmethod
+    def decode_command(self, data: bytes) -> Command: ...
+
+    @abstractmethod
+    def encode_report(self, msg: VehicleMessage) -> bytes: ...
+
+    @abstractmethod
+    def decode_report(self, data: bytes) -> VehicleMessage: ...
+
+
+# ----------------------------------------------------------------------------------- wire v1
+# The ground station's own compact binary encoding (used by the loopback medium and as the Zenoh
+# payload). Documented in docs/wire-format.md. Little-endian:
+#   header  : magic b"GS" | version u8 (=1) | type u8 | seq u32 | t_s f64          (16 bytes)
+#   type 1  MotorPwm     : 4 × f32 pwm
+#   type 2  WheelSpeed   : f32 right_radps | f32 left_radps
+#   type 3  Stop         : u8 reason index
+#   type 16 FaultReport  : u8 n | n × f32 gamma
+#   type 17 Heartbeat    : (empty)
+#   type 18 Telemetry    : u8 n | n × (u8 len | name utf-8 | f64 value)
+
+_HDR = struct.Struct("<2sBBId")
+_MAGIC = b"GS"
+WIRE_VERSION = 1
+_STOP_REASONS: tuple[StopReason, ...] = (
+    "exit",
+    "error",
+    "estop",
+    "link_loss",
+    "fault",
+    "mocap_loss",
+    "operator",
+    "hold",
+)
+_PWM = struct.Struct("<4f")
+_WHEEL = struct.Struct("<2f")
+
+
+class WireCodec(Codec):
+    name = "wire"
+
+    def _hdr(self, typ: int, seq: int, t_s: float) -> bytes:
+        return _HDR.pack(_MAGIC, WIRE_VERSION, typ, seq & 0xFFFFFFFF, t_s)
+
+    def _split(self, data: bytes) -> tuple[int, int, float, bytes]:
+        if len(data) < _HDR.size:
+            raise DecodeError(f"wire: {len(data)} bytes is shorter than the {_HDR.size}-byte header")
+        magic, ver, typ, seq, t_s = _HDR.unpack_from(data)
+        if magic != _MAGIC:
+            raise DecodeError(f"wire: bad magic {magic!r}")
+        if ver != WIRE_VERSION:
+            raise DecodeError(f"wire: unsupported version {ver} (this build speaks {WIRE_VERSION})")
+        return typ, seq, t_s, data[_HDR.size :]
+
+    def encode_command(self, cmd: Command) -> bytes:
+        if isinstance(cmd, MotorPwmCommand):
+            return self._hdr(1, cmd.seq, cmd.t_s) + _PWM.pack(*cmd.pwm)
+        if isinstance(cmd, WheelSpeedCommand):
+            return self._hdr(2, cmd.seq, cmd.t_s) + _WHEEL.pack(cmd.right_radps, cmd.left_radps)
+        return self._hdr(3, cmd.seq, cmd.t_s) + bytes([_STOP_REASONS.index(cmd.reason)])
+
+    def decode_command(self, data: bytes) -> Command:
+        typ, seq, t_s, body = self._split(data)
+        v = self.ctx.vehicle
+        if typ == 1 and len(body) == _PWM.size:
+            p = _PWM.unpack(body)
+            return MotorPwmCommand(v, t_s, (p[0], p[1], p[2], p[3]), seq)
+        if typ == 2 and len(body) == _WHEEL.size:
+            r, lft = _WHEEL.unpack(body)
+            return WheelSpeedCommand(v, t_s, r, lft, seq)
+        if typ == 3 and len(body) == 1 and body[0] < len(_STOP_REASONS):
+            return StopCommand(v, t_s, _STOP_REASONS[body[0]], seq)
+        raise DecodeError(f"wire: type {typ} with a {len(body)}-byte body is not a command")
+
+    def encode_report(self, msg: VehicleMessage) -> bytes:
+        if isinstance(msg, FaultReport):
+            n = len(msg.gamma)
+            return self._hdr(16, msg.seq, msg.t_s) + struct.pack(f"<B{n}f", n, *msg.gamma)
+        if isinstance(msg, Heartbeat):
+            return self._hdr(17, msg.seq, msg.t_s)
+        out = bytearray(self._hdr(18, 0, msg.t_s))
+        out.append(len(msg.values))
+        for key, val in msg.values:
+            kb = key.encode()
+            out += bytes([len(kb)]) + kb + struct.pack("<d", val)
+        return bytes(out)
+
+    def decode_report(self, data: bytes) -> VehicleMessage:
+        typ, seq, t_s, body = self._split(data)
+        v = self.ctx.vehicle
+        if typ == 16 and body and len(body) == 1 + 4 * body[0]:
+            n = body[0]
+            return FaultReport(v, t_s, struct.unpack_from(f"<{n}f", body, 1), seq)
+        if typ == 17 and not body:
+            return Heartbeat(v, t_s, seq)
+        if typ == 18 and body:
+            try:
+                n, pos, vals = body[0], 1, []
+                for _ in range(n):
+                    ln = body[pos]
+                    key = body[pos + 1 : pos + 1 + ln].decode()
+                    (val,) = struct.unpack_from("<d", body, pos + 1 + ln)
+                    vals.append((key, val))
+                    pos += 1 + ln + 8
+            except (IndexError, struct.error, UnicodeDecodeError) as exc:
+                raise DecodeError(f"wire: truncated telemetry ({exc})") from exc
+            if pos != len(body):
+                raise DecodeError(f"wire: {len(body) - pos} trailing bytes after telemetry")
+            return Telemetry(v, t_s, tuple(vals))
+        raise DecodeError(f"wire: type {typ} with a {len(body)}-byte body is not a report")

@@ -1,0 +1,128 @@
+"""In-memory medium for lockstep runs: real encoded bytes, no sockets.
+
+``loopback://<vehicle>?codec=wire|mavlink|can`` — the ground station's :class:`LoopbackTransport`
+and the simulated vehicle's :class:`LoopbackPort` share a :class:`LoopbackMedium` (owned by the run),
+which holds, per vehicle, a bounded downlink FIFO (commands) and a bounded uplink FIFO (reports).
+When a FIFO is full the oldest datagram is dropped and counted.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+from ground_station.messages import Command, VehicleMessage
+
+from .base import DriverContext, DriverError, LinkStats, Transport
+from .codec import Codec, CodecContext, DecodeError
+from .registry import make_codec
+from .url import DriverUrl
+
+DEFAULT_DEPTH = 256
+
+
+@dataclass(slots=True)
+class _Channel:
+    down: deque[bytes] = field(default_factory=lambda: deque(maxlen=DEFAULT_DEPTH))
+    up: deque[bytes] = field(default_factory=lambda: deque(maxlen=DEFAULT_DEPTH))
+    down_dropped: int = 0
+    up_dropped: int = 0
+    connected: bool = True  # False simulates a cut link (both directions lose datagrams)
+
+
+class LoopbackMedium:
+    """Named bidirectional datagram channels, one per vehicle."""
+
+    def __init__(self) -> None:
+        self._channels: dict[str, _Channel] = {}
+
+    def channel(self, name: str) -> _Channel:
+        ch = self._channels.get(name)
+        if ch is None:
+            ch = self._channels[name] = _Channel()
+        return ch
+
+    def set_connected(self, name: str, connected: bool) -> None:
+        self.channel(name).connected = connected
+
+    def push_down(self, name: str, data: bytes) -> None:
+        ch = self.channel(name)
+        if not ch.connected:
+            ch.down_dropped += 1
+            return
+        if len(ch.down) == ch.down.maxlen:
+            ch.down_dropped += 1
+        ch.down.append(data)
+
+    def push_up(self, name: str, data: bytes) -> None:
+        ch = self.channel(name)
+        if not ch.connected:
+            ch.up_dropped += 1
+            return
+        if len(ch.up) == ch.up.maxlen:
+            ch.up_dropped += 1
+        ch.up.append(data)
+
+    @staticmethod
+    def drain(q: deque[bytes]) -> list[bytes]:
+        out = list(q)
+        q.clear()
+        return out
+
+
+def _codec_for(url: DriverUrl, ctx: CodecContext) -> Codec:
+    return make_codec(url.param("codec", "wire") or "wire", ctx)
+
+
+class LoopbackTransport(Transport):
+    """Ground-station end of a loopback channel."""
+
+    scheme = "loopback"
+
+    def __init__(self, url: DriverUrl, vehicle: str, ctx: DriverContext) -> None:
+        super().__init__(url, vehicle, ctx)
+        if ctx.medium is None:
+            raise DriverError(f"loopback transport for {vehicle}: the run provides no loopback medium")
+        if ctx.codec is None:
+            raise DriverError(f"loopback transport for {vehicle}: no codec context")
+        self.medium: LoopbackMedium = ctx.medium
+        self.channel_name = url.host or vehicle
+        self.codec = _codec_for(url, ctx.codec)
+
+    def _send(self, command: Command) -> None:
+        self.medium.push_down(self.channel_name, self.codec.encode_command(command))
+
+    def _poll(self) -> list[VehicleMessage]:
+        out: list[VehicleMessage] = []
+        for data in LoopbackMedium.drain(self.medium.channel(self.channel_name).up):
+            try:
+                out.append(self.codec.decode_report(data))
+            except DecodeError as exc:
+                self.stats.decode_errors += 1
+                self.stats.last_error = str(exc)
+        return out
+
+
+class LoopbackPort:
+    """Vehicle end of a loopback channel (used by :mod:`sim_backends`)."""
+
+    def __init__(self, medium: LoopbackMedium, channel_name: str, codec: Codec) -> None:
+        self.medium = medium
+        self.channel_name = channel_name
+        self.codec = codec
+        self.stats = LinkStats()
+
+    def receive(self) -> list[Command]:
+        out: list[Command] = []
+        for data in LoopbackMedium.drain(self.medium.channel(self.channel_name).down):
+            try:
+                out.append(self.codec.decode_command(data))
+                self.stats.received += 1
+            except DecodeError as exc:
+                self.stats.decode_errors += 1
+                self.stats.last_error = str(exc)
+        return out
+
+    def send(self, msg: VehicleMessage) -> None:
+        self.medium.push_up(self.channel_name, self.codec.encode_report(msg))
+        self.stats.sent += 1

@@ -1,0 +1,62 @@
+"""Driver URLs: ``scheme://host:port/path?key=value`` parsed once into a frozen object."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from urllib.parse import parse_qsl, urlsplit
+
+
+class DriverUrlError(ValueError):
+    """A driver URL that cannot be parsed or names an unknown scheme."""
+
+
+@dataclass(frozen=True, slots=True)
+class DriverUrl:
+    raw: str
+    scheme: str
+    host: str
+    port: int | None
+    path: str
+    query: tuple[tuple[str, str], ...]
+
+    @classmethod
+    def parse(cls, raw: str) -> DriverUrl:
+        if "://" not in raw:
+            raise DriverUrlError(f"{raw!r}: not a driver URL (expected scheme://...)")
+        parts = urlsplit(raw)
+        try:
+            port = parts.port
+        except ValueError as exc:
+            raise DriverUrlError(f"{raw!r}: bad port ({exc})") from exc
+        return cls(
+            raw=raw,
+            scheme=parts.scheme.lower(),
+            host=parts.hostname or "",
+            port=port,
+            path=parts.path,
+            query=tuple(parse_qsl(parts.query, keep_blank_values=True)),
+        )
+
+    def param(self, key: str, default: str | None = None) -> str | None:
+        for k, v in self.query:
+            if k == key:
+                return v
+        return default
+
+    def param_float(self, key: str, default: float) -> float:
+        v = self.param(key)
+        if v is None:
+            return default
+        try:
+            return float(v)
+        except ValueError as exc:
+            raise DriverUrlError(f"{self.raw!r}: parameter {key}={v!r} is not a number") from exc
+
+    def param_int(self, key: str, default: int) -> int:
+        v = self.param(key)
+        if v is None:
+            return default
+        try:
+            return int(v)
+        except ValueError as exc:
+            raise DriverUrlError(f"{self.raw!r}: parameter {key}={v!r} is not an integer") from exc
