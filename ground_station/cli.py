@@ -1,0 +1,120 @@
+"""``ground-station`` command line: validate, run, natnet tools.
+
+Exit codes: 0 success; 1 run failed; 2 bad configuration or usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from .config import ConfigError, load_config
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    try:
+        cfg = load_config(args.file, args.set or [])
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.file}: ok (experiment {cfg.experiment!r}, {len(cfg.vehicles)} vehicles, "
+          f"{cfg.duration_s} s, {cfg.mode})")
+    return 0
+
+
+def _print_table(summary: dict[str, object]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    tab = Table(title=f"{summary['experiment']} — results")
+    for col in ("follower", "slot", "final distance (m)", "final angle (°)", "RMS error last window (m)"):
+        tab.add_column(col)
+    formation = summary["formation"]
+    assert isinstance(formation, dict)
+    for name, f in formation.items():
+        tab.add_row(name, f"{f['slot']['distance_m']} m, {f['slot']['angle_deg']}°", f"{f['final_distance_m']:.3f}",
+                    f"{f['final_angle_deg']:.1f}", f"{f['rms_error_m']:.4f}")
+    con.print(tab)
+    loop = summary["loop"]
+    uav = summary["uav"]
+    assert isinstance(loop, dict) and isinstance(uav, dict)
+    con.print(
+        f"min ground separation {summary['min_ground_separation_m']} m · UAV max altitude error after take-off "
+        f"{uav['max_altitude_error_m_after_takeoff']} m · tick compute p50/p99 {loop['tick_compute_ms']['p50']}/"
+        f"{loop['tick_compute_ms']['p99']} ms · {summary['sim_time_s']} s simulated in {summary['wall_time_s']} s"
+    )
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .runner import ExperimentRunner, default_run_dir
+
+    overrides = list(args.set or [])
+    if args.realtime:
+        overrides.append("mode=realtime")
+    try:
+        cfg = load_config(args.file, overrides)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if cfg.mode == "realtime":
+        print("error: real-time mode is not available yet in this build (issue 5); run in lockstep", file=sys.stderr)
+        return 2
+    run_dir = Path(args.out) if args.out else default_run_dir(cfg)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.0f} s"),
+                  TimeRemainingColumn(), disable=args.quiet or not sys.stderr.isatty()) as prog:
+        task = prog.add_task(cfg.experiment, total=cfg.duration_s)
+        runner = ExperimentRunner(cfg, run_dir, progress=lambda t, _d: prog.update(task, completed=t))
+        summary = runner.run()
+        prog.update(task, completed=cfg.duration_s)
+    if not args.quiet:
+        _print_table(summary)
+        print(f"outputs in {run_dir}/ (summary.json, log.mcap, events.jsonl, figures/)")
+    return 0
+
+
+def _cmd_natnet(args: argparse.Namespace) -> int:
+    from tools.natnet_cli import main as natnet_main
+
+    rc: int = natnet_main(args.rest)
+    return rc
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ground-station", description=__doc__)
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    v = sub.add_parser("validate", help="check an experiment file and exit (0 ok, 2 problems)")
+    v.add_argument("file")
+    v.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a config value")
+    v.set_defaults(func=_cmd_validate)
+    r = sub.add_parser("run", help="run an experiment")
+    r.add_argument("file")
+    r.add_argument("--out", help="run directory (default runs/<experiment>-<UTC time>/)")
+    r.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a config value")
+    r.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock")
+    r.add_argument("-q", "--quiet", action="store_true")
+    r.set_defaults(func=_cmd_run)
+    n = sub.add_parser("natnet", help="NatNet tools: decode captures, listen to a stream", add_help=False)
+    n.add_argument("rest", nargs=argparse.REMAINDER)
+    n.set_defaults(func=_cmd_natnet)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    rc: int = args.func(args)
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = ["build_parser", "main"]

@@ -1,0 +1,607 @@
+"""Experiment configuration: YAML in, typed frozen objects out, checked once before anything starts.
+
+Layering (Crazyswarm2 style): ``defaults.<kind>`` → ``vehicle_types.<type>`` → the vehicle's own keys,
+deep-merged per vehicle before validation. Unknown keys, wrong types, out-of-range values and
+inconsistent rates are refused with an error naming the exact path, for example
+``vehicles[2].limits.wheel_speed_radps: must be > 0``.
+
+``--set dotted.path=value`` overrides are applied to the raw YAML tree before layering; list items
+are addressed by index (``vehicles[1].rigid_body_id=4``) or, for vehicles, by name
+(``vehicles.f1.rigid_body_id=4``).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from drivers.registry import check_scheme
+from drivers.url import DriverUrlError
+
+from .params import QuadrotorParams, UnicycleParams
+
+CONFIG_VERSION = 1
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """One or more problems in an experiment definition. ``issues`` holds ``(path, message)`` pairs."""
+
+    def __init__(self, issues: Sequence[tuple[str, str]], source: str = "") -> None:
+        self.issues = list(issues)
+        self.source = source
+        head = f"{source}: " if source else ""
+        lines = [f"{p}: {m}" if p else m for p, m in self.issues]
+        super().__init__(head + f"{len(lines)} problem(s)\n  " + "\n  ".join(lines))
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+Pos = Annotated[float, Field(allow_inf_nan=False)]
+PosF = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Unit = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+
+
+# --------------------------------------------------------------------------------- vehicles
+
+
+class InitialPose(_Frozen):
+    x_m: Pos = 0.0
+    y_m: Pos = 0.0
+    z_m: NonNeg = 0.0
+    heading_deg: Pos = 0.0
+
+
+class UavPhysical(_Frozen):
+    mass_kg: PosF = 1.4
+    jxx_kgm2: PosF = 0.03
+    jyy_kgm2: PosF = 0.03
+    jzz_kgm2: PosF = 0.04
+    arm_m: PosF = 0.2
+    k_thrust_n: PosF = 120.0
+    k_yaw_nm: PosF = 4.0
+    motor_bw_radps: PosF = 15.0
+
+
+class UavLimits(_Frozen):
+    pwm_min: Unit = 0.0
+    pwm_max: Annotated[float, Field(gt=0, le=1)] = 0.05
+    max_tilt_deg: Annotated[float, Field(gt=0, lt=60)] = 15.0
+
+    @model_validator(mode="after")
+    def _order(self) -> UavLimits:
+        if self.pwm_min >= self.pwm_max:
+            raise ValueError(f"pwm_min ({self.pwm_min}) must be < pwm_max ({self.pwm_max})")
+        return self
+
+
+class UgvPhysical(_Frozen):
+    wheel_radius_m: PosF = 0.05
+    half_track_m: PosF = 0.12
+
+
+class UgvLimits(_Frozen):
+    wheel_speed_radps: PosF = 12.0
+    safety_radius_m: PosF = 0.2
+
+
+class _VehicleBase(_Frozen):
+    name: Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]{0,31}$")]
+    type: str = ""
+    enabled: bool = True
+    rigid_body_id: Annotated[int, Field(ge=0, le=65535)]
+    rigid_body_name: str = ""
+    transport: str
+    initial_pose: InitialPose = InitialPose()
+
+
+class UavVehicleConfig(_VehicleBase):
+    kind: Literal["uav"]
+    physical: UavPhysical = UavPhysical()
+    limits: UavLimits = UavLimits()
+
+    @property
+    def n_actuators(self) -> int:
+        return 4
+
+    def quadrotor_params(self) -> QuadrotorParams:
+        return QuadrotorParams(
+            **self.physical.model_dump(), pwm_min=self.limits.pwm_min, pwm_max=self.limits.pwm_max
+        )
+
+
+class UgvVehicleConfig(_VehicleBase):
+    kind: Literal["ugv"]
+    physical: UgvPhysical = UgvPhysical()
+    limits: UgvLimits = UgvLimits()
+
+    @property
+    def n_actuators(self) -> int:
+        return 2
+
+    def unicycle_params(self) -> UnicycleParams:
+        return UnicycleParams(
+            wheel_radius_m=self.physical.wheel_radius_m,
+            half_track_m=self.physical.half_track_m,
+            wheel_speed_max_radps=self.limits.wheel_speed_radps,
+            safety_radius_m=self.limits.safety_radius_m,
+        )
+
+
+VehicleConfig = Annotated[UavVehicleConfig | UgvVehicleConfig, Field(discriminator="kind")]
+
+
+# --------------------------------------------------------------------------------- formation
+
+
+class SlotConfig(_Frozen):
+    distance_m: PosF
+    angle_deg: Annotated[float, Field(ge=-360, le=360)]
+
+
+class FormationConfig(_Frozen):
+    leader: str
+    followers: dict[str, SlotConfig]
+    heading: Literal["leader_yaw"] = "leader_yaw"
+    shapes: dict[int, list[SlotConfig]] = Field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------- trajectory
+
+
+class LinePath(_Frozen):
+    type: Literal["line"]
+    end_m: tuple[Pos, Pos]
+    speed_mps: PosF
+
+
+class CirclePath(_Frozen):
+    type: Literal["circle"]
+    center_m: tuple[Pos, Pos]
+    radius_m: PosF
+    speed_mps: PosF
+    laps: PosF = 1.0
+    direction: Literal["ccw", "cw"] = "ccw"
+
+
+class WaypointPath(_Frozen):
+    type: Literal["waypoints"]
+    points_m: Annotated[list[tuple[Pos, Pos]], Field(min_length=1)]
+    speed_mps: PosF
+    loop: bool = False
+
+
+class HoverPath(_Frozen):
+    type: Literal["hover"]
+
+
+class TrajectoryConfig(_Frozen):
+    takeoff_height_m: Annotated[float, Field(gt=0, le=5)] = 1.0
+    takeoff_start_s: NonNeg = 1.0
+    takeoff_duration_s: PosF = 4.0
+    path_start_s: NonNeg = 8.0
+    accel_mps2: PosF = 0.05
+    yaw_deg: Pos = 0.0
+    path: Annotated[LinePath | CirclePath | WaypointPath | HoverPath, Field(discriminator="type")]
+
+    @model_validator(mode="after")
+    def _phases(self) -> TrajectoryConfig:
+        if self.path_start_s < self.takeoff_start_s + self.takeoff_duration_s:
+            raise ValueError(
+                f"path_start_s ({self.path_start_s}) must be >= takeoff_start_s + takeoff_duration_s "
+                f"({self.takeoff_start_s + self.takeoff_duration_s})"
+            )
+        return self
+
+
+# --------------------------------------------------------------------------------- controller
+
+
+class EstimatorConfig(_Frozen):
+    alpha: Annotated[float, Field(gt=0, le=1)] = 0.6
+    beta: Annotated[float, Field(gt=0, le=2)] = 0.15
+
+
+class ControllerConfig(_Frozen):
+    rate_hz: PosF = 50.0
+    uav_inner_multiple: Annotated[int, Field(ge=1, le=20)] = 4
+    uav: dict[str, Any] = Field(default_factory=dict)
+    mpc: dict[str, Any] = Field(default_factory=dict)
+    xi_min_mps: PosF = 0.02
+    estimator: EstimatorConfig = EstimatorConfig()
+
+
+# --------------------------------------------------------------------------------- simulation
+
+
+class MocapSimConfig(_Frozen):
+    rate_hz: PosF = 200.0
+    noise_pos_m: NonNeg = 0.0002
+    noise_rot_deg: NonNeg = 0.05
+    latency_s: NonNeg = 0.004
+    dropout_prob: Annotated[float, Field(ge=0, lt=1)] = 0.0
+
+
+class FaultEvent(_Frozen):
+    t_s: NonNeg
+    vehicle: str
+    gamma: Annotated[list[Unit], Field(min_length=1)]
+
+
+class SimulationConfig(_Frozen):
+    physics_rate_hz: PosF = 1000.0
+    mocap: MocapSimConfig = MocapSimConfig()
+    faults: list[FaultEvent] = Field(default_factory=list)
+
+
+class MocapConfig(_Frozen):
+    source: str = "sim://"
+
+
+class OutputsConfig(_Frozen):
+    dir: str = "runs"
+    mcap: bool = True
+    figures: bool = True
+    metrics_window_s: PosF = 10.0
+
+
+class ExperimentConfig(_Frozen):
+    version: Literal[1] = 1
+    experiment: Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]
+    description: str = ""
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    seed: Annotated[int, Field(ge=0)] = 0
+    duration_s: PosF
+    vehicles: Annotated[list[VehicleConfig], Field(min_length=1)]
+    formation: FormationConfig
+    trajectory: TrajectoryConfig
+    controller: ControllerConfig = ControllerConfig()
+    simulation: SimulationConfig = SimulationConfig()
+    mocap: MocapConfig = MocapConfig()
+    outputs: OutputsConfig = OutputsConfig()
+
+    # ------------------------------------------------------------------ helpers
+    def vehicle(self, name: str) -> VehicleConfig:
+        for v in self.vehicles:
+            if v.name == name:
+                return v
+        raise KeyError(name)
+
+    @property
+    def leader(self) -> VehicleConfig:
+        return self.vehicle(self.formation.leader)
+
+    @property
+    def followers(self) -> list[VehicleConfig]:
+        return [v for v in self.vehicles if v.name in self.formation.followers and v.enabled]
+
+    @property
+    def inner_rate_hz(self) -> float:
+        return self.controller.rate_hz * self.controller.uav_inner_multiple
+
+    def physics_steps_per_inner(self) -> int:
+        return round(self.simulation.physics_rate_hz / self.inner_rate_hz)
+
+
+# --------------------------------------------------------------------------------- loading
+
+
+def _fmt_loc(loc: Sequence[int | str]) -> str:
+    out = ""
+    prev: int | str | None = None
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif isinstance(prev, int) and part in ("uav", "ugv"):
+            pass
+        elif part.startswith(("function-", "tagged-union")):
+            pass
+        elif part in ("line", "circle", "waypoints", "hover") and out.endswith("path"):
+            continue
+        else:
+            out += ("." if out else "") + part
+        prev = part
+    return out
+
+
+_GT = re.compile(r"Input should be greater than (?P<v>\S+)")
+_GE = re.compile(r"Input should be greater than or equal to (?P<v>\S+)")
+_LT = re.compile(r"Input should be less than (?P<v>\S+)")
+_LE = re.compile(r"Input should be less than or equal to (?P<v>\S+)")
+
+
+def _fmt_msg(err: Mapping[str, Any]) -> str:
+    msg = str(err.get("msg", ""))
+    typ = err.get("type", "")
+    if typ == "extra_forbidden":
+        return "unknown key"
+    if typ == "missing":
+        return "required key is missing"
+    for rx, op in ((_GE, ">="), (_LE, "<="), (_GT, ">"), (_LT, "<")):
+        m = rx.fullmatch(msg)
+        if m:
+            return f"must be {op} {m.group('v')}"
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, ") :]
+    inp = err.get("input")
+    if typ.endswith("_type") or typ.endswith("_parsing"):
+        return f"{msg} (got {inp!r})"
+    return msg
+
+
+def _deep_merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = copy.deepcopy(dict(base))
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _layer_vehicles(raw: dict[str, Any], issues: list[tuple[str, str]]) -> dict[str, Any]:
+    defaults = raw.pop("defaults", {}) or {}
+    types = raw.pop("vehicle_types", {}) or {}
+    if not isinstance(defaults, Mapping):
+        issues.append(("defaults", "must be a mapping of kind → settings"))
+        defaults = {}
+    if not isinstance(types, Mapping):
+        issues.append(("vehicle_types", "must be a mapping of type name → settings"))
+        types = {}
+    for k in defaults:
+        if k not in ("uav", "ugv"):
+            issues.append((f"defaults.{k}", "unknown vehicle kind (expected uav or ugv)"))
+    vehicles = raw.get("vehicles")
+    if not isinstance(vehicles, list):
+        return raw
+    merged: list[Any] = []
+    for i, v in enumerate(vehicles):
+        if not isinstance(v, Mapping):
+            merged.append(v)
+            continue
+        layer: dict[str, Any] = {}
+        tname = v.get("type")
+        if tname is not None:
+            t = types.get(tname)
+            if t is None:
+                issues.append((f"vehicles[{i}].type", f"unknown vehicle type {tname!r}"))
+                t = {}
+            layer = _deep_merge(layer, t)
+        kind = v.get("kind", layer.get("kind"))
+        if kind in defaults and isinstance(defaults[kind], Mapping):
+            layer = _deep_merge(defaults[kind], layer)
+        merged.append(_deep_merge(layer, v))
+    raw["vehicles"] = merged
+    return raw
+
+
+_SEG = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Apply ``dotted.path=value`` overrides to a raw YAML tree (values parsed as YAML scalars)."""
+    out = copy.deepcopy(raw)
+    for ov in overrides:
+        path, sep, value_s = ov.partition("=")
+        if not sep or not path:
+            raise ConfigError([(ov, "override must look like dotted.path=value")], "--set")
+        parts: list[str | int] = [m.group(1) if m.group(1) is not None else int(m.group(2)) for m in _SEG.finditer(path)]
+        node: Any = out
+        for j, part in enumerate(parts):
+            last = j == len(parts) - 1
+            if isinstance(node, list) and isinstance(part, str):
+                idx = next((k for k, it in enumerate(node) if isinstance(it, Mapping) and it.get("name") == part), None)
+                if idx is None:
+                    raise ConfigError([(path, f"no list item named {part!r}")], "--set")
+                part = idx
+            if isinstance(node, list):
+                assert isinstance(part, int)
+                if part >= len(node):
+                    raise ConfigError([(path, f"index {part} out of range ({len(node)} items)")], "--set")
+                if last:
+                    node[part] = yaml.safe_load(value_s)
+                else:
+                    node = node[part]
+            elif isinstance(node, dict):
+                if last:
+                    node[part] = yaml.safe_load(value_s)
+                else:
+                    node = node.setdefault(part, {})
+            else:
+                raise ConfigError([(path, "path goes through a value that is not a mapping or list")], "--set")
+    return out
+
+
+def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
+    issues: list[tuple[str, str]] = []
+    names: dict[str, int] = {}
+    bodies: dict[int, int] = {}
+    for i, v in enumerate(cfg.vehicles):
+        if v.name in names:
+            issues.append((f"vehicles[{i}].name", f"duplicate vehicle name {v.name!r} (also vehicles[{names[v.name]}])"))
+        names.setdefault(v.name, i)
+        if v.rigid_body_id in bodies:
+            issues.append(
+                (f"vehicles[{i}].rigid_body_id", f"rigid body {v.rigid_body_id} already used by vehicles[{bodies[v.rigid_body_id]}]")
+            )
+        bodies.setdefault(v.rigid_body_id, i)
+        try:
+            check_scheme("transport", v.transport)
+        except DriverUrlError as exc:
+            issues.append((f"vehicles[{i}].transport", str(exc)))
+    try:
+        check_scheme("mocap", cfg.mocap.source)
+    except DriverUrlError as exc:
+        issues.append(("mocap.source", str(exc)))
+    f = cfg.formation
+    if f.leader not in names:
+        issues.append(("formation.leader", f"no vehicle named {f.leader!r}"))
+    elif cfg.vehicles[names[f.leader]].kind != "uav":
+        issues.append(("formation.leader", f"{f.leader!r} is a {cfg.vehicles[names[f.leader]].kind}; the leader must be a uav"))
+    for fname in f.followers:
+        if fname not in names:
+            issues.append((f"formation.followers.{fname}", "no vehicle with this name"))
+        elif cfg.vehicles[names[fname]].kind != "ugv":
+            issues.append((f"formation.followers.{fname}", "followers must be ugv"))
+    for n, shape in f.shapes.items():
+        if n < 1:
+            issues.append((f"formation.shapes.{n}", "follower count must be >= 1"))
+        if len(shape) != n:
+            issues.append((f"formation.shapes.{n}", f"has {len(shape)} slots; expected {n}"))
+    # rates: integer ratios, checked once
+    c, s = cfg.controller, cfg.simulation
+    inner = cfg.inner_rate_hz
+    if not _is_multiple(s.physics_rate_hz, inner):
+        issues.append(
+            ("simulation.physics_rate_hz", f"{s.physics_rate_hz} Hz is not an integer multiple of the UAV inner rate {inner} Hz (controller.rate_hz × controller.uav_inner_multiple)")
+        )
+    if s.physics_rate_hz < 500:
+        issues.append(("simulation.physics_rate_hz", "must be >= 500 Hz (quadrotor dynamics)"))
+    if not _is_multiple(s.physics_rate_hz, s.mocap.rate_hz):
+        issues.append(("simulation.mocap.rate_hz", f"{s.mocap.rate_hz} Hz does not divide the physics rate {s.physics_rate_hz} Hz"))
+    if s.mocap.rate_hz < c.rate_hz:
+        issues.append(("simulation.mocap.rate_hz", f"{s.mocap.rate_hz} Hz is slower than the control rate {c.rate_hz} Hz"))
+    if cfg.duration_s * c.rate_hz < 1:
+        issues.append(("duration_s", "shorter than one control period"))
+    for i, fe in enumerate(s.faults):
+        if fe.vehicle not in names:
+            issues.append((f"simulation.faults[{i}].vehicle", f"no vehicle named {fe.vehicle!r}"))
+            continue
+        v = cfg.vehicles[names[fe.vehicle]]
+        n_act = v.n_actuators
+        if len(fe.gamma) != n_act:
+            issues.append((f"simulation.faults[{i}].gamma", f"{v.kind} {v.name!r} has {n_act} actuators; got {len(fe.gamma)} values"))
+    # controller sections validated by the controllers' own frozen settings
+    from .control.ugv import MpcSettings
+    from .control.uav import UavGains
+
+    issues += _check_settings("controller.uav", c.uav, UavGains)
+    issues += _check_settings("controller.mpc", {k: v for k, v in c.mpc.items() if k != "dt_s"}, MpcSettings)
+    if "dt_s" in c.mpc and abs(float(c.mpc["dt_s"]) - 1.0 / c.rate_hz) > 1e-9:
+        issues.append(("controller.mpc.dt_s", f"must equal 1/controller.rate_hz = {1.0 / c.rate_hz} s (or be left out)"))
+    if not issues:
+        from .control.uav import design
+
+        try:
+            design(cfg.leader.quadrotor_params() if isinstance(cfg.leader, UavVehicleConfig) else QuadrotorParams(),
+                   uav_gains(cfg), 1.0 / c.rate_hz, 1.0 / cfg.inner_rate_hz)
+        except (ValueError, KeyError) as exc:
+            issues.append(("controller.uav", str(exc)))
+    return issues
+
+
+def uav_gains(cfg: ExperimentConfig) -> Any:
+    """The leader's controller gains (:class:`ground_station.control.uav.UavGains`) from the config."""
+    from .control.uav import UavGains
+
+    return settings_from_dict(UavGains, cfg.controller.uav, "controller.uav", UavGains())
+
+
+def mpc_settings(cfg: ExperimentConfig) -> Any:
+    """The followers' MPC settings (:class:`ground_station.control.ugv.MpcSettings`), ``dt_s`` = control period."""
+    from .control.ugv import MpcSettings
+
+    base = MpcSettings(dt_s=1.0 / cfg.controller.rate_hz)
+    return settings_from_dict(MpcSettings, {k: v for k, v in cfg.controller.mpc.items() if k != "dt_s"},
+                              "controller.mpc", base)
+
+
+def _is_multiple(big: float, small: float) -> bool:
+    r = big / small
+    return abs(r - round(r)) < 1e-9 and round(r) >= 1
+
+
+def settings_from_dict(cls: type[T], values: Mapping[str, Any], path: str, base: T | None = None) -> T:
+    """Build a frozen settings dataclass from a YAML mapping, recursing into nested dataclasses.
+
+    Raises :class:`ConfigError` naming ``path.key`` for unknown keys, wrong types or values the
+    dataclass's own validation refuses.
+    """
+    if not isinstance(values, Mapping):
+        raise ConfigError([(path, f"must be a mapping (got {values!r})")])
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    issues = [(f"{path}.{k}", f"unknown key (known: {', '.join(sorted(fields))})") for k in values if k not in fields]
+    kwargs: dict[str, Any] = {}
+    for k, v in values.items():
+        if k not in fields:
+            continue
+        f = fields[k]
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default) and not isinstance(default, type):
+            try:
+                nested_base = getattr(base, k) if base is not None else default
+                kwargs[k] = settings_from_dict(type(default), v, f"{path}.{k}", nested_base)
+            except ConfigError as exc:
+                issues += exc.issues
+        elif isinstance(default, bool):
+            if not isinstance(v, bool):
+                issues.append((f"{path}.{k}", f"must be true or false (got {v!r})"))
+            kwargs[k] = v
+        elif isinstance(default, (int, float)) or default is None:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                issues.append((f"{path}.{k}", f"must be a number (got {v!r})"))
+            elif not math.isfinite(v):
+                issues.append((f"{path}.{k}", "must be finite"))
+            elif isinstance(default, int) and not isinstance(default, bool) and not isinstance(v, int):
+                issues.append((f"{path}.{k}", f"must be an integer (got {v!r})"))
+            kwargs[k] = float(v) if isinstance(default, float) and isinstance(v, int) else v
+        else:
+            kwargs[k] = tuple(v) if isinstance(v, list) else v
+    if issues:
+        raise ConfigError(issues)
+    try:
+        if base is not None:
+            return dataclasses.replace(base, **kwargs)  # type: ignore[type-var]
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError([(path, str(exc))]) from None
+
+
+def _check_settings(path: str, values: Mapping[str, Any], cls: type) -> list[tuple[str, str]]:
+    try:
+        settings_from_dict(cls, values, path, cls())
+    except ConfigError as exc:
+        return exc.issues
+    return []
+
+
+def load_config_dict(raw: Any, source: str = "", overrides: Sequence[str] = ()) -> ExperimentConfig:
+    """Validate a raw YAML tree. Raises :class:`ConfigError` listing every problem with its path."""
+    if not isinstance(raw, dict):
+        raise ConfigError([("", "the experiment file must be a YAML mapping")], source)
+    raw = apply_overrides(raw, overrides)
+    issues: list[tuple[str, str]] = []
+    raw = _layer_vehicles(raw, issues)
+    try:
+        cfg = ExperimentConfig.model_validate(raw)
+    except ValidationError as exc:
+        issues += [(_fmt_loc(e["loc"]), _fmt_msg(e)) for e in exc.errors()]
+        raise ConfigError(issues, source) from None
+    issues += _consistency(cfg)
+    if issues:
+        raise ConfigError(issues, source)
+    return cfg
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentConfig:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError([("", f"cannot read file ({exc.strerror})")], str(p)) from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError([("", f"not valid YAML: {exc}")], str(p)) from None
+    return load_config_dict(raw, str(p), overrides)

@@ -1,0 +1,673 @@
+"""UGV formation controller: feedback linearisation (paper Eq. 11) + linear MPC (Eqs. 12–13) with OSQP.
+
+Data flow for one tick, for all ``n`` robots at once (see :func:`ugv_control_step`)::
+
+    estimate (x, y, ẋ, ẏ, φ) + reference trajectory z_ref ──► FormationMpc ──► u = (ẍ, ÿ) (m/s²)
+        ──► fl_step (dynamic extension ξ) ──► (v, ω) ──► wheels_from_twist (Eqs. 6–7 + scaling) ──► (ω_R, ω_L)
+
+Linearised model (Eq. 10, Remark 1: the same for every robot): z = [x, y, ẋ, ẏ], ẍ = u1, ÿ = u2,
+discretised exactly with a zero-order hold at ``dt_s``. The x and y axes are identical, independent
+double integrators (Q and R diagonal, box constraints), so the batched QP is block diagonal with
+``2 n`` identical 1-D blocks.
+
+Formulation (measured, see :class:`FormationMpc`): **condensed** — only the ``Nc`` free inputs per
+robot and axis are decision variables, the predicted states are eliminated. ``P`` and ``A`` are
+set up once; each tick only ``q``, ``l`` and ``u`` change.
+
+Arrays: ``n`` robots, ``Np`` = ``MpcSettings.horizon``, ``Nc`` = ``MpcSettings.control_horizon``.
+Units are SI (m, s, rad) and given in the names.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import osqp
+import scipy.linalg
+import scipy.sparse as sp
+
+from ground_station.params import UnicycleParams
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.intp]
+
+__all__ = [
+    "FlSettings",
+    "FlState",
+    "FormationMpc",
+    "MpcSettings",
+    "MpcSolveInfo",
+    "UgvControlOutput",
+    "double_integrator_zoh",
+    "fl_step",
+    "twist_from_wheels",
+    "ugv_control_step",
+    "wheels_from_twist",
+]
+
+# OSQP statuses after which the iterate is usable (clipped to the input box).
+_USABLE = {
+    int(osqp.SolverStatus.OSQP_SOLVED),
+    int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE),
+    int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED),
+    int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED),
+}
+
+
+# =========================================================================== MPC
+
+
+@dataclass(frozen=True, slots=True)
+class MpcSettings:
+    """Settings of the formation MPC (paper Eqs. 12–13). Weights apply per prediction step.
+
+    - ``dt_s``: model step (s); also the period at which :meth:`FormationMpc.solve` is called.
+    - ``horizon``: prediction horizon Np (steps); the cost covers z(k+1|k) … z(k+Np|k).
+    - ``control_horizon``: Nc ≤ Np free inputs u(k|k) … u(k+Nc−1|k); u is held constant after.
+    - ``q_pos`` (1/m²), ``q_vel`` (s²/m²): state-error weights Q = diag(q_pos, q_pos, q_vel, q_vel).
+    - ``r_acc`` (s⁴/m²): input weight R = r_acc I (> 0), on the Nc free inputs.
+    - ``terminal_lqr``: terminal weight on z(k+Np|k) is the unconstrained infinite-horizon LQR
+      cost-to-go (discrete Riccati solution) if True, else Q; either is multiplied by ``terminal_scale``.
+    - ``u_max_mps2``: box |u1|, |u2| ≤ u_max (m/s²).
+    - ``v_max_mps``: box |ẋ|, |ẏ| ≤ v_max on the predicted velocities (m/s).
+    - ``eps_abs``, ``eps_rel``, ``max_iter``, ``check_termination``, ``time_limit_s`` (0 = none):
+      OSQP settings; ``adaptive_rho`` likewise.
+    """
+
+    dt_s: float = 0.02
+    horizon: int = 15
+    control_horizon: int = 5
+    q_pos: float = 10.0
+    q_vel: float = 1.0
+    r_acc: float = 0.1
+    terminal_lqr: bool = True
+    terminal_scale: float = 1.0
+    u_max_mps2: float = 1.0
+    v_max_mps: float = 0.3
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    max_iter: int = 4000
+    check_termination: int = 5
+    time_limit_s: float = 0.0
+    adaptive_rho: bool = True
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> ValueError:
+            return ValueError(f"MpcSettings.{name} {why} (got {getattr(self, name)!r})")
+
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0.0):
+            raise bad("dt_s", "must be finite and > 0")
+        for name in ("horizon", "control_horizon", "max_iter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise bad(name, "must be an int >= 1")
+        if self.control_horizon > self.horizon:
+            raise bad("control_horizon", f"must be <= horizon = {self.horizon}")
+        if isinstance(self.check_termination, bool) or not isinstance(self.check_termination, int):
+            raise bad("check_termination", "must be an int")
+        if self.check_termination < 1:
+            raise bad("check_termination", "must be >= 1")
+        for name in ("q_pos", "q_vel", "terminal_scale", "time_limit_s", "eps_abs", "eps_rel"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise bad(name, "must be finite and >= 0")
+        if self.q_pos == 0.0 and self.q_vel == 0.0:
+            raise bad("q_pos", "and q_vel must not both be 0")
+        for name in ("r_acc", "u_max_mps2", "v_max_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise bad(name, "must be finite and > 0")
+        if self.eps_abs == 0.0 and self.eps_rel == 0.0:
+            raise bad("eps_abs", "and eps_rel must not both be 0")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class MpcSolveInfo:
+    """Outcome of the last :meth:`FormationMpc.solve`.
+
+    ``status`` is OSQP's status string (``"solved"``, ``"maximum iterations reached"``, …), or
+    ``"no active robot"``; ``ok`` is False when the QP result was unusable and every active robot got
+    the braking input. ``braking`` ``(n,)`` marks robots whose returned input is the braking input
+    (failed solve, non-finite iterate, or non-finite estimate/reference). ``solve_time_s`` is OSQP's
+    run time (set-up included when the problem was rebuilt), ``iterations`` its ADMM iteration count.
+    """
+
+    status: str
+    status_val: int
+    ok: bool
+    iterations: int
+    solve_time_s: float
+    braking: BoolArray = field(repr=False)
+
+
+def double_integrator_zoh(dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """Exact ZOH discretisation of one axis p̈ = u: ``(A (2, 2), B (2, 1))`` for state [p, ṗ]."""
+    a = np.array([[1.0, dt_s], [0.0, 1.0]])
+    b = np.array([[0.5 * dt_s * dt_s], [dt_s]])
+    return a, b
+
+
+class FormationMpc:
+    """Batched condensed MPC for up to ``n_max`` robots, one OSQP problem for all.
+
+    Per robot and axis (state s = [p, ṗ], input a = p̈), the prediction over the horizon is
+    S = Φ s0 + Γ U with U the Nc free inputs (held after Nc). The QP per 1-D block is
+
+        min_U ½ Uᵀ H U + qᵀ U,   H = Γᵀ Q̄ Γ + R̄,   q = Γᵀ Q̄ (Φ s0 − S_ref)
+        s.t. −u_max ≤ U ≤ u_max,  v_lo − ṗ0 ≤ dt · C U ≤ v_hi − ṗ0   (C counts applied inputs)
+
+    and the batched problem is ``kron(I_2n, ·)`` of it: ``P`` and ``A`` are built once, each tick
+    updates ``q``, ``l``, ``u`` and solves warm-started from the previous solution.
+
+    Velocity bounds: the bound at step i is relaxed to what is reachable from ṗ0 with |a| ≤ u_max,
+    i.e. v_hi,i = max(v_max, ṗ0 − i·u_max·dt) and v_lo,i = min(−v_max, ṗ0 + i·u_max·dt), so a robot that
+    is already faster than v_max (e.g. pushed, or v_max lowered) gets a feasible QP that brakes it
+    at full deceleration instead of an infeasible one.
+
+    Formulation choice (measured with OSQP 1.1.3 on this machine, defaults Np = 15, Nc = 5, tracking
+    ticks warm-started): condensed ≈ 2–3× faster than the sparse (states as variables, equality
+    dynamics) form at every n tried (2, 6, 100); see the report in the module's tests for numbers.
+
+    Inactive robots are left out of the QP (a new OSQP problem is set up, warm-started, only when
+    the active set changes), so they cost nothing per tick.
+
+    ``rebuild_each_tick=True`` (or :meth:`build_naive`) sets up a new OSQP problem at every solve,
+    without warm start — the naive baseline for benchmarks.
+    """
+
+    def __init__(self, settings: MpcSettings, n_max: int, *, rebuild_each_tick: bool = False) -> None:
+        if isinstance(n_max, bool) or not isinstance(n_max, int) or n_max < 1:
+            raise ValueError(f"n_max must be an int >= 1 (got {n_max!r})")
+        self.settings: MpcSettings = settings
+        self.n_max: int = n_max
+        self.rebuild_each_tick: bool = rebuild_each_tick
+        s = settings
+        np_, nc, dt = s.horizon, s.control_horizon, s.dt_s
+        a1, b1 = double_integrator_zoh(dt)
+
+        # Free response Φ (2Np, 2) and forced response Γ (2Np, Nc), state order [p1, v1, p2, v2, …].
+        phi = np.zeros((2 * np_, 2))
+        gam_full = np.zeros((2 * np_, np_))
+        ak = np.eye(2)
+        for i in range(np_):
+            ak = a1 @ ak  # A^(i+1)
+            phi[2 * i : 2 * i + 2] = ak
+            for j in range(i + 1):  # u_j acts on s_{i+1} through A^(i−j) B
+                k = i - j
+                gam_full[2 * i, j] = (k + 0.5) * dt * dt
+                gam_full[2 * i + 1, j] = dt
+        hold = np.zeros((np_, nc))  # maps the Nc free inputs onto Np applied inputs
+        hold[np.arange(np_), np.minimum(np.arange(np_), nc - 1)] = 1.0
+        gam = gam_full @ hold
+
+        q1 = np.diag([s.q_pos, s.q_vel])
+        if s.terminal_lqr:
+            qn = scipy.linalg.solve_discrete_are(a1, b1, q1, np.array([[s.r_acc]]))
+        else:
+            qn = q1.copy()
+        qn = s.terminal_scale * qn
+        qbar = np.kron(np.eye(np_), q1)
+        qbar[-2:, -2:] = qn
+        h = gam.T @ qbar @ gam + s.r_acc * np.eye(nc)
+        h = 0.5 * (h + h.T)
+
+        self._phi: FloatArray = phi
+        self._gam: FloatArray = gam
+        self._qbar_gam: FloatArray = qbar @ gam  # (2Np, Nc): q = (Φ s0 − S_ref) @ (Q̄ Γ)
+        self._hess: FloatArray = h
+        # Velocity rows in units of "summed inputs" (integers) for conditioning: v_i − v0 = dt · C U.
+        self._count: FloatArray = hold.cumsum(axis=0)  # (Np, Nc)
+        self._steps: FloatArray = np.arange(1, np_ + 1, dtype=np.float64)  # i = 1..Np
+
+        self._ncon_block = nc + np_
+        self._a_block = sp.csc_matrix(np.vstack([np.eye(nc), self._count]))
+        self._h_triu = sp.csc_matrix(np.triu(h))
+        self._mats: dict[int, tuple[sp.csc_matrix, sp.csc_matrix]] = {}
+        self._osqp_settings: dict[str, Any] = {
+            "verbose": False,
+            "warm_starting": not rebuild_each_tick,
+            "polishing": False,
+            "eps_abs": s.eps_abs,
+            "eps_rel": s.eps_rel,
+            "max_iter": s.max_iter,
+            "check_termination": s.check_termination,
+            "adaptive_rho": s.adaptive_rho,
+        }
+        if s.time_limit_s > 0.0:  # OSQP rejects 0; its default is "no limit"
+            self._osqp_settings["time_limit"] = s.time_limit_s
+        # Last primal/dual iterate per robot, to warm-start a problem rebuilt for a new active set.
+        self._x_store: FloatArray = np.zeros((n_max, 2 * nc))
+        self._y_store: FloatArray = np.zeros((n_max, 2 * self._ncon_block))
+        self._solver: osqp.OSQP | None = None
+        self._robots: IntArray = np.arange(n_max)  # robots in the current OSQP problem
+        if not rebuild_each_tick:
+            l0, u0 = self._bounds(np.zeros(2 * n_max))
+            self._solver = self._new_solver(n_max, np.zeros(2 * n_max * nc), l0, u0)
+        self.setups: int = 0 if rebuild_each_tick else 1
+        self.last_inputs: FloatArray = np.zeros((n_max, nc, 2))
+        self.last_info: MpcSolveInfo = MpcSolveInfo("not solved", 0, True, 0, 0.0, np.zeros(n_max, bool))
+
+    @classmethod
+    def build_naive(cls, settings: MpcSettings, n_max: int) -> FormationMpc:
+        """Same controller, but a fresh OSQP problem is set up at every solve (no warm start)."""
+        return cls(settings, n_max, rebuild_each_tick=True)
+
+    @property
+    def robots_in_problem(self) -> IntArray:
+        """Indices of the robots whose blocks are in the current OSQP problem (the last active set)."""
+        return self._robots.copy()
+
+    # ------------------------------------------------------------------ internals
+
+    def _matrices(self, k: int) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """``(P, A)`` of the batched problem for ``k`` robots (cached)."""
+        if k not in self._mats:
+            eye = sp.eye(2 * k, format="csc")
+            self._mats[k] = (
+                sp.kron(eye, self._h_triu, format="csc"),
+                sp.kron(eye, self._a_block, format="csc"),
+            )
+        return self._mats[k]
+
+    def _new_solver(self, k: int, q: FloatArray, l: FloatArray, u: FloatArray) -> osqp.OSQP:
+        p_mat, a_mat = self._matrices(k)
+        solver = osqp.OSQP()
+        solver.setup(p_mat, q, a_mat, l, u, **self._osqp_settings)
+        return solver
+
+    def _bounds(self, v0: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Constraint bounds ``(l, u)`` (2k·(Nc+Np),) for initial velocities ``v0`` (2k,) (m/s)."""
+        s = self.settings
+        dt, umax, vmax = s.dt_s, s.u_max_mps2, s.v_max_mps
+        nc = s.control_horizon
+        reach = self._steps[None, :] * (umax * dt)  # (1, Np) max |Δv| after i steps
+        v0c = v0[:, None]
+        v_hi = np.maximum(vmax, v0c - reach)
+        v_lo = np.minimum(-vmax, v0c + reach)
+        lo = np.empty((v0.shape[0], self._ncon_block))
+        hi = np.empty_like(lo)
+        lo[:, :nc] = -umax
+        hi[:, :nc] = umax
+        lo[:, nc:] = (v_lo - v0c) / dt
+        hi[:, nc:] = (v_hi - v0c) / dt
+        return lo.ravel(), hi.ravel()
+
+    # ------------------------------------------------------------------ API
+
+    def predict(self, z0: npt.ArrayLike, inputs: npt.ArrayLike) -> FloatArray:
+        """Predicted states ``(m, Np, 4)`` from ``z0`` ``(m, 4)`` under ``inputs`` ``(m, Nc, 2)`` (m/s²)."""
+        z = np.asarray(z0, dtype=np.float64)
+        uu = np.asarray(inputs, dtype=np.float64)
+        m = z.shape[0]
+        np_ = self.settings.horizon
+        out = np.empty((m, np_, 4))
+        for axis in range(2):
+            s0 = z[:, [axis, axis + 2]]  # (m, 2)
+            traj = s0 @ self._phi.T + uu[:, :, axis] @ self._gam.T  # (m, 2Np)
+            out[:, :, axis] = traj[:, 0::2]
+            out[:, :, axis + 2] = traj[:, 1::2]
+        return out
+
+    def braking_input(self, z0: npt.ArrayLike) -> FloatArray:
+        """Safe input ``(m, 2)`` (m/s²) that brakes each robot to rest: clip(−ż/dt, ±u_max)."""
+        z = np.asarray(z0, dtype=np.float64)
+        vel = np.where(np.isfinite(z[:, 2:4]), z[:, 2:4], 0.0)
+        umax = self.settings.u_max_mps2
+        out: FloatArray = np.clip(-vel / self.settings.dt_s, -umax, umax)
+        return out
+
+    def solve(
+        self, z0: npt.ArrayLike, z_ref: npt.ArrayLike, active: npt.ArrayLike | None = None
+    ) -> FloatArray:
+        """First optimal input u(k|k) per robot, ``(m, 2)`` [ẍ, ÿ] (m/s²), for ``m ≤ n_max`` robots.
+
+        - ``z0`` ``(m, 4)``: current [x, y, ẋ, ẏ] (m, m/s) — use the velocity estimate.
+        - ``z_ref`` ``(m, Np, 4)``: reference [x, y, ẋ, ẏ] at k+1 … k+Np.
+        - ``active`` ``(m,)`` bool (default all): inactive robots get u = 0 and are not in the QP.
+
+        The OSQP problem holds the blocks of the active robots only. It is set up in the
+        constructor for all ``n_max`` robots and set up again (warm-started from the previous
+        iterate of the robots that stay) only when the active set changes — i.e. when a robot
+        leaves or rejoins the formation. Robots beyond ``m`` count as inactive.
+
+        Never returns NaN: a failed or infeasible solve returns :meth:`braking_input` for the active
+        robots; a solve stopped by the iteration/time limit returns the last iterate clipped to the
+        input box. An active robot with a non-finite estimate or reference keeps its block (with
+        zero cost) and gets the braking input. :attr:`last_info` reports which happened;
+        :attr:`last_inputs` holds the ``(n_max, Nc, 2)`` input sequences actually returned.
+        """
+        s = self.settings
+        nc, np_ = s.control_horizon, s.horizon
+        z = np.asarray(z0, dtype=np.float64)
+        ref = np.asarray(z_ref, dtype=np.float64)
+        m = z.shape[0] if z.ndim == 2 else -1
+        if z.shape != (m, 4) or m > self.n_max or m < 0:
+            raise ValueError(f"z0 must have shape (m <= {self.n_max}, 4), got {z.shape}")
+        if ref.shape != (m, np_, 4):
+            raise ValueError(f"z_ref must have shape ({m}, {np_}, 4), got {ref.shape}")
+        act = np.ones(m, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
+        if act.shape != (m,):
+            raise ValueError(f"active must have shape ({m},), got {act.shape}")
+        finite = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(ref), axis=(1, 2))
+
+        robots = np.flatnonzero(act)
+        k = robots.shape[0]
+        braking = act & ~finite
+        u_seq = np.zeros((self.n_max, nc, 2))
+        if k == 0:
+            info = MpcSolveInfo("no active robot", 0, True, 0, 0.0, braking.copy())
+        else:
+            good = finite[robots]  # blocks of non-finite robots: at rest on their reference, U* = 0
+            zk = np.where(good[:, None], z[robots], 0.0)
+            rk = np.where(good[:, None, None], ref[robots], 0.0)
+            # Blocks b = 2·j + axis: s0 (2k, 2) = [p, v], S_ref (2k, 2Np) = [p1, v1, p2, v2, …].
+            s0_3 = np.empty((k, 2, 2))
+            s0_3[:, 0] = zk[:, [0, 2]]
+            s0_3[:, 1] = zk[:, [1, 3]]
+            s0 = s0_3.reshape(2 * k, 2)
+            sref_4 = np.empty((k, 2, np_, 2))
+            sref_4[:, 0] = rk[:, :, [0, 2]]
+            sref_4[:, 1] = rk[:, :, [1, 3]]
+            sref = sref_4.reshape(2 * k, 2 * np_)
+            qv = ((s0 @ self._phi.T - sref) @ self._qbar_gam).ravel()
+            lo, hi = self._bounds(s0[:, 1])
+
+            same_set = self._solver is not None and np.array_equal(robots, self._robots)
+            if self.rebuild_each_tick:
+                solver = self._new_solver(k, qv, lo, hi)
+                self.setups += 1
+            elif same_set and self._solver is not None:
+                solver = self._solver
+                solver.update(q=qv, l=lo, u=hi)
+            else:
+                solver = self._new_solver(k, qv, lo, hi)
+                xw, yw = self._x_store[robots].ravel(), self._y_store[robots].ravel()
+                if np.any(xw) or np.any(yw):
+                    solver.warm_start(x=xw, y=yw)
+                self._solver = solver
+                self._robots = robots
+                self.setups += 1
+            res = solver.solve(raise_error=False)
+            status_val = int(res.info.status_val)
+            ok = status_val in _USABLE and res.x is not None
+            nonfinite = np.zeros(k, dtype=bool)
+            if ok:
+                x = np.array(res.x, dtype=np.float64).reshape(k, 2, nc)  # (robot, axis, step)
+                nonfinite = ~np.all(np.isfinite(x), axis=(1, 2))
+                x = np.clip(np.where(np.isfinite(x), x, 0.0), -s.u_max_mps2, s.u_max_mps2)
+                u_seq[robots] = np.transpose(x, (0, 2, 1))
+                y = np.array(res.y, dtype=np.float64).reshape(k, -1)
+                keep = ~nonfinite & np.all(np.isfinite(y), axis=1)
+                self._x_store[robots[keep]] = x.reshape(k, -1)[keep]
+                self._y_store[robots[keep]] = y[keep]
+            else:
+                nonfinite[:] = True
+            if np.any(nonfinite) and not self.rebuild_each_tick:
+                # never warm-start from a poisoned or failed iterate
+                self._x_store[robots[nonfinite]] = 0.0
+                self._y_store[robots[nonfinite]] = 0.0
+                solver.warm_start(x=self._x_store[robots].ravel(), y=self._y_store[robots].ravel())
+            braking[robots[nonfinite]] = True
+            info = MpcSolveInfo(
+                str(res.info.status),
+                status_val,
+                ok,
+                int(res.info.iter),
+                float(res.info.run_time),
+                braking.copy(),
+            )
+        if np.any(braking):
+            u_seq[np.flatnonzero(braking)] = self.braking_input(z[braking])[:, None, :]
+        self.last_inputs = u_seq
+        self.last_info = info
+        out: FloatArray = u_seq[:m, 0, :].copy()
+        return out
+
+
+# =========================================================================== feedback linearisation
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class FlState:
+    """Dynamic-extension state of all robots: ``xi_mps`` ``(n,)`` — the commanded forward speed ξ (m/s)."""
+
+    xi_mps: FloatArray
+
+    @classmethod
+    def zeros(cls, n: int) -> FlState:
+        """All robots at rest."""
+        return cls(np.zeros(n))
+
+
+@dataclass(frozen=True, slots=True)
+class FlSettings:
+    """Options of :func:`fl_step` used by :func:`ugv_control_step`.
+
+    ``v_max_mps`` None → each robot's ``UnicycleParams.v_max_mps``; ``omega_max_radps`` None → no cap
+    (the wheel scaling limits ω anyway).
+    """
+
+    xi_min_mps: float = 0.05
+    v_max_mps: float | None = None
+    allow_reverse: bool = True
+    omega_max_radps: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.xi_min_mps) and self.xi_min_mps > 0.0):
+            raise ValueError(f"FlSettings.xi_min_mps must be finite and > 0 (got {self.xi_min_mps!r})")
+        if self.v_max_mps is not None and not (math.isfinite(self.v_max_mps) and self.v_max_mps > 0.0):
+            raise ValueError(f"FlSettings.v_max_mps must be finite and > 0 (got {self.v_max_mps!r})")
+        if self.omega_max_radps is not None and not (
+            math.isfinite(self.omega_max_radps) and self.omega_max_radps > 0.0
+        ):
+            raise ValueError(
+                f"FlSettings.omega_max_radps must be finite and > 0 (got {self.omega_max_radps!r})"
+            )
+
+
+def fl_step(
+    state: FlState,
+    heading_rad: npt.ArrayLike,
+    u: npt.ArrayLike,
+    dt_s: float,
+    xi_min_mps: float,
+    v_max: npt.ArrayLike,
+    *,
+    allow_reverse: bool = True,
+    omega_max_radps: float | None = None,
+) -> tuple[FloatArray, FloatArray, FlState]:
+    """Dynamic compensator (paper Eq. 11) for all robots: ``(v_mps (n,), omega_radps (n,), new_state)``.
+
+    Inputs: ``heading_rad`` ``(n,)``, ``u`` ``(n, 2)`` = desired [ẍ, ÿ] (m/s²), ``dt_s`` the control
+    period, ``v_max`` scalar or ``(n,)`` (m/s) bound on |ξ|.
+
+    With a_∥ = u1 cos φ + u2 sin φ and a_⊥ = u2 cos φ − u1 sin φ, ξ is integrated explicitly
+    (ξ⁺ = clip(ξ + a_∥ dt, ±v_max)) and the command for the coming period is v = ξ⁺,
+    ω = a_⊥ / ξ⁺; to first order in dt the velocity vector then changes by exactly u·dt.
+
+    Singularity rule (|ξ⁺| < ξ_min, including the start from rest): v = ξ⁺ is left free — it may
+    reach 0, so the robot can stop — but the division uses ±ξ_min instead of ξ⁺, signed by the
+    direction of motion (sign of ξ⁺; of a_∥ if ξ⁺ = 0; + if both are 0). So a robot at rest turns in
+    place toward the commanded acceleration at rate |u| sin(e)/ξ_min (e = angle from its heading,
+    or from its rear when reversing) while ξ builds up along its axis, and u = 0 gives v → 0, ω = 0.
+    ``allow_reverse=False`` keeps ξ ≥ 0: an acceleration pointing behind the robot (|e| > 90°)
+    turns it in place at the full rate |u|/ξ_min, in the shorter direction.
+
+    Non-finite heading, u or ξ for a robot gives v = ω = 0 and resets its ξ to 0. Optionally
+    |ω| ≤ ``omega_max_radps``. Outputs are always finite.
+    """
+    xi = np.asarray(state.xi_mps, dtype=np.float64).reshape(-1)
+    phi = np.asarray(heading_rad, dtype=np.float64).reshape(-1)
+    uu = np.asarray(u, dtype=np.float64).reshape(-1, 2)
+    n = xi.shape[0]
+    if phi.shape != (n,) or uu.shape != (n, 2):
+        raise ValueError(f"expected heading (n,) and u (n, 2) with n = {n}, got {phi.shape}, {uu.shape}")
+    vmax = np.broadcast_to(np.asarray(v_max, dtype=np.float64), (n,))
+    good = np.isfinite(xi) & np.isfinite(phi) & np.all(np.isfinite(uu), axis=1)
+    xi = np.where(good, xi, 0.0)
+    phi = np.where(good, phi, 0.0)
+    uu = np.where(good[:, None], uu, 0.0)
+
+    c, s = np.cos(phi), np.sin(phi)
+    a_par = uu[:, 0] * c + uu[:, 1] * s
+    a_perp = uu[:, 1] * c - uu[:, 0] * s
+    xi_new = np.clip(xi + a_par * dt_s, -vmax, vmax)
+    if not allow_reverse:
+        xi_new = np.maximum(xi_new, 0.0)
+    regular = np.abs(xi_new) >= xi_min_mps
+    if allow_reverse:  # direction of motion: that of ξ⁺, or of a_∥ when ξ⁺ = 0 exactly
+        sign_low = np.where(xi_new < 0.0, -1.0, np.where(xi_new > 0.0, 1.0, np.where(a_par < 0.0, -1.0, 1.0)))
+    else:
+        sign_low = np.ones(n)
+    denom = np.where(regular, xi_new, sign_low * xi_min_mps)
+    omega = a_perp / denom
+    if not allow_reverse:
+        # acceleration behind the robot: turn in place at full rate toward it (shorter way)
+        behind = ~regular & (a_par < 0.0)
+        full = np.hypot(uu[:, 0], uu[:, 1]) / xi_min_mps
+        omega = np.where(behind, np.where(a_perp >= 0.0, full, -full), omega)
+    if omega_max_radps is not None:
+        omega = np.clip(omega, -omega_max_radps, omega_max_radps)
+    v = np.where(good, xi_new, 0.0)
+    omega = np.where(good, omega, 0.0)
+    return v, omega, FlState(v.copy())
+
+
+# =========================================================================== wheels
+
+
+def _param_arrays(
+    params: UnicycleParams | Sequence[UnicycleParams], n: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    plist = [params] * n if isinstance(params, UnicycleParams) else list(params)
+    if len(plist) != n:
+        raise ValueError(f"got {len(plist)} parameter sets for {n} robots")
+    r = np.array([p.wheel_radius_m for p in plist], dtype=np.float64)
+    h = np.array([p.half_track_m for p in plist], dtype=np.float64)
+    wmax = np.array([p.wheel_speed_max_radps for p in plist], dtype=np.float64)
+    return r, h, wmax
+
+
+def wheels_from_twist(
+    v_mps: npt.ArrayLike, omega_radps: npt.ArrayLike, params: UnicycleParams | Sequence[UnicycleParams]
+) -> tuple[FloatArray, FloatArray]:
+    """Wheel setpoints ``(right_radps (n,), left_radps (n,))`` from the body twist (paper Eqs. 6–7).
+
+    ω_R = (v + h ω)/r, ω_L = (v − h ω)/r; if the larger |wheel| exceeds ``wheel_speed_max_radps`` both
+    v and ω are divided by the same factor, so the largest wheel is exactly at the limit and the
+    curvature ω/v is kept. Non-finite v or ω → 0. Scalars give ``(1,)`` arrays.
+    """
+    v = np.atleast_1d(np.asarray(v_mps, dtype=np.float64)).reshape(-1)
+    om = np.atleast_1d(np.asarray(omega_radps, dtype=np.float64)).reshape(-1)
+    v, om = np.broadcast_arrays(v, om)
+    r, h, wmax = _param_arrays(params, v.shape[0])
+    return _wheels(v, om, r, h, wmax)
+
+
+def _wheels(
+    v: FloatArray, om: FloatArray, r: FloatArray, h: FloatArray, wmax: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    v = np.where(np.isfinite(v), v, 0.0)
+    om = np.where(np.isfinite(om), om, 0.0)
+    wr = (v + h * om) / r
+    wl = (v - h * om) / r
+    peak = np.maximum(np.abs(wr), np.abs(wl))
+    scale = np.where(peak > wmax, wmax / np.where(peak > 0.0, peak, 1.0), 1.0)
+    wr = np.clip(wr * scale, -wmax, wmax)  # the clip only removes rounding above the limit
+    wl = np.clip(wl * scale, -wmax, wmax)
+    return wr, wl
+
+
+def twist_from_wheels(
+    right_radps: npt.ArrayLike, left_radps: npt.ArrayLike, params: UnicycleParams | Sequence[UnicycleParams]
+) -> tuple[FloatArray, FloatArray]:
+    """Inverse of Eqs. 6–7: ``(v_mps (n,), omega_radps (n,))`` from wheel speeds (rad/s)."""
+    wr = np.atleast_1d(np.asarray(right_radps, dtype=np.float64)).reshape(-1)
+    wl = np.atleast_1d(np.asarray(left_radps, dtype=np.float64)).reshape(-1)
+    r, h, _ = _param_arrays(params, wr.shape[0])
+    v: FloatArray = r * (wr + wl) * 0.5
+    om: FloatArray = r * (wr - wl) / (2.0 * h)
+    return v, om
+
+
+# =========================================================================== one tick
+
+
+class UgvControlOutput(NamedTuple):
+    """Result of :func:`ugv_control_step` for ``n`` robots."""
+
+    wheels_radps: FloatArray  # (n, 2) [right, left] setpoints, within ±wheel_speed_max
+    twist: FloatArray  # (n, 2) [v_mps, omega_radps] after wheel scaling
+    u_mps2: FloatArray  # (n, 2) MPC output [ẍ, ÿ]
+    fl_state: FlState  # ξ after the tick (= commanded v, anti-windup through the wheel scaling)
+    info: MpcSolveInfo
+
+
+def ugv_control_step(
+    mpc: FormationMpc,
+    fl_state: FlState,
+    pos_m: npt.ArrayLike,
+    vel_mps: npt.ArrayLike,
+    heading_rad: npt.ArrayLike,
+    z_ref: npt.ArrayLike,
+    params: UnicycleParams | Sequence[UnicycleParams],
+    active: npt.ArrayLike | None = None,
+    fl: FlSettings | None = None,
+) -> UgvControlOutput:
+    """One control tick for ``n`` robots: estimate + references → MPC → FL → wheel setpoints.
+
+    - ``pos_m`` ``(n, 2)`` [x, y], ``vel_mps`` ``(n, 2)`` [ẋ, ẏ] (estimates, e.g. mocap finite
+      differences), ``heading_rad`` ``(n,)``.
+    - ``z_ref`` ``(n, Np, 4)`` reference [x, y, ẋ, ẏ] at k+1 … k+Np (Np = ``mpc.settings.horizon``).
+    - ``params``: the controller's model of the robots (one for all, or ``n``).
+    - ``active`` ``(n,)`` bool (default all): inactive robots get zero wheels and ξ = 0.
+
+    No state is kept here except the MPC solver's warm start inside ``mpc``. The FL period is
+    ``mpc.settings.dt_s``. The returned ξ equals the commanded v after wheel scaling, so the
+    dynamic extension does not wind up while the wheels saturate. A robot whose MPC input was the
+    braking fallback (``info.braking``) still goes through FL and wheel scaling.
+    """
+    fls = fl if fl is not None else FlSettings()
+    pos = np.asarray(pos_m, dtype=np.float64).reshape(-1, 2)
+    vel = np.asarray(vel_mps, dtype=np.float64).reshape(-1, 2)
+    phi = np.asarray(heading_rad, dtype=np.float64).reshape(-1)
+    n = pos.shape[0]
+    if vel.shape != (n, 2) or phi.shape != (n,):
+        raise ValueError(
+            f"pos (n, 2), vel (n, 2), heading (n,) must agree: {pos.shape}, {vel.shape}, {phi.shape}"
+        )
+    act = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
+    r, h, wmax = _param_arrays(params, n)
+    vmax = r * wmax if fls.v_max_mps is None else np.full(n, fls.v_max_mps)
+
+    z0 = np.concatenate([pos, vel], axis=1)
+    u = mpc.solve(z0, z_ref, act)
+    xi_in = np.where(act, fl_state.xi_mps, 0.0)
+    v, om, _ = fl_step(
+        FlState(xi_in),
+        phi,
+        u,
+        mpc.settings.dt_s,
+        fls.xi_min_mps,
+        vmax,
+        allow_reverse=fls.allow_reverse,
+        omega_max_radps=fls.omega_max_radps,
+    )
+    v = np.where(act, v, 0.0)
+    om = np.where(act, om, 0.0)
+    wr, wl = _wheels(v, om, r, h, wmax)
+    v_s = r * (wr + wl) * 0.5
+    om_s = r * (wr - wl) / (2.0 * h)
+    return UgvControlOutput(
+        wheels_radps=np.stack([wr, wl], axis=1),
+        twist=np.stack([v_s, om_s], axis=1),
+        u_mps2=u,
+        fl_state=FlState(v_s.copy()),
+        info=mpc.last_info,
+    )

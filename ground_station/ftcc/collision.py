@@ -1,0 +1,392 @@
+"""Collision avoidance between ground robots (paper §3.2, and a guaranteed alternative).
+
+Two independent tools:
+
+* **Impedance offsets** (the paper's scheme, [11]): every other ground robot closer than
+  ``radius_m`` — moving or stopped — pushes follower i with a virtual repulsive force; the force
+  drives a mass–spring–damper offset δ_i of that follower's reference::
+
+      M_v δ̈ + B_v δ̇ + K_v δ = Σ_j F_ij,   F_ij = gain_n · (radius_m / d_ij − 1) · (p_i − p_j)/d_ij
+
+  (zero outside ``radius_m``, growing without bound as d → 0 but capped at ``max_force_n``). The
+  step is the exact zero-order-hold discretisation, stable for any ``dt``. It guarantees nothing.
+
+* **CBF safety filter** (:class:`CbfFilter`): for double-integrator robots (``p̈ = u``, the
+  feedback-linearised UGV), the minimally invasive correction of the nominal accelerations
+
+      min Σ_i ‖u_i − u_nom,i‖²   s.t.  ḣ_ij + κ h_ij ≥ 0 for every pair,  |u_i|_∞ ≤ accel_max
+
+  with the braking-distance barrier of Wang, Ames & Egerstedt (2017, "Safety barrier
+  certificates for collisions-free multirobot systems")::
+
+      h_ij = √(2 a_ij (‖Δp‖ − D_s)) + Δpᵀ Δv / ‖Δp‖,   a_ij = α_i + α_j
+
+  where α is the braking acceleration a controlled robot can always spend on one pair (α = 0 for a
+  robot the filter does not control, e.g. a stopped faulty one). h ≥ 0 means the pair can still
+  stop before the distance ``D_s`` by braking along the line joining them; the constraint keeps it
+  so. Solved with OSQP, set up once and warm-started; when the QP fails the robots brake at max.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _xy(arr: ArrayLike, n: int | None, what: str) -> FloatArray:
+    a = np.asarray(arr, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 2 or (n is not None and a.shape[0] != n):
+        want = f"({n}, 2)" if n is not None else "(n, 2)"
+        raise ValueError(f"{what} must have shape {want}, got {a.shape}")
+    return a
+
+
+def _mask(active: ArrayLike | None, n: int) -> BoolArray:
+    if active is None:
+        return np.ones(n, dtype=bool)
+    m = np.asarray(active, dtype=bool).reshape(-1)
+    if m.shape[0] != n:
+        raise ValueError(f"active mask must have shape ({n},), got {m.shape}")
+    return m
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    out = np.array(a, dtype=np.float64, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+# --------------------------------------------------------------------------- impedance (paper §3.2)
+
+
+@dataclass(frozen=True, slots=True)
+class ImpedanceSettings:
+    """Virtual impedance ``M_v δ̈ + B_v δ̇ + K_v δ = ΣF`` and the repulsive-force law.
+
+    Defaults: critically damped (B = 2√(KM)), natural frequency 2 rad/s; force active within
+    0.7 m; 1.5 N gain gives a steady offset of ≈ 0.28 m at 0.4 m separation.
+    """
+
+    mass_kg: float = 1.0
+    damping_nspm: float = 4.0
+    stiffness_npm: float = 4.0
+    radius_m: float = 0.7
+    gain_n: float = 1.5
+    max_force_n: float = 4.0
+    max_offset_m: float = 0.6
+
+    def __post_init__(self) -> None:
+        for name in ("mass_kg", "radius_m", "max_force_n", "max_offset_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ImpedanceSettings.{name} must be finite and > 0, got {v!r}")
+        for name in ("damping_nspm", "stiffness_npm", "gain_n"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"ImpedanceSettings.{name} must be finite and >= 0, got {v!r}")
+
+
+DEFAULT_IMPEDANCE_SETTINGS = ImpedanceSettings()
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ImpedanceState:
+    """Reference offsets of the n followers: ``offset_m`` δ (n, 2) in m, ``offset_rate_mps`` δ̇
+    (n, 2) in m/s. The arrays are read-only copies."""
+
+    offset_m: FloatArray
+    offset_rate_mps: FloatArray
+
+    def __post_init__(self) -> None:
+        d = _frozen(_xy(self.offset_m, None, "offset_m"))
+        r = _frozen(_xy(self.offset_rate_mps, d.shape[0], "offset_rate_mps"))
+        object.__setattr__(self, "offset_m", d)
+        object.__setattr__(self, "offset_rate_mps", r)
+
+    @classmethod
+    def zeros(cls, n: int) -> ImpedanceState:
+        return cls(np.zeros((n, 2)), np.zeros((n, 2)))
+
+    @property
+    def n(self) -> int:
+        return int(self.offset_m.shape[0])
+
+
+def repulsive_forces(
+    positions_xy_m: ArrayLike,
+    settings: ImpedanceSettings = DEFAULT_IMPEDANCE_SETTINGS,
+) -> FloatArray:
+    """Sum of the virtual repulsive forces on each robot from every other one, (n, 2) in N.
+
+    ``positions_xy_m`` (n, 2); rows with a non-finite position neither push nor are pushed.
+    Coincident robots are pushed apart along ±x (by index order).
+    """
+    p = _xy(positions_xy_m, None, "positions_xy_m")
+    n = p.shape[0]
+    valid = np.all(np.isfinite(p), axis=1)
+    q = np.where(valid[:, None], p, 0.0)
+    diff = q[:, None, :] - q[None, :, :]  # p_i − p_j
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    idx = np.arange(n)
+    near = (dist < settings.radius_m) & valid[:, None] & valid[None, :] & (idx[:, None] != idx[None, :])
+    tiny = dist < 1e-9
+    safe = np.where(tiny, 1.0, dist)
+    unit = diff / safe[..., None]
+    fallback = np.sign(idx[:, None] - idx[None, :]).astype(np.float64)  # i > j → +x
+    unit = np.where(tiny[..., None], np.stack([fallback, np.zeros_like(fallback)], axis=-1), unit)
+    with np.errstate(divide="ignore"):
+        mag = settings.gain_n * (settings.radius_m / np.where(tiny, 0.0, dist) - 1.0)
+    mag = np.where(near, np.minimum(mag, settings.max_force_n), 0.0)
+    forces: FloatArray = np.einsum("ij,ijk->ik", mag, unit)
+    return forces
+
+
+@functools.lru_cache(maxsize=64)
+def _zoh(mass: float, damping: float, stiffness: float, dt: float) -> tuple[FloatArray, FloatArray]:
+    """Exact ZOH discretisation of [δ, δ̇]' = A [δ, δ̇] + B F: returns (Ad (2, 2), Bd (2,))."""
+    a = np.array([[0.0, 1.0], [-stiffness / mass, -damping / mass]])
+    b = np.array([0.0, 1.0 / mass])
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = a
+    aug[:2, 2] = b
+    e = scipy.linalg.expm(aug * dt)
+    return e[:2, :2].copy(), e[:2, 2].copy()
+
+
+def impedance_step(
+    state: ImpedanceState,
+    positions_xy_m: ArrayLike,
+    active: ArrayLike | None,
+    dt_s: float,
+    settings: ImpedanceSettings = DEFAULT_IMPEDANCE_SETTINGS,
+) -> ImpedanceState:
+    """Advance the reference offsets by ``dt_s`` seconds.
+
+    ``positions_xy_m`` (n, 2): every ground robot, same order as the state (non-finite = unknown,
+    ignored). ``active`` (n,) bool: robots that follow a reference and so get an offset; inactive
+    ones (stopped, removed) still push the others, their own offset is reset to zero. The force
+    is held constant over the step. ``|δ|`` is limited to ``max_offset_m`` (the outward rate is
+    then removed).
+    """
+    p = _xy(positions_xy_m, state.n, "positions_xy_m")
+    if not (math.isfinite(dt_s) and dt_s >= 0):
+        raise ValueError(f"dt_s must be finite and >= 0, got {dt_s!r}")
+    act = _mask(active, state.n) & np.all(np.isfinite(p), axis=1)
+    f = repulsive_forces(p, settings)
+    ad, bd = _zoh(settings.mass_kg, settings.damping_nspm, settings.stiffness_npm, float(dt_s))
+    d0, r0 = state.offset_m, state.offset_rate_mps
+    d1 = ad[0, 0] * d0 + ad[0, 1] * r0 + bd[0] * f
+    r1 = ad[1, 0] * d0 + ad[1, 1] * r0 + bd[1] * f
+    norm = np.hypot(d1[:, 0], d1[:, 1])
+    over = norm > settings.max_offset_m
+    if np.any(over):
+        scale = np.where(over, settings.max_offset_m / np.where(over, norm, 1.0), 1.0)
+        d1 = d1 * scale[:, None]
+        u = d1 / np.maximum(np.hypot(d1[:, 0], d1[:, 1]), 1e-12)[:, None]
+        outward = np.maximum(np.einsum("ij,ij->i", r1, u), 0.0)
+        r1 = r1 - np.where(over, outward, 0.0)[:, None] * u
+    d1 = np.where(act[:, None], d1, 0.0)
+    r1 = np.where(act[:, None], r1, 0.0)
+    return ImpedanceState(d1, r1)
+
+
+# --------------------------------------------------------------------------- CBF safety filter
+
+
+@dataclass(frozen=True, slots=True)
+class CbfSettings:
+    """Double-integrator CBF safety filter.
+
+    ``safety_distance_m``: centre-to-centre distance never to be crossed (default 2 × the
+    UGV's 0.2 m safety radius); ``margin_m``: extra distance the barrier keeps, for the
+    sampled-data implementation; ``accel_max_mps2``: input box per axis; ``braking_accel_mps2``
+    (α ≤ accel_max): deceleration the barrier assumes each controlled robot can spend on a pair;
+    ``kappa_per_s``: class-K gain (ḣ ≥ −κ h); ``activation_distance_m``: pairs farther apart are
+    not constrained; ``brake_time_s``: time constant of the fallback brake (u = −v/τ, saturated).
+    """
+
+    safety_distance_m: float = 0.4
+    margin_m: float = 0.02
+    accel_max_mps2: float = 0.5
+    braking_accel_mps2: float = 0.4
+    kappa_per_s: float = 2.0
+    activation_distance_m: float = 3.0
+    brake_time_s: float = 0.2
+    eps_abs: float = 1e-6
+    eps_rel: float = 1e-6
+    max_iter: int = 4000
+
+    def __post_init__(self) -> None:
+        for name in (
+            "safety_distance_m",
+            "accel_max_mps2",
+            "braking_accel_mps2",
+            "kappa_per_s",
+            "activation_distance_m",
+            "brake_time_s",
+            "eps_abs",
+            "eps_rel",
+        ):
+            v = getattr(self, name)
+            if not (v > 0 and not math.isnan(v)):
+                raise ValueError(f"CbfSettings.{name} must be > 0, got {v!r}")
+        if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
+            raise ValueError("CbfSettings.margin_m must be finite and >= 0")
+        if self.braking_accel_mps2 > self.accel_max_mps2:
+            raise ValueError("braking_accel_mps2 must not exceed accel_max_mps2")
+        if self.max_iter < 1:
+            raise ValueError("max_iter must be >= 1")
+
+
+class CbfFilter:
+    """Centralised CBF-QP safety filter for ``n_robots`` double integrators (``p̈ = u``).
+
+    The QP (2n variables, n(n−1)/2 pair rows + 2n box rows) is set up once; each call updates
+    the vectors and matrix values and warm-starts OSQP. Not thread-safe (it owns the solver).
+    ``last_status`` is OSQP's status of the last solve, ``fallback_count`` the number of calls
+    that had to brake because the QP was not solved.
+    """
+
+    def __init__(self, n_robots: int, settings: CbfSettings | None = None) -> None:
+        self.n_robots = int(n_robots)
+        self.settings = settings if settings is not None else CbfSettings()
+        self.last_status = "unsolved"
+        self.fallback_count = 0
+        n = self.n_robots
+        if n < 1:
+            raise ValueError("n_robots must be >= 1")
+        pi, pj = np.triu_indices(n, k=1)
+        self._pi, self._pj = pi.astype(np.intp), pj.astype(np.intp)
+        n_pairs = pi.shape[0]
+        # Pattern: pair row k has entries at columns 2i, 2i+1, 2j, 2j+1; then a 2n identity.
+        rows = np.concatenate([np.repeat(np.arange(n_pairs), 4), n_pairs + np.arange(2 * n)])
+        cols = np.concatenate(
+            [np.stack([2 * pi, 2 * pi + 1, 2 * pj, 2 * pj + 1], axis=1).reshape(-1), np.arange(2 * n)]
+        )
+        ids = np.arange(1, rows.shape[0] + 1, dtype=np.float64)
+        a = sp.csc_matrix((ids, (rows, cols)), shape=(n_pairs + 2 * n, 2 * n))
+        a.sort_indices()
+        self._perm = (a.data.astype(np.intp) - 1).astype(np.intp)
+        a.data = np.ones_like(a.data)
+        p = sp.identity(2 * n, format="csc")
+        inf = np.full(n_pairs, np.inf)
+        box = np.full(2 * n, self.settings.accel_max_mps2)
+        self._solver = osqp.OSQP()
+        s = self.settings
+        self._solver.setup(
+            p,
+            np.zeros(2 * n),
+            a,
+            np.concatenate([-inf, -box]),
+            np.concatenate([inf, box]),
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            eps_abs=s.eps_abs,
+            eps_rel=s.eps_rel,
+            max_iter=s.max_iter,
+        )
+
+    def constraints(
+        self, positions_xy_m: FloatArray, velocities_xy_mps: FloatArray, active: BoolArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Pair rows ``-nᵀu_i + nᵀu_j ≤ b``: coefficients for u_i (P, 2), for u_j (P, 2), b (P,)
+        in m/s², and the barrier values h (P,) in m/s (``inf`` for unconstrained pairs)."""
+        s = self.settings
+        pi, pj = self._pi, self._pj
+        valid = np.all(np.isfinite(positions_xy_m), axis=1) & np.all(np.isfinite(velocities_xy_mps), axis=1)
+        dp = positions_xy_m[pi] - positions_xy_m[pj]
+        dv = velocities_xy_mps[pi] - velocities_xy_mps[pj]
+        dp = np.where(np.isfinite(dp), dp, 0.0)
+        dv = np.where(np.isfinite(dv), dv, 0.0)
+        d = np.hypot(dp[:, 0], dp[:, 1])
+        tiny = d < 1e-9
+        nrm = np.where(tiny[:, None], np.array([[1.0, 0.0]]), dp / np.where(tiny, 1.0, d)[:, None])
+        ai = np.where(active[pi], s.braking_accel_mps2, 0.0)
+        aj = np.where(active[pj], s.braking_accel_mps2, 0.0)
+        a = ai + aj
+        used = valid[pi] & valid[pj] & (a > 0) & (d <= s.activation_distance_m)
+        d_safe = s.safety_distance_m + s.margin_m
+        gap = np.maximum(d - d_safe, 1e-9)
+        ddot = np.einsum("ij,ij->i", nrm, dv)
+        root = np.sqrt(2.0 * np.where(used, a, 1.0) * gap)
+        h = root + ddot
+        tangential_sq = np.maximum(np.einsum("ij,ij->i", dv, dv) - ddot**2, 0.0)
+        b = s.kappa_per_s * h + np.where(used, a, 1.0) * ddot / root + tangential_sq / np.where(tiny, 1.0, d)
+        b = np.maximum(b, -a)  # −a is the least −nᵀΔu can be: never ask for more than braking
+        ci = np.where((used & active[pi])[:, None], -nrm, 0.0)
+        cj = np.where((used & active[pj])[:, None], nrm, 0.0)
+        b = np.where(used, b, np.inf)
+        return ci, cj, b, np.where(used, h, np.inf)
+
+    def brake(self, velocities_xy_mps: ArrayLike) -> FloatArray:
+        """Fallback: brake toward rest, ``u = −v / max(τ, |v|_∞ / accel_max)``, (n, 2) m/s²."""
+        v = np.nan_to_num(np.asarray(velocities_xy_mps, dtype=np.float64).reshape(-1, 2))
+        vmax = np.max(np.abs(v), axis=1)
+        denom = np.maximum(self.settings.brake_time_s, vmax / self.settings.accel_max_mps2)
+        out: FloatArray = -v / denom[:, None]
+        return out
+
+    def filter(
+        self,
+        positions_xy_m: ArrayLike,
+        velocities_xy_mps: ArrayLike,
+        u_nominal_mps2: ArrayLike,
+        active: ArrayLike | None = None,
+    ) -> FloatArray:
+        """Safe accelerations (n, 2) in m/s² closest to ``u_nominal_mps2`` (n, 2).
+
+        ``positions_xy_m``, ``velocities_xy_mps`` (n, 2) of every ground robot; ``active`` (n,)
+        bool marks the robots the filter may steer (default all); the others (stopped, removed)
+        are obstacles moving at their measured velocity with zero acceleration, and their
+        nominal input is returned unchanged. A robot with a non-finite state is treated as
+        inactive. Active outputs are always finite and within the input box; if the QP is not
+        solved, the active robots brake (:meth:`brake`) and ``fallback_count`` increments.
+        """
+        n = self.n_robots
+        s = self.settings
+        p = _xy(positions_xy_m, n, "positions_xy_m")
+        v = _xy(velocities_xy_mps, n, "velocities_xy_mps")
+        u_nom = _xy(u_nominal_mps2, n, "u_nominal_mps2")
+        finite_state = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(v), axis=1)
+        act = _mask(active, n) & finite_state
+        u_nom_act = np.clip(np.nan_to_num(u_nom), -s.accel_max_mps2, s.accel_max_mps2)
+
+        ci, cj, b, _ = self.constraints(p, v, act)
+        n_pairs = b.shape[0]
+        vals = np.concatenate([np.concatenate([ci, cj], axis=1).reshape(-1), np.ones(2 * n)])
+        box = np.where(np.repeat(act, 2), s.accel_max_mps2, 0.0)
+        self._solver.update(
+            q=-np.where(act[:, None], u_nom_act, 0.0).reshape(-1),
+            l=np.concatenate([np.full(n_pairs, -np.inf), -box]),
+            u=np.concatenate([b, box]),
+            Ax=vals[self._perm],
+        )
+        res = self._solver.solve(raise_error=False)
+        self.last_status = str(res.info.status)
+        ok = res.info.status_val in (
+            osqp.SolverStatus.OSQP_SOLVED,
+            osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+        )
+        x = None if res.x is None else np.asarray(res.x, dtype=np.float64)
+        if ok and x is not None and x.shape == (2 * n,) and np.all(np.isfinite(x)):
+            u_act = np.clip(x.reshape(n, 2), -s.accel_max_mps2, s.accel_max_mps2)
+        else:
+            self.fallback_count += 1
+            u_act = self.brake(v)
+        passthrough = np.nan_to_num(u_nom, nan=0.0, posinf=0.0, neginf=0.0)
+        out: FloatArray = np.where(act[:, None], u_act, passthrough)
+        return out

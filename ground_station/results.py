@@ -1,0 +1,203 @@
+"""What a run leaves behind: ``summary.json`` and the paper-style figures in ``figures/``."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .runner import ExperimentRunner
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    a = np.asarray(values)
+    return {
+        "p50": round(float(np.percentile(a, 50)), 4),
+        "p99": round(float(np.percentile(a, 99)), 4),
+        "max": round(float(a.max()), 4),
+    }
+
+
+def _r(x: float, nd: int = 4) -> float:
+    return round(float(x), nd)
+
+
+def build_summary(run: ExperimentRunner) -> dict[str, Any]:
+    cfg = run.cfg
+    s = run.series
+    t = np.asarray(s.t)
+    window = t >= (t[-1] - cfg.outputs.metrics_window_s) if len(t) else np.zeros(0, dtype=bool)
+    vehicles: dict[str, Any] = {}
+    statuses = getattr(run, "statuses", {})
+    for v in cfg.vehicles:
+        if not v.enabled:
+            continue
+        p = s.pos.get(v.name, [(math.nan, math.nan, math.nan)])[-1]
+        e = run.tracker.estimate(v.rigid_body_id, run.clock.now())
+        if v.kind == "uav":
+            pose = {"x_m": _r(p[0]), "y_m": _r(p[1]), "z_m": _r(p[2])}
+        else:
+            pose = {"x_m": _r(p[0]), "y_m": _r(p[1]), "heading_deg": _r(math.degrees(e.euler_rad[2]), 2)}
+        vehicles[v.name] = {"kind": v.kind, "status": statuses.get(v.name, "active"), "final_pose": pose}
+        if v.kind == "ugv" and v.name in run.limits_seen.wheel_abs_max:
+            vehicles[v.name]["max_abs_wheel_radps"] = _r(run.limits_seen.wheel_abs_max[v.name])
+    formation: dict[str, Any] = {}
+    for name in run.fnames:
+        d = np.asarray(s.form_dist[name]) if name in s.form_dist else np.zeros(0)
+        a = np.asarray(s.form_angle[name]) if name in s.form_angle else np.zeros(0)
+        err = np.asarray(s.slot_err[name]) if name in s.slot_err else np.zeros(0)
+        if not len(d):
+            continue
+        slot = run.slot_of(name) if hasattr(run, "slot_of") else cfg.formation.followers[name]
+        ang_err = (a[window] - slot.angle_deg + 180.0) % 360.0 - 180.0
+        formation[name] = {
+            "slot": {"distance_m": slot.distance_m, "angle_deg": slot.angle_deg},
+            "final_distance_m": _r(d[-1]),
+            "final_angle_deg": _r(a[-1], 2),
+            "rms_error_m": _r(math.sqrt(float(np.mean(err[window] ** 2)))),
+            "max_error_m_last_window": _r(float(err[window].max())),
+            "max_angle_error_deg_last_window": _r(float(np.abs(ang_err).max()), 2),
+        }
+    uav_limits = cfg.leader.limits
+    summary: dict[str, Any] = {
+        "experiment": cfg.experiment,
+        "mode": cfg.mode,
+        "seed": cfg.seed,
+        "duration_s": cfg.duration_s,
+        "sim_time_s": _r(run.clock.now()),
+        "wall_time_s": _r(run.wall_time_s, 3),
+        "realtime_factor": _r(run.clock.now() / run.wall_time_s, 2) if run.wall_time_s > 0 else None,
+        "vehicles": vehicles,
+        "formation": formation,
+        "min_ground_separation_m": _r(min(s.min_sep)) if s.min_sep else None,
+        "uav": {
+            "max_altitude_error_m_after_takeoff": _r(run.alt_err_after_takeoff),
+            "pwm_min_sent": _r(run.limits_seen.pwm_min, 5),
+            "pwm_max_sent": _r(run.limits_seen.pwm_max, 5),
+            "pwm_limits": [uav_limits.pwm_min, uav_limits.pwm_max],  # type: ignore[union-attr]
+        },
+        "events": run.log.events,
+        "loop": {
+            "rate_hz": cfg.controller.rate_hz,
+            "inner_rate_hz": cfg.inner_rate_hz,
+            "ticks": len(run.tick_ms),
+            "tick_compute_ms": _percentiles(run.tick_ms),
+        },
+        "links": {name: tr.stats.as_dict() for name, tr in run.transports.items()},
+        "mocap": run.mocap.stats.as_dict(),
+    }
+    return summary
+
+
+def write_results(run: ExperimentRunner) -> dict[str, Any]:
+    summary = build_summary(run)
+    (run.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if run.cfg.outputs.figures and run.series.t:
+        write_figures(run, run.run_dir / "figures")
+    return summary
+
+
+def write_figures(run: ExperimentRunner, out: Path) -> list[Path]:
+    """Figures in the style of the paper's Figs. 7–10 plus altitude and command plots."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    s = run.series
+    t = np.asarray(s.t)
+    paths: list[Path] = []
+    fault_times = [e["t_s"] for e in run.log.events if e["type"] in ("fault", "decision")]
+
+    def mark(ax: Any) -> None:
+        for ft in fault_times:
+            ax.axvline(ft, color="r", ls=":", lw=1)
+
+    # Fig. 7/9: trajectories in the plane
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for name, pts in s.pos.items():
+        a = np.asarray(pts)
+        ax.plot(a[:, 0], a[:, 1], label=name)
+        ax.plot(a[0, 0], a[0, 1], "o", color=ax.lines[-1].get_color())
+        ax.plot(a[-1, 0], a[-1, 1], "s", color=ax.lines[-1].get_color())
+    ref = np.asarray(s.ref[run.leader_name])
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.8, label="leader reference")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal")
+    ax.grid(True)
+    ax.legend()
+    ax.set_title("Trajectories (o start, ■ end)")
+    paths.append(_save(fig, out / "trajectories.png"))
+
+    # Fig. 8: formation angle and distance per follower
+    for key, unit, title in (("form_angle", "deg", "Formation angle"), ("form_dist", "m", "Formation distance")):
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        for name, vals in getattr(s, key).items():
+            ax.plot(t, vals, label=name)
+        mark(ax)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(f"{title.split()[1]} ({unit})")
+        ax.set_title(title + " relative to the leader")
+        ax.grid(True)
+        ax.legend()
+        paths.append(_save(fig, out / f"formation_{key.split('_')[1]}.png"))
+
+    # Fig. 10: linear velocities
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for name, vals in s.speed.items():
+        ax.plot(t, vals, label=name)
+    mark(ax)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("speed (m/s)")
+    ax.set_title("Linear velocities")
+    ax.grid(True)
+    ax.legend()
+    paths.append(_save(fig, out / "velocities.png"))
+
+    # altitude and PWM
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    lp = np.asarray(s.pos[run.leader_name])
+    ax1.plot(t, lp[:, 2], label="z")
+    ax1.plot(t, ref[:, 2], "k--", lw=0.8, label="z reference")
+    ax1.set_ylabel("altitude (m)")
+    ax1.grid(True)
+    ax1.legend()
+    pwm = np.asarray(s.pwm)
+    for i in range(4):
+        ax2.plot(t, pwm[:, i], lw=0.8, label=f"u{i + 1}")
+    ax2.set_ylabel("PWM")
+    ax2.set_xlabel("time (s)")
+    ax2.grid(True)
+    ax2.legend(ncol=4)
+    paths.append(_save(fig, out / "uav_altitude_pwm.png"))
+
+    if s.wheels:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        for name, vals in s.wheels.items():
+            w = np.asarray(vals)
+            ax.plot(t[: len(w)], w[:, 0], lw=0.8, label=f"{name} right")
+            ax.plot(t[: len(w)], w[:, 1], lw=0.8, ls="--", label=f"{name} left")
+        mark(ax)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("wheel setpoint (rad/s)")
+        ax.grid(True)
+        ax.legend(ncol=2, fontsize=7)
+        paths.append(_save(fig, out / "wheel_setpoints.png"))
+    return paths
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path

@@ -1,0 +1,415 @@
+"""The fixed-rate loop: one experiment from config to run directory.
+
+One tick at the UAV inner rate (``controller.rate_hz × controller.uav_inner_multiple``):
+
+1. lockstep only: the simulated world advances one inner period (physics, then mocap sampling);
+2. the newest mocap frame updates the pose tracker; vehicle reports are drained from the transports;
+3. every ``uav_inner_multiple``-th tick (the control tick, ``controller.rate_hz``): the leader's
+   reference, the LQR outer loop, the followers' slot references, the batched MPC → FL → wheel
+   setpoints, sent to each UGV;
+4. every tick: the UAV inner SMC → four PWM, sent to the UAV.
+
+Commands are clamped to the configured limits once more just before they are sent; on exit, on
+error and on interrupt every vehicle gets a :class:`~ground_station.messages.StopCommand`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.base import DriverContext, MocapSource, Transport
+from drivers.codec import CodecContext
+from drivers.loopback import LoopbackMedium, LoopbackPort
+from drivers.registry import make_codec, make_mocap_source, make_transport
+from drivers.url import DriverUrl
+from sim_backends.world import FddSimSpec, MocapSimSpec, ScheduledFault, SimVehicleSpec, SimWorld
+
+from .clock import Clock, MonotonicClock, SimClock
+from .config import ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
+from .control import uav as uavc
+from .control import ugv as ugvc
+from .estimation import PoseTracker
+from .messages import Command, MotorPwmCommand, StopCommand, StopReason, VehicleMessage, WheelSpeedCommand
+from .runlog import RunLog
+from .trajectory import LeaderTrajectory
+
+log = logging.getLogger(__name__)
+
+
+def wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+@dataclass
+class Series:
+    """Time series recorded at the control rate for the summary and the figures."""
+
+    t: list[float] = field(default_factory=list)
+    pos: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
+    speed: dict[str, list[float]] = field(default_factory=dict)
+    ref: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
+    form_dist: dict[str, list[float]] = field(default_factory=dict)
+    form_angle: dict[str, list[float]] = field(default_factory=dict)
+    slot_err: dict[str, list[float]] = field(default_factory=dict)
+    pwm: list[tuple[float, float, float, float]] = field(default_factory=list)
+    wheels: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    min_sep: list[float] = field(default_factory=list)
+
+
+@dataclass
+class CommandLimits:
+    """Extremes of everything sent, checked against the configured limits in the summary."""
+
+    pwm_min: float = math.inf
+    pwm_max: float = -math.inf
+    wheel_abs_max: dict[str, float] = field(default_factory=dict)
+
+
+def clamp_command(cmd: Command, cfg: ExperimentConfig) -> Command:
+    """Last line of defence: clamp a command to its vehicle's configured limits (NaN → safe value)."""
+    v = cfg.vehicle(cmd.vehicle)
+    if isinstance(cmd, MotorPwmCommand) and isinstance(v, UavVehicleConfig):
+        lo, hi = v.limits.pwm_min, v.limits.pwm_max
+        pwm = tuple(lo if not math.isfinite(p) else min(max(p, lo), hi) for p in cmd.pwm)
+        return MotorPwmCommand(cmd.vehicle, cmd.t_s, (pwm[0], pwm[1], pwm[2], pwm[3]), cmd.seq)
+    if isinstance(cmd, WheelSpeedCommand) and isinstance(v, UgvVehicleConfig):
+        w = v.limits.wheel_speed_radps
+
+        def c(x: float) -> float:
+            return 0.0 if not math.isfinite(x) else min(max(x, -w), w)
+
+        return WheelSpeedCommand(cmd.vehicle, cmd.t_s, c(cmd.right_radps), c(cmd.left_radps), cmd.seq)
+    return cmd
+
+
+class ExperimentRunner:
+    """Builds drivers, the simulated world (lockstep) and the controllers; runs; writes the results."""
+
+    def __init__(
+        self,
+        cfg: ExperimentConfig,
+        run_dir: Path,
+        clock: Clock | None = None,
+        progress: Callable[[float, float], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.run_dir = run_dir
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.progress = progress
+        self.lockstep = cfg.mode == "lockstep"
+        self.inner_dt = 1.0 / cfg.inner_rate_hz
+        self.outer_dt = 1.0 / cfg.controller.rate_hz
+        self.multiple = cfg.controller.uav_inner_multiple
+        self.wall = MonotonicClock()  # for measuring compute time only; never drives the loop
+        self.clock: Clock
+        if self.lockstep:
+            self.sim_clock = SimClock(1.0 / cfg.simulation.physics_rate_hz)
+            self.clock = self.sim_clock
+        else:
+            self.clock = clock or MonotonicClock()
+        self.log = RunLog(run_dir, mcap=cfg.outputs.mcap)
+        self.medium = LoopbackMedium()
+        self.world: SimWorld | None = self._build_world() if self.lockstep else None
+        ctx_base = DriverContext(clock=self.clock, run_dir=run_dir, medium=self.medium, world=self.world)
+        self.mocap: MocapSource = make_mocap_source(cfg.mocap.source, ctx_base)
+        self.transports: dict[str, Transport] = {}
+        for i, v in enumerate(cfg.vehicles):
+            if not v.enabled:
+                continue
+            ctx = DriverContext(self.clock, run_dir, self.medium, self.world, CodecContext(v.name, v.kind, i))
+            self.transports[v.name] = make_transport(v.transport, v.name, ctx)
+
+        # controllers
+        leader = cfg.leader
+        assert isinstance(leader, UavVehicleConfig)
+        self.leader_name = leader.name
+        self.uav_params = leader.quadrotor_params()
+        self.uav_design = uavc.design(self.uav_params, uav_gains(cfg), self.outer_dt, self.inner_dt)
+        self.uav_state = uavc.initial_state(self.uav_params)
+        self.followers = [v for v in cfg.followers if isinstance(v, UgvVehicleConfig)]
+        self.fnames = [v.name for v in self.followers]
+        self.ugv_params = [v.unicycle_params() for v in self.followers]
+        self.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(self.followers)))
+        self.fl_state = ugvc.FlState.zeros(len(self.followers))
+        self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
+        self.slots = np.array(
+            [[cfg.formation.followers[n].distance_m, math.radians(cfg.formation.followers[n].angle_deg)] for n in self.fnames]
+        ).reshape(-1, 2)
+        self.active = np.ones(len(self.followers), dtype=bool)
+        self.trajectory = LeaderTrajectory(
+            cfg.trajectory, (leader.initial_pose.x_m, leader.initial_pose.y_m)
+        )
+        body_ids = [v.rigid_body_id for v in cfg.vehicles if v.enabled]
+        self.body_of = {v.name: v.rigid_body_id for v in cfg.vehicles if v.enabled}
+        e = cfg.controller.estimator
+        self.tracker = PoseTracker(body_ids, e.alpha, e.beta)
+        self.series = Series()
+        self.limits_seen = CommandLimits()
+        self.tick_ms: list[float] = []
+        self.seq = 0
+        self.last_report_t: dict[str, float] = {}
+        self.reports: list[VehicleMessage] = []
+        self.takeoff_done_t = cfg.trajectory.takeoff_start_s + cfg.trajectory.takeoff_duration_s
+        self.alt_err_after_takeoff = 0.0
+        self.stop_sent: dict[str, StopReason] = {}
+
+    # ------------------------------------------------------------------ construction helpers
+    def _build_world(self) -> SimWorld:
+        cfg = self.cfg
+        specs, ports = [], {}
+        for i, v in enumerate(cfg.vehicles):
+            if not v.enabled:
+                continue
+            ip = v.initial_pose
+            pose0 = (ip.x_m, ip.y_m, ip.z_m, math.radians(ip.heading_deg))
+            if isinstance(v, UavVehicleConfig):
+                specs.append(SimVehicleSpec(v.name, "uav", v.rigid_body_id, pose0, quad=v.quadrotor_params()))
+            else:
+                specs.append(SimVehicleSpec(v.name, "ugv", v.rigid_body_id, pose0, ugv=v.unicycle_params()))
+            url = DriverUrl.parse(v.transport)
+            if url.scheme == "loopback":
+                codec = make_codec(url.param("codec", "wire") or "wire", CodecContext(v.name, v.kind, i))
+                ports[v.name] = LoopbackPort(self.medium, url.host or v.name, codec)
+        m = cfg.simulation.mocap
+        return SimWorld(
+            specs=specs,
+            ports=ports,
+            clock=self.sim_clock,
+            mocap=MocapSimSpec(m.rate_hz, m.noise_pos_m, math.radians(m.noise_rot_deg), m.latency_s, m.dropout_prob),
+            fdd=FddSimSpec(),
+            faults=tuple(ScheduledFault(f.t_s, f.vehicle, tuple(f.gamma)) for f in cfg.simulation.faults),
+            seed=cfg.seed,
+        )
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, cmd: Command) -> None:
+        cmd = clamp_command(cmd, self.cfg)
+        tr = self.transports.get(cmd.vehicle)
+        if tr is None:
+            return
+        tr.send(cmd)
+        t = cmd.t_s
+        if isinstance(cmd, MotorPwmCommand):
+            self.limits_seen.pwm_min = min(self.limits_seen.pwm_min, *cmd.pwm)
+            self.limits_seen.pwm_max = max(self.limits_seen.pwm_max, *cmd.pwm)
+            self.log.log(f"/command/{cmd.vehicle}", "gs.MotorPwm", t, {"t_s": t, "pwm": list(cmd.pwm)})
+        elif isinstance(cmd, WheelSpeedCommand):
+            m = max(abs(cmd.right_radps), abs(cmd.left_radps))
+            self.limits_seen.wheel_abs_max[cmd.vehicle] = max(self.limits_seen.wheel_abs_max.get(cmd.vehicle, 0.0), m)
+            self.log.log(
+                f"/command/{cmd.vehicle}", "gs.WheelSpeed", t,
+                {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps},
+            )
+        else:
+            self.log.log(f"/command/{cmd.vehicle}", "gs.Stop", t, {"t_s": t, "reason": cmd.reason})
+
+    def stop_all(self, reason: StopReason) -> None:
+        """Send stop/land to every vehicle (each transport separately, so one failure cannot block the rest)."""
+        t = self.clock.now()
+        for name, tr in self.transports.items():
+            if not tr.is_open:
+                continue
+            try:
+                self._send(StopCommand(name, t, reason, self._next_seq()))
+                self.stop_sent[name] = reason
+            except Exception as exc:  # noqa: BLE001 - a dead link must not stop the others' stop commands
+                log.error("stop to %s failed: %s", name, exc)
+        self.log.event(t, "stop_all", reason=reason)
+
+    def _next_seq(self) -> int:
+        self.seq += 1
+        return self.seq
+
+    # ------------------------------------------------------------------ the tick
+    def _leader_estimate(self, now: float) -> uavc.UavEstimate:
+        e = self.tracker.estimate(self.body_of[self.leader_name], now)
+        return uavc.UavEstimate(e.pos_m, e.vel_mps, e.euler_rad, e.euler_rate_radps)
+
+    def _outer_tick(self, now: float, k: int) -> uavc.UavReference:
+        cfg = self.cfg
+        r = self.trajectory.at(now)
+        ref = uavc.UavReference(r.pos_m, r.vel_mps, r.acc_mps2, r.yaw_rad)
+        lead = self._leader_estimate(now)
+        self.uav_state = uavc.outer_step(self.uav_design, self.uav_state, lead, ref)
+
+        n = len(self.followers)
+        lp = np.array(lead.pos_m[:2])
+        lv = np.array(lead.vel_mps[:2])
+        yaw, yaw_rate = lead.euler_rad[2], lead.euler_rate_radps[2]
+        if n:
+            ests = [self.tracker.estimate(self.body_of[f], now) for f in self.fnames]
+            pos = np.array([e.pos_m[:2] for e in ests])
+            vel = np.array([e.vel_mps[:2] for e in ests])
+            heading = np.array([e.euler_rad[2] for e in ests])
+            ang = yaw + self.slots[:, 1]
+            offs = self.slots[:, 0:1] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+            slot_pos = lp + offs
+            slot_vel = lv + yaw_rate * np.stack([-offs[:, 1], offs[:, 0]], axis=1)
+            Np = self.mpc.settings.horizon
+            steps = (np.arange(1, Np + 1) * self.outer_dt)[None, :, None]
+            z_ref = np.concatenate(
+                [slot_pos[:, None, :] + slot_vel[:, None, :] * steps, np.repeat(slot_vel[:, None, :], Np, axis=1)], axis=2
+            )
+            out = ugvc.ugv_control_step(
+                self.mpc, self.fl_state, pos, vel, heading, z_ref, self.ugv_params, self.active, self.fl_settings
+            )
+            self.fl_state = out.fl_state
+            for j, name in enumerate(self.fnames):
+                if self.active[j]:
+                    self._send(WheelSpeedCommand(name, now, float(out.wheels_radps[j, 0]), float(out.wheels_radps[j, 1]),
+                                                 self._next_seq()))
+            self._record(now, lead, ref, pos, vel, slot_pos, out.wheels_radps)
+        else:
+            self._record(now, lead, ref, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+        if now >= self.takeoff_done_t + 3.0:
+            self.alt_err_after_takeoff = max(self.alt_err_after_takeoff, abs(lead.pos_m[2] - ref.pos_m[2]))
+        return ref
+
+    def _record(
+        self,
+        now: float,
+        lead: uavc.UavEstimate,
+        ref: uavc.UavReference,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        slot_pos: np.ndarray,
+        wheels: np.ndarray,
+    ) -> None:
+        s = self.series
+        s.t.append(now)
+        s.pos.setdefault(self.leader_name, []).append(lead.pos_m)
+        s.speed.setdefault(self.leader_name, []).append(math.hypot(lead.vel_mps[0], lead.vel_mps[1]))
+        s.ref.setdefault(self.leader_name, []).append(ref.pos_m)
+        s.pwm.append(self.uav_state.pwm)
+        yaw = lead.euler_rad[2]
+        est_payload: dict[str, Any] = {self.leader_name: {"pos_m": lead.pos_m, "vel_mps": lead.vel_mps, "euler_rad": lead.euler_rad}}
+        self.log.log(f"/reference/{self.leader_name}", "gs.Reference", now,
+                     {"t_s": now, "pos_m": list(ref.pos_m), "vel_mps": list(ref.vel_mps)})
+        for j, name in enumerate(self.fnames):
+            p = (float(pos[j, 0]), float(pos[j, 1]), 0.0)
+            s.pos.setdefault(name, []).append(p)
+            s.speed.setdefault(name, []).append(float(np.hypot(vel[j, 0], vel[j, 1])))
+            dx, dy = pos[j, 0] - lead.pos_m[0], pos[j, 1] - lead.pos_m[1]
+            dist = math.hypot(dx, dy)
+            ang = wrap_deg(math.degrees(math.atan2(dy, dx) - yaw)) % 360.0
+            err = float(np.hypot(*(pos[j] - slot_pos[j])))
+            s.form_dist.setdefault(name, []).append(dist)
+            s.form_angle.setdefault(name, []).append(ang)
+            s.slot_err.setdefault(name, []).append(err)
+            s.wheels.setdefault(name, []).append((float(wheels[j, 0]), float(wheels[j, 1])))
+            s.ref.setdefault(name, []).append((float(slot_pos[j, 0]), float(slot_pos[j, 1]), 0.0))
+            est_payload[name] = {"pos_m": p, "vel_mps": (float(vel[j, 0]), float(vel[j, 1]), 0.0)}
+            self.log.log(f"/formation/{name}", "gs.Formation", now,
+                         {"t_s": now, "distance_m": dist, "angle_deg": ang, "slot_error_m": err})
+            self.log.log(f"/reference/{name}", "gs.Reference", now,
+                         {"t_s": now, "pos_m": [float(slot_pos[j, 0]), float(slot_pos[j, 1]), 0.0],
+                          "vel_mps": [0.0, 0.0, 0.0]})
+        # closest approach of any two active ground robots (all ground robots if fewer are active)
+        if len(self.fnames) >= 2:
+            d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+            d[np.eye(len(self.fnames), dtype=bool)] = np.inf
+            s.min_sep.append(float(d.min()))
+        self.log.log("/estimate", "gs.Estimates", now, {"t_s": now, "vehicles": est_payload})
+        for name, body in self.body_of.items():
+            e = self.tracker.estimate(body, now)
+            q = _euler_to_quat(*e.euler_rad)
+            self.log.pose(name, now, e.pos_m, q)
+
+    def _hold_before_first_pose(self, now: float) -> None:
+        self._send(MotorPwmCommand(self.leader_name, now, uavc.safe_pwm_for_stop(self.uav_params), self._next_seq()))
+        for name in self.fnames:
+            self._send(WheelSpeedCommand(name, now, 0.0, 0.0, self._next_seq()))
+
+    def _drain_reports(self, now: float) -> None:
+        for name, tr in self.transports.items():
+            for msg in tr.poll():
+                self.last_report_t[name] = now
+                self.reports.append(msg)
+        if len(self.reports) > 10_000:
+            del self.reports[:-1000]
+
+    def run(self) -> dict[str, Any]:
+        cfg = self.cfg
+        wall0 = self.wall.now()
+        n_ticks = int(round(cfg.duration_s * cfg.inner_rate_hz))
+        steps = cfg.physics_steps_per_inner() if self.lockstep else 0
+        reason: StopReason = "exit"
+        self.mocap.open()
+        for tr in self.transports.values():
+            tr.open()
+        self.log.event(self.clock.now(), "start", mode=cfg.mode, experiment=cfg.experiment)
+        ref = uavc.UavReference((0.0, 0.0, 0.0))
+        try:
+            for k in range(n_ticks):
+                if self.world is not None:
+                    self.world.advance(steps)
+                else:
+                    self.clock.sleep_until((k + 1) * self.inner_dt)
+                now = self.clock.now()
+                w0 = self.wall.now()
+                frame = self.mocap.latest()
+                if frame is not None:
+                    self.tracker.update(frame)
+                    if k % self.multiple == 0:
+                        self.log.log("/mocap", "gs.MocapFrame", now, {
+                            "t_s": frame.t_s, "frame_number": frame.frame_number, "latency_s": frame.latency_s,
+                            "bodies": [{"id": b.body_id, "pos_m": b.pos_m, "quat_xyzw": b.quat_xyzw,
+                                        "valid": b.tracking_valid} for b in frame.bodies]})
+                self._drain_reports(now)
+                if not self.tracker.seen.all():
+                    # No pose yet for some vehicle: nothing may move (idle motors, wheels at zero).
+                    self._hold_before_first_pose(now)
+                else:
+                    if k % self.multiple == 0:
+                        ref = self._outer_tick(now, k)
+                    pwm, self.uav_state = uavc.inner_step(self.uav_design, self.uav_state, self._leader_estimate(now), ref)
+                    self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
+                self.tick_ms.append((self.wall.now() - w0) * 1e3)
+                if self.progress is not None and k % 50 == 0:
+                    self.progress(now, cfg.duration_s)
+        except KeyboardInterrupt:
+            reason = "operator"
+            self.log.event(self.clock.now(), "interrupted", level=3)
+            raise
+        except Exception as exc:
+            reason = "error"
+            self.log.event(self.clock.now(), "error", level=4, message=repr(exc))
+            raise
+        finally:
+            self.stop_all(reason)
+            if self.world is not None:
+                self.world.advance(1)  # the vehicles read their stop commands
+            for tr in self.transports.values():
+                tr.close()
+            self.mocap.close()
+            self.wall_time_s = self.wall.now() - wall0
+            from .results import write_results
+
+            summary = write_results(self)
+            self.log.close()
+        return summary
+
+
+def _euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )
+
+
+def default_run_dir(cfg: ExperimentConfig) -> Path:
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return Path(cfg.outputs.dir) / f"{cfg.experiment}-{stamp}"

@@ -1,0 +1,166 @@
+"""Differential-drive (unicycle) robots, vectorised over ``n`` robots (paper Eqs. 5–7).
+
+Kinematics (paper Eq. 5): ẋ = v cos φ, ẏ = v sin φ, φ̇ = ω, with the body twist obtained from the
+*actual* wheel angular velocities (inverse of Eqs. 6–7):
+
+    v = r (ω_R + ω_L) / 2,        ω = r (ω_R − ω_L) / (2 h).
+
+An actuator fault is a per-wheel loss of effectiveness γ ∈ [0, 1] (paper Eq. 14): the actual wheel
+speed is (1 − γ) × the commanded (already clamped) one.
+
+Each :meth:`UnicycleBackend.step` holds the wheel speeds constant over ``dt_s`` and integrates the
+arc exactly (no discretisation error for constant v, ω), so the result does not depend on the step
+size except through the zero-order hold of the commands. Arrays are public for cheap reads; write
+through the setters.
+
+Conventions: wheel index 0 is the right wheel, 1 the left one (as in :class:`FaultReport`); poses
+are ``[x_m, y_m, heading_rad]`` in the world frame, heading wrapped to [−π, π).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from ground_station.params import UnicycleParams
+
+FloatArray = npt.NDArray[np.float64]
+
+__all__ = ["UnicycleBackend", "wrap_angle"]
+
+
+def wrap_angle(a: npt.ArrayLike) -> FloatArray:
+    """Wrap angles (rad, any shape) to [−π, π)."""
+    arr = np.asarray(a, dtype=np.float64)
+    out: FloatArray = (arr + np.pi) % (2.0 * np.pi) - np.pi
+    return out
+
+
+class UnicycleBackend:
+    """``n`` simulated differential-drive robots integrated together (no per-robot Python loop).
+
+    Parameters
+    ----------
+    params:
+        One :class:`UnicycleParams` for all robots, or a sequence of ``n`` of them.
+    pose0:
+        Initial poses, shape ``(n, 3)``: ``[x_m, y_m, heading_rad]``.
+
+    Public state (read-only by convention):
+
+    - ``pose`` ``(n, 3)`` — ``[x_m, y_m, heading_rad]``.
+    - ``v_mps`` ``(n,)``, ``omega_radps`` ``(n,)`` — body twist applied during the last :meth:`step`.
+    - ``wheel_cmd`` ``(n, 2)`` — clamped commanded wheel speeds ``[right, left]`` (rad/s).
+    - ``gamma`` ``(n, 2)`` — loss of effectiveness ``[right, left]`` ∈ [0, 1].
+    - ``t_s`` — simulated time (s) accumulated by :meth:`step`.
+    - ``wheel_radius_m``, ``half_track_m``, ``wheel_speed_max_radps`` — ``(n,)`` parameter arrays.
+    """
+
+    def __init__(self, params: Sequence[UnicycleParams] | UnicycleParams, pose0: npt.ArrayLike) -> None:
+        pose = np.array(pose0, dtype=np.float64, copy=True)
+        if pose.ndim == 1:
+            pose = pose.reshape(1, -1)
+        if pose.ndim != 2 or pose.shape[1] != 3:
+            raise ValueError(f"pose0 must have shape (n, 3), got {pose.shape}")
+        if not np.all(np.isfinite(pose)):
+            raise ValueError("pose0 must be finite")
+        n = pose.shape[0]
+        plist = [params] * n if isinstance(params, UnicycleParams) else list(params)
+        if len(plist) != n:
+            raise ValueError(f"got {len(plist)} parameter sets for {n} robots")
+        self.n: int = n
+        self.params: tuple[UnicycleParams, ...] = tuple(plist)
+        self.wheel_radius_m: FloatArray = np.array([p.wheel_radius_m for p in plist], dtype=np.float64)
+        self.half_track_m: FloatArray = np.array([p.half_track_m for p in plist], dtype=np.float64)
+        self.wheel_speed_max_radps: FloatArray = np.array(
+            [p.wheel_speed_max_radps for p in plist], dtype=np.float64
+        )
+        if np.any(self.wheel_radius_m <= 0) or np.any(self.half_track_m <= 0):
+            raise ValueError("wheel_radius_m and half_track_m must be > 0")
+        if np.any(self.wheel_speed_max_radps < 0):
+            raise ValueError("wheel_speed_max_radps must be >= 0")
+        pose[:, 2] = wrap_angle(pose[:, 2])
+        self.pose: FloatArray = pose
+        self.v_mps: FloatArray = np.zeros(n)
+        self.omega_radps: FloatArray = np.zeros(n)
+        self.wheel_cmd: FloatArray = np.zeros((n, 2))
+        self.gamma: FloatArray = np.zeros((n, 2))
+        self.t_s: float = 0.0
+
+    # ------------------------------------------------------------------ commands
+
+    def _clamp(self, w: FloatArray, wmax: FloatArray) -> FloatArray:
+        w = np.where(np.isfinite(w), w, 0.0)  # NaN → 0; ±inf → 0 too (never trust a non-finite command)
+        out: FloatArray = np.clip(w, -wmax, wmax)
+        return out
+
+    def set_wheels(self, i: int, right_radps: float, left_radps: float) -> None:
+        """Command robot ``i``'s wheel speeds (rad/s); each is clamped to ±wheel_speed_max, NaN → 0."""
+        w = np.array([right_radps, left_radps], dtype=np.float64)
+        self.wheel_cmd[i] = self._clamp(w, np.full(2, self.wheel_speed_max_radps[i]))
+
+    def set_all_wheels(self, wheels_radps: npt.ArrayLike) -> None:
+        """Command all robots at once: ``wheels_radps`` ``(n, 2)`` ``[right, left]`` (rad/s), clamped."""
+        w = np.asarray(wheels_radps, dtype=np.float64)
+        if w.shape != (self.n, 2):
+            raise ValueError(f"wheels_radps must have shape ({self.n}, 2), got {w.shape}")
+        self.wheel_cmd[:] = self._clamp(w, self.wheel_speed_max_radps[:, None])
+
+    def set_loss(self, i: int, gamma_right: float, gamma_left: float) -> None:
+        """Set robot ``i``'s per-wheel loss of effectiveness γ (clipped to [0, 1]; NaN → 0)."""
+        g = np.array([gamma_right, gamma_left], dtype=np.float64)
+        g = np.where(np.isfinite(g), g, 0.0)
+        self.gamma[i] = np.clip(g, 0.0, 1.0)
+
+    def stop(self, i: int) -> None:
+        """Zero robot ``i``'s wheel commands (the robot stops at the next :meth:`step`)."""
+        self.wheel_cmd[i] = 0.0
+
+    # ------------------------------------------------------------------ physics
+
+    @property
+    def wheel_actual_radps(self) -> FloatArray:
+        """Wheel speeds actually achieved, ``(n, 2)`` ``[right, left]`` (rad/s): (1 − γ) × commanded."""
+        out: FloatArray = (1.0 - self.gamma) * self.wheel_cmd
+        return out
+
+    def step(self, dt_s: float) -> None:
+        """Advance all robots by ``dt_s`` seconds with the wheel commands held constant.
+
+        Exact arc integration: with a = ω dt / 2 the displacement is the chord
+        v dt · sinc(a) along the mean heading φ + a, which is exact for constant (v, ω) and
+        smooth as ω → 0 (straight line).
+        """
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        w = self.wheel_actual_radps
+        r = self.wheel_radius_m
+        v = r * (w[:, 0] + w[:, 1]) * 0.5
+        om = r * (w[:, 0] - w[:, 1]) / (2.0 * self.half_track_m)
+        half = 0.5 * om * dt_s
+        chord = v * dt_s * np.sinc(half / np.pi)  # np.sinc(x) = sin(πx)/(πx)
+        mid = self.pose[:, 2] + half
+        self.pose[:, 0] += chord * np.cos(mid)
+        self.pose[:, 1] += chord * np.sin(mid)
+        self.pose[:, 2] = wrap_angle(self.pose[:, 2] + om * dt_s)
+        self.v_mps = v
+        self.omega_radps = om
+        self.t_s += dt_s
+
+    # ------------------------------------------------------------------ outputs
+
+    def poses(self) -> tuple[FloatArray, FloatArray]:
+        """Current poses as mocap would see them.
+
+        Returns ``(pos_m (n, 3) with z = 0, quat_xyzw (n, 4))``; the quaternion is a pure yaw
+        rotation body → world, scalar last.
+        """
+        pos = np.zeros((self.n, 3))
+        pos[:, :2] = self.pose[:, :2]
+        half = 0.5 * self.pose[:, 2]
+        quat = np.zeros((self.n, 4))
+        quat[:, 2] = np.sin(half)
+        quat[:, 3] = np.cos(half)
+        return pos, quat

@@ -1,0 +1,327 @@
+"""The simulated fleet for lockstep runs: physics, on-board behaviour, the wire, and a mocap sampler.
+
+A :class:`SimWorld` owns one :class:`~sim_backends.quadrotor.QuadrotorBackend` (all UAVs) and one
+:class:`~sim_backends.unicycle.UnicycleBackend` (all UGVs), vectorised across vehicles. Each
+simulated vehicle listens on its own :class:`~drivers.loopback.LoopbackPort` and behaves like the
+real one: it applies the latest command, obeys stop (a UGV brakes; a UAV runs an on-board landing
+failsafe), stops by itself when commands stop arriving (watchdog), emulates its on-board FDD
+(reports γ after a detection delay, with noise), and sends heartbeats.
+
+The world knows only physics and the wire: it never imports the loop or the controllers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from drivers.loopback import LoopbackPort
+from ground_station.clock import SimClock
+from ground_station.messages import (
+    FaultReport,
+    Heartbeat,
+    MocapFrame,
+    MotorPwmCommand,
+    RigidBodyPose,
+    StopCommand,
+    WheelSpeedCommand,
+)
+from ground_station.params import QuadrotorParams, UnicycleParams
+
+from .quadrotor import QuadrotorBackend
+from .unicycle import UnicycleBackend
+
+
+@dataclass(frozen=True, slots=True)
+class SimVehicleSpec:
+    name: str
+    kind: Literal["uav", "ugv"]
+    body_id: int
+    pose0: tuple[float, float, float, float]  # x_m, y_m, z_m, heading_rad
+    quad: QuadrotorParams | None = None
+    ugv: UnicycleParams | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class MocapSimSpec:
+    rate_hz: float
+    noise_pos_m: float
+    noise_rot_rad: float
+    latency_s: float
+    dropout_prob: float
+    outages: tuple[tuple[int, float, float], ...] = ()  # (body_id, start_s, end_s): body not tracked
+
+
+@dataclass(frozen=True, slots=True)
+class FddSimSpec:
+    """On-board FDD emulation: γ estimate reported after ``detection_delay_s``, Gaussian noise."""
+
+    detection_delay_s: float = 0.5
+    noise_std: float = 0.01
+    report_rate_hz: float = 10.0
+    heartbeat_rate_hz: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class ScheduledFault:
+    t_s: float
+    vehicle: str
+    gamma: tuple[float, ...]
+
+
+@dataclass(slots=True)
+class _Onboard:
+    """Per-vehicle on-board state (the vehicle's own computer)."""
+
+    last_cmd_t: float = -math.inf
+    stopped: bool = False
+    latched: bool = False  # stop with reason estop/fault/exit/error latches until the run ends
+    gamma_true: tuple[float, ...] = ()
+    gamma_change_t: float = -math.inf
+    gamma_reported: tuple[float, ...] = ()
+    hb_seq: int = 0
+    fault_seq: int = 0
+    next_hb_t: float = 0.0
+    next_fault_t: float = 0.0
+    link_up: bool = True
+
+
+_LATCHING = {"estop", "fault", "exit", "error", "link_loss"}
+
+
+@dataclass
+class SimWorld:
+    specs: list[SimVehicleSpec]
+    ports: dict[str, LoopbackPort]
+    clock: SimClock
+    mocap: MocapSimSpec
+    fdd: FddSimSpec = FddSimSpec()
+    faults: tuple[ScheduledFault, ...] = ()
+    seed: int = 0
+    watchdog_s: float = 0.5
+    _pending: deque[MocapFrame] = field(default_factory=deque)
+
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+        self.uavs = [s for s in self.specs if s.kind == "uav"]
+        self.ugvs = [s for s in self.specs if s.kind == "ugv"]
+        self.uav_index = {s.name: i for i, s in enumerate(self.uavs)}
+        self.ugv_index = {s.name: i for i, s in enumerate(self.ugvs)}
+        self.quad: QuadrotorBackend | None = None
+        if self.uavs:
+            qp = self.uavs[0].quad or QuadrotorParams()
+            self.quad = QuadrotorBackend(
+                qp,
+                np.array([[s.pose0[0], s.pose0[1], s.pose0[2]] for s in self.uavs]),
+                np.array([s.pose0[3] for s in self.uavs]),
+            )
+        self.ground: UnicycleBackend | None = None
+        if self.ugvs:
+            self.ground = UnicycleBackend(
+                [s.ugv or UnicycleParams() for s in self.ugvs],
+                np.array([[s.pose0[0], s.pose0[1], s.pose0[3]] for s in self.ugvs]),
+            )
+        self.onboard = {
+            s.name: _Onboard(gamma_true=(0.0,) * (4 if s.kind == "uav" else 2),
+                             gamma_reported=(0.0,) * (4 if s.kind == "uav" else 2))
+            for s in self.specs
+        }
+        self._faults = sorted(self.faults, key=lambda f: f.t_s)
+        self._fault_i = 0
+        self._mocap_div = max(1, round(1.0 / (self.mocap.rate_hz * self.clock.step_s)))
+        self._frame_no = 0
+        self._body_ids = np.array([s.body_id for s in self.specs])
+        self.frames_sampled = 0
+
+    # ------------------------------------------------------------------ vehicle side of the wire
+    def _receive(self, now: float) -> None:
+        for s in self.specs:
+            port = self.ports.get(s.name)
+            ob = self.onboard[s.name]
+            if port is None or not ob.link_up:
+                continue
+            for cmd in port.receive():
+                ob.last_cmd_t = now
+                if isinstance(cmd, StopCommand):
+                    ob.stopped = True
+                    ob.latched = ob.latched or cmd.reason in _LATCHING
+                    self._apply_stop(s)
+                elif ob.latched:
+                    continue
+                elif isinstance(cmd, WheelSpeedCommand) and s.kind == "ugv" and self.ground is not None:
+                    ob.stopped = False
+                    self.ground.set_wheels(self.ugv_index[s.name], cmd.right_radps, cmd.left_radps)
+                elif isinstance(cmd, MotorPwmCommand) and s.kind == "uav" and self.quad is not None:
+                    ob.stopped = False
+                    self.quad.set_pwm(self.uav_index[s.name], cmd.pwm)
+            # watchdog: a real vehicle stops by itself when its commands stop arriving
+            if not ob.stopped and now - ob.last_cmd_t > self.watchdog_s and ob.last_cmd_t > -math.inf:
+                ob.stopped = True
+                self._apply_stop(s)
+
+    def _apply_stop(self, s: SimVehicleSpec) -> None:
+        if s.kind == "ugv" and self.ground is not None:
+            self.ground.stop(self.ugv_index[s.name])
+
+    def _failsafe_land(self) -> None:
+        """On-board landing for stopped UAVs: level attitude, descend at 0.3 m/s, motors off on the ground."""
+        if self.quad is None:
+            return
+        for s in self.uavs:
+            if not self.onboard[s.name].stopped:
+                continue
+            i = self.uav_index[s.name]
+            p = self.quad.params
+            st = self.quad.state_of(i)
+            if st.pos_m[2] <= 0.02:
+                self.quad.set_pwm(i, (p.pwm_min,) * 4)
+                continue
+            roll, pitch, _ = st.euler_rad
+            rr, pr, yr = st.euler_rate_radps
+            u_phi = p.jxx_kgm2 * (-16.0 * roll - 8.0 * rr)
+            u_theta = p.jyy_kgm2 * (-16.0 * pitch - 8.0 * pr)
+            u_psi = p.jzz_kgm2 * (-4.0 * yr)
+            vz_err = -0.3 - st.vel_mps[2]
+            uz = p.mass_kg * (p.gravity_mps2 + 2.0 * vz_err) / max(math.cos(roll) * math.cos(pitch), 0.5)
+            f12 = (uz + u_psi / p.k_yaw_nm) / 2
+            f34 = (uz - u_psi / p.k_yaw_nm) / 2
+            f1, f2 = (f12 + u_theta / p.arm_m) / 2, (f12 - u_theta / p.arm_m) / 2
+            f3, f4 = (f34 + u_phi / p.arm_m) / 2, (f34 - u_phi / p.arm_m) / 2
+            self.quad.set_pwm(i, tuple(f / p.k_thrust_n for f in (f1, f2, f3, f4)))
+
+    def _fdd_and_heartbeats(self, now: float) -> None:
+        while self._fault_i < len(self._faults) and self._faults[self._fault_i].t_s <= now + 1e-12:
+            f = self._faults[self._fault_i]
+            self._fault_i += 1
+            ob = self.onboard[f.vehicle]
+            ob.gamma_true = f.gamma
+            ob.gamma_change_t = now
+            if f.vehicle in self.ugv_index and self.ground is not None:
+                self.ground.set_loss(self.ugv_index[f.vehicle], f.gamma[0], f.gamma[1])
+        for s in self.specs:
+            ob = self.onboard[s.name]
+            port = self.ports.get(s.name)
+            if port is None or not ob.link_up:
+                continue
+            if now >= ob.next_hb_t:
+                port.send(Heartbeat(s.name, now, ob.hb_seq))
+                ob.hb_seq += 1
+                ob.next_hb_t = now + 1.0 / self.fdd.heartbeat_rate_hz
+            if now - ob.gamma_change_t >= self.fdd.detection_delay_s:
+                ob.gamma_reported = ob.gamma_true
+            if now >= ob.next_fault_t:
+                noisy = [
+                    min(max(g + (self.rng.normal(0.0, self.fdd.noise_std) if g > 0 else 0.0), 0.0), 1.0)
+                    for g in ob.gamma_reported
+                ]
+                port.send(FaultReport(s.name, now, tuple(noisy), ob.fault_seq))
+                ob.fault_seq += 1
+                ob.next_fault_t = now + 1.0 / self.fdd.report_rate_hz
+
+    def set_link(self, vehicle: str, up: bool) -> None:
+        """Cut or restore a vehicle's radio (both directions), for link-loss experiments."""
+        self.onboard[vehicle].link_up = up
+        port = self.ports.get(vehicle)
+        if port is not None:
+            port.medium.set_connected(port.channel_name, up)
+
+    # ------------------------------------------------------------------ physics and mocap
+    def advance(self, n_steps: int) -> None:
+        """Run ``n_steps`` physics steps, advancing the clock; commands are read at the start."""
+        now = self.clock.now()
+        self._receive(now)
+        self._fdd_and_heartbeats(now)
+        dt = self.clock.step_s
+        for _ in range(n_steps):
+            self._failsafe_land()
+            if self.quad is not None:
+                self.quad.step(dt)
+            if self.ground is not None:
+                self.ground.step(dt)
+            self.clock.advance(1)
+            if self.clock.ticks % self._mocap_div == 0:
+                self._sample_mocap()
+
+    def true_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """True positions (n,3) and quaternions (n,4) of every vehicle, in spec order."""
+        pos = np.zeros((len(self.specs), 3))
+        quat = np.zeros((len(self.specs), 4))
+        if self.quad is not None:
+            p, q = self.quad.poses()
+            for s, i in self.uav_index.items():
+                k = self._spec_pos(s)
+                pos[k], quat[k] = p[i], q[i]
+        if self.ground is not None:
+            p, q = self.ground.poses()
+            for s, i in self.ugv_index.items():
+                k = self._spec_pos(s)
+                pos[k], quat[k] = p[i], q[i]
+        return pos, quat
+
+    def _spec_pos(self, name: str) -> int:
+        for k, s in enumerate(self.specs):
+            if s.name == name:
+                return k
+        raise KeyError(name)
+
+    def _sample_mocap(self) -> None:
+        t = self.clock.now()
+        pos, quat = self.true_poses()
+        n = len(self.specs)
+        m = self.mocap
+        if m.noise_pos_m > 0:
+            pos = pos + self.rng.normal(0.0, m.noise_pos_m, size=(n, 3))
+        if m.noise_rot_rad > 0:
+            quat = _perturb(quat, self.rng.normal(0.0, m.noise_rot_rad, size=(n, 3)))
+        valid = np.ones(n, dtype=bool)
+        if m.dropout_prob > 0:
+            valid &= self.rng.random(n) >= m.dropout_prob
+        for body, t0, t1 in m.outages:
+            valid &= ~((self._body_ids == body) & (t0 <= t) & (t < t1))
+        bodies = tuple(
+            RigidBodyPose(
+                int(self._body_ids[k]),
+                (float(pos[k, 0]), float(pos[k, 1]), float(pos[k, 2])),
+                (float(quat[k, 0]), float(quat[k, 1]), float(quat[k, 2]), float(quat[k, 3])),
+                bool(valid[k]),
+                0.0,
+                self.specs[k].name,
+            )
+            for k in range(n)
+        )
+        self._frame_no += 1
+        self.frames_sampled += 1
+        # The frame is captured at t and reaches the ground station latency_s later.
+        self._pending.append(MocapFrame(t + m.latency_s, self._frame_no, bodies, m.latency_s))
+
+    def released_frames(self, now_s: float) -> list[MocapFrame]:
+        """Frames whose arrival time has come, oldest first (removed from the pending queue)."""
+        out = []
+        while self._pending and self._pending[0].t_s <= now_s + 1e-12:
+            out.append(self._pending.popleft())
+        return out
+
+
+def _perturb(quat: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    """Right-multiply unit quaternions (n,4, xyzw) by small rotations given as rotation vectors (n,3)."""
+    ang = np.linalg.norm(rotvec, axis=1, keepdims=True)
+    half = 0.5 * ang
+    s = np.where(ang > 1e-12, np.sin(half) / np.maximum(ang, 1e-12), 0.5)
+    dq = np.concatenate([rotvec * s, np.cos(half)], axis=1)
+    x1, y1, z1, w1 = quat.T
+    x2, y2, z2, w2 = dq.T
+    out = np.stack(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ],
+        axis=1,
+    )
+    result: np.ndarray = out / np.linalg.norm(out, axis=1, keepdims=True)
+    return result
