@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import BinaryIO
 
-from ground_station.messages import Command, Heartbeat, VehicleMessage
+from ground_station.messages import Command, Heartbeat, RigidBodyPose, VehicleMessage
 
 from .base import DriverContext, DriverError, Transport
 from .codec import CodecContext
@@ -359,6 +359,12 @@ class MavlinkTransport(Transport):
                 sock.sendto(data, self._peer)
         except OSError as exc:
             self.stats.last_error = f"send_raw: {exc}"
+
+    def send_pose(self, t_s: float, pose: RigidBodyPose) -> None:
+        """Forward the vehicle's mocap pose as ATT_POS_MOCAP (converted to NED, see the codec)."""
+        if not self.is_open:
+            raise DriverError(f"mavlink[{self.vehicle}]: send_pose on a link that is not open")
+        self._transmit([self.codec.pack_gcs(self.codec.pose_message(t_s, pose))])
 
     def _heartbeat_if_due(self, now: float) -> None:
         if now + 1e-9 >= self._next_heartbeat_s:

@@ -51,6 +51,7 @@ from ground_station.messages import (
     FaultReport,
     Heartbeat,
     MotorPwmCommand,
+    RigidBodyPose,
     StopCommand,
     StopReason,
     Telemetry,
@@ -247,6 +248,7 @@ class Downlink:
     """What a vehicle got from one datagram."""
 
     commands: list[Command] = field(default_factory=list)
+    poses: list[tuple[float, RigidBodyPose]] = field(default_factory=list)
     gcs_heartbeats: int = 0
     errors: list[str] = field(default_factory=list)
     ignored: int = 0
@@ -554,12 +556,31 @@ class MavlinkCodec(Codec):
             if msg.get_type() == "HEARTBEAT":
                 out.gcs_heartbeats += 1
                 continue
+            if msg.get_type() == "ATT_POS_MOCAP":
+                out.poses.append(self._pose_from(msg))
+                continue
             cmd = self._command_from(msg)
             if cmd is None:
                 out.ignored += 1
             else:
                 out.commands.append(cmd)
         return out
+
+    def pose_message(self, t_s: float, pose: RigidBodyPose) -> Any:
+        """ATT_POS_MOCAP for the vehicle's own pose. Our world is x forward, y left, z up with a
+        FLU body; MAVLink wants NED/FRD: a half turn about x, so y and z (and the quaternion's y and
+        z) change sign. Covariance unknown: NaN in element 0, as the spec asks."""
+        x, y, z = pose.pos_m
+        qx, qy, qz, qw = pose.quat_xyzw
+        cov = [math.nan] + [0.0] * 20
+        return self.mod.MAVLink_att_pos_mocap_message(
+            max(0, round(t_s * 1e6)), [qw, qx, -qy, -qz], x, -y, -z, cov
+        )
+
+    def _pose_from(self, msg: Any) -> tuple[float, RigidBodyPose]:
+        qw, qx, qy, qz = msg.q
+        pose = RigidBodyPose(self.sysid, (msg.x, -msg.y, -msg.z), (qx, -qy, -qz, qw))
+        return msg.time_usec * 1e-6, pose
 
     def decode_command(self, data: bytes) -> Command:
         down = self.decode_downlink(data)

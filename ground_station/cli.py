@@ -19,8 +19,9 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"{args.file}: ok (experiment {cfg.experiment!r}, {len(cfg.vehicles)} vehicles, "
-          f"{cfg.duration_s} s, {cfg.mode})")
+    print(
+        f"{args.file}: ok (experiment {cfg.experiment!r}, {len(cfg.vehicles)} vehicles, {cfg.duration_s} s, {cfg.mode})"
+    )
     return 0
 
 
@@ -35,8 +36,13 @@ def _print_table(summary: dict[str, object]) -> None:
     formation = summary["formation"]
     assert isinstance(formation, dict)
     for name, f in formation.items():
-        tab.add_row(name, f"{f['slot']['distance_m']} m, {f['slot']['angle_deg']}°", f"{f['final_distance_m']:.3f}",
-                    f"{f['final_angle_deg']:.1f}", f"{f['rms_error_m']:.4f}")
+        tab.add_row(
+            name,
+            f"{f['slot']['distance_m']} m, {f['slot']['angle_deg']}°",
+            f"{f['final_distance_m']:.3f}",
+            f"{f['final_angle_deg']:.1f}",
+            f"{f['rms_error_m']:.4f}",
+        )
     con.print(tab)
     loop = summary["loop"]
     uav = summary["uav"]
@@ -65,8 +71,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     run_dir = Path(args.out) if args.out else default_run_dir(cfg)
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.0f} s"),
-                  TimeRemainingColumn(), disable=args.quiet or not sys.stderr.isatty()) as prog:
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:.1f}/{task.total:.0f} s"),
+        TimeRemainingColumn(),
+        disable=args.quiet or not sys.stderr.isatty(),
+    ) as prog:
         task = prog.add_task(cfg.experiment, total=cfg.duration_s)
         runner = ExperimentRunner(cfg, run_dir, progress=lambda t, _d: prog.update(task, completed=t))
         summary = runner.run()
@@ -107,8 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
     rc: int = args.func(args)
     return rc
 

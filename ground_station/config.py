@@ -116,9 +116,7 @@ class UavVehicleConfig(_VehicleBase):
         return 4
 
     def quadrotor_params(self) -> QuadrotorParams:
-        return QuadrotorParams(
-            **self.physical.model_dump(), pwm_min=self.limits.pwm_min, pwm_max=self.limits.pwm_max
-        )
+        return QuadrotorParams(**self.physical.model_dump(), pwm_min=self.limits.pwm_min, pwm_max=self.limits.pwm_max)
 
 
 class UgvVehicleConfig(_VehicleBase):
@@ -303,9 +301,7 @@ def _fmt_loc(loc: Sequence[int | str]) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif isinstance(prev, int) and part in ("uav", "ugv"):
-            pass
-        elif part.startswith(("function-", "tagged-union")):
+        elif (isinstance(prev, int) and part in ("uav", "ugv")) or part.startswith(("function-", "tagged-union")):
             pass
         elif part in ("line", "circle", "waypoints", "hover") and out.endswith("path"):
             continue
@@ -396,7 +392,9 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
         path, sep, value_s = ov.partition("=")
         if not sep or not path:
             raise ConfigError([(ov, "override must look like dotted.path=value")], "--set")
-        parts: list[str | int] = [m.group(1) if m.group(1) is not None else int(m.group(2)) for m in _SEG.finditer(path)]
+        parts: list[str | int] = [
+            m.group(1) if m.group(1) is not None else int(m.group(2)) for m in _SEG.finditer(path)
+        ]
         node: Any = out
         for j, part in enumerate(parts):
             last = j == len(parts) - 1
@@ -429,11 +427,16 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
     bodies: dict[int, int] = {}
     for i, v in enumerate(cfg.vehicles):
         if v.name in names:
-            issues.append((f"vehicles[{i}].name", f"duplicate vehicle name {v.name!r} (also vehicles[{names[v.name]}])"))
+            issues.append(
+                (f"vehicles[{i}].name", f"duplicate vehicle name {v.name!r} (also vehicles[{names[v.name]}])")
+            )
         names.setdefault(v.name, i)
         if v.rigid_body_id in bodies:
             issues.append(
-                (f"vehicles[{i}].rigid_body_id", f"rigid body {v.rigid_body_id} already used by vehicles[{bodies[v.rigid_body_id]}]")
+                (
+                    f"vehicles[{i}].rigid_body_id",
+                    f"rigid body {v.rigid_body_id} already used by vehicles[{bodies[v.rigid_body_id]}]",
+                )
             )
         bodies.setdefault(v.rigid_body_id, i)
         try:
@@ -448,7 +451,9 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
     if f.leader not in names:
         issues.append(("formation.leader", f"no vehicle named {f.leader!r}"))
     elif cfg.vehicles[names[f.leader]].kind != "uav":
-        issues.append(("formation.leader", f"{f.leader!r} is a {cfg.vehicles[names[f.leader]].kind}; the leader must be a uav"))
+        issues.append(
+            ("formation.leader", f"{f.leader!r} is a {cfg.vehicles[names[f.leader]].kind}; the leader must be a uav")
+        )
     for fname in f.followers:
         if fname not in names:
             issues.append((f"formation.followers.{fname}", "no vehicle with this name"))
@@ -464,14 +469,25 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
     inner = cfg.inner_rate_hz
     if not _is_multiple(s.physics_rate_hz, inner):
         issues.append(
-            ("simulation.physics_rate_hz", f"{s.physics_rate_hz} Hz is not an integer multiple of the UAV inner rate {inner} Hz (controller.rate_hz × controller.uav_inner_multiple)")
+            (
+                "simulation.physics_rate_hz",
+                f"{s.physics_rate_hz} Hz is not an integer multiple of the UAV inner rate {inner} Hz "
+                "(controller.rate_hz × controller.uav_inner_multiple)",
+            )
         )
     if s.physics_rate_hz < 500:
         issues.append(("simulation.physics_rate_hz", "must be >= 500 Hz (quadrotor dynamics)"))
     if not _is_multiple(s.physics_rate_hz, s.mocap.rate_hz):
-        issues.append(("simulation.mocap.rate_hz", f"{s.mocap.rate_hz} Hz does not divide the physics rate {s.physics_rate_hz} Hz"))
+        issues.append(
+            (
+                "simulation.mocap.rate_hz",
+                f"{s.mocap.rate_hz} Hz does not divide the physics rate {s.physics_rate_hz} Hz",
+            )
+        )
     if s.mocap.rate_hz < c.rate_hz:
-        issues.append(("simulation.mocap.rate_hz", f"{s.mocap.rate_hz} Hz is slower than the control rate {c.rate_hz} Hz"))
+        issues.append(
+            ("simulation.mocap.rate_hz", f"{s.mocap.rate_hz} Hz is slower than the control rate {c.rate_hz} Hz")
+        )
     if cfg.duration_s * c.rate_hz < 1:
         issues.append(("duration_s", "shorter than one control period"))
     for i, fe in enumerate(s.faults):
@@ -481,21 +497,32 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         v = cfg.vehicles[names[fe.vehicle]]
         n_act = v.n_actuators
         if len(fe.gamma) != n_act:
-            issues.append((f"simulation.faults[{i}].gamma", f"{v.kind} {v.name!r} has {n_act} actuators; got {len(fe.gamma)} values"))
+            issues.append(
+                (
+                    f"simulation.faults[{i}].gamma",
+                    f"{v.kind} {v.name!r} has {n_act} actuators; got {len(fe.gamma)} values",
+                )
+            )
     # controller sections validated by the controllers' own frozen settings
-    from .control.ugv import MpcSettings
     from .control.uav import UavGains
+    from .control.ugv import MpcSettings
 
     issues += _check_settings("controller.uav", c.uav, UavGains)
     issues += _check_settings("controller.mpc", {k: v for k, v in c.mpc.items() if k != "dt_s"}, MpcSettings)
     if "dt_s" in c.mpc and abs(float(c.mpc["dt_s"]) - 1.0 / c.rate_hz) > 1e-9:
-        issues.append(("controller.mpc.dt_s", f"must equal 1/controller.rate_hz = {1.0 / c.rate_hz} s (or be left out)"))
+        issues.append(
+            ("controller.mpc.dt_s", f"must equal 1/controller.rate_hz = {1.0 / c.rate_hz} s (or be left out)")
+        )
     if not issues:
         from .control.uav import design
 
         try:
-            design(cfg.leader.quadrotor_params() if isinstance(cfg.leader, UavVehicleConfig) else QuadrotorParams(),
-                   uav_gains(cfg), 1.0 / c.rate_hz, 1.0 / cfg.inner_rate_hz)
+            design(
+                cfg.leader.quadrotor_params() if isinstance(cfg.leader, UavVehicleConfig) else QuadrotorParams(),
+                uav_gains(cfg),
+                1.0 / c.rate_hz,
+                1.0 / cfg.inner_rate_hz,
+            )
         except (ValueError, KeyError) as exc:
             issues.append(("controller.uav", str(exc)))
     return issues
@@ -513,8 +540,9 @@ def mpc_settings(cfg: ExperimentConfig) -> Any:
     from .control.ugv import MpcSettings
 
     base = MpcSettings(dt_s=1.0 / cfg.controller.rate_hz)
-    return settings_from_dict(MpcSettings, {k: v for k, v in cfg.controller.mpc.items() if k != "dt_s"},
-                              "controller.mpc", base)
+    return settings_from_dict(
+        MpcSettings, {k: v for k, v in cfg.controller.mpc.items() if k != "dt_s"}, "controller.mpc", base
+    )
 
 
 def _is_multiple(big: float, small: float) -> bool:

@@ -90,11 +90,11 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 
 def _stamp(t_s: float) -> dict[str, int]:
     sec = math.floor(t_s)
-    return {"sec": int(sec), "nsec": int(round((t_s - sec) * 1e9))}
+    return {"sec": int(sec), "nsec": round((t_s - sec) * 1e9)}
 
 
 def _ns(t_s: float) -> int:
-    return max(0, int(round(t_s * 1e9)))
+    return max(0, round(t_s * 1e9))
 
 
 class RunLog:
@@ -158,8 +158,19 @@ class RunLog:
         self.events.append(ev)
         self._events_file.write(json.dumps(ev) + "\n")
         text = f"{type_} {vehicle} " + " ".join(f"{k}={v}" for k, v in fields.items())
-        self.log("/events", "foxglove.Log", t_s, {"timestamp": _stamp(t_s), "level": level, "message": text.strip(),
-                                                   "name": "ground_station", "file": "", "line": 0})
+        self.log(
+            "/events",
+            "foxglove.Log",
+            t_s,
+            {
+                "timestamp": _stamp(t_s),
+                "level": level,
+                "message": text.strip(),
+                "name": "ground_station",
+                "file": "",
+                "line": 0,
+            },
+        )
         self.log("/events/structured", "gs.Event", t_s, ev)
         return ev
 

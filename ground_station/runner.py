@@ -141,12 +141,13 @@ class ExperimentRunner:
         self.fl_state = ugvc.FlState.zeros(len(self.followers))
         self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
         self.slots = np.array(
-            [[cfg.formation.followers[n].distance_m, math.radians(cfg.formation.followers[n].angle_deg)] for n in self.fnames]
+            [
+                [cfg.formation.followers[n].distance_m, math.radians(cfg.formation.followers[n].angle_deg)]
+                for n in self.fnames
+            ]
         ).reshape(-1, 2)
         self.active = np.ones(len(self.followers), dtype=bool)
-        self.trajectory = LeaderTrajectory(
-            cfg.trajectory, (leader.initial_pose.x_m, leader.initial_pose.y_m)
-        )
+        self.trajectory = LeaderTrajectory(cfg.trajectory, (leader.initial_pose.x_m, leader.initial_pose.y_m))
         body_ids = [v.rigid_body_id for v in cfg.vehicles if v.enabled]
         self.body_of = {v.name: v.rigid_body_id for v in cfg.vehicles if v.enabled}
         e = cfg.controller.estimator
@@ -205,7 +206,9 @@ class ExperimentRunner:
             m = max(abs(cmd.right_radps), abs(cmd.left_radps))
             self.limits_seen.wheel_abs_max[cmd.vehicle] = max(self.limits_seen.wheel_abs_max.get(cmd.vehicle, 0.0), m)
             self.log.log(
-                f"/command/{cmd.vehicle}", "gs.WheelSpeed", t,
+                f"/command/{cmd.vehicle}",
+                "gs.WheelSpeed",
+                t,
                 {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps},
             )
         else:
@@ -220,7 +223,7 @@ class ExperimentRunner:
             try:
                 self._send(StopCommand(name, t, reason, self._next_seq()))
                 self.stop_sent[name] = reason
-            except Exception as exc:  # noqa: BLE001 - a dead link must not stop the others' stop commands
+            except Exception as exc:
                 log.error("stop to %s failed: %s", name, exc)
         self.log.event(t, "stop_all", reason=reason)
 
@@ -234,7 +237,6 @@ class ExperimentRunner:
         return uavc.UavEstimate(e.pos_m, e.vel_mps, e.euler_rad, e.euler_rate_radps)
 
     def _outer_tick(self, now: float, k: int) -> uavc.UavReference:
-        cfg = self.cfg
         r = self.trajectory.at(now)
         ref = uavc.UavReference(r.pos_m, r.vel_mps, r.acc_mps2, r.yaw_rad)
         lead = self._leader_estimate(now)
@@ -256,7 +258,8 @@ class ExperimentRunner:
             Np = self.mpc.settings.horizon
             steps = (np.arange(1, Np + 1) * self.outer_dt)[None, :, None]
             z_ref = np.concatenate(
-                [slot_pos[:, None, :] + slot_vel[:, None, :] * steps, np.repeat(slot_vel[:, None, :], Np, axis=1)], axis=2
+                [slot_pos[:, None, :] + slot_vel[:, None, :] * steps, np.repeat(slot_vel[:, None, :], Np, axis=1)],
+                axis=2,
             )
             out = ugvc.ugv_control_step(
                 self.mpc, self.fl_state, pos, vel, heading, z_ref, self.ugv_params, self.active, self.fl_settings
@@ -264,8 +267,11 @@ class ExperimentRunner:
             self.fl_state = out.fl_state
             for j, name in enumerate(self.fnames):
                 if self.active[j]:
-                    self._send(WheelSpeedCommand(name, now, float(out.wheels_radps[j, 0]), float(out.wheels_radps[j, 1]),
-                                                 self._next_seq()))
+                    self._send(
+                        WheelSpeedCommand(
+                            name, now, float(out.wheels_radps[j, 0]), float(out.wheels_radps[j, 1]), self._next_seq()
+                        )
+                    )
             self._record(now, lead, ref, pos, vel, slot_pos, out.wheels_radps)
         else:
             self._record(now, lead, ref, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
@@ -290,9 +296,15 @@ class ExperimentRunner:
         s.ref.setdefault(self.leader_name, []).append(ref.pos_m)
         s.pwm.append(self.uav_state.pwm)
         yaw = lead.euler_rad[2]
-        est_payload: dict[str, Any] = {self.leader_name: {"pos_m": lead.pos_m, "vel_mps": lead.vel_mps, "euler_rad": lead.euler_rad}}
-        self.log.log(f"/reference/{self.leader_name}", "gs.Reference", now,
-                     {"t_s": now, "pos_m": list(ref.pos_m), "vel_mps": list(ref.vel_mps)})
+        est_payload: dict[str, Any] = {
+            self.leader_name: {"pos_m": lead.pos_m, "vel_mps": lead.vel_mps, "euler_rad": lead.euler_rad}
+        }
+        self.log.log(
+            f"/reference/{self.leader_name}",
+            "gs.Reference",
+            now,
+            {"t_s": now, "pos_m": list(ref.pos_m), "vel_mps": list(ref.vel_mps)},
+        )
         for j, name in enumerate(self.fnames):
             p = (float(pos[j, 0]), float(pos[j, 1]), 0.0)
             s.pos.setdefault(name, []).append(p)
@@ -307,11 +319,18 @@ class ExperimentRunner:
             s.wheels.setdefault(name, []).append((float(wheels[j, 0]), float(wheels[j, 1])))
             s.ref.setdefault(name, []).append((float(slot_pos[j, 0]), float(slot_pos[j, 1]), 0.0))
             est_payload[name] = {"pos_m": p, "vel_mps": (float(vel[j, 0]), float(vel[j, 1]), 0.0)}
-            self.log.log(f"/formation/{name}", "gs.Formation", now,
-                         {"t_s": now, "distance_m": dist, "angle_deg": ang, "slot_error_m": err})
-            self.log.log(f"/reference/{name}", "gs.Reference", now,
-                         {"t_s": now, "pos_m": [float(slot_pos[j, 0]), float(slot_pos[j, 1]), 0.0],
-                          "vel_mps": [0.0, 0.0, 0.0]})
+            self.log.log(
+                f"/formation/{name}",
+                "gs.Formation",
+                now,
+                {"t_s": now, "distance_m": dist, "angle_deg": ang, "slot_error_m": err},
+            )
+            self.log.log(
+                f"/reference/{name}",
+                "gs.Reference",
+                now,
+                {"t_s": now, "pos_m": [float(slot_pos[j, 0]), float(slot_pos[j, 1]), 0.0], "vel_mps": [0.0, 0.0, 0.0]},
+            )
         # closest approach of any two active ground robots (all ground robots if fewer are active)
         if len(self.fnames) >= 2:
             d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
@@ -339,7 +358,7 @@ class ExperimentRunner:
     def run(self) -> dict[str, Any]:
         cfg = self.cfg
         wall0 = self.wall.now()
-        n_ticks = int(round(cfg.duration_s * cfg.inner_rate_hz))
+        n_ticks = round(cfg.duration_s * cfg.inner_rate_hz)
         steps = cfg.physics_steps_per_inner() if self.lockstep else 0
         reason: StopReason = "exit"
         self.mocap.open()
@@ -359,10 +378,25 @@ class ExperimentRunner:
                 if frame is not None:
                     self.tracker.update(frame)
                     if k % self.multiple == 0:
-                        self.log.log("/mocap", "gs.MocapFrame", now, {
-                            "t_s": frame.t_s, "frame_number": frame.frame_number, "latency_s": frame.latency_s,
-                            "bodies": [{"id": b.body_id, "pos_m": b.pos_m, "quat_xyzw": b.quat_xyzw,
-                                        "valid": b.tracking_valid} for b in frame.bodies]})
+                        self.log.log(
+                            "/mocap",
+                            "gs.MocapFrame",
+                            now,
+                            {
+                                "t_s": frame.t_s,
+                                "frame_number": frame.frame_number,
+                                "latency_s": frame.latency_s,
+                                "bodies": [
+                                    {
+                                        "id": b.body_id,
+                                        "pos_m": b.pos_m,
+                                        "quat_xyzw": b.quat_xyzw,
+                                        "valid": b.tracking_valid,
+                                    }
+                                    for b in frame.bodies
+                                ],
+                            },
+                        )
                 self._drain_reports(now)
                 if not self.tracker.seen.all():
                     # No pose yet for some vehicle: nothing may move (idle motors, wheels at zero).
@@ -370,7 +404,9 @@ class ExperimentRunner:
                 else:
                     if k % self.multiple == 0:
                         ref = self._outer_tick(now, k)
-                    pwm, self.uav_state = uavc.inner_step(self.uav_design, self.uav_state, self._leader_estimate(now), ref)
+                    pwm, self.uav_state = uavc.inner_step(
+                        self.uav_design, self.uav_state, self._leader_estimate(now), ref
+                    )
                     self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
                 self.tick_ms.append((self.wall.now() - w0) * 1e3)
                 if self.progress is not None and k % 50 == 0:

@@ -14,6 +14,7 @@ Paths: ``line`` (straight to ``end_m``), ``waypoints`` (polyline, optionally clo
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -71,7 +72,7 @@ def _segments(start: tuple[float, float], path: LinePath | CirclePath | Waypoint
         pts = [start, *[(p[0], p[1]) for p in path.points_m]]
         if path.loop:
             pts.append(pts[1])
-        segs += [_Line(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+        segs += [_Line(a, b) for a, b in itertools.pairwise(pts)]
     else:
         cx, cy = path.center_m
         dx, dy = start[0] - cx, start[1] - cy

@@ -126,8 +126,9 @@ class SimWorld:
                 np.array([[s.pose0[0], s.pose0[1], s.pose0[3]] for s in self.ugvs]),
             )
         self.onboard = {
-            s.name: _Onboard(gamma_true=(0.0,) * (4 if s.kind == "uav" else 2),
-                             gamma_reported=(0.0,) * (4 if s.kind == "uav" else 2))
+            s.name: _Onboard(
+                gamma_true=(0.0,) * (4 if s.kind == "uav" else 2), gamma_reported=(0.0,) * (4 if s.kind == "uav" else 2)
+            )
             for s in self.specs
         }
         self._faults = sorted(self.faults, key=lambda f: f.t_s)

@@ -135,7 +135,6 @@ def labeled_marker_struct(version: NatNetVersion) -> struct.Struct:
     return LABELED_MARKER_26 if version.minor >= 6 else LABELED_MARKER_25
 
 
-
 @dataclass(frozen=True, slots=True)
 class Marker:
     """A 3-D point (legacy "other"/unlabelled markers, marker-set members, pre-3.0 rigid-body markers)."""

@@ -72,12 +72,17 @@ class UavGains:
     """
 
     altitude: SmcGains = field(default_factory=lambda: SmcGains(lam_ps=2.0, k=4.0, boundary=1.0))
-    altitude_ki_ps2: float = 0.5
-    """Slope λ_i [1/s²] of the altitude surface's integral term (0 disables it)."""
+    altitude_ki_ps2: float = 1.0
+    """Slope λ_i [1/s²] of the altitude surface's integral term s = ė + λ e + λ_i ∫e (0 disables it).
+
+    On the surface the error obeys ë + λ ė + λ_i e = 0 (for ∫e); λ_i = λ²/4 makes it critically damped.
+    """
     altitude_integral_max_ms: float = 0.5
     """Clamp of the altitude integral ∫e [m·s]."""
-    altitude_integral_band_m: float = 0.1
-    """The integral runs only while |z − z_ref| is below this [m] (and inside the boundary layer)."""
+    altitude_integral_band_m: float = 0.3
+    """The integral runs only while |z − z_ref| is below this [m] ..."""
+    altitude_integral_rate_mps: float = 0.2
+    """... and |ż − ż_ref| below this [m/s], and inside the boundary layer (no wind-up in manoeuvres)."""
     yaw: SmcGains = field(default_factory=lambda: SmcGains(lam_ps=4.0, k=4.0, boundary=1.0))
     attitude: SmcGains = field(default_factory=lambda: SmcGains(lam_ps=10.0, k=20.0, boundary=2.0))
     """Roll and pitch (same gains for both)."""
@@ -272,6 +277,11 @@ def _finite(x: float, default: float) -> float:
     return x if math.isfinite(x) else default
 
 
+def _cos(x: float) -> float:
+    """cos that gives NaN (not an exception) for ±inf."""
+    return math.cos(x) if math.isfinite(x) else math.nan
+
+
 def _clamp(x: float, lo: float, hi: float) -> float:
     """Clamp with NaN → ``lo``."""
     if not x >= lo:  # also catches NaN
@@ -368,8 +378,8 @@ def outer_step(
     lim = g.max_tilt_rad
     return replace(
         state,
-        roll_des_rad=_clamp(roll, -lim, lim),
-        pitch_des_rad=_clamp(pitch, -lim, lim),
+        roll_des_rad=_clamp(_finite(roll, 0.0), -lim, lim),
+        pitch_des_rad=_clamp(_finite(pitch, 0.0), -lim, lim),
         acc_des_mps2=(ax, ay),
     )
 
@@ -406,7 +416,10 @@ def inner_step(
     ki = g.altitude_ki_ps2
     s_z = ez_dot + ga.lam_ps * ez + ki * integ
     integrating = (
-        ki > 0.0 and abs(ez) < g.altitude_integral_band_m and math.isfinite(s_z) and abs(s_z) < ga.boundary
+        ki > 0.0
+        and abs(ez) < g.altitude_integral_band_m
+        and abs(ez_dot) < g.altitude_integral_rate_mps
+        and abs(s_z) < ga.boundary
     )
     if integrating:
         lim_i = g.altitude_integral_max_ms
@@ -414,7 +427,7 @@ def inner_step(
     # ṡ = ë + λ ė + λ_i İ = −k sat(s/Φ), with İ = e while integrating, else 0
     zdd = _smc(ez, ez_dot, ref.acc_mps2[2], ga, ki * integ) - (ki * ez if integrating else 0.0)
     zdd = _clamp(zdd, g.vertical_acc_min_mps2, g.vertical_acc_max_mps2) if math.isfinite(zdd) else math.nan
-    tilt = max(math.cos(phi) * math.cos(theta), g.min_tilt_cos)
+    tilt = max(_cos(phi) * _cos(theta), g.min_tilt_cos)  # NaN → min_tilt_cos
     uz = p.mass_kg * (p.gravity_mps2 + zdd) / tilt
 
     # -- yaw and attitude

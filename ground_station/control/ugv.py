@@ -219,7 +219,10 @@ class FormationMpc:
 
         self._phi: FloatArray = phi
         self._gam: FloatArray = gam
-        self._qbar_gam: FloatArray = qbar @ gam  # (2Np, Nc): q = (Φ s0 − S_ref) @ (Q̄ Γ)
+        import os
+        cs = float(os.environ.get("MPC_COST_SCALE", "1")) / float(np.linalg.eigvalsh(h)[0]) if os.environ.get("MPC_COST_SCALE") else 1.0
+        h = h * cs
+        self._qbar_gam: FloatArray = cs * (qbar @ gam)  # (2Np, Nc): q = (Φ s0 − S_ref) @ (Q̄ Γ)
         self._hess: FloatArray = h
         # Velocity rows in units of "summed inputs" (integers) for conditioning: v_i − v0 = dt · C U.
         self._count: FloatArray = hold.cumsum(axis=0)  # (Np, Nc)

@@ -92,10 +92,8 @@ def step(
     target = float(np.clip(gamma_worst, 0.0, 1.0)) if math.isfinite(gamma_worst) else state.gamma
     max_change = settings.gamma_rate_max_per_s * dt_s
     gamma = state.gamma + float(np.clip(target - state.gamma, -max_change, max_change))
-    if settings.mode == "timescale":
-        ds = (1.0 - 0.5 * (state.gamma + gamma)) * dt_s
-    else:
-        ds = dt_s
+    # timescale: ṡ = 1 − γ (trapezoidal over the step); paper: path time is clock time.
+    ds = (1.0 - 0.5 * (state.gamma + gamma)) * dt_s if settings.mode == "timescale" else dt_s
     return ReplannerState(s_path_s=state.s_path_s + ds, gamma=gamma)
 
 

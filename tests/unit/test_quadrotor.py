@@ -152,14 +152,17 @@ def test_matches_reference_integration_of_eq2() -> None:
     rng = np.random.default_rng(7)
     sim = QuadrotorBackend(P, [[0.5, -0.5, 20.0]], [0.3], motor_level0=P.hover_pwm)
     x = sim.state[0].copy()
+    peak = np.zeros(3)
     for _ in range(50):
-        u = P.hover_pwm + rng.uniform(-0.001, 0.001, 4)
+        d = rng.uniform(-0.002, 0.002, 3)  # pitch pair, roll pair, yaw
+        u = P.hover_pwm + np.array([d[0], -d[0], d[1], -d[1]]) + 0.05 * d[2] * np.array([1, 1, -1, -1])
         sim.set_pwm(0, u)
         run(sim, 0.02)
         sol = solve_ivp(_eq2_rhs, (0.0, 0.02), x, method="DOP853", rtol=1e-12, atol=1e-13, args=(u,))
         x = sol.y[:, -1]
-    assert abs(x[6:9]).max() > 0.05  # the test did exercise the attitude
-    np.testing.assert_allclose(sim.state[0], x, atol=1e-8)
+        peak = np.maximum(peak, np.abs(x[6:9]))
+    assert np.all(peak > 0.1)  # roll, pitch and yaw were all exercised (0.13, 0.23, 0.41 rad)
+    np.testing.assert_allclose(sim.state[0], x, rtol=0.0, atol=1e-10)  # agrees to ≈ 3e-13
 
 
 def test_vehicles_are_independent() -> None:

@@ -1,0 +1,123 @@
+"""Config refusal tests: one per kind of error, each naming the exact path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ground_station.cli import main
+from ground_station.config import ConfigError, apply_overrides, load_config, load_config_dict
+
+PAPER = Path(__file__).resolve().parents[2] / "config" / "experiments" / "paper_nominal.yaml"
+
+
+def raw() -> dict:
+    return yaml.safe_load(PAPER.read_text())
+
+
+def issues_of(overrides: list[str]) -> list[tuple[str, str]]:
+    with pytest.raises(ConfigError) as ei:
+        load_config(PAPER, overrides)
+    return ei.value.issues
+
+
+def test_every_shipped_experiment_validates() -> None:
+    for f in sorted(PAPER.parent.glob("*.yaml")):
+        load_config(f)
+
+
+def test_layering_defaults_types_vehicles() -> None:
+    r = raw()
+    r["defaults"] = {"ugv": {"limits": {"wheel_speed_radps": 9.0, "safety_radius_m": 0.3}}}
+    r["vehicle_types"]["qgv"]["limits"] = {"wheel_speed_radps": 10.0}
+    r["vehicles"][2]["limits"] = {"wheel_speed_radps": 11.0}
+    cfg = load_config_dict(r)
+    f1, f2 = cfg.vehicle("f1"), cfg.vehicle("f2")
+    assert f1.limits.wheel_speed_radps == 10.0  # type beats defaults
+    assert f2.limits.wheel_speed_radps == 11.0  # vehicle beats type
+    assert f1.limits.safety_radius_m == 0.3  # defaults fill what the type leaves out
+
+
+def test_out_of_range_names_path() -> None:
+    assert ("vehicles[2].limits.wheel_speed_radps", "must be > 0") in issues_of(
+        ["vehicles[2].limits.wheel_speed_radps=0"]
+    )
+
+
+def test_unknown_key_is_refused() -> None:
+    assert ("vehicles[1].wheelbase", "unknown key") in issues_of(["vehicles.f1.wheelbase=0.3"])
+    assert ("trajectory.path.radius", "unknown key") in issues_of(["trajectory.path.radius=1"])
+
+
+def test_wrong_type_is_refused() -> None:
+    ((path, msg),) = issues_of(["duration_s=soon"])
+    assert path == "duration_s" and "valid number" in msg
+
+
+def test_inconsistent_rates_are_refused() -> None:
+    paths = [p for p, _ in issues_of(["simulation.physics_rate_hz=700"])]
+    assert "simulation.physics_rate_hz" in paths
+    paths = [p for p, _ in issues_of(["simulation.mocap.rate_hz=30"])]
+    assert "simulation.mocap.rate_hz" in paths
+
+
+def test_cross_references_are_checked() -> None:
+    found = dict(issues_of(["formation.leader=f1", "vehicles[2].rigid_body_id=2"]))
+    assert "leader must be a uav" in found["formation.leader"]
+    assert "already used" in found["vehicles[2].rigid_body_id"]
+
+
+def test_unknown_transport_scheme_is_refused() -> None:
+    found = dict(issues_of(["vehicles.f1.transport=carrier-pigeon://f1"]))
+    assert "unknown transport scheme 'carrier-pigeon'" in found["vehicles[1].transport"]
+
+
+def test_controller_sections_are_validated_by_the_controllers() -> None:
+    found = dict(issues_of(["controller.mpc.horizon=0", "controller.uav.lqr_qq=1"]))
+    assert "controller.uav.lqr_qq" in found
+    found = dict(issues_of(["controller.mpc.control_horizon=99"]))
+    assert "control_horizon" in found["controller.mpc"]
+
+
+def test_fault_schedule_is_checked() -> None:
+    found = dict(issues_of(["simulation.faults=[{t_s: 1, vehicle: f9, gamma: [0.5, 0]}]"]))
+    assert "no vehicle named 'f9'" in found["simulation.faults[0].vehicle"]
+    found = dict(issues_of(["simulation.faults=[{t_s: 1, vehicle: f2, gamma: [0.5]}]"]))
+    assert "2 actuators" in found["simulation.faults[0].gamma"]
+    found = dict(issues_of(["simulation.faults=[{t_s: 1, vehicle: f2, gamma: [1.5, 0]}]"]))
+    assert found["simulation.faults[0].gamma[0]"] == "must be <= 1"
+
+
+def test_phases_must_be_ordered() -> None:
+    found = dict(issues_of(["trajectory.path_start_s=2"]))
+    assert "path_start_s" in found["trajectory"]
+
+
+def test_overrides_by_index_and_name() -> None:
+    r = apply_overrides(raw(), ["vehicles[1].rigid_body_id=7", "vehicles.f2.rigid_body_id=8", "seed=3"])
+    assert r["vehicles"][1]["rigid_body_id"] == 7
+    assert r["vehicles"][2]["rigid_body_id"] == 8
+    assert r["seed"] == 3
+    with pytest.raises(ConfigError):
+        apply_overrides(raw(), ["vehicles.nobody.rigid_body_id=1"])
+    with pytest.raises(ConfigError):
+        apply_overrides(raw(), ["no_equals_sign"])
+
+
+def test_config_objects_are_frozen() -> None:
+    cfg = load_config(PAPER)
+    with pytest.raises(Exception):  # noqa: B017 - pydantic raises ValidationError on assignment
+        cfg.duration_s = 3  # type: ignore[misc]
+
+
+def test_validate_cli_exit_codes(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["validate", str(PAPER)]) == 0
+    assert main(["validate", str(PAPER), "--set", "vehicles[2].limits.wheel_speed_radps=-1"]) == 2
+    err = capsys.readouterr().err
+    assert "vehicles[2].limits.wheel_speed_radps: must be > 0" in err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("experiment: [unclosed\n")
+    assert main(["validate", str(bad)]) == 2
+    assert main(["validate", str(tmp_path / "missing.yaml")]) == 2
