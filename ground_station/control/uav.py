@@ -217,9 +217,7 @@ def design(
         raise ValueError("loop periods must be > 0")
     ratio = outer_dt_s / inner_dt_s
     if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6 * ratio:
-        raise ValueError(
-            f"outer period {outer_dt_s} s is not an integer multiple of inner period {inner_dt_s} s"
-        )
+        raise ValueError(f"outer period {outer_dt_s} s is not an integer multiple of inner period {inner_dt_s} s")
     for name, s in (("altitude", g.altitude), ("yaw", g.yaw), ("attitude", g.attitude)):
         if not (s.lam_ps > 0.0 and s.k > 0.0 and s.boundary > 0.0):
             raise ValueError(f"SMC {name} gains must be > 0")
@@ -235,9 +233,7 @@ def design(
     )
 
 
-def initial_state(
-    params: QuadrotorParams, motor_level: float | Sequence[float] | None = None
-) -> UavControllerState:
+def initial_state(params: QuadrotorParams, motor_level: float | Sequence[float] | None = None) -> UavControllerState:
     """Controller state for a vehicle whose motors are at ``motor_level`` (default ``pwm_min``: idle).
 
     Pass ``params.hover_pwm`` to start a vehicle that is already hovering.
@@ -347,9 +343,7 @@ def _fit_levels(v: Pwm4, params: QuadrotorParams) -> Pwm4:
 # --------------------------------------------------------------------------- steps
 
 
-def outer_step(
-    dsg: UavDesign, state: UavControllerState, est: UavEstimate, ref: UavReference
-) -> UavControllerState:
+def outer_step(dsg: UavDesign, state: UavControllerState, est: UavEstimate, ref: UavReference) -> UavControllerState:
     """Outer (position) loop: LQR on x/y → desired acceleration → desired roll/pitch (clipped).
 
     The desired horizontal acceleration is ``a_ref − k_pos (p − p_ref) − k_vel (v − v_ref)``, limited in

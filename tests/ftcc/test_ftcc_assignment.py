@@ -32,19 +32,21 @@ def test_costs_disagree_on_hand_case() -> None:
     assert q.total_cost == pytest.approx(1.0 + 1.25)
     d_idx = [d.slot_of["A"], d.slot_of["B"]]
     q_idx = [q.slot_of["A"], q.slot_of["B"]]
-    assert transfer_min_separation_m(starts, goals[d_idx]) < 0.1  # passes through B
+    assert transfer_min_separation_m(starts, goals[d_idx]) < 2 * ROBOT_RADIUS_M  # grazes B
     assert transfer_min_separation_m(starts, goals[q_idx]) == pytest.approx(1.0)
 
 
 def test_costs_disagree_second_case() -> None:
-    # Three robots on a line, three slots shifted: distance is indifferent between a long jump
-    # and a chain shift and picks the jump; squared distance always shifts the chain.
-    starts = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
-    goals = np.array([[1.0, 0.1], [2.0, 0.1], [3.0, -0.3]])
-    di, _ = assign_indices(starts, goals, "distance")
-    qi, _ = assign_indices(starts, goals, "squared_distance")
+    # A sits on slot 2: distance leaves it there and sends C diagonally across (3.83 m in total);
+    # squared distance moves all three by moderate amounts (7 m² against 9 m²).
+    starts = np.array([[1.0, 1.0], [2.0, 3.0], [0.0, 3.0]])
+    goals = np.array([[2.0, 1.0], [2.0, 2.0], [1.0, 1.0]])
+    di, dc = assign_indices(starts, goals, "distance")
+    qi, qc = assign_indices(starts, goals, "squared_distance")
+    assert list(di) == [2, 1, 0]
+    assert dc == pytest.approx(1.0 + math.sqrt(8.0))
     assert list(qi) == [0, 1, 2]
-    assert list(di) != list(qi)
+    assert qc == pytest.approx(7.0)
 
 
 def test_rectangular_more_slots_than_robots() -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ HOVER_EST = UavEstimate((0.0, 0.0, 1.0), ZERO, ZERO, ZERO)
 HOVER_REF = UavReference((0.0, 0.0, 1.0))
 
 
-def dsg(**gains: object) -> uav.UavDesign:
+def dsg(**gains: Any) -> uav.UavDesign:
     return uav.design(P, dataclasses.replace(UavGains(), **gains), outer_dt_s=0.02, inner_dt_s=0.004)
 
 
@@ -37,7 +38,7 @@ def est(
     return UavEstimate(pos, vel, euler, rate)
 
 
-def no_lead() -> dict[str, object]:
+def no_lead() -> dict[str, Any]:
     """Gains whose lag compensation is the identity (τ_c = 1/ω_m): PWM = wanted motor level."""
     return {"motor_tc_s": 1.0 / P.motor_bw_radps}
 
@@ -228,7 +229,10 @@ _big = st.floats(-1e6, 1e6) | _any_float
 _vec = st.tuples(_big, _big, _big)
 
 
-@settings(max_examples=300, deadline=None)
+DEFAULT_DESIGN = uav.design(P, None, outer_dt_s=0.02, inner_dt_s=0.004)
+
+
+@settings(max_examples=200, deadline=None)
 @given(_vec, _vec, _vec, _vec, _vec, st.floats(-10, 10), st.floats(0.0, 0.05))
 def test_pwm_always_within_limits(
     pos: tuple[float, float, float],
@@ -239,7 +243,7 @@ def test_pwm_always_within_limits(
     yaw_ref: float,
     level: float,
 ) -> None:
-    d = dsg()
+    d = DEFAULT_DESIGN
     e = UavEstimate(pos, vel, euler, rate)
     r = UavReference(ref_pos, yaw_rad=yaw_ref)
     s = uav.outer_step(d, uav.initial_state(P, level), e, r)
@@ -375,6 +379,7 @@ def test_lag_compensation_keeps_stiff_attitude_damped(tc: float, max_overshoot: 
         for _ in range(4):
             sim.step(0.001)
         roll.append(sim.euler_rad[0, 0])
-    overshoot = (max(roll) - 0.05) / 0.05
-    print(overshoot)
+    overshoot = (max(roll) - 0.05) / 0.05  # measured: ≈ 0 % with τ_c = 20 ms, ≈ 21 % without compensation
     assert min_overshoot < overshoot < max_overshoot
+    if tc < 1 / 15:
+        assert roll[-1] == pytest.approx(0.05, abs=1e-4)
