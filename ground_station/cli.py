@@ -36,6 +36,9 @@ def _print_table(summary: dict[str, object]) -> None:
     formation = summary["formation"]
     assert isinstance(formation, dict)
     for name, f in formation.items():
+        if f.get("status") == "removed":
+            tab.add_row(name, "removed", f"{f['final_distance_m']:.3f}", f"{f['final_angle_deg']:.1f}", "—")
+            continue
         tab.add_row(
             name,
             f"{f['slot']['distance_m']} m, {f['slot']['angle_deg']}°",
@@ -44,6 +47,10 @@ def _print_table(summary: dict[str, object]) -> None:
             f"{f['rms_error_m']:.4f}",
         )
     con.print(tab)
+    for ev in summary["events"]:  # type: ignore[attr-defined]
+        if ev["type"] in ("decision", "abort"):
+            extra = {k: ev[k] for k in ("gamma", "cause", "since_fault_s", "recovery_s") if ev.get(k) is not None}
+            con.print(f"t={ev['t_s']:.2f} s  {ev.get('decision', ev['type'])} {ev['vehicle']}  {extra}")
     loop = summary["loop"]
     uav = summary["uav"]
     assert isinstance(loop, dict) and isinstance(uav, dict)

@@ -223,12 +223,36 @@ class ControllerConfig(_Frozen):
 # --------------------------------------------------------------------------------- simulation
 
 
+class Outage(_Frozen):
+    """A time window during which something is lost (a rigid body for the mocap, or a radio link)."""
+
+    vehicle: str
+    start_s: NonNeg
+    end_s: NonNeg
+
+    @model_validator(mode="after")
+    def _order(self) -> Outage:
+        if self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be > start_s ({self.start_s})")
+        return self
+
+
 class MocapSimConfig(_Frozen):
     rate_hz: PosF = 200.0
     noise_pos_m: NonNeg = 0.0002
     noise_rot_deg: NonNeg = 0.05
     latency_s: NonNeg = 0.004
     dropout_prob: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    outages: list[Outage] = Field(default_factory=list)
+
+
+class FddSimConfig(_Frozen):
+    """The simulated vehicles' on-board FDD (paper Assumption 1) and heartbeats."""
+
+    detection_delay_s: NonNeg = 0.5
+    noise_std: NonNeg = 0.01
+    report_rate_hz: PosF = 10.0
+    heartbeat_rate_hz: PosF = 1.0
 
 
 class FaultEvent(_Frozen):
@@ -240,7 +264,31 @@ class FaultEvent(_Frozen):
 class SimulationConfig(_Frozen):
     physics_rate_hz: PosF = 1000.0
     mocap: MocapSimConfig = MocapSimConfig()
+    fdd: FddSimConfig = FddSimConfig()
     faults: list[FaultEvent] = Field(default_factory=list)
+    link_outages: list[Outage] = Field(default_factory=list)
+    watchdog_s: PosF = 0.5
+
+
+class CollisionConfig(_Frozen):
+    impedance: bool = True
+    cbf: bool = False
+    impedance_settings: dict[str, Any] = Field(default_factory=dict)
+    cbf_settings: dict[str, Any] = Field(default_factory=dict)
+
+
+class ReplannerConfig(_Frozen):
+    mode: Literal["timescale", "paper"] = "timescale"
+
+
+class FtccConfig(_Frozen):
+    """Fault-tolerant cooperative control (paper Sect. 3) and vehicle-loss handling."""
+
+    enabled: bool = True
+    assignment_cost: Literal["distance", "squared_distance"] = "squared_distance"
+    replanner: ReplannerConfig = ReplannerConfig()
+    collision: CollisionConfig = CollisionConfig()
+    supervisor: dict[str, Any] = Field(default_factory=dict)
 
 
 class MocapConfig(_Frozen):
@@ -266,6 +314,7 @@ class ExperimentConfig(_Frozen):
     trajectory: TrajectoryConfig
     controller: ControllerConfig = ControllerConfig()
     simulation: SimulationConfig = SimulationConfig()
+    ftcc: FtccConfig = FtccConfig()
     mocap: MocapConfig = MocapConfig()
     outputs: OutputsConfig = OutputsConfig()
 
@@ -490,6 +539,10 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         )
     if cfg.duration_s * c.rate_hz < 1:
         issues.append(("duration_s", "shorter than one control period"))
+    for where, outs in (("simulation.mocap.outages", s.mocap.outages), ("simulation.link_outages", s.link_outages)):
+        for i, o in enumerate(outs):
+            if o.vehicle not in names:
+                issues.append((f"{where}[{i}].vehicle", f"no vehicle named {o.vehicle!r}"))
     for i, fe in enumerate(s.faults):
         if fe.vehicle not in names:
             issues.append((f"simulation.faults[{i}].vehicle", f"no vehicle named {fe.vehicle!r}"))

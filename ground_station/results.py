@@ -34,7 +34,9 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
     t = np.asarray(s.t)
     window = t >= (t[-1] - cfg.outputs.metrics_window_s) if len(t) else np.zeros(0, dtype=bool)
     vehicles: dict[str, Any] = {}
-    statuses = getattr(run, "statuses", {})
+    from .coordinator import STATUS_FOR_SUMMARY
+
+    statuses = {v.name: STATUS_FOR_SUMMARY.get(run.coord.status(v.name), "active") for v in cfg.vehicles}
     for v in cfg.vehicles:
         if not v.enabled:
             continue
@@ -54,7 +56,10 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
         err = np.asarray(s.slot_err[name]) if name in s.slot_err else np.zeros(0)
         if not len(d):
             continue
-        slot = run.slot_of(name) if hasattr(run, "slot_of") else cfg.formation.followers[name]
+        slot = run.coord.slot(name)
+        if slot is None or statuses[name] == "removed":
+            formation[name] = {"status": "removed", "final_distance_m": _r(d[-1]), "final_angle_deg": _r(a[-1], 2)}
+            continue
         ang_err = (a[window] - slot.angle_deg + 180.0) % 360.0 - 180.0
         formation[name] = {
             "slot": {"distance_m": slot.distance_m, "angle_deg": slot.angle_deg},
@@ -82,7 +87,8 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "pwm_max_sent": _r(run.limits_seen.pwm_max, 5),
             "pwm_limits": [uav_limits.pwm_min, uav_limits.pwm_max],  # type: ignore[union-attr]
         },
-        "events": run.log.events,
+        "events": _annotated_events(run),
+        "ftcc": run.coord.summary_counters(),
         "loop": {
             "rate_hz": cfg.controller.rate_hz,
             "inner_rate_hz": cfg.inner_rate_hz,
@@ -93,6 +99,64 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
         "mocap": run.mocap.stats.as_dict(),
     }
     return summary
+
+
+def _mean_between(t: np.ndarray, v: np.ndarray, t0: float, t1: float) -> float | None:
+    m = (t >= t0) & (t < t1)
+    return _r(float(v[m].mean())) if m.any() else None
+
+
+def _annotated_events(run: ExperimentRunner) -> list[dict[str, Any]]:
+    """Events, with measured consequences added to decisions.
+
+    * every decision: ``since_fault_s`` — time since the latest scheduled fault (simulation only);
+    * ``degrade``: ``speeds_mps`` per vehicle, ``before`` = mean ground speed over the 10 s before
+      the fault, ``after`` = mean over 5–15 s after it, and their ``ratio``;
+    * ``reassign``: ``recovery_s`` — time from the decision until every survivor is within 3 cm of
+      its new slot and stays there (``None`` if never).
+    """
+    s = run.series
+    t = np.asarray(s.t)
+    faults = sorted(f.t_s for f in run.cfg.simulation.faults)
+    out = []
+    for ev in run.log.events:
+        ev = dict(ev)
+        if ev["type"] == "decision" and len(t):
+            prior = [f for f in faults if f <= ev["t_s"] + 1e-9]
+            t_fault = prior[-1] if prior else None
+            if t_fault is not None:
+                ev["since_fault_s"] = _r(ev["t_s"] - t_fault, 3)
+            if ev.get("decision") == "degrade":
+                t0 = t_fault if t_fault is not None else ev["t_s"]
+                speeds = {}
+                for name, vals in s.speed.items():
+                    v = np.asarray(vals)
+                    before = _mean_between(t, v, t0 - 10.0, t0)
+                    after = _mean_between(t, v, t0 + 5.0, t0 + 15.0)
+                    ratio = _r(after / before, 3) if before and after is not None else None
+                    speeds[name] = {"before": before, "after": after, "ratio": ratio}
+                ev["speeds_mps"] = speeds
+            if ev.get("decision") == "reassign":
+                survivors = [n for n in run.fnames if n in ev.get("slot_map", {})]
+                ev["recovery_s"] = _recovery_time(t, s.slot_err, survivors, ev["t_s"])
+        out.append(ev)
+    return out
+
+
+def _recovery_time(t: np.ndarray, slot_err: dict[str, list[float]], names: list[str], t0: float) -> float | None:
+    if not names:
+        return None
+    ok = np.ones(len(t), dtype=bool)
+    for n in names:
+        ok &= np.asarray(slot_err[n]) < 0.03
+    after = t >= t0
+    bad = np.nonzero(after & ~ok)[0]
+    if not len(bad):
+        return 0.0
+    last_bad = bad[-1]
+    if last_bad + 1 >= len(t):
+        return None
+    return _r(float(t[last_bad + 1] - t0), 3)
 
 
 def write_results(run: ExperimentRunner) -> dict[str, Any]:

@@ -36,8 +36,9 @@ from .clock import Clock, MonotonicClock, SimClock
 from .config import ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
 from .control import uav as uavc
 from .control import ugv as ugvc
+from .coordinator import TeamCoordinator
 from .estimation import PoseTracker
-from .messages import Command, MotorPwmCommand, StopCommand, StopReason, VehicleMessage, WheelSpeedCommand
+from .messages import Command, MotorPwmCommand, StopCommand, StopReason, WheelSpeedCommand
 from .runlog import RunLog
 from .trajectory import LeaderTrajectory
 
@@ -140,13 +141,11 @@ class ExperimentRunner:
         self.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(self.followers)))
         self.fl_state = ugvc.FlState.zeros(len(self.followers))
         self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
-        self.slots = np.array(
-            [
-                [cfg.formation.followers[n].distance_m, math.radians(cfg.formation.followers[n].angle_deg)]
-                for n in self.fnames
-            ]
-        ).reshape(-1, 2)
-        self.active = np.ones(len(self.followers), dtype=bool)
+        self.coord = TeamCoordinator(cfg, self.fnames, leader.name)
+        self.slots = self.coord.slots_array()
+        self.active = self.coord.active_mask()
+        self.leader_hold_xyz: tuple[float, float, float] | None = None
+        self.aborted = False
         self.trajectory = LeaderTrajectory(cfg.trajectory, (leader.initial_pose.x_m, leader.initial_pose.y_m))
         body_ids = [v.rigid_body_id for v in cfg.vehicles if v.enabled]
         self.body_of = {v.name: v.rigid_body_id for v in cfg.vehicles if v.enabled}
@@ -156,8 +155,6 @@ class ExperimentRunner:
         self.limits_seen = CommandLimits()
         self.tick_ms: list[float] = []
         self.seq = 0
-        self.last_report_t: dict[str, float] = {}
-        self.reports: list[VehicleMessage] = []
         self.takeoff_done_t = cfg.trajectory.takeoff_start_s + cfg.trajectory.takeoff_duration_s
         self.alt_err_after_takeoff = 0.0
         self.stop_sent: dict[str, StopReason] = {}
@@ -179,15 +176,23 @@ class ExperimentRunner:
             if url.scheme == "loopback":
                 codec = make_codec(url.param("codec", "wire") or "wire", CodecContext(v.name, v.kind, i))
                 ports[v.name] = LoopbackPort(self.medium, url.host or v.name, codec)
-        m = cfg.simulation.mocap
+        sim = cfg.simulation
+        m = sim.mocap
+        body = {v.name: v.rigid_body_id for v in cfg.vehicles}
+        outages = tuple((body[o.vehicle], o.start_s, o.end_s) for o in m.outages)
+        fdd = sim.fdd
         return SimWorld(
             specs=specs,
             ports=ports,
             clock=self.sim_clock,
-            mocap=MocapSimSpec(m.rate_hz, m.noise_pos_m, math.radians(m.noise_rot_deg), m.latency_s, m.dropout_prob),
-            fdd=FddSimSpec(),
-            faults=tuple(ScheduledFault(f.t_s, f.vehicle, tuple(f.gamma)) for f in cfg.simulation.faults),
+            mocap=MocapSimSpec(
+                m.rate_hz, m.noise_pos_m, math.radians(m.noise_rot_deg), m.latency_s, m.dropout_prob, outages
+            ),
+            fdd=FddSimSpec(fdd.detection_delay_s, fdd.noise_std, fdd.report_rate_hz, fdd.heartbeat_rate_hz),
+            faults=tuple(ScheduledFault(f.t_s, f.vehicle, tuple(f.gamma)) for f in sim.faults),
+            link_outages=tuple((o.vehicle, o.start_s, o.end_s) for o in sim.link_outages),
             seed=cfg.seed,
+            watchdog_s=sim.watchdog_s,
         )
 
     # ------------------------------------------------------------------ sending
@@ -237,47 +242,102 @@ class ExperimentRunner:
         return uavc.UavEstimate(e.pos_m, e.vel_mps, e.euler_rad, e.euler_rate_radps)
 
     def _outer_tick(self, now: float, k: int) -> uavc.UavReference:
-        r = self.trajectory.at(now)
-        ref = uavc.UavReference(r.pos_m, r.vel_mps, r.acc_mps2, r.yaw_rad)
         lead = self._leader_estimate(now)
+        n = len(self.followers)
+        ests = [self.tracker.estimate(self.body_of[f], now) for f in self.fnames]
+        pos = np.array([e.pos_m[:2] for e in ests]).reshape(n, 2)
+        vel = np.array([e.vel_mps[:2] for e in ests]).reshape(n, 2)
+        heading = np.array([e.euler_rad[2] for e in ests]).reshape(n)
+        ages = self.tracker.ages(now)
+        mocap_ages = {name: float(ages[self.tracker.index[b]]) for name, b in self.body_of.items()}
+
+        # --- supervisor, re-planner, impedance
+        yaw, yaw_rate = lead.euler_rad[2], lead.euler_rate_radps[2]
+        decisions = self.coord.control_tick(now, self.outer_dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw))
+        for d in decisions:
+            self._apply_decision(d, now)
+        self.active = self.coord.active_mask()
+        self.slots = self.coord.slots_array()
+
+        # --- leader reference (re-planned), held in place while its rigid body is not tracked
+        r = self.coord.leader_reference(self.trajectory)
+        ref = uavc.UavReference(r.pos_m, r.vel_mps, r.acc_mps2, r.yaw_rad)
+        leader_age = mocap_ages[self.leader_name]
+        if leader_age > self.coord.settings.mocap_timeout_s:
+            self._abort(now, "mocap_loss", f"leader rigid body lost for {leader_age:.2f} s")
+            return ref
+        if leader_age > self.coord.settings.mocap_hold_s:
+            if self.leader_hold_xyz is None:
+                self.leader_hold_xyz = lead.pos_m
+                self.log.event(now, "hold", self.leader_name, level=3, cause="mocap_dropout")
+            ref = uavc.UavReference(self.leader_hold_xyz, yaw_rad=r.yaw_rad)
+        elif self.leader_hold_xyz is not None:
+            self.leader_hold_xyz = None
+            self.log.event(now, "resume", self.leader_name, cause="mocap_restored")
         self.uav_state = uavc.outer_step(self.uav_design, self.uav_state, lead, ref)
 
-        n = len(self.followers)
-        lp = np.array(lead.pos_m[:2])
-        lv = np.array(lead.vel_mps[:2])
-        yaw, yaw_rate = lead.euler_rad[2], lead.euler_rate_radps[2]
+        # --- followers: slots from the leader's ground-projected pose, impedance offsets, MPC → (CBF) → FL
         if n:
-            ests = [self.tracker.estimate(self.body_of[f], now) for f in self.fnames]
-            pos = np.array([e.pos_m[:2] for e in ests])
-            vel = np.array([e.vel_mps[:2] for e in ests])
-            heading = np.array([e.euler_rad[2] for e in ests])
+            lp = np.array(lead.pos_m[:2])
+            lv = np.array(lead.vel_mps[:2])
             ang = yaw + self.slots[:, 1]
             offs = self.slots[:, 0:1] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
             slot_pos = lp + offs
             slot_vel = lv + yaw_rate * np.stack([-offs[:, 1], offs[:, 0]], axis=1)
+            d_off, d_rate = self.coord.follower_offsets()
+            ref_pos, ref_vel = slot_pos + d_off, slot_vel + d_rate
             Np = self.mpc.settings.horizon
             steps = (np.arange(1, Np + 1) * self.outer_dt)[None, :, None]
             z_ref = np.concatenate(
-                [slot_pos[:, None, :] + slot_vel[:, None, :] * steps, np.repeat(slot_vel[:, None, :], Np, axis=1)],
+                [ref_pos[:, None, :] + ref_vel[:, None, :] * steps, np.repeat(ref_vel[:, None, :], Np, axis=1)],
                 axis=2,
             )
             out = ugvc.ugv_control_step(
-                self.mpc, self.fl_state, pos, vel, heading, z_ref, self.ugv_params, self.active, self.fl_settings
+                self.mpc,
+                self.fl_state,
+                pos,
+                vel,
+                heading,
+                z_ref,
+                self.ugv_params,
+                self.active,
+                self.fl_settings,
+                u_filter=lambda u: self.coord.filter_accelerations(pos, vel, u),
             )
             self.fl_state = out.fl_state
             for j, name in enumerate(self.fnames):
-                if self.active[j]:
-                    self._send(
-                        WheelSpeedCommand(
-                            name, now, float(out.wheels_radps[j, 0]), float(out.wheels_radps[j, 1]), self._next_seq()
-                        )
+                if name in self.stop_sent:
+                    continue  # removed: it was told to stop and its link is off
+                self._send(
+                    WheelSpeedCommand(
+                        name, now, float(out.wheels_radps[j, 0]), float(out.wheels_radps[j, 1]), self._next_seq()
                     )
+                )
             self._record(now, lead, ref, pos, vel, slot_pos, out.wheels_radps)
         else:
-            self._record(now, lead, ref, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
-        if now >= self.takeoff_done_t + 3.0:
+            self._record(now, lead, ref, pos, vel, np.zeros((0, 2)), np.zeros((0, 2)))
+        if now >= self.takeoff_done_t + 3.0 and self.leader_hold_xyz is None:
             self.alt_err_after_takeoff = max(self.alt_err_after_takeoff, abs(lead.pos_m[2] - ref.pos_m[2]))
         return ref
+
+    def _apply_decision(self, d: Any, now: float) -> None:
+        info = d.to_dict()
+        for key in ("type", "t_s", "vehicle"):
+            info.pop(key, None)
+        level = 3 if d.decision in ("reassign", "degrade", "hold", "abort") else 2
+        self.log.event(d.t_s, "decision", d.vehicle, level=level, **info)
+        reasons: dict[str, StopReason] = {"link_loss": "link_loss", "mocap_loss": "mocap_loss"}
+        for name, cause in d.removed.items():
+            if name not in self.stop_sent:
+                reason = reasons.get(cause, "fault")
+                self._send(StopCommand(name, now, reason, self._next_seq()))
+                self.stop_sent[name] = reason
+
+    def _abort(self, now: float, reason: StopReason, message: str) -> None:
+        if not self.aborted:
+            self.aborted = True
+            self.log.event(now, "abort", self.leader_name, level=4, message=message)
+            self.stop_all(reason)
 
     def _record(
         self,
@@ -348,12 +408,9 @@ class ExperimentRunner:
             self._send(WheelSpeedCommand(name, now, 0.0, 0.0, self._next_seq()))
 
     def _drain_reports(self, now: float) -> None:
-        for name, tr in self.transports.items():
+        for tr in self.transports.values():
             for msg in tr.poll():
-                self.last_report_t[name] = now
-                self.reports.append(msg)
-        if len(self.reports) > 10_000:
-            del self.reports[:-1000]
+                self.coord.on_message(msg, now)
 
     def run(self) -> dict[str, Any]:
         cfg = self.cfg
@@ -368,6 +425,8 @@ class ExperimentRunner:
         ref = uavc.UavReference((0.0, 0.0, 0.0))
         try:
             for k in range(n_ticks):
+                if self.aborted:
+                    break
                 if self.world is not None:
                     self.world.advance(steps)
                 else:
@@ -404,10 +463,11 @@ class ExperimentRunner:
                 else:
                     if k % self.multiple == 0:
                         ref = self._outer_tick(now, k)
-                    pwm, self.uav_state = uavc.inner_step(
-                        self.uav_design, self.uav_state, self._leader_estimate(now), ref
-                    )
-                    self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
+                    if not self.aborted:
+                        pwm, self.uav_state = uavc.inner_step(
+                            self.uav_design, self.uav_state, self._leader_estimate(now), ref
+                        )
+                        self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
                 self.tick_ms.append((self.wall.now() - w0) * 1e3)
                 if self.progress is not None and k % 50 == 0:
                     self.progress(now, cfg.duration_s)
@@ -420,7 +480,8 @@ class ExperimentRunner:
             self.log.event(self.clock.now(), "error", level=4, message=repr(exc))
             raise
         finally:
-            self.stop_all(reason)
+            if not self.aborted:
+                self.stop_all(reason)
             if self.world is not None:
                 self.world.advance(1)  # the vehicles read their stop commands
             for tr in self.transports.values():

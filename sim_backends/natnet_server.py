@@ -179,13 +179,7 @@ class EncAssetDef:
 
 
 EncDescription = (
-    EncMarkerSetDef
-    | EncRigidBodyDef
-    | EncSkeletonDef
-    | EncForcePlateDef
-    | EncDeviceDef
-    | EncCameraDef
-    | EncAssetDef
+    EncMarkerSetDef | EncRigidBodyDef | EncSkeletonDef | EncForcePlateDef | EncDeviceDef | EncCameraDef | EncAssetDef
 )
 
 
@@ -396,11 +390,7 @@ class NatNetEncoder:
             for lab in labels:
                 w.i32(lab)
             if self.v >= (4, 0):
-                names = (
-                    d.marker_names
-                    if d.marker_names is not None
-                    else tuple(f"Marker{i + 1}" for i in range(n))
-                )
+                names = d.marker_names if d.marker_names is not None else tuple(f"Marker{i + 1}" for i in range(n))
                 for name in names:
                     w.cstr(name)
 
@@ -478,9 +468,7 @@ class NatNetEncoder:
 
     # ------------------------------------------------------------------ other server messages
     @staticmethod
-    def sender_block(
-        name: str, app_version: tuple[int, int, int, int], natnet: tuple[int, int, int, int]
-    ) -> bytes:
+    def sender_block(name: str, app_version: tuple[int, int, int, int], natnet: tuple[int, int, int, int]) -> bytes:
         raw = name.encode("utf-8")[:255]
         return raw + b"\x00" * (256 - len(raw)) + bytes(app_version) + bytes(natnet)
 
@@ -641,6 +629,7 @@ class NatNetServerEmulator:
         self._changed_left = 0
         self._inject: list[bytes] = []
         self._paused = False
+        self._history: dict[int, tuple[float, tuple[ServedBody, ...]]] = {}
 
     # ------------------------------------------------------------------ lifetime
     @property
@@ -714,6 +703,11 @@ class NatNetServerEmulator:
         """Stop (or resume) streaming frames; commands are still answered."""
         self._paused = paused
 
+    def served(self, frame_number: int) -> tuple[float, tuple[ServedBody, ...]] | None:
+        """(clock time it was sent, bodies) of a recently streamed frame, for tests."""
+        with self._lock:
+            return self._history.get(frame_number)
+
     @property
     def clients(self) -> list[tuple[str, int]]:
         with self._lock:
@@ -731,13 +725,9 @@ class NatNetServerEmulator:
                     marker_names=tuple(f"{b.name}_{i + 1}" for i in range(len(b.marker_offsets_m))),
                 )
             )
-            out.append(
-                EncMarkerSetDef(b.name, tuple(f"Marker{i + 1}" for i in range(len(b.marker_offsets_m))))
-            )
+            out.append(EncMarkerSetDef(b.name, tuple(f"Marker{i + 1}" for i in range(len(b.marker_offsets_m)))))
         out.append(
-            EncMarkerSetDef(
-                "all", tuple(f"{b.name}_{i + 1}" for b in bodies for i in range(len(b.marker_offsets_m)))
-            )
+            EncMarkerSetDef("all", tuple(f"{b.name}_{i + 1}" for b in bodies for i in range(len(b.marker_offsets_m))))
         )
         return out
 
@@ -822,6 +812,10 @@ class NatNetServerEmulator:
                 log.exception("NatNet emulator: bodies provider failed")
                 bodies = []
             datagrams.append(self.encoder.frame(self._scene(now, bodies)))
+            with self._lock:
+                self._history[self.frame_number] = (now, tuple(bodies))
+                if len(self._history) > 4096:
+                    del self._history[next(iter(self._history))]
             self.frame_number += 1
             self.stats.frames_sent += 1
         for dg in datagrams:

@@ -258,6 +258,7 @@ class CanVehiclePort:
         self.gs_liveness = Liveness(f"can-vehicle[{vehicle}]", o.heartbeat_s, o.lost_after)
         self.gs_liveness.start(_now(clock))
         self.ignored = 0
+        self.gcs_heartbeats = 0
         try:
             self._bus: can.BusABC | None = o.open_bus()
         except (can.CanError, OSError, ValueError, TimeoutError) as exc:
@@ -302,6 +303,7 @@ class CanVehiclePort:
                 self.stats.last_error = str(exc)
                 continue
             if cmd is None:
+                self.gcs_heartbeats += 1
                 self.gs_liveness.beat(now)
             else:
                 out.append(cmd)

@@ -101,6 +101,7 @@ class SimWorld:
     mocap: MocapSimSpec
     fdd: FddSimSpec = FddSimSpec()
     faults: tuple[ScheduledFault, ...] = ()
+    link_outages: tuple[tuple[str, float, float], ...] = ()  # (vehicle, start_s, end_s): radio cut
     seed: int = 0
     watchdog_s: float = 0.5
     _pending: deque[MocapFrame] = field(default_factory=deque)
@@ -234,6 +235,10 @@ class SimWorld:
     def advance(self, n_steps: int) -> None:
         """Run ``n_steps`` physics steps, advancing the clock; commands are read at the start."""
         now = self.clock.now()
+        for name, t0, t1 in self.link_outages:
+            up = not (t0 <= now < t1)
+            if up != self.onboard[name].link_up:
+                self.set_link(name, up)
         self._receive(now)
         self._fdd_and_heartbeats(now)
         dt = self.clock.step_s

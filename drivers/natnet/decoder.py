@@ -127,7 +127,7 @@ def _fast_ctor(cls: type[C]) -> Callable[..., C]:
     if slots is not None and tuple(slots) == tuple(names) and cls.__bases__ == (object,):
         twin = type(f"_{cls.__name__}Builder", (object,), {"__slots__": tuple(names)})
         try:
-            probe = object.__new__(twin)
+            probe: object = object.__new__(twin)
             probe.__class__ = cls
         except TypeError:  # pragma: no cover - layout mismatch on an unusual interpreter
             twin = None
@@ -275,17 +275,13 @@ def _section_size(data: bytes, off: int, end: int, what: str) -> int:
         raise NatNetDecodeError(f"truncated: no room for the {what} section size", off)
     (ds,) = _I32.unpack_from(data, off)
     if ds < 0 or ds > end - off - 4:
-        raise NatNetDecodeError(
-            f"{what} section size {ds} does not fit in the {end - off - 4} bytes left", off
-        )
+        raise NatNetDecodeError(f"{what} section size {ds} does not fit in the {end - off - 4} bytes left", off)
     return ds
 
 
 def _check_section(start: int, off: int, ds: int, what: str) -> None:
     if off - start != ds:
-        raise NatNetDecodeError(
-            f"{what} section size field says {ds} bytes, its content has {off - start}", start
-        )
+        raise NatNetDecodeError(f"{what} section size field says {ds} bytes, its content has {off - start}", start)
 
 
 def _header(data: bytes) -> tuple[int, int]:
@@ -355,9 +351,7 @@ def _decode_legacy_rb(data: bytes, off: int, end: int, lay: FrameLayout) -> tupl
     return _mk_rb(rid, (x, y, z), (qx, qy, qz, qw), err, params, markers), off
 
 
-def _decode_rbs(
-    data: bytes, off: int, end: int, n: int, lay: FrameLayout
-) -> tuple[tuple[RigidBody, ...], int]:
+def _decode_rbs(data: bytes, off: int, end: int, n: int, lay: FrameLayout) -> tuple[tuple[RigidBody, ...], int]:
     if not lay.rb_legacy_markers:
         stop = off + _RB3_SIZE * n
         if stop > end:
@@ -655,9 +649,7 @@ def _trailing(lay: FrameLayout, consumed: int, end: int) -> NatNetDecodeError:
 # ------------------------------------------------------------------------------------ model definitions
 
 
-def decode_modeldef(
-    data: bytes, version: NatNetVersion | str | tuple[int, ...] = NEWEST_VERSION
-) -> ModelDefinitions:
+def decode_modeldef(data: bytes, version: NatNetVersion | str | tuple[int, ...] = NEWEST_VERSION) -> ModelDefinitions:
     """Decode a whole NAT_MODELDEF datagram (header included)."""
     if not isinstance(data, bytes):
         data = bytes(data)
@@ -675,13 +667,9 @@ def decode_modeldef(
         exc.msg_id = msg_id
         raise
     except (struct.error, IndexError, ValueError, OverflowError, MemoryError) as exc:  # pragma: no cover
-        raise NatNetDecodeError(
-            f"malformed model definition ({type(exc).__name__}: {exc})", None, msg_id
-        ) from exc
+        raise NatNetDecodeError(f"malformed model definition ({type(exc).__name__}: {exc})", None, msg_id) from exc
     if off != end:
-        raise NatNetDecodeError(
-            f"model definition ends at byte {off} but the datagram has {end}", off, msg_id
-        )
+        raise NatNetDecodeError(f"model definition ends at byte {off} but the datagram has {end}", off, msg_id)
     return ModelDefinitions(descs, NatNetVersion(eff[0], eff[1]))
 
 
@@ -722,9 +710,7 @@ def _rb_description(data: bytes, off: int, end: int, v: tuple[int, int]) -> tupl
     return RigidBodyDescription(name, rb_id, parent, offset, rot, positions, labels, names), off
 
 
-def _decode_descriptions(
-    data: bytes, off: int, end: int, v: tuple[int, int]
-) -> tuple[tuple[Description, ...], int]:
+def _decode_descriptions(data: bytes, off: int, end: int, v: tuple[int, int]) -> tuple[tuple[Description, ...], int]:
     nd = _count(data, off, end, 4, "description")
     off += 4
     sized = v >= (4, 1)
@@ -844,9 +830,7 @@ def _decode_descriptions(
             desc = UnknownDescription(dtype, data[off : off + size])
             off += size
         else:
-            raise NatNetDecodeError(
-                f"unknown description type {dtype} (no size field before NatNet 4.1)", start - 4
-            )
+            raise NatNetDecodeError(f"unknown description type {dtype} (no size field before NatNet 4.1)", start - 4)
         if sized and off - start != size:
             raise NatNetDecodeError(
                 f"description type {dtype} size field says {size} bytes, its content has {off - start}", start
@@ -889,9 +873,7 @@ def _check_declared(data: bytes, n: int, msg_id: int) -> None:
 def _server_info(data: bytes, n: int) -> ServerInfo:
     _check_declared(data, n, NAT_SERVERINFO)
     if n < 264:
-        raise NatNetDecodeError(
-            f"server info payload of {n} bytes is shorter than the 264-byte sSender", 2, 1
-        )
+        raise NatNetDecodeError(f"server info payload of {n} bytes is shorter than the 264-byte sSender", 2, 1)
     sender = _sender(data, 4, 4 + n)
     if n < 279:
         return ServerInfo(sender)
@@ -975,9 +957,7 @@ class StreamDecoder:
     ``version`` given explicitly (not None) is never overridden by server info.
     """
 
-    def __init__(
-        self, version: NatNetVersion | str | None = None, clock_frequency_hz: float | None = None
-    ) -> None:
+    def __init__(self, version: NatNetVersion | str | None = None, clock_frequency_hz: float | None = None) -> None:
         self.fixed_version = NatNetVersion.of(version) if version is not None else None
         self.version: NatNetVersion | None = self.fixed_version
         self.clock_frequency_hz = clock_frequency_hz

@@ -244,9 +244,7 @@ def _udp_from_ip(ip: bytes, t_s: float, frags: _Reassembler) -> CapturedDatagram
         src = str(ipaddress.IPv4Address(ip[12:16]))
         dst = str(ipaddress.IPv4Address(ip[16:20]))
         payload = ip[ihl : min(total, len(ip))] if total >= ihl else ip[ihl:]
-        whole = frags.add(
-            (src, dst, ident, proto), (flags_frag & 0x1FFF) * 8, payload, bool(flags_frag & 0x2000)
-        )
+        whole = frags.add((src, dst, ident, proto), (flags_frag & 0x1FFF) * 8, payload, bool(flags_frag & 0x2000))
         if whole is None:
             return None
         return _udp(whole, src, dst, t_s)
@@ -353,9 +351,7 @@ class PcapngWriter:
         pkt = ipv4_udp_packet(src, sport, dst, dport, payload, self._ident)
         ticks = max(0, round(t_s * 1e9))
         pad = (-len(pkt)) % 4
-        body = (
-            struct.pack("<IIIII", 0, ticks >> 32, ticks & 0xFFFFFFFF, len(pkt), len(pkt)) + pkt + b"\0" * pad
-        )
+        body = struct.pack("<IIIII", 0, ticks >> 32, ticks & 0xFFFFFFFF, len(pkt), len(pkt)) + pkt + b"\0" * pad
         self._f.write(_block(6, body))
 
     def flush(self) -> None:

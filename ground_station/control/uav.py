@@ -66,9 +66,11 @@ class SmcGains:
 class UavGains:
     """Gains of the UAV controller; the defaults suit the default :class:`QuadrotorParams` (Qball-X4).
 
-    Inside the boundary layers the defaults are equivalent to: altitude ω_n ≈ 2.8 rad/s, ζ ≈ 1.06;
-    yaw ω_n = 4 rad/s, ζ = 1; roll/pitch ω_n = 10 rad/s, ζ = 1. The x/y LQR (Q = diag(4, 1), R = 1)
-    gives ≈ 2 (m/s²)/m and ≈ 2.2 (m/s²)/(m/s), i.e. ω_n ≈ 1.4 rad/s, ζ ≈ 0.8.
+    Inside the boundary layers the defaults are equivalent to linear loops: altitude s² + 6 s + 8
+    (poles −2, −4: ω_n ≈ 2.8 rad/s, ζ ≈ 1.06), with the integral term (near the setpoint) poles −4, −1,
+    −1; yaw ω_n = 4 rad/s, ζ = 1; roll/pitch ω_n = 10 rad/s, ζ = 1 (both poles at −λ).
+    The x/y LQR (Q = diag(4, 1), R = 1, continuous) gives k_pos = 2 (m/s²)/m, k_vel = √5 (m/s²)/(m/s),
+    i.e. ω_n ≈ 1.4 rad/s, ζ ≈ 0.79; at 50 Hz the discrete gain is within 3 % of it.
     """
 
     altitude: SmcGains = field(default_factory=lambda: SmcGains(lam_ps=2.0, k=4.0, boundary=1.0))
@@ -221,6 +223,8 @@ def design(
     for name, s in (("altitude", g.altitude), ("yaw", g.yaw), ("attitude", g.attitude)):
         if not (s.lam_ps > 0.0 and s.k > 0.0 and s.boundary > 0.0):
             raise ValueError(f"SMC {name} gains must be > 0")
+    if g.motor_tc_s < 0.0:
+        raise ValueError("motor_tc_s must be ≥ 0")
     if not 0.0 < g.max_tilt_rad < 0.5 * math.pi:
         raise ValueError("max_tilt_rad must be in (0, π/2)")
     k = lqr_gain(g, outer_dt_s)

@@ -21,7 +21,7 @@ Units are SI (m, s, rad) and given in the names.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -77,7 +77,10 @@ class MpcSettings:
     - ``u_max_mps2``: box |u1|, |u2| ≤ u_max (m/s²).
     - ``v_max_mps``: box |ẋ|, |ẏ| ≤ v_max on the predicted velocities (m/s).
     - ``eps_abs``, ``eps_rel``, ``max_iter``, ``check_termination``, ``time_limit_s`` (0 = none):
-      OSQP settings; ``adaptive_rho`` likewise.
+      OSQP settings; ``adaptive_rho`` likewise. The tolerances are essentially absolute on
+      purpose: OSQP's relative criterion scales with ‖q‖, which grows with the tracking error, and
+      eps_rel = 1e-4 let u drift up to 2e-2 m/s² from the optimum in saturated transients; with the
+      defaults the returned u was within 1e-3 m/s² of a 1e-9-tolerance solve in those tests.
     """
 
     dt_s: float = 0.02
@@ -91,7 +94,7 @@ class MpcSettings:
     u_max_mps2: float = 1.0
     v_max_mps: float = 0.3
     eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
+    eps_rel: float = 1e-6
     max_iter: int = 4000
     check_termination: int = 5
     time_limit_s: float = 0.0
@@ -207,10 +210,8 @@ class FormationMpc:
         gam = gam_full @ hold
 
         q1 = np.diag([s.q_pos, s.q_vel])
-        if s.terminal_lqr:
-            qn = scipy.linalg.solve_discrete_are(a1, b1, q1, np.array([[s.r_acc]]))
-        else:
-            qn = q1.copy()
+        r1 = np.array([[s.r_acc]])
+        qn = scipy.linalg.solve_discrete_are(a1, b1, q1, r1) if s.terminal_lqr else q1.copy()
         qn = s.terminal_scale * qn
         qbar = np.kron(np.eye(np_), q1)
         qbar[-2:, -2:] = qn
@@ -219,10 +220,7 @@ class FormationMpc:
 
         self._phi: FloatArray = phi
         self._gam: FloatArray = gam
-        import os
-        cs = float(os.environ.get("MPC_COST_SCALE", "1")) / float(np.linalg.eigvalsh(h)[0]) if os.environ.get("MPC_COST_SCALE") else 1.0
-        h = h * cs
-        self._qbar_gam: FloatArray = cs * (qbar @ gam)  # (2Np, Nc): q = (Φ s0 − S_ref) @ (Q̄ Γ)
+        self._qbar_gam: FloatArray = qbar @ gam  # (2Np, Nc): q = (Φ s0 − S_ref) @ (Q̄ Γ)
         self._hess: FloatArray = h
         # Velocity rows in units of "summed inputs" (integers) for conditioning: v_i − v0 = dt · C U.
         self._count: FloatArray = hold.cumsum(axis=0)  # (Np, Nc)
@@ -301,6 +299,25 @@ class FormationMpc:
         hi[:, nc:] = (v_hi - v0c) / dt
         return lo.ravel(), hi.ravel()
 
+    def _run_osqp(self, robots: IntArray, q: FloatArray, l: FloatArray, u: FloatArray) -> Any:
+        """Update (or set up, if the active set changed) and solve; returns OSQP's result object."""
+        k = robots.shape[0]
+        if self.rebuild_each_tick:
+            self.setups += 1
+            return self._new_solver(k, q, l, u).solve(raise_error=False)
+        if self._solver is not None and np.array_equal(robots, self._robots):
+            self._solver.update(q=q, l=l, u=u)
+        else:
+            self._solver = None
+            solver = self._new_solver(k, q, l, u)
+            self.setups += 1
+            xw, yw = self._x_store[robots].ravel(), self._y_store[robots].ravel()
+            if np.any(xw) or np.any(yw):
+                solver.warm_start(x=xw, y=yw)
+            self._solver = solver
+            self._robots = robots
+        return self._solver.solve(raise_error=False)
+
     # ------------------------------------------------------------------ API
 
     def predict(self, z0: npt.ArrayLike, inputs: npt.ArrayLike) -> FloatArray:
@@ -378,27 +395,32 @@ class FormationMpc:
             sref_4[:, 0] = rk[:, :, [0, 2]]
             sref_4[:, 1] = rk[:, :, [1, 3]]
             sref = sref_4.reshape(2 * k, 2 * np_)
-            qv = ((s0 @ self._phi.T - sref) @ self._qbar_gam).ravel()
-            lo, hi = self._bounds(s0[:, 1])
+            with np.errstate(over="ignore", invalid="ignore"):
+                q_blocks = (s0 @ self._phi.T - sref) @ self._qbar_gam  # (2k, Nc)
+                lo, hi = self._bounds(s0[:, 1])
+            # absurd but finite estimates (|z| ~ 1e300) overflow: handle them like non-finite ones
+            lo2, hi2 = lo.reshape(k, -1), hi.reshape(k, -1)
+            over = ~(
+                np.all(np.isfinite(q_blocks.reshape(k, -1)), axis=1)
+                & np.all(np.isfinite(lo2), axis=1)
+                & np.all(np.isfinite(hi2), axis=1)
+            )
+            if np.any(over):
+                q_blocks.reshape(k, -1)[over] = 0.0
+                rest_lo, rest_hi = self._bounds(np.zeros(2))
+                lo2[over] = rest_lo
+                hi2[over] = rest_hi
+                braking[robots[over]] = True
+            qv = q_blocks.ravel()
 
-            same_set = self._solver is not None and np.array_equal(robots, self._robots)
-            if self.rebuild_each_tick:
-                solver = self._new_solver(k, qv, lo, hi)
-                self.setups += 1
-            elif same_set and self._solver is not None:
-                solver = self._solver
-                solver.update(q=qv, l=lo, u=hi)
-            else:
-                solver = self._new_solver(k, qv, lo, hi)
-                xw, yw = self._x_store[robots].ravel(), self._y_store[robots].ravel()
-                if np.any(xw) or np.any(yw):
-                    solver.warm_start(x=xw, y=yw)
-                self._solver = solver
-                self._robots = robots
-                self.setups += 1
-            res = solver.solve(raise_error=False)
-            status_val = int(res.info.status_val)
-            ok = status_val in _USABLE and res.x is not None
+            try:
+                res = self._run_osqp(robots, qv, lo, hi)
+                status, status_val = str(res.info.status), int(res.info.status_val)
+                iters, run_time = int(res.info.iter), float(res.info.run_time)
+                ok = status_val in _USABLE and res.x is not None and res.y is not None
+            except (osqp.OSQPException, ValueError, RuntimeError) as exc:  # never let the loop die here
+                status, status_val, iters, run_time, ok = f"osqp error: {exc!r}", -1, 0, 0.0, False
+                self._solver = None  # set up afresh next tick
             nonfinite = np.zeros(k, dtype=bool)
             if ok:
                 x = np.array(res.x, dtype=np.float64).reshape(k, 2, nc)  # (robot, axis, step)
@@ -411,20 +433,14 @@ class FormationMpc:
                 self._y_store[robots[keep]] = y[keep]
             else:
                 nonfinite[:] = True
-            if np.any(nonfinite) and not self.rebuild_each_tick:
+            if np.any(nonfinite):
                 # never warm-start from a poisoned or failed iterate
                 self._x_store[robots[nonfinite]] = 0.0
                 self._y_store[robots[nonfinite]] = 0.0
-                solver.warm_start(x=self._x_store[robots].ravel(), y=self._y_store[robots].ravel())
+                if self._solver is not None and not self.rebuild_each_tick:
+                    self._solver.warm_start(x=self._x_store[robots].ravel(), y=self._y_store[robots].ravel())
             braking[robots[nonfinite]] = True
-            info = MpcSolveInfo(
-                str(res.info.status),
-                status_val,
-                ok,
-                int(res.info.iter),
-                float(res.info.run_time),
-                braking.copy(),
-            )
+            info = MpcSolveInfo(status, status_val, ok, iters, run_time, braking.copy())
         if np.any(braking):
             u_seq[np.flatnonzero(braking)] = self.braking_input(z[braking])[:, None, :]
         self.last_inputs = u_seq
@@ -622,8 +638,12 @@ def ugv_control_step(
     params: UnicycleParams | Sequence[UnicycleParams],
     active: npt.ArrayLike | None = None,
     fl: FlSettings | None = None,
+    u_filter: Callable[[FloatArray], FloatArray] | None = None,
 ) -> UgvControlOutput:
     """One control tick for ``n`` robots: estimate + references → MPC → FL → wheel setpoints.
+
+    ``u_filter``, if given, maps the MPC's accelerations ``(n, 2)`` to the ones FL receives (the
+    CBF safety filter of :mod:`ground_station.ftcc.collision` plugs in here).
 
     - ``pos_m`` ``(n, 2)`` [x, y], ``vel_mps`` ``(n, 2)`` [ẋ, ẏ] (estimates, e.g. mocap finite
       differences), ``heading_rad`` ``(n,)``.
@@ -651,6 +671,8 @@ def ugv_control_step(
 
     z0 = np.concatenate([pos, vel], axis=1)
     u = mpc.solve(z0, z_ref, act)
+    if u_filter is not None:
+        u = np.asarray(u_filter(u), dtype=np.float64).reshape(n, 2)
     xi_in = np.where(act, fl_state.xi_mps, 0.0)
     v, om, _ = fl_step(
         FlState(xi_in),

@@ -294,9 +294,7 @@ class Decision:
             "decision": self.decision,
             "gamma": self.gamma,
             "cause": self.cause,
-            "slot_map": {
-                k: {"distance_m": s.distance_m, "angle_deg": s.angle_deg} for k, s in self.slot_map.items()
-            },
+            "slot_map": {k: {"distance_m": s.distance_m, "angle_deg": s.angle_deg} for k, s in self.slot_map.items()},
             "removed": dict(self.removed),
         }
 
@@ -354,9 +352,7 @@ def _outside_confirmed(g: float, vs: VehicleState, s: SupervisorSettings) -> boo
     return s.allow_recovery and g <= s.nominal_gamma_max - h
 
 
-def _observe(
-    vs: VehicleState, g: float, t_s: float, s: SupervisorSettings
-) -> tuple[VehicleState, Candidate | None]:
+def _observe(vs: VehicleState, g: float, t_s: float, s: SupervisorSettings) -> tuple[VehicleState, Candidate | None]:
     """Feed one sample; returns the new vehicle state and the confirmed candidate, if any."""
     if not _outside_confirmed(g, vs, s):
         return replace(vs, candidate=None), None
@@ -493,9 +489,7 @@ def supervisor_step(
         cause, leader_gamma = removed_now[s.leader]
         aborted = True
         decisions.append(
-            Decision(
-                now_s, s.leader, "abort", leader_gamma, cause, slot_map, MappingProxyType({s.leader: cause})
-            )
+            Decision(now_s, s.leader, "abort", leader_gamma, cause, slot_map, MappingProxyType({s.leader: cause}))
         )
     lost = sorted(n for n in removed_now if n in state.followers)
     if lost:

@@ -48,7 +48,16 @@ TRANSPORTS = (
     "zenoh-peer",
 )
 NETWORK = {"mavlink-udpout", "mavlink-udpin", "mavlink-signed", "can-socketcand", "zenoh-peer"}
-STOP_REASONS: tuple[StopReason, ...] = ("exit", "error", "estop", "link_loss", "fault", "mocap_loss", "operator", "hold")
+STOP_REASONS: tuple[StopReason, ...] = (
+    "exit",
+    "error",
+    "estop",
+    "link_loss",
+    "fault",
+    "mocap_loss",
+    "operator",
+    "hold",
+)
 
 
 def socket_fds() -> set[int]:
@@ -70,9 +79,14 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return port
 
 
-def wait_until(pred: Callable[[], object], timeout: float = 3.0, step: float = 0.0005) -> bool:
+def wait_until(
+    pred: Callable[[], object], timeout: float = 3.0, step: float = 0.0005, *, each: Callable[[], object] | None = None
+) -> bool:
+    """Poll until ``pred()`` is truthy (calling ``each()`` before every try) or ``timeout`` passes."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
+        if each is not None:
+            each()
         if pred():
             return True
         time.sleep(step)
@@ -105,14 +119,14 @@ class Link:
         self.got_reports.extend(self.ground.poll())
 
     def wait_commands(self, n: int, timeout: float = 3.0) -> list[Command]:
-        assert wait_until(lambda: (self.pump(), len(self.got_commands) >= n)[1], timeout), (
+        assert wait_until(lambda: len(self.got_commands) >= n, timeout, each=self.pump), (
             f"{self.name}: {len(self.got_commands)} of {n} commands arrived"
         )
         out, self.got_commands = self.got_commands, []
         return out
 
     def wait_reports(self, n: int, timeout: float = 3.0) -> list[VehicleMessage]:
-        assert wait_until(lambda: (self.pump(), len(self.got_reports) >= n)[1], timeout), (
+        assert wait_until(lambda: len(self.got_reports) >= n, timeout, each=self.pump), (
             f"{self.name}: {len(self.got_reports)} of {n} reports arrived"
         )
         out, self.got_reports = self.got_reports, []
@@ -225,9 +239,7 @@ def foreign_command(name: str, kind: str) -> bytes:
     return b"GS\x02\x03" + bytes(13)
 
 
-def build_link(
-    name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | None = None, query: str = ""
-) -> Link:
+def build_link(name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | None = None, query: str = "") -> Link:
     """Open the ground-station transport and the vehicle end of ``name`` (see TRANSPORTS)."""
     clock = SimClock(0.001)
     run_dir = tmp_path / "run"
@@ -272,7 +284,10 @@ def sample_commands(kind: str) -> list[Command]:
     t = 1.25
     out: list[Command] = []
     if kind == "uav":
-        out += [MotorPwmCommand(VEHICLE, t, (0.010, 0.020, 0.030, 0.040), 1), MotorPwmCommand(VEHICLE, t, (0.0, 0.05, 0.0286, 0.001), 2)]
+        out += [
+            MotorPwmCommand(VEHICLE, t, (0.010, 0.020, 0.030, 0.040), 1),
+            MotorPwmCommand(VEHICLE, t, (0.0, 0.05, 0.0286, 0.001), 2),
+        ]
     else:
         out += [WheelSpeedCommand(VEHICLE, t, 3.0, -2.0, 1), WheelSpeedCommand(VEHICLE, t, -11.5, 0.25, 2)]
     out += [StopCommand(VEHICLE, t, r, 3 + i) for i, r in enumerate(STOP_REASONS)]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -200,7 +201,7 @@ def random_problem(n: int, seed: int) -> tuple[FloatArray, FloatArray]:
 
 
 def test_settings_validation_names_the_field() -> None:
-    bad = {
+    bad: dict[str, Any] = {
         "dt_s": 0.0,
         "horizon": 0,
         "control_horizon": 16,
@@ -264,9 +265,9 @@ def test_initial_speed_above_the_bound_is_feasible_and_brakes() -> None:
     assert np.all(np.isfinite(u))
 
 
-@pytest.mark.parametrize("eps, atol", [(S.eps_abs, 2e-3), (1e-8, 1e-5)])
-def test_batched_solve_equals_single_robot_solves(eps: float, atol: float) -> None:
-    settings = dataclasses.replace(S, eps_abs=eps, eps_rel=eps, max_iter=50000)
+@pytest.mark.parametrize("eps, atol", [(None, 2e-3), (1e-8, 1e-5)])
+def test_batched_solve_equals_single_robot_solves(eps: float | None, atol: float) -> None:
+    settings = S if eps is None else dataclasses.replace(S, eps_abs=eps, eps_rel=eps, max_iter=50000)
     n = 6
     z0, ref = random_problem(n, seed=2)
     batched = FormationMpc(settings, n).solve(z0, ref)
@@ -275,11 +276,10 @@ def test_batched_solve_equals_single_robot_solves(eps: float, atol: float) -> No
     assert np.abs(batched).max() > 0.1  # not a trivial problem
 
 
-@pytest.mark.parametrize("eps, atol", [(S.eps_abs, 1e-2), (1e-7, 1e-4)])
-def test_rebuild_each_tick_matches_warm_started(eps: float, atol: float) -> None:
-    # Default tolerances (1e-4) stop OSQP up to ~1e-2 m/s² (1 % of u_max) from the exact optimum in
-    # saturated transients; the two solvers stop at different iterates, hence the looser atol.
-    settings = dataclasses.replace(S, eps_abs=eps, eps_rel=eps, max_iter=50000)
+@pytest.mark.parametrize("eps, atol", [(None, 2e-3), (1e-7, 1e-4)])
+def test_rebuild_each_tick_matches_warm_started(eps: float | None, atol: float) -> None:
+    # Saturated transients from random starts: the hardest case for the solver tolerances.
+    settings = S if eps is None else dataclasses.replace(S, eps_abs=eps, eps_rel=eps, max_iter=50000)
     n = 4
     warm = FormationMpc(settings, n)
     naive = FormationMpc.build_naive(settings, n)
@@ -299,8 +299,8 @@ def test_rebuild_each_tick_matches_warm_started(eps: float, atol: float) -> None
             s = z[:, [axis, axis + 2]] @ a1.T + u_w[:, [axis]] @ b1.T
             z[:, axis], z[:, axis + 2] = s[:, 0], s[:, 1]
     assert warm.setups == 1 and naive.setups == 60
-    if eps == S.eps_abs:
-        assert np.mean(iters_warm[10:]) < 60  # warm start pays off
+    if eps is None:
+        assert np.mean(iters_warm[10:]) < 100  # warm start pays off (cold: ≈ 180)
 
 
 def test_inactive_robots_get_zero_and_are_left_out_of_the_problem() -> None:
