@@ -19,6 +19,8 @@ Endpoints are explicit: ``connect`` and ``listen`` take ``tcp/127.0.0.1:7447``-s
 scouting is off unless ``scouting=multicast``. One Zenoh session per process is shared by every
 transport with the same mode and endpoints (reference-counted; closed with its last user).
 Subscribers use ring-buffer handlers polled with ``try_recv`` — no Python runs on Zenoh's threads.
+Publishers batch (``express`` off: express publishers lost up to 60 % of a 200-message burst here) and
+use congestion control DROP, except stop commands and fault reports, which BLOCK.
 
 Other options: ``lost_after=3``, ``heartbeat_s=1.0`` (the vehicle is lost after that many missed
 heartbeats, or at once when its liveliness token disappears).
@@ -40,6 +42,7 @@ from ground_station.messages import (
     FaultReport,
     Heartbeat,
     RigidBodyPose,
+    StopCommand,
     Telemetry,
     VehicleMessage,
 )
@@ -54,6 +57,7 @@ ENCODING = "application/octet-stream;ftcc-wire/1"
 POSE_ENCODING = "application/octet-stream;ftcc-pose/1"
 REPORT_LEAVES = {"fault": FaultReport, "telemetry": Telemetry, "heartbeat": Heartbeat}
 RING_CAPACITY = 1024
+_BLOCK = zenoh.CongestionControl.BLOCK
 MAX_SAMPLES_PER_POLL = 4096
 _CHUNK_RE = re.compile(r"^[^/*$#?@\s]+$")
 
@@ -231,11 +235,7 @@ class Liveness:
         if not self.lost and (not present or not self.alive(now_s)):
             self.lost = True
             self.lost_count += 1
-            why = (
-                "liveliness token gone"
-                if not present
-                else f"no heartbeat for {now_s - self.last_heartbeat_s:.2f} s"
-            )
+            why = "liveliness token gone" if not present else f"no heartbeat for {now_s - self.last_heartbeat_s:.2f} s"
             log.warning("%s: link lost (%s)", self.name, why)
             return True
         return False
@@ -264,17 +264,14 @@ class ZenohTransport(Transport):
         self._sub: Any = None
         self._live_sub: Any = None
         self._token: zenoh.LivelinessToken | None = None
+        self._cmd_key = self.options.key(vehicle, "cmd")
 
     def _open(self) -> None:
         o, v = self.options, self.vehicle
         self._session = s = acquire_session(o)
         try:
-            self._pub_cmd = s.declare_publisher(
-                o.key(v, "cmd"), encoding=zenoh.Encoding(ENCODING), express=True
-            )
-            self._pub_pose = s.declare_publisher(
-                o.key(v, "pose"), encoding=zenoh.Encoding(POSE_ENCODING), express=True
-            )
+            self._pub_cmd = s.declare_publisher(o.key(v, "cmd"), encoding=zenoh.Encoding(ENCODING))
+            self._pub_pose = s.declare_publisher(o.key(v, "pose"), encoding=zenoh.Encoding(POSE_ENCODING))
             self._sub = s.declare_subscriber(f"{o.prefix}/{v}/*", zenoh.handlers.RingChannel(RING_CAPACITY))
             self._live_sub = s.liveliness().declare_subscriber(
                 o.key(v, "alive"), zenoh.handlers.RingChannel(64), history=True
@@ -300,8 +297,13 @@ class ZenohTransport(Transport):
         pub = self._pub_cmd
         if pub is None:
             return
+        data = self.codec.encode_command(command)
         try:
-            pub.put(self.codec.encode_command(command))
+            if isinstance(command, StopCommand) and self._session is not None:
+                # A stop must not be dropped by congestion control (setpoints may: the next one follows).
+                self._session.put(self._cmd_key, data, encoding=ENCODING, congestion_control=_BLOCK)
+            else:
+                pub.put(data)
         except zenoh.ZError as exc:
             self.stats.dropped += 1
             self.stats.last_error = f"put: {exc}"

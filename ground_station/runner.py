@@ -227,7 +227,7 @@ class ExperimentRunner:
                 continue
             try:
                 self._send(StopCommand(name, t, reason, self._next_seq()))
-                self.stop_sent[name] = reason
+                self.stop_sent.setdefault(name, reason)  # keep the first reason (e.g. "fault")
             except Exception as exc:
                 log.error("stop to %s failed: %s", name, exc)
         self.log.event(t, "stop_all", reason=reason)

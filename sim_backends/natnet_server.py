@@ -601,7 +601,8 @@ class NatNetServerEmulator:
         if rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
         self.version = version
-        self.encoder = NatNetEncoder(version)
+        self.encoder = NatNetEncoder(version)  # the streamed bitstream ("Bitstream,M.m" can change it)
+        self._native = NatNetEncoder(version)  # the server's own NatNet version, for server info
         self._bodies = bodies or (lambda t: ())
         self.host = host
         self._command_port_req = command_port
@@ -778,11 +779,17 @@ class NatNetServerEmulator:
                     data, addr = cmd.recvfrom(65536)
                 except OSError:
                     continue
-                self._handle(data, addr)
+                try:
+                    self._handle(data, addr)
+                except Exception:  # a bad request or provider must not stop the server
+                    log.exception("NatNet emulator: error handling a datagram from %s:%d", *addr[:2])
                 continue
             now = self.clock.now()
             if now >= next_t:
-                self._send_frame(now)
+                try:
+                    self._send_frame(now)
+                except Exception:
+                    log.exception("NatNet emulator: error sending a frame")
                 next_t += period
                 if next_t < now - period:  # fell behind (e.g. a paused debugger): resynchronise
                     next_t = now + period
@@ -844,7 +851,7 @@ class NatNetServerEmulator:
                 with self._lock:
                     self._clients[addr] = now
             self._send(
-                enc.server_info(
+                self._native.server_info(
                     self.app_name,
                     (3, 1, 0, 0),
                     self.clock_hz,

@@ -309,9 +309,7 @@ class SocketcandBroker:
         with contextlib.suppress(KeyError, ValueError):
             self._sel.unregister(client.sock)
         client.sock.close()
-        log.debug(
-            "client %s:%d gone (%s; %d in, %d out)", *client.addr, why, client.frames_in, client.frames_out
-        )
+        log.debug("client %s:%d gone (%s; %d in, %d out)", *client.addr, why, client.frames_in, client.frames_out)
 
     @property
     def client_count(self) -> int:
@@ -319,16 +317,12 @@ class SocketcandBroker:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description="User-space CAN bus speaking the socketcand rawmode protocol"
-    )
+    parser = argparse.ArgumentParser(description="User-space CAN bus speaking the socketcand rawmode protocol")
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port (default {DEFAULT_PORT})")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(message)s"
-    )
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(message)s")
     broker = SocketcandBroker(args.host, args.port)
 
     def _terminate(signum: int, frame: FrameType | None) -> None:

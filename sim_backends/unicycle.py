@@ -74,9 +74,7 @@ class UnicycleBackend:
         self.params: tuple[UnicycleParams, ...] = tuple(plist)
         self.wheel_radius_m: FloatArray = np.array([p.wheel_radius_m for p in plist], dtype=np.float64)
         self.half_track_m: FloatArray = np.array([p.half_track_m for p in plist], dtype=np.float64)
-        self.wheel_speed_max_radps: FloatArray = np.array(
-            [p.wheel_speed_max_radps for p in plist], dtype=np.float64
-        )
+        self.wheel_speed_max_radps: FloatArray = np.array([p.wheel_speed_max_radps for p in plist], dtype=np.float64)
         if np.any(self.wheel_radius_m <= 0) or np.any(self.half_track_m <= 0):
             raise ValueError("wheel_radius_m and half_track_m must be > 0")
         if np.any(self.wheel_speed_max_radps < 0):

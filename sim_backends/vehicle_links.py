@@ -113,9 +113,7 @@ class LoopbackVehiclePort(LoopbackPort):
 class MavlinkVehiclePort:
     """A simulated vehicle's MAVLink 2 UDP endpoint (signed when the URL names a key)."""
 
-    def __init__(
-        self, url: DriverUrl, vehicle: str, kind: str, index: int, clock: Clock | None = None
-    ) -> None:
+    def __init__(self, url: DriverUrl, vehicle: str, kind: str, index: int, clock: Clock | None = None) -> None:
         self.url = url
         self.vehicle = vehicle
         self.clock = clock
@@ -243,9 +241,7 @@ class MavlinkVehiclePort:
 class CanVehiclePort:
     """A simulated vehicle's node on the CAN bus named by the ground station's URL."""
 
-    def __init__(
-        self, url: DriverUrl, vehicle: str, kind: str, index: int, clock: Clock | None = None
-    ) -> None:
+    def __init__(self, url: DriverUrl, vehicle: str, kind: str, index: int, clock: Clock | None = None) -> None:
         self.url = url
         self.vehicle = vehicle
         self.clock = clock
@@ -357,9 +353,7 @@ class ZenohVehiclePort:
     """A simulated vehicle's Zenoh keys: subscribes to its commands and poses, publishes its reports,
     holds its liveliness token ``<prefix>/<vehicle>/alive``."""
 
-    def __init__(
-        self, url: DriverUrl, vehicle: str, kind: str, index: int, clock: Clock | None = None
-    ) -> None:
+    def __init__(self, url: DriverUrl, vehicle: str, kind: str, index: int, clock: Clock | None = None) -> None:
         self.url = url
         self.vehicle = check_chunk(vehicle, "vehicle name")
         self.clock = clock
@@ -373,10 +367,11 @@ class ZenohVehiclePort:
         self._entities: list[Any] = []
         try:
             enc = zenoh.Encoding(ENCODING)
+            block = zenoh.CongestionControl.BLOCK  # a fault report must not be dropped under congestion
             self._pubs = {
-                FaultReport: s.declare_publisher(o.key(vehicle, "fault"), encoding=enc, express=True),
-                Telemetry: s.declare_publisher(o.key(vehicle, "telemetry"), encoding=enc, express=True),
-                Heartbeat: s.declare_publisher(o.key(vehicle, "heartbeat"), encoding=enc, express=True),
+                FaultReport: s.declare_publisher(o.key(vehicle, "fault"), encoding=enc, congestion_control=block),
+                Telemetry: s.declare_publisher(o.key(vehicle, "telemetry"), encoding=enc),
+                Heartbeat: s.declare_publisher(o.key(vehicle, "heartbeat"), encoding=enc),
             }
             self._entities.extend(self._pubs.values())
             self._cmd = s.declare_subscriber(o.key(vehicle, "cmd"), zenoh.handlers.RingChannel(RING_CAPACITY))

@@ -1,4 +1,4 @@
-"""NatNet datagram decoder, bitstream 2.0 → 4.2 (tested on real 2.5, 2.6, 2.7, 2.9, 3.0 captures).
+"""NatNet datagram decoder, bitstream 2.5 → 4.2 (real captures: 2.5, 2.6, 2.7, 2.9, 3.0; synthetic: 3.1 → 4.2).
 
 Entry points:
 
@@ -22,9 +22,13 @@ Layout decisions where the SDK samples disagree (see ``shared/reference/natnet-w
 * Messages other than frames and model definitions may carry trailing bytes (the official Python
   sample appends a NUL to every request); frames and model definitions may not.
 
-Speed: rows are read with precompiled :class:`struct.Struct` objects; records are built with
-:func:`_fast_ctor` (slot descriptors instead of the frozen dataclass ``__init__``, which goes through
-``object.__setattr__`` per field and costs twice as much).
+Speed (CPU time on the 2-core dev VM, loaded; ``tests/natnet/test_decoder_perf.py`` prints it): the
+real 336-byte 3.0 frame (1 body, 5 + 6 markers) ≈ 8 µs, a synthetic 10-body 3.1 frame ≈ 19 µs
+(≈ 53 000 frames/s), 50 bodies ≈ 64 µs. How: fields are read with precompiled
+:class:`struct.Struct` objects (one ``iter_unpack`` per rigid-body section, a single ``unpack_from``
+for the whole 3.0+ suffix); the fixed-size marker sections are validated and kept as bytes, unpacked
+on access (see :mod:`.messages`); records are built by :func:`_fast_ctor`, which skips the frozen
+dataclass ``__init__`` (one ``object.__setattr__`` call per field, ~3× slower).
 """
 
 from __future__ import annotations
@@ -279,9 +283,8 @@ def _section_size(data: bytes, off: int, end: int, what: str) -> int:
     return ds
 
 
-def _check_section(start: int, off: int, ds: int, what: str) -> None:
-    if off - start != ds:
-        raise NatNetDecodeError(f"{what} section size field says {ds} bytes, its content has {off - start}", start)
+def _size_mismatch(start: int, off: int, ds: int, what: str) -> NatNetDecodeError:
+    return NatNetDecodeError(f"{what} section size field says {ds} bytes, its content has {off - start}", start - 4)
 
 
 def _header(data: bytes) -> tuple[int, int]:
@@ -397,12 +400,12 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
     off = 12
 
     # -- marker sets: count [DS] {name, n, n × xyz}
-    if n < 0 or n * 5 > end - off:
-        raise _bad_count(n, "marker set", off - 4, end - off)
     if ds_on:
-        ds = _section_size(data, off, end, "marker-set")
+        (ds,) = i32(data, off)
         off += 4
-        start = off
+    start = off
+    if n < 0 or n * 5 > end - off:
+        raise _bad_count(n, "marker set", start - 8 if ds_on else start - 4, end - off)
     marker_sets: tuple[MarkerSetData, ...] = ()
     if n:
         sets = []
@@ -413,34 +416,36 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
             sets.append(MarkerSetData(name, tuple(_V3.iter_unpack(data[off : off + 12 * nm]))))
             off += 12 * nm
         marker_sets = tuple(sets)
-    if ds_on:
-        _check_section(start, off, ds, "marker-set")
+    if ds_on and off - start != ds:
+        raise _size_mismatch(start, off, ds, "marker-set")
 
     # -- legacy "other" markers: count [DS] n × xyz
-    (n,) = i32(data, off)
-    off += 4
-    if n < 0 or n * 12 > end - off:
-        raise _bad_count(n, "other-marker", off - 4, end - off)
     if ds_on:
-        ds = _section_size(data, off, end, "other-marker")
+        n, ds = _I32x2.unpack_from(data, off)
+        off += 8
+    else:
+        (n,) = i32(data, off)
         off += 4
-        start = off
+    start = off
+    if n < 0 or n * 12 > end - off:
+        raise _bad_count(n, "other-marker", start - 8 if ds_on else start - 4, end - off)
     other = b""
     if n:
         other = data[off : off + 12 * n]
         off += 12 * n
-    if ds_on:
-        _check_section(start, off, ds, "other-marker")
+    if ds_on and off - start != ds:
+        raise _size_mismatch(start, off, ds, "other-marker")
 
     # -- rigid bodies: count [DS] n × RB(v)
-    (n,) = i32(data, off)
-    off += 4
-    if n < 0 or n * 32 > end - off:
-        raise _bad_count(n, "rigid-body", off - 4, end - off)
     if ds_on:
-        ds = _section_size(data, off, end, "rigid-body")
+        n, ds = _I32x2.unpack_from(data, off)
+        off += 8
+    else:
+        (n,) = i32(data, off)
         off += 4
-        start = off
+    start = off
+    if n < 0 or n * 32 > end - off:
+        raise _bad_count(n, "rigid-body", start - 8 if ds_on else start - 4, end - off)
     rigid_bodies: tuple[RigidBody, ...] = ()
     if n == 1 and not lay.rb_legacy_markers:  # the common single-vehicle case, without the loop
         i, x, y, z, qx, qy, qz, qw, e, p = _RB3.unpack_from(data, off)
@@ -448,20 +453,21 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
         off += _RB3_SIZE
     elif n:
         rigid_bodies, off = _decode_rbs(data, off, end, n, lay)
-    if ds_on:
-        _check_section(start, off, ds, "rigid-body")
+    if ds_on and off - start != ds:
+        raise _size_mismatch(start, off, ds, "rigid-body")
 
     # -- skeletons (2.1+): count [DS] {id, nBones, bones × RB(v)}
     skeletons: tuple[Skeleton, ...] = ()
     if lay.skeletons:
-        (n,) = i32(data, off)
-        off += 4
-        if n < 0 or n * 8 > end - off:
-            raise _bad_count(n, "skeleton", off - 4, end - off)
         if ds_on:
-            ds = _section_size(data, off, end, "skeleton")
+            n, ds = _I32x2.unpack_from(data, off)
+            off += 8
+        else:
+            (n,) = i32(data, off)
             off += 4
-            start = off
+        start = off
+        if n < 0 or n * 8 > end - off:
+            raise _bad_count(n, "skeleton", start - 8 if ds_on else start - 4, end - off)
         if n:
             skels = []
             for _ in range(n):
@@ -472,19 +478,17 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
                 bones, off = _decode_rbs(data, off, end, nb, lay)
                 skels.append(Skeleton(sk_id, bones))
             skeletons = tuple(skels)
-        if ds_on:
-            _check_section(start, off, ds, "skeleton")
+        if ds_on and off - start != ds:
+            raise _size_mismatch(start, off, ds, "skeleton")
 
     # -- assets (4.1+): count DS {id, nRB, nRB × RB, nMarkers, nMarkers × marker}
     assets: tuple[Asset, ...] = ()
     if lay.assets:
-        (n,) = i32(data, off)
-        off += 4
-        if n < 0 or n * 12 > end - off:
-            raise _bad_count(n, "asset", off - 4, end - off)
-        ds = _section_size(data, off, end, "asset")
-        off += 4
+        n, ds = _I32x2.unpack_from(data, off)
+        off += 8
         start = off
+        if n < 0 or n * 12 > end - off:
+            raise _bad_count(n, "asset", start - 8, end - off)
         if n:
             lst = []
             mk_size = _ASSET_MK.size
@@ -503,64 +507,68 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
                 off += mk_size * nmk
                 lst.append(Asset(asset_id, arbs, markers))
             assets = tuple(lst)
-        _check_section(start, off, ds, "asset")
+        if off - start != ds:
+            raise _size_mismatch(start, off, ds, "asset")
 
     # -- labelled markers (2.3+): count [DS] n × row
     labeled = b""
     lm_struct = lay.lm_struct
     if lm_struct is not None:
         sz = lm_struct.size
-        (n,) = i32(data, off)
-        off += 4
-        if n < 0 or n * sz > end - off:
-            raise _bad_count(n, "labeled-marker", off - 4, end - off)
         if ds_on:
-            ds = _section_size(data, off, end, "labeled-marker")
+            n, ds = _I32x2.unpack_from(data, off)
+            off += 8
+        else:
+            (n,) = i32(data, off)
             off += 4
-            start = off
+        start = off
+        if n < 0 or n * sz > end - off:
+            raise _bad_count(n, "labeled-marker", start - 8 if ds_on else start - 4, end - off)
         if n:
             labeled = data[off : off + sz * n]
             off += sz * n
-        if ds_on:
-            _check_section(start, off, ds, "labeled-marker")
+        if ds_on and off - start != ds:
+            raise _size_mismatch(start, off, ds, "labeled-marker")
 
     # -- force plates (2.9+), devices (2.11+): count [DS] {id, nCh, nCh × {nFrames, nFrames × f32}}
     force_plates: tuple[AnalogData, ...] = ()
     devices: tuple[AnalogData, ...] = ()
     if lay.force_plates:
-        (n,) = i32(data, off)
-        off += 4
-        if n < 0 or n * 8 > end - off:
-            raise _bad_count(n, "force-plate", off - 4, end - off)
         if ds_on:
-            ds = _section_size(data, off, end, "force-plate")
+            n, ds = _I32x2.unpack_from(data, off)
+            off += 8
+        else:
+            (n,) = i32(data, off)
             off += 4
-            start = off
+        start = off
+        if n < 0 or n * 8 > end - off:
+            raise _bad_count(n, "force-plate", start - 8 if ds_on else start - 4, end - off)
         if n:
             items = []
             for _ in range(n):
                 item, off = _decode_analog(data, off, end, "force-plate")
                 items.append(item)
             force_plates = tuple(items)
-        if ds_on:
-            _check_section(start, off, ds, "force-plate")
+        if ds_on and off - start != ds:
+            raise _size_mismatch(start, off, ds, "force-plate")
     if lay.devices:
-        (n,) = i32(data, off)
-        off += 4
-        if n < 0 or n * 8 > end - off:
-            raise _bad_count(n, "device", off - 4, end - off)
         if ds_on:
-            ds = _section_size(data, off, end, "device")
+            n, ds = _I32x2.unpack_from(data, off)
+            off += 8
+        else:
+            (n,) = i32(data, off)
             off += 4
-            start = off
+        start = off
+        if n < 0 or n * 8 > end - off:
+            raise _bad_count(n, "device", start - 8 if ds_on else start - 4, end - off)
         if n:
             items = []
             for _ in range(n):
                 item, off = _decode_analog(data, off, end, "device")
                 items.append(item)
             devices = tuple(items)
-        if ds_on:
-            _check_section(start, off, ds, "device")
+        if ds_on and off - start != ds:
+            raise _size_mismatch(start, off, ds, "device")
 
     # -- suffix
     legacy_latency: float | None = None

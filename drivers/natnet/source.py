@@ -11,8 +11,9 @@ URL::
   it explicitly on hosts with several NICs).
 * ``mode=unicast``: NAT_CONNECT, then frames arrive on the command socket; a NAT_KEEPALIVE is sent
   every ``keepalive_s``, and NAT_CONNECT again when the stream stops for ``reconnect_s``.
-* ``version=auto`` takes the bitstream version from NAT_SERVERINFO (frames received before it are
-  counted in ``frames_without_version`` and dropped); ``version=X.Y`` decodes with that layout.
+* ``version=auto`` takes the bitstream version from NAT_SERVERINFO and, for NatNet 4 servers, from
+  the answer to the ``Bitstream`` request (frames received before the version is known are counted
+  in ``frames_without_version`` and dropped); ``version=X.Y`` decodes with that layout.
 * Model definitions are requested at start (until answered) and again whenever a frame says
   "tracked models changed" or carries a rigid-body id without a name.
 * ``up=y``: Motive streams Y-up (its default); poses are rotated into the ground station's world frame
@@ -205,6 +206,7 @@ class NatNetSource(MocapSource):
         self._rate_ok = True
         self._last_error_log = -1e9
         self._model_requested_at = -1e9
+        self._bitstream_pending_until = -1e9
         # counters
         self.frame_gaps = 0
         self.frames_without_version = 0
@@ -401,16 +403,21 @@ class NatNetSource(MocapSource):
                 self._check_rate(now, start)
             try:
                 readable, _, _ = select.select(socks, [], [], 0.05)
-            except (OSError, ValueError):
-                if self._stop.is_set():
-                    break
-                raise
+            except (OSError, ValueError) as exc:  # sockets closed under us
+                if not self._stop.is_set():
+                    log.error("natnet: receive loop stopped: %s", exc)
+                break
             for s in readable:
                 try:
                     blob, addr = s.recvfrom(MAX_DATAGRAM)
                 except OSError:  # e.g. ECONNREFUSED from a previous send
                     continue
-                self._on_datagram(blob, addr, s)
+                try:
+                    self._on_datagram(blob, addr, s)
+                except Exception as exc:  # a bug must not kill the stream: count, log, go on
+                    self.stats.decode_errors += 1
+                    self.stats.last_error = f"internal error: {exc!r}"
+                    log.exception("natnet: error handling a datagram from %s:%d", addr[0], addr[1])
 
     def _check_rate(self, now: float, start: float) -> None:
         cfg = self.config
@@ -442,7 +449,7 @@ class NatNetSource(MocapSource):
             return  # only the server talks on the command socket
         self._last_rx = now
         is_frame = len(blob) >= 2 and blob[0] == NAT_FRAMEOFDATA and blob[1] == 0
-        if is_frame and self._version is None:
+        if is_frame and (self._version is None or now < self._bitstream_pending_until):
             self.frames_without_version += 1
             return
         try:
@@ -467,6 +474,8 @@ class NatNetSource(MocapSource):
             log.info("natnet: model definitions: %s", ", ".join(f"{i}={n}" for i, n in sorted(names.items())) or "none")
         elif isinstance(msg, Response):
             self.last_response = msg
+            if msg.text and msg.text.startswith("Bitstream,"):
+                self._on_bitstream(msg.text)
 
     def _on_server_info(self, info: ServerInfo) -> None:
         first = self.server_info is None
@@ -475,6 +484,12 @@ class NatNetSource(MocapSource):
             if self._version != info.version:
                 log.info("natnet: server %s speaks NatNet %s", info.app_name, info.version)
             self._version = info.version
+            if first and info.version >= NatNetVersion(4, 0):
+                # NatNet 4 servers can stream another bitstream than their own version (set by a
+                # unicast client): ask for the current one, as the SDK samples do, and hold frames
+                # back until it answers (or retry_s passes).
+                self._send(commands.request("Bitstream"))
+                self._bitstream_pending_until = self.ctx.clock.now() + self.config.retry_s
         if info.clock_frequency_hz:
             self._clock_hz = float(info.clock_frequency_hz)
         cfg = self.config
@@ -488,6 +503,18 @@ class NatNetSource(MocapSource):
                 cfg.group,
                 cfg.data_port,
             )
+
+    def _on_bitstream(self, text: str) -> None:
+        """A ``"Bitstream,M.m.b.r"`` answer: the version the server currently streams."""
+        try:
+            v = NatNetVersion.parse(text.split(",", 1)[1])
+        except ValueError:
+            log.warning("natnet: cannot parse the Bitstream answer %r", text)
+            return
+        self._bitstream_pending_until = -1e9
+        if self.config.version is None and v.known and v != self._version:
+            log.info("natnet: server streams bitstream %s", v)
+            self._version = v
 
     def _on_frame(self, f: FrameOfData, now: float) -> None:
         self.stats.received += 1

@@ -51,6 +51,10 @@ __all__ = [
     "wheels_from_twist",
 ]
 
+# Estimates/references beyond this magnitude (m, m/s) are treated like non-finite ones: they can only
+# come from a broken estimator, and they would overflow OSQP's arithmetic.
+_SANE_LIMIT = 1e6
+
 # OSQP statuses after which the iterate is usable (clipped to the input box).
 _USABLE = {
     int(osqp.SolverStatus.OSQP_SOLVED),
@@ -173,9 +177,18 @@ class FormationMpc:
     is already faster than v_max (e.g. pushed, or v_max lowered) gets a feasible QP that brakes it
     at full deceleration instead of an infeasible one.
 
-    Formulation choice (measured with OSQP 1.1.3 on this machine, defaults Np = 15, Nc = 5, tracking
-    ticks warm-started): condensed ≈ 2–3× faster than the sparse (states as variables, equality
-    dynamics) form at every n tried (2, 6, 100); see the report in the module's tests for numbers.
+    Formulation choice — condensed, measured with OSQP 1.1.3 (2-vCPU VM, loaded; defaults Np = 15,
+    Nc = 5; 300 warm-started ticks of a double-integrator plant tracking circles from random
+    starts; median time per ``solve`` call, Python included):
+
+        n robots             2         6        100
+        condensed          0.42 ms   0.52 ms    3.6 ms   (36–57 ADMM iterations per tick)
+        sparse (x, u vars) 1.2 ms    3.0 ms     173 ms   (175–620 iterations)
+        rebuilt each tick  1.4 ms    1.8 ms     32 ms
+        n separate solvers 0.77 ms   2.3 ms     42 ms
+
+    The condensed QP has 2·Nc variables and Nc + Np constraints per robot and axis, and warm starts
+    well; the sparse one was also slower with eps_rel = 1e-4 (n = 100: 39 ms vs 3.5 ms).
 
     Inactive robots are left out of the QP (a new OSQP problem is set up, warm-started, only when
     the active set changes), so they cost nothing per tick.
@@ -342,9 +355,7 @@ class FormationMpc:
         out: FloatArray = np.clip(-vel / self.settings.dt_s, -umax, umax)
         return out
 
-    def solve(
-        self, z0: npt.ArrayLike, z_ref: npt.ArrayLike, active: npt.ArrayLike | None = None
-    ) -> FloatArray:
+    def solve(self, z0: npt.ArrayLike, z_ref: npt.ArrayLike, active: npt.ArrayLike | None = None) -> FloatArray:
         """First optimal input u(k|k) per robot, ``(m, 2)`` [ẍ, ÿ] (m/s²), for ``m ≤ n_max`` robots.
 
         - ``z0`` ``(m, 4)``: current [x, y, ẋ, ẏ] (m, m/s) — use the velocity estimate.
@@ -358,8 +369,8 @@ class FormationMpc:
 
         Never returns NaN: a failed or infeasible solve returns :meth:`braking_input` for the active
         robots; a solve stopped by the iteration/time limit returns the last iterate clipped to the
-        input box. An active robot with a non-finite estimate or reference keeps its block (with
-        zero cost) and gets the braking input. :attr:`last_info` reports which happened;
+        input box. An active robot with a non-finite (or absurd, > 1e6) estimate or reference keeps
+        its block (with zero cost) and gets the braking input. :attr:`last_info` reports which happened;
         :attr:`last_inputs` holds the ``(n_max, Nc, 2)`` input sequences actually returned.
         """
         s = self.settings
@@ -374,7 +385,8 @@ class FormationMpc:
         act = np.ones(m, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
         if act.shape != (m,):
             raise ValueError(f"active must have shape ({m},), got {act.shape}")
-        finite = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(ref), axis=(1, 2))
+        with np.errstate(invalid="ignore"):  # NaN compares False: not finite, not sane
+            finite = np.all(np.abs(z) <= _SANE_LIMIT, axis=1) & np.all(np.abs(ref) <= _SANE_LIMIT, axis=(1, 2))
 
         robots = np.flatnonzero(act)
         k = robots.shape[0]
@@ -398,7 +410,7 @@ class FormationMpc:
             with np.errstate(over="ignore", invalid="ignore"):
                 q_blocks = (s0 @ self._phi.T - sref) @ self._qbar_gam  # (2k, Nc)
                 lo, hi = self._bounds(s0[:, 1])
-            # absurd but finite estimates (|z| ~ 1e300) overflow: handle them like non-finite ones
+            # belt and braces: anything that still overflowed is handled like a non-finite estimate
             lo2, hi2 = lo.reshape(k, -1), hi.reshape(k, -1)
             over = ~(
                 np.all(np.isfinite(q_blocks.reshape(k, -1)), axis=1)
@@ -485,9 +497,7 @@ class FlSettings:
         if self.omega_max_radps is not None and not (
             math.isfinite(self.omega_max_radps) and self.omega_max_radps > 0.0
         ):
-            raise ValueError(
-                f"FlSettings.omega_max_radps must be finite and > 0 (got {self.omega_max_radps!r})"
-            )
+            raise ValueError(f"FlSettings.omega_max_radps must be finite and > 0 (got {self.omega_max_radps!r})")
 
 
 def fl_step(
@@ -662,9 +672,7 @@ def ugv_control_step(
     phi = np.asarray(heading_rad, dtype=np.float64).reshape(-1)
     n = pos.shape[0]
     if vel.shape != (n, 2) or phi.shape != (n,):
-        raise ValueError(
-            f"pos (n, 2), vel (n, 2), heading (n,) must agree: {pos.shape}, {vel.shape}, {phi.shape}"
-        )
+        raise ValueError(f"pos (n, 2), vel (n, 2), heading (n,) must agree: {pos.shape}, {vel.shape}, {phi.shape}")
     act = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
     r, h, wmax = _param_arrays(params, n)
     vmax = r * wmax if fls.v_max_mps is None else np.full(n, fls.v_max_mps)

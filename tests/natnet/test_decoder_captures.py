@@ -305,7 +305,8 @@ def test_v30_client_messages() -> None:
 
 def test_pcapng_session_reader_matches_the_jsonl_extraction() -> None:
     dgs = read_capture(DATA_DIR / "python_natnet/raw/traffic.pcapng")
-    rows = [json.loads(line) for line in (DATA_DIR / "python_natnet/raw/traffic_udp_payloads.jsonl").open()]
+    jsonl = (DATA_DIR / "python_natnet/raw/traffic_udp_payloads.jsonl").read_text()
+    rows = [json.loads(line) for line in jsonl.splitlines()]
     # PROVENANCE.md says 534 datagrams; the capture (and its own JSONL extraction) hold 550.
     assert len(dgs) == len(rows) == 550
     for row, dg in zip(rows, dgs, strict=True):

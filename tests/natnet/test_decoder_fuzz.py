@@ -170,4 +170,7 @@ if __name__ == "__main__":  # large campaign: python tests/natnet/test_decoder_f
     t0 = time.perf_counter()
     result = run_mutations(corpus, count, seed=int(sys.argv[2]) if len(sys.argv) > 2 else 1)
     result["wall_s"] = time.perf_counter() - t0
+    import resource
+
+    result["max_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(result)

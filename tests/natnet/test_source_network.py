@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+import socket
 import statistics
 import struct
 import time
@@ -19,8 +20,9 @@ from pathlib import Path
 import pytest
 
 from drivers.base import DriverContext
-from drivers.natnet.decoder import StreamDecoder
-from drivers.natnet.messages import FrameOfData
+from drivers.natnet import commands
+from drivers.natnet.decoder import StreamDecoder, decode_packet
+from drivers.natnet.messages import FrameOfData, Response
 from drivers.natnet.recording import read_recording
 from drivers.natnet.source import NatNetSource, yup_to_zup
 from drivers.registry import make_mocap_source
@@ -125,6 +127,7 @@ def test_emulator_to_client_poses_match(version: str, mode: str) -> None:
         assert emu.stats.connects >= 1 and emu.stats.modeldef_requests >= 1
         if mode == "unicast":
             assert emu.clients and emu.clients[0][0] == "127.0.0.1"
+        assert ("Bitstream" in emu.stats.requests) is (version >= "4.0")
         ms = sorted(x * 1e3 for x in latencies)
         print(f"\n{version} {mode}: receive latency median {statistics.median(ms):.3f} ms, max {ms[-1]:.3f} ms")
         assert statistics.median(ms) < 50
@@ -166,6 +169,25 @@ def test_yup_conversion_matches_the_emulators_independent_rotation() -> None:
     p, q = yup_to_zup(p_yup, q_yup)  # component shuffle in the client
     assert p == pytest.approx(pos) and q == pytest.approx(quat)
     assert world_to_yup((0, 0, 1), (0, 0, 0, 1))[0] == pytest.approx((0, 1, 0))  # z up → Motive's y up
+
+
+def test_bitstream_answer_overrides_the_server_info_version() -> None:
+    """A NatNet 4.2 server switched (by another unicast client) to stream bitstream 3.1: its server
+    info still says 4.2, only the answer to "Bitstream" tells the 3.1 layout."""
+    emu = NatNetServerEmulator("4.2", moving_scene, multicast=False, rate_hz=200)
+    with emu:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+            other.settimeout(2.0)
+            other.sendto(commands.request("Bitstream,3.1"), ("127.0.0.1", emu.command_port))
+            answer = decode_packet(other.recv(1000))
+        assert isinstance(answer, Response) and answer.int_value == 0
+        url = f"natnet://127.0.0.1:{emu.command_port}?mode=unicast&iface=127.0.0.1&retry_s=0.2"
+        with NatNetSource(DriverUrl.parse(url), DriverContext(clock=MonotonicClock())) as src:
+            frames = collect(src, 10)
+            assert src.server_info is not None and str(src.server_info.version) == "4.2.0.0"
+            assert str(src.version) == "3.1.0.0"
+            check_poses(emu, frames)
+            assert src.stats.decode_errors == 0
 
 
 def test_malformed_datagram_is_counted_and_dropped() -> None:

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import osqp
 import pytest
 
 from ground_station.control.ugv import (
@@ -99,9 +100,7 @@ def test_fl_singularity_never_produces_nan_or_inf() -> None:
     for xi0 in (0.0, -0.0, 1e-300, -1e-300, 0.049999, 0.05, -0.05, 0.3, float("nan")):
         for phi0 in (0.0, math.pi / 2, -math.pi, 2.9, float("nan")):
             for rev in (True, False):
-                v, om, st = fl_step(
-                    FlState(np.full(n, xi0)), np.full(n, phi0), u, 0.02, 0.05, 0.6, allow_reverse=rev
-                )
+                v, om, st = fl_step(FlState(np.full(n, xi0)), np.full(n, phi0), u, 0.02, 0.05, 0.6, allow_reverse=rev)
                 assert np.all(np.isfinite(v)) and np.all(np.isfinite(om)) and np.all(np.isfinite(st.xi_mps))
                 assert np.all(np.abs(v) <= 0.6)
                 if not rev:
@@ -137,8 +136,7 @@ def test_fl_start_from_rest_rules() -> None:
     v, om, _ = fl_step(FlState(np.array([0.03])), heading, np.array([[-0.5, 0.0]]), dt, xi_min, 0.6)
     assert v[0] == pytest.approx(0.02) and om[0] == 0.0
     # ξ is bounded by v_max and the ω cap applies
-    v, om, _ = fl_step(FlState(np.array([0.59])), heading, np.array([[1.0, 1.0]]), dt, xi_min, 0.6,
-                       omega_max_radps=0.5)
+    v, om, _ = fl_step(FlState(np.array([0.59])), heading, np.array([[1.0, 1.0]]), dt, xi_min, 0.6, omega_max_radps=0.5)
     assert v[0] == pytest.approx(0.6) and om[0] == pytest.approx(0.5)
 
 
@@ -366,6 +364,28 @@ def test_failed_solve_returns_braking_input(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.undo()
     u = mpc.solve(z0, ref)  # recovers on the next tick (warm start was reset)
     assert mpc.last_info.ok and np.all(np.isfinite(u))
+
+
+def test_absurd_finite_estimate_and_solver_exception_never_give_nan(monkeypatch: pytest.MonkeyPatch) -> None:
+    mpc = FormationMpc(S, 2)
+    z0 = np.array([[1e300, -1e300, 1e300, 0.0], [0.5, 0.5, 0.1, 0.0]])
+    ref = np.zeros((2, S.horizon, 4))
+    u = mpc.solve(z0, ref)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= S.u_max_mps2)
+    np.testing.assert_array_equal(mpc.last_info.braking, [True, False])
+    assert mpc.last_info.ok
+
+    def boom(self: osqp.OSQP, raise_error: bool = False) -> None:
+        raise osqp.OSQPException(7)
+
+    monkeypatch.setattr(osqp.OSQP, "solve", boom)
+    u = mpc.solve(z0, ref)
+    assert not mpc.last_info.ok and mpc.last_info.status.startswith("osqp error")
+    np.testing.assert_allclose(u, [[-1.0, 0.0], [-1.0, 0.0]])  # braking (robot 1: −0.1/dt, clipped)
+    monkeypatch.undo()
+    setups = mpc.setups
+    u = mpc.solve(z0, ref)  # set up afresh and solved
+    assert mpc.last_info.ok and mpc.setups == setups + 1 and np.all(np.isfinite(u))
 
 
 def test_osqp_prints_nothing(capfd: pytest.CaptureFixture[str]) -> None:

@@ -1,0 +1,140 @@
+"""Scenario tests of the fault-tolerance layer: whole lockstep experiments, asserting the outcome."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ground_station.config import load_config
+from ground_station.runner import ExperimentRunner
+
+EXP = Path(__file__).resolve().parents[2] / "config" / "experiments"
+FAST = ["outputs.figures=false", "outputs.mcap=false"]
+
+
+def run(name: str, out: Path, overrides: list[str] | None = None) -> tuple[dict[str, Any], ExperimentRunner]:
+    cfg = load_config(EXP / name, [*FAST, *(overrides or [])])
+    runner = ExperimentRunner(cfg, out)
+    return runner.run(), runner
+
+
+def decisions(summary: dict[str, Any], kind: str | None = None) -> list[dict[str, Any]]:
+    return [e for e in summary["events"] if e["type"] == "decision" and (kind is None or e["decision"] == kind)]
+
+
+def safety_distance(runner: ExperimentRunner) -> float:
+    radii = [v.limits.safety_radius_m for v in runner.cfg.vehicles if v.kind == "ugv"]
+    return 2 * max(radii)
+
+
+def assert_survivors_in_slots(summary: dict[str, Any], tol_m: float = 0.03, tol_deg: float = 3.0) -> None:
+    for name, f in summary["formation"].items():
+        if f.get("status") == "removed":
+            continue
+        assert f["max_error_m_last_window"] < tol_m, (name, f)
+        assert f["max_angle_error_deg_last_window"] < tol_deg, (name, f)
+
+
+@pytest.mark.slow
+def test_paper_case1_severe(tmp_path: Path) -> None:
+    summary, runner = run("paper_case1_severe.yaml", tmp_path)
+    (d,) = decisions(summary)
+    assert d["decision"] == "reassign" and d["vehicle"] == "f2" and d["gamma"] >= 0.7
+    assert d["since_fault_s"] < 2.0  # reconfiguration starts within 2 s of the fault
+    assert d["slot_map"] == {"f1": {"distance_m": 0.75, "angle_deg": 90.0}}
+    assert summary["vehicles"]["f2"]["status"] == "removed"
+    assert runner.stop_sent["f2"] == "fault"
+    f1 = summary["formation"]["f1"]
+    assert abs(f1["final_distance_m"] - 0.75) < 0.03 and abs(f1["final_angle_deg"] - 90.0) < 3.0
+    assert_survivors_in_slots(summary)
+    assert summary["min_ground_separation_m"] > safety_distance(runner)
+    # the faulty robot stopped: its true speed is zero at the end
+    world = runner.world
+    assert world is not None and world.ground is not None
+    assert abs(world.ground.v_mps[world.ugv_index["f2"]]) < 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["paper", "timescale"])
+def test_paper_case2_degraded(tmp_path: Path, mode: str) -> None:
+    summary, runner = run("paper_case2_degraded.yaml", tmp_path, [f"ftcc.replanner.mode={mode}"])
+    (d,) = decisions(summary)
+    assert d["decision"] == "degrade" and abs(d["gamma"] - 0.38) < 0.05
+    for name, sp in d["speeds_mps"].items():
+        assert 0.59 <= sp["ratio"] <= 0.65, (mode, name, sp)
+    assert all(v["status"] != "removed" for v in summary["vehicles"].values())
+    assert summary["vehicles"]["f2"]["status"] == "degraded"
+    for f in summary["formation"].values():
+        assert f["rms_error_m"] < 0.05
+    assert summary["min_ground_separation_m"] > safety_distance(runner)
+
+
+@pytest.mark.slow
+def test_two_severe_faults_one_after_another(tmp_path: Path) -> None:
+    summary, runner = run("hexagon_two_severe_sequential.yaml", tmp_path)
+    re = decisions(summary, "reassign")
+    assert [d["vehicle"] for d in re] == ["f2", "f5"]
+    assert len(re[0]["slot_map"]) == 5 and len(re[1]["slot_map"]) == 4
+    assert {n for n, v in summary["vehicles"].items() if v["status"] == "removed"} == {"f2", "f5"}
+    assert_survivors_in_slots(summary)
+    assert summary["min_ground_separation_m"] > safety_distance(runner)
+
+
+@pytest.mark.slow
+def test_two_simultaneous_severe_faults(tmp_path: Path) -> None:
+    summary, runner = run("hexagon_two_severe_simultaneous.yaml", tmp_path)
+    (d,) = decisions(summary, "reassign")
+    assert set(d["removed"]) == {"f2", "f5"} and len(d["slot_map"]) == 4
+    assert_survivors_in_slots(summary)
+    assert summary["min_ground_separation_m"] > safety_distance(runner)
+
+
+@pytest.mark.slow
+def test_degraded_then_severe(tmp_path: Path) -> None:
+    summary, runner = run("hexagon_degrade_then_severe.yaml", tmp_path)
+    kinds = [(d["decision"], d["vehicle"]) for d in decisions(summary)]
+    assert kinds == [("degrade", "f3"), ("reassign", "f6")]
+    assert summary["vehicles"]["f3"]["status"] == "degraded"
+    assert summary["vehicles"]["f6"]["status"] == "removed"
+    assert summary["ftcc"]["replanner"]["gamma"] == pytest.approx(0.3, abs=0.05)
+    assert_survivors_in_slots(summary)
+    assert summary["min_ground_separation_m"] > safety_distance(runner)
+
+
+@pytest.mark.slow
+def test_lost_heartbeat_removes_the_vehicle(tmp_path: Path) -> None:
+    summary, runner = run("paper_lost_heartbeat.yaml", tmp_path)
+    (d,) = decisions(summary, "reassign")
+    assert d["removed"] == {"f2": "link_loss"}
+    timeout = runner.coord.settings.link_timeout_s
+    assert 25.0 + timeout - 1.0 <= d["t_s"] <= 25.0 + timeout + 1.0  # last heard up to 1 s before the cut
+    world = runner.world
+    assert world is not None and world.ground is not None
+    # the ground station's stop could not get through; the robot's own watchdog stopped it
+    assert world.onboard["f2"].stopped
+    assert abs(world.ground.v_mps[world.ugv_index["f2"]]) < 1e-9
+    assert_survivors_in_slots(summary)
+
+
+@pytest.mark.slow
+def test_short_mocap_dropout_holds_then_resumes(tmp_path: Path) -> None:
+    summary, _ = run("paper_mocap_dropout_short.yaml", tmp_path)
+    kinds = [(d["decision"], d["vehicle"]) for d in decisions(summary)]
+    assert kinds == [("hold", "f1"), ("resume", "f1")]
+    hold, resume = decisions(summary)
+    assert 25.0 < hold["t_s"] < 25.3 < resume["t_s"] < 25.6
+    assert all(v["status"] == "active" for v in summary["vehicles"].values())
+    assert_survivors_in_slots(summary)
+
+
+@pytest.mark.slow
+def test_long_mocap_dropout_removes_the_vehicle(tmp_path: Path) -> None:
+    summary, runner = run("paper_mocap_dropout_long.yaml", tmp_path)
+    kinds = [(d["decision"], d["vehicle"]) for d in decisions(summary)]
+    assert kinds == [("hold", "f2"), ("reassign", "f2")]
+    assert decisions(summary, "reassign")[0]["removed"] == {"f2": "mocap_loss"}
+    assert runner.stop_sent["f2"] == "mocap_loss"
+    assert_survivors_in_slots(summary)
+    assert summary["min_ground_separation_m"] > safety_distance(runner)
