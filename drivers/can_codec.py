@@ -134,9 +134,7 @@ class TelemetryAssembler:
     values: list[tuple[str, float]] = field(default_factory=list)
     incomplete: int = 0
 
-    def feed(
-        self, index: int, count: int, seq: int, key: str, value: float
-    ) -> list[tuple[str, float]] | None:
+    def feed(self, index: int, count: int, seq: int, key: str, value: float) -> list[tuple[str, float]] | None:
         if index == 0:
             if self.values:
                 self.incomplete += 1
@@ -168,9 +166,7 @@ class CanCodec(Codec):
                 raise ValueError(f"{self.db} has no frame with base id 0x{base:03X}")
         key_sig = self._msgs[ID_TELEMETRY].get_signal_by_name("Key")
         choices: dict[Any, Any] = dict(key_sig.choices or {})
-        self.telemetry_keys: dict[str, int] = {
-            str(name): int(num) for num, name in choices.items() if int(num) != 0
-        }
+        self.telemetry_keys: dict[str, int] = {str(name): int(num) for num, name in choices.items() if int(num) != 0}
         self._key_names: dict[int, str] = {v: k for k, v in self.telemetry_keys.items()}
         self._assembler = TelemetryAssembler()
         self._telemetry_seq = 0
@@ -214,11 +210,7 @@ class CanCodec(Codec):
         if isinstance(cmd, StopCommand):
             return [self._encode(ID_STOP, {"Reason": STOP_REASONS.index(cmd.reason), "Seq": seq})]
         if isinstance(cmd, WheelSpeedCommand):
-            return [
-                self._encode(
-                    ID_WHEEL, {"RightRadps": cmd.right_radps, "LeftRadps": cmd.left_radps, "Seq": seq}
-                )
-            ]
+            return [self._encode(ID_WHEEL, {"RightRadps": cmd.right_radps, "LeftRadps": cmd.left_radps, "Seq": seq})]
         values = {f"Pwm{i}": p for i, p in enumerate(cmd.pwm)}
         return [self._encode(ID_PWM, values)]
 
@@ -226,9 +218,7 @@ class CanCodec(Codec):
         return self._encode(ID_GS_HEARTBEAT, {"Seq": seq & 0xFF})
 
     def broadcast_stop_frame(self, reason: StopReason, seq: int = 0) -> CanFrame:
-        return self._encode(
-            ID_STOP, {"Reason": STOP_REASONS.index(reason), "Seq": seq & 0xFF}, node=BROADCAST_NODE
-        )
+        return self._encode(ID_STOP, {"Reason": STOP_REASONS.index(reason), "Seq": seq & 0xFF}, node=BROADCAST_NODE)
 
     def report_frames(self, msg: VehicleMessage) -> list[CanFrame]:
         if isinstance(msg, FaultReport):
@@ -245,17 +235,13 @@ class CanCodec(Codec):
             num = self.telemetry_keys.get(key)
             if num is None:
                 self.skipped_keys += 1
-                log.debug(
-                    "%s: telemetry key %r has no FTCC_Telemetry Key code; skipped", self.ctx.vehicle, key
-                )
+                log.debug("%s: telemetry key %r has no FTCC_Telemetry Key code; skipped", self.ctx.vehicle, key)
                 continue
             known.append((num, value))
         known = known[:15]
         seq = self._telemetry_seq = (self._telemetry_seq + 1) & 0xFF
         return [
-            self._encode(
-                ID_TELEMETRY, {"Index": i, "Count": len(known), "Key": num, "Value": value, "Seq": seq}
-            )
+            self._encode(ID_TELEMETRY, {"Index": i, "Count": len(known), "Key": num, "Value": value, "Seq": seq})
             for i, (num, value) in enumerate(known)
         ]
 
@@ -270,9 +256,7 @@ class CanCodec(Codec):
                 raise DecodeError(f"can: FTCC_Stop reason {r} is not defined")
             return StopCommand(v, t_s, STOP_REASONS[r], int(vals["Seq"]))
         if fn == ID_WHEEL:
-            return WheelSpeedCommand(
-                v, t_s, float(vals["RightRadps"]), float(vals["LeftRadps"]), int(vals["Seq"])
-            )
+            return WheelSpeedCommand(v, t_s, float(vals["RightRadps"]), float(vals["LeftRadps"]), int(vals["Seq"]))
         if fn == ID_PWM:
             p = tuple(float(vals[f"Pwm{i}"]) for i in range(4))
             return MotorPwmCommand(v, t_s, (p[0], p[1], p[2], p[3]))
@@ -319,9 +303,7 @@ class CanCodec(Codec):
         cmds = []
         for f in frames:
             if not self.is_downlink_for_me(f):
-                raise DecodeError(
-                    f"can: frame 0x{f.arbitration_id:03X} is not a command for node {self.node}"
-                )
+                raise DecodeError(f"can: frame 0x{f.arbitration_id:03X} is not a command for node {self.node}")
             c = self.command_from_frame(f, t_s)
             if c is not None:
                 cmds.append(c)

@@ -87,9 +87,7 @@ class CanOptions:
             except OSError as exc:
                 raise DriverError(f"socketcand {self.host}:{self.port} is not reachable: {exc}") from exc
             probe.close()
-            return can.Bus(
-                interface="socketcand", channel=self.channel, host=self.host, port=self.port, tcp_tune=True
-            )
+            return can.Bus(interface="socketcand", channel=self.channel, host=self.host, port=self.port, tcp_tune=True)
         return can.Bus(interface=self.interface, channel=self.channel)
 
 

@@ -280,9 +280,7 @@ class MavlinkTransport(Transport):
                 sock.bind((o.host, o.port))
         except OSError as exc:
             sock.close()
-            raise DriverError(
-                f"mavlink[{self.vehicle}]: cannot open {o.mode} {o.host}:{o.port}: {exc}"
-            ) from exc
+            raise DriverError(f"mavlink[{self.vehicle}]: cannot open {o.mode} {o.host}:{o.port}: {exc}") from exc
         self._sock = sock
         if self.ctx.run_dir is not None:
             self._tlog = TlogWriter(Path(self.ctx.run_dir) / "mavlink.tlog")

@@ -130,9 +130,7 @@ def load_key(spec: str) -> bytes:
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise ValueError(
-            f"MAVLink signing key {spec!r}: neither 64 hex digits nor a readable file ({exc})"
-        ) from exc
+        raise ValueError(f"MAVLink signing key {spec!r}: neither 64 hex digits nor a readable file ({exc})") from exc
     if len(raw) == 32:
         return raw
     stripped = raw.strip()
@@ -141,9 +139,7 @@ def load_key(spec: str) -> bytes:
             return bytes.fromhex(stripped.decode("ascii"))
         except (ValueError, UnicodeDecodeError):
             pass
-    raise ValueError(
-        f"MAVLink signing key file {path}: expected 32 raw bytes or 64 hex digits, got {len(raw)} bytes"
-    )
+    raise ValueError(f"MAVLink signing key file {path}: expected 32 raw bytes or 64 hex digits, got {len(raw)} bytes")
 
 
 def wall_signing_timestamp() -> int:
@@ -176,9 +172,7 @@ class SigningTimestampStore:
         except FileNotFoundError:
             return 0
         except (OSError, ValueError) as exc:
-            log.warning(
-                "signing timestamp state %s unreadable (%s): starting from the wall clock", self.path, exc
-            )
+            log.warning("signing timestamp state %s unreadable (%s): starting from the wall clock", self.path, exc)
             return 0
 
     def initial(self) -> int:
@@ -293,16 +287,12 @@ class MavlinkCodec(Codec):
         super().__init__(ctx)
         self.sysid = 1 + ctx.index if sysid is None else sysid
         if not 1 <= self.sysid <= 254 or self.sysid == gcs_sysid:
-            raise ValueError(
-                f"MAVLink sysid {self.sysid} for {ctx.vehicle} must be in 1..254 and not {gcs_sysid}"
-            )
+            raise ValueError(f"MAVLink sysid {self.sysid} for {ctx.vehicle} must be in 1..254 and not {gcs_sysid}")
         self.gcs_sysid = gcs_sysid
         self.kind = ctx.kind
         self.profile = resolve_profile(ctx.kind, profile)
         if fault_format not in FAULT_FORMATS:
-            raise ValueError(
-                f"MAVLink fault format {fault_format!r} is not one of {', '.join(FAULT_FORMATS)}"
-            )
+            raise ValueError(f"MAVLink fault format {fault_format!r} is not one of {', '.join(FAULT_FORMATS)}")
         self.fault_format = fault_format
         quad, uni = QuadrotorParams(), UnicycleParams()
         self.pwm_max = quad.pwm_max if pwm_max is None else pwm_max
@@ -426,29 +416,21 @@ class MavlinkCodec(Codec):
                 ]
             if cmd.reason == "hold":
                 return [
-                    m.MAVLink_command_long_message(
-                        tgt, comp, m.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, reason, 0, 0, 0, 0
-                    )
+                    m.MAVLink_command_long_message(tgt, comp, m.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, reason, 0, 0, 0, 0)
                 ]
             if self.kind == "uav":
                 return [
-                    m.MAVLink_command_long_message(
-                        tgt, comp, m.MAV_CMD_NAV_LAND, 0, 0, 0, reason, nan, nan, nan, nan
-                    )
+                    m.MAVLink_command_long_message(tgt, comp, m.MAV_CMD_NAV_LAND, 0, 0, 0, reason, nan, nan, nan, nan)
                 ]
             return [
-                m.MAVLink_command_long_message(
-                    tgt, comp, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, reason, 0, 0, 0, 0
-                )
+                m.MAVLink_command_long_message(tgt, comp, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, reason, 0, 0, 0, 0)
             ]
         if isinstance(cmd, MotorPwmCommand):
             if self.kind != "uav":
                 raise ValueError(f"{self.ctx.vehicle}: MotorPwmCommand for a {self.kind}")
             unit = [_clamp(p / self.pwm_max, 0.0, 1.0) for p in cmd.pwm]
             if self.profile == "actuator_target":
-                return [
-                    m.MAVLink_set_actuator_control_target_message(t_us, 0, tgt, comp, [*unit, 0, 0, 0, 0])
-                ]
+                return [m.MAVLink_set_actuator_control_target_message(t_us, 0, tgt, comp, [*unit, 0, 0, 0, 0])]
             if self.profile == "do_set_actuator":
                 p = [2.0 * u - 1.0 for u in unit]
                 return [
@@ -545,9 +527,7 @@ class MavlinkCodec(Codec):
         out = Downlink(errors=parsed.errors, packets=parsed.packets)
         for msg in parsed.messages:
             if msg.get_srcSystem() != self.gcs_sysid:
-                out.errors.append(
-                    f"mavlink: packet from sysid {msg.get_srcSystem()}, expected the ground station"
-                )
+                out.errors.append(f"mavlink: packet from sysid {msg.get_srcSystem()}, expected the ground station")
                 continue
             target = getattr(msg, "target_system", None)
             if target is not None and target not in (0, self.sysid):
@@ -573,9 +553,7 @@ class MavlinkCodec(Codec):
         x, y, z = pose.pos_m
         qx, qy, qz, qw = pose.quat_xyzw
         cov = [math.nan] + [0.0] * 20
-        return self.mod.MAVLink_att_pos_mocap_message(
-            max(0, round(t_s * 1e6)), [qw, qx, -qy, -qz], x, -y, -z, cov
-        )
+        return self.mod.MAVLink_att_pos_mocap_message(max(0, round(t_s * 1e6)), [qw, qx, -qy, -qz], x, -y, -z, cov)
 
     def _pose_from(self, msg: Any) -> tuple[float, RigidBodyPose]:
         qw, qx, qy, qz = msg.q
@@ -598,19 +576,14 @@ class MavlinkCodec(Codec):
             if self.fault_format == "named_value":
                 t_ms = max(0, round(msg.t_s * 1e3)) & 0xFFFFFFFF
                 return [
-                    m.MAVLink_named_value_float_message(t_ms, f"gamma{i}".encode(), g)
-                    for i, g in enumerate(msg.gamma)
+                    m.MAVLink_named_value_float_message(t_ms, f"gamma{i}".encode(), g) for i, g in enumerate(msg.gamma)
                 ]
             if len(msg.gamma) > 57:
-                raise ValueError(
-                    f"{self.ctx.vehicle}: {len(msg.gamma)} actuators do not fit DEBUG_FLOAT_ARRAY"
-                )
+                raise ValueError(f"{self.ctx.vehicle}: {len(msg.gamma)} actuators do not fit DEBUG_FLOAT_ARRAY")
             data = [float(len(msg.gamma)), *msg.gamma]
             data += [0.0] * (58 - len(data))
             t_us = max(0, round(msg.t_s * 1e6))
-            return [
-                m.MAVLink_debug_float_array_message(t_us, FAULT_ARRAY_NAME.encode(), msg.seq & 0xFFFF, data)
-            ]
+            return [m.MAVLink_debug_float_array_message(t_us, FAULT_ARRAY_NAME.encode(), msg.seq & 0xFFFF, data)]
         if isinstance(msg, Heartbeat):
             typ = m.MAV_TYPE_QUADROTOR if self.kind == "uav" else m.MAV_TYPE_GROUND_ROVER
             return [
@@ -656,9 +629,7 @@ class MavlinkCodec(Codec):
                 d = msg.data
                 n = int(d[0]) if d and math.isfinite(d[0]) else -1
                 if not 0 < n < len(d) or d[0] != n:
-                    out.errors.append(
-                        f"mavlink: {FAULT_ARRAY_NAME} with a bad actuator count {d[0] if d else None}"
-                    )
+                    out.errors.append(f"mavlink: {FAULT_ARRAY_NAME} with a bad actuator count {d[0] if d else None}")
                     continue
                 out.reports.append(FaultReport(v, msg.time_usec * 1e-6, tuple(d[1 : 1 + n]), msg.array_id))
             elif typ == "NAMED_VALUE_FLOAT":

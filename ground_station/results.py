@@ -119,6 +119,7 @@ def _annotated_events(run: ExperimentRunner) -> list[dict[str, Any]]:
     t = np.asarray(s.t)
     faults = sorted(f.t_s for f in run.cfg.simulation.faults)
     out = []
+    decision_times = sorted(e["t_s"] for e in run.log.events if e["type"] == "decision")
     for ev in run.log.events:
         ev = dict(ev)
         if ev["type"] == "decision" and len(t):
@@ -138,23 +139,32 @@ def _annotated_events(run: ExperimentRunner) -> list[dict[str, Any]]:
                 ev["speeds_mps"] = speeds
             if ev.get("decision") == "reassign":
                 survivors = [n for n in run.fnames if n in ev.get("slot_map", {})]
-                ev["recovery_s"] = _recovery_time(t, s.slot_err, survivors, ev["t_s"])
+                later = [x for x in decision_times if x > ev["t_s"] + 1e-9]
+                t_end = later[0] if later else math.inf
+                ev["recovery_s"] = _recovery_time(t, s.slot_err, survivors, ev["t_s"], t_end)
         out.append(ev)
     return out
 
 
-def _recovery_time(t: np.ndarray, slot_err: dict[str, list[float]], names: list[str], t0: float) -> float | None:
+def _recovery_time(
+    t: np.ndarray, slot_err: dict[str, list[float]], names: list[str], t0: float, t_end: float
+) -> float | None:
+    """Seconds from ``t0`` until every named follower is within 3 cm of its slot and stays there
+    until ``t_end`` (the next decision, or the end of the run); None if that never happens."""
     if not names:
         return None
     ok = np.ones(len(t), dtype=bool)
     for n in names:
         ok &= np.asarray(slot_err[n]) < 0.03
-    after = t >= t0
-    bad = np.nonzero(after & ~ok)[0]
+    window = (t >= t0) & (t < t_end)
+    idx = np.nonzero(window)[0]
+    if not len(idx):
+        return None
+    bad = idx[~ok[idx]]
     if not len(bad):
         return 0.0
     last_bad = bad[-1]
-    if last_bad + 1 >= len(t):
+    if last_bad + 1 > idx[-1]:
         return None
     return _r(float(t[last_bad + 1] - t0), 3)
 

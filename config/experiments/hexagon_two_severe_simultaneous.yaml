@@ -83,4 +83,6 @@ simulation:
 
 ftcc:
   assignment_cost: squared_distance
-  collision: {impedance: true, cbf: true}   # the CBF filter guarantees separation during transfers
+  # The CBF filter guarantees separation during transfers; a short impedance radius keeps a stopped
+  # robot near a new slot from pushing its survivor off it for good.
+  collision: {impedance: true, cbf: true, impedance_settings: {radius_m: 0.5}}

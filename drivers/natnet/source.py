@@ -207,6 +207,8 @@ class NatNetSource(MocapSource):
         self._last_error_log = -1e9
         self._model_requested_at = -1e9
         self._bitstream_pending_until = -1e9
+        self._model_answered_at = -1e9
+        self._prev_models_changed = False
         # counters
         self.frame_gaps = 0
         self.frames_without_version = 0
@@ -471,6 +473,7 @@ class NatNetSource(MocapSource):
                 self._names = names
             self.model_definitions = msg
             self.model_updates += 1
+            self._model_answered_at = now
             log.info("natnet: model definitions: %s", ", ".join(f"{i}={n}" for i, n in sorted(names.items())) or "none")
         elif isinstance(msg, Response):
             self.last_response = msg
@@ -546,8 +549,14 @@ class NatNetSource(MocapSource):
                 self._last_valid[b.body_id] = b.tracking_valid
                 if b.tracking_valid:
                     self._last_seen[b.body_id] = now
+        # Models changed: request on the rising edge of the bit; while it stays set, again when the
+        # request seems lost (0.5 s unanswered) or at most once a second.
         since = now - self._model_requested_at
-        if f.tracked_models_changed and since >= 0.25:
+        outstanding = self._model_requested_at > self._model_answered_at
+        changed = f.tracked_models_changed
+        rising = changed and not self._prev_models_changed
+        self._prev_models_changed = changed
+        if changed and (rising or since >= (0.5 if outstanding else 1.0)):
             log.info("natnet: tracked models changed: requesting model definitions")
             self._request_models(now)
         elif unknown and self.model_definitions is not None and since >= 2.0:

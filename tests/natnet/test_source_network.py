@@ -214,11 +214,12 @@ def test_models_changed_triggers_a_new_model_request_and_new_names() -> None:
         collect(src, 5)
         before = emu.stats.modeldef_requests
         scene["bodies"] = [*moving_scene(0.0), ServedBody(3, "follower2", (2.0, 2.0, 0.0))]
-        deadline = time.monotonic() + 3
-        while src.body_names.get(3) != "follower2" and time.monotonic() < deadline:
+        t0 = time.monotonic()
+        while src.body_names.get(3) != "follower2" and time.monotonic() < t0 + 3:
             src.latest()
-            time.sleep(0.01)
+            time.sleep(0.005)
         assert src.body_names[3] == "follower2"
+        assert time.monotonic() - t0 < 0.5  # by the models-changed bit, not the 2 s unnamed-body fallback
         assert emu.stats.modeldef_requests > before
         assert src.natnet_stats().model_updates >= 2
         f = collect(src, 1)[0]
