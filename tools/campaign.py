@@ -167,9 +167,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(jobs)} runs in {elapsed:.0f} s on {a.workers} workers")
     if a.out:
         a.out.write_text(
-            json.dumps({"command": "python -m tools.campaign " + " ".join(argv or []), "report": rep,
-                        "elapsed_s": round(elapsed, 1), "results": sorted(results, key=lambda r: (r["option"], r["seed"]))},
-                       indent=1)
+            json.dumps(
+                {
+                    "command": "python -m tools.campaign " + " ".join(argv or []),
+                    "report": rep,
+                    "elapsed_s": round(elapsed, 1),
+                    "results": sorted(results, key=lambda r: (r["option"], r["seed"])),
+                },
+                indent=1,
+            )
         )
     return 0
 
