@@ -72,9 +72,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if cfg.mode == "realtime":
-        print("error: real-time mode is not available yet in this build (issue 5); run in lockstep", file=sys.stderr)
-        return 2
     run_dir = Path(args.out) if args.out else default_run_dir(cfg)
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -86,7 +83,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         disable=args.quiet or not sys.stderr.isatty(),
     ) as prog:
         task = prog.add_task(cfg.experiment, total=cfg.duration_s)
-        runner = ExperimentRunner(cfg, run_dir, progress=lambda t, _d: prog.update(task, completed=t))
+        runner = ExperimentRunner(
+            cfg,
+            run_dir,
+            progress=lambda t, _d: prog.update(task, completed=t),
+            config_path=Path(args.file),
+            overrides=overrides,
+        )
         summary = runner.run()
         prog.update(task, completed=cfg.duration_s)
     if not args.quiet:

@@ -51,11 +51,19 @@ class SimClock:
 
 
 class MonotonicClock:
-    """``time.monotonic_ns`` relative to construction. ``spin_s`` is the busy-wait margin."""
+    """``time.monotonic_ns`` relative to ``epoch_ns`` (default: construction). ``spin_s`` is the busy-wait margin.
 
-    def __init__(self, spin_s: float = 200e-6) -> None:
-        self._t0 = time.monotonic_ns()
+    ``CLOCK_MONOTONIC`` is system-wide, so processes given the same ``epoch_ns`` share one time base
+    (the real-time loopback fleet runs in its own process on the ground station's epoch).
+    """
+
+    def __init__(self, spin_s: float = 200e-6, epoch_ns: int | None = None) -> None:
+        self._t0 = time.monotonic_ns() if epoch_ns is None else epoch_ns
         self.spin_s = spin_s
+
+    @property
+    def epoch_ns(self) -> int:
+        return self._t0
 
     def now(self) -> float:
         return (time.monotonic_ns() - self._t0) * 1e-9

@@ -295,6 +295,19 @@ class MocapConfig(_Frozen):
     source: str = "sim://"
 
 
+class RealtimeConfig(_Frozen):
+    """Real-time runs. With ``spawn_fleet`` the simulated fleet runs as a child process behind the
+    real transports and serves NatNet on 127.0.0.1 (``natnet_port``); without it (the lab) the
+    vehicles and Motive are real."""
+
+    spawn_fleet: bool = False
+    natnet_port: Annotated[int, Field(ge=1024, le=65535)] = 15510
+    natnet_version: Literal["3.0", "3.1", "4.0", "4.1", "4.2"] = "3.1"
+    natnet_multicast: bool = False
+    startup_timeout_s: PosF = 20.0
+    overrun_warn_ms: PosF = 2.0
+
+
 class OutputsConfig(_Frozen):
     dir: str = "runs"
     mcap: bool = True
@@ -316,6 +329,7 @@ class ExperimentConfig(_Frozen):
     simulation: SimulationConfig = SimulationConfig()
     ftcc: FtccConfig = FtccConfig()
     mocap: MocapConfig = MocapConfig()
+    realtime: RealtimeConfig = RealtimeConfig()
     outputs: OutputsConfig = OutputsConfig()
 
     # ------------------------------------------------------------------ helpers
@@ -493,9 +507,18 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         except DriverUrlError as exc:
             issues.append((f"vehicles[{i}].transport", str(exc)))
     try:
-        check_scheme("mocap", cfg.mocap.source)
+        mocap_url = check_scheme("mocap", cfg.mocap.source)
     except DriverUrlError as exc:
         issues.append(("mocap.source", str(exc)))
+    else:
+        if cfg.mode == "realtime" and mocap_url.scheme == "sim":
+            issues.append(("mocap.source", "sim:// works only in lockstep; real time needs natnet:// (or replay://)"))
+        if cfg.mode == "lockstep" and mocap_url.scheme == "natnet":
+            issues.append(("mocap.source", "natnet:// needs mode: realtime (--realtime)"))
+    for i, v in enumerate(cfg.vehicles):
+        scheme = v.transport.split("://", 1)[0]
+        if cfg.mode == "realtime" and scheme == "loopback":
+            issues.append((f"vehicles[{i}].transport", "loopback:// works only in lockstep; use mavlink/can/zenoh"))
     f = cfg.formation
     if f.leader not in names:
         issues.append(("formation.leader", f"no vehicle named {f.leader!r}"))

@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,10 +30,10 @@ import numpy as np
 
 from drivers.base import DriverContext, MocapSource, Transport
 from drivers.codec import CodecContext
-from drivers.loopback import LoopbackMedium, LoopbackPort
-from drivers.registry import make_codec, make_mocap_source, make_transport
-from drivers.url import DriverUrl
-from sim_backends.world import FddSimSpec, MocapSimSpec, ScheduledFault, SimVehicleSpec, SimWorld
+from drivers.loopback import LoopbackMedium
+from drivers.registry import make_mocap_source, make_transport
+from sim_backends.fleet import vehicle_ports, world_from_config
+from sim_backends.world import SimWorld
 
 from .clock import Clock, MonotonicClock, SimClock
 from .config import ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
@@ -100,8 +103,13 @@ class ExperimentRunner:
         run_dir: Path,
         clock: Clock | None = None,
         progress: Callable[[float, float], None] | None = None,
+        config_path: Path | None = None,
+        overrides: list[str] | None = None,
     ) -> None:
         self.cfg = cfg
+        self.config_path = config_path
+        self.overrides = list(overrides or [])
+        self.fleet: subprocess.Popen[str] | None = None
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
@@ -154,6 +162,9 @@ class ExperimentRunner:
         self.series = Series()
         self.limits_seen = CommandLimits()
         self.tick_ms: list[float] = []
+        self.lateness_ms: list[float] = []
+        self.overruns = 0
+        self.skipped_ticks = 0
         self.seq = 0
         self.takeoff_done_t = cfg.trajectory.takeoff_start_s + cfg.trajectory.takeoff_duration_s
         self.alt_err_after_takeoff = 0.0
@@ -161,39 +172,53 @@ class ExperimentRunner:
 
     # ------------------------------------------------------------------ construction helpers
     def _build_world(self) -> SimWorld:
-        cfg = self.cfg
-        specs, ports = [], {}
-        for i, v in enumerate(cfg.vehicles):
-            if not v.enabled:
-                continue
-            ip = v.initial_pose
-            pose0 = (ip.x_m, ip.y_m, ip.z_m, math.radians(ip.heading_deg))
-            if isinstance(v, UavVehicleConfig):
-                specs.append(SimVehicleSpec(v.name, "uav", v.rigid_body_id, pose0, quad=v.quadrotor_params()))
-            else:
-                specs.append(SimVehicleSpec(v.name, "ugv", v.rigid_body_id, pose0, ugv=v.unicycle_params()))
-            url = DriverUrl.parse(v.transport)
-            if url.scheme == "loopback":
-                codec = make_codec(url.param("codec", "wire") or "wire", CodecContext(v.name, v.kind, i))
-                ports[v.name] = LoopbackPort(self.medium, url.host or v.name, codec)
-        sim = cfg.simulation
-        m = sim.mocap
-        body = {v.name: v.rigid_body_id for v in cfg.vehicles}
-        outages = tuple((body[o.vehicle], o.start_s, o.end_s) for o in m.outages)
-        fdd = sim.fdd
-        return SimWorld(
-            specs=specs,
-            ports=ports,
-            clock=self.sim_clock,
-            mocap=MocapSimSpec(
-                m.rate_hz, m.noise_pos_m, math.radians(m.noise_rot_deg), m.latency_s, m.dropout_prob, outages
-            ),
-            fdd=FddSimSpec(fdd.detection_delay_s, fdd.noise_std, fdd.report_rate_hz, fdd.heartbeat_rate_hz),
-            faults=tuple(ScheduledFault(f.t_s, f.vehicle, tuple(f.gamma)) for f in sim.faults),
-            link_outages=tuple((o.vehicle, o.start_s, o.end_s) for o in sim.link_outages),
-            seed=cfg.seed,
-            watchdog_s=sim.watchdog_s,
-        )
+        ports = vehicle_ports(self.cfg, medium=self.medium, clock=self.sim_clock)
+        return world_from_config(self.cfg, self.sim_clock, ports)
+
+    def _spawn_fleet(self) -> None:
+        """Start the simulated fleet (physics, vehicle ends of the transports, NatNet emulator) as a child."""
+        rt = self.cfg.realtime
+        assert isinstance(self.clock, MonotonicClock)
+        cmd = [
+            sys.executable, "-m", "sim_backends.fleet", str(self.config_path),
+            "--epoch-ns", str(self.clock.epoch_ns),
+            "--natnet-port", str(rt.natnet_port),
+            "--natnet-version", rt.natnet_version,
+            "--duration", str(self.cfg.duration_s + 30.0),
+        ]  # fmt: skip
+        if rt.natnet_multicast:
+            cmd.append("--natnet-multicast")
+        for ov in self.overrides:
+            cmd += ["--set", ov]
+        self.fleet_log = open(self.run_dir / "fleet.log", "w")  # noqa: SIM115 - closed in _stop_fleet
+        self.fleet = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.fleet_log, text=True)
+        assert self.fleet.stdout is not None
+        deadline = self.wall.now() + rt.startup_timeout_s
+        line = ""
+        while self.wall.now() < deadline:
+            if self.fleet.poll() is not None:
+                break
+            line = self.fleet.stdout.readline()
+            if line.strip() == "READY":
+                self.log.event(self.clock.now(), "fleet_started", pid=self.fleet.pid)
+                return
+        self._stop_fleet()
+        raise RuntimeError(f"simulated fleet did not start (see {self.run_dir / 'fleet.log'}); last output {line!r}")
+
+    def _stop_fleet(self) -> None:
+        if self.fleet is None:
+            return
+        if self.fleet.poll() is None:
+            self.fleet.send_signal(signal.SIGTERM)
+            try:
+                self.fleet.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.fleet.kill()
+                self.fleet.wait()
+        if self.fleet.stdout is not None:
+            self.fleet.stdout.close()
+        self.fleet_log.close()
+        self.fleet = None
 
     # ------------------------------------------------------------------ sending
     def _send(self, cmd: Command) -> None:
@@ -402,6 +427,12 @@ class ExperimentRunner:
             q = _euler_to_quat(*e.euler_rad)
             self.log.pose(name, now, e.pos_m, q)
 
+    def _overrun(self, deadline: float, late_s: float, skipped: int) -> None:
+        self.overruns += 1
+        self.skipped_ticks += skipped
+        if self.overruns <= 50:  # the first ones in full, then only counted (summary.loop)
+            self.log.event(deadline, "overrun", level=3, late_ms=round(late_s * 1e3, 3), skipped_ticks=skipped)
+
     def _hold_before_first_pose(self, now: float) -> None:
         self._send(MotorPwmCommand(self.leader_name, now, uavc.safe_pwm_for_stop(self.uav_params), self._next_seq()))
         for name in self.fnames:
@@ -418,19 +449,33 @@ class ExperimentRunner:
         n_ticks = round(cfg.duration_s * cfg.inner_rate_hz)
         steps = cfg.physics_steps_per_inner() if self.lockstep else 0
         reason: StopReason = "exit"
-        self.mocap.open()
-        for tr in self.transports.values():
-            tr.open()
-        self.log.event(self.clock.now(), "start", mode=cfg.mode, experiment=cfg.experiment)
         ref = uavc.UavReference((0.0, 0.0, 0.0))
         try:
-            for k in range(n_ticks):
+            if not self.lockstep and cfg.realtime.spawn_fleet:
+                self._spawn_fleet()
+            self.mocap.open()
+            for tr in self.transports.values():
+                tr.open()
+            t_start = self.clock.now()
+            self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)
+            k = -1
+            while k + 1 < n_ticks:
+                k += 1
                 if self.aborted:
                     break
                 if self.world is not None:
                     self.world.advance(steps)
                 else:
-                    self.clock.sleep_until((k + 1) * self.inner_dt)
+                    deadline = t_start + (k + 1) * self.inner_dt
+                    self.clock.sleep_until(deadline)
+                    late_s = self.clock.now() - deadline
+                    self.lateness_ms.append(late_s * 1e3)
+                    if late_s > self.inner_dt:  # missed whole periods: skip them, never run a burst
+                        skipped = int(late_s / self.inner_dt)
+                        self._overrun(deadline, late_s, skipped)
+                        k += skipped
+                    elif late_s * 1e3 > cfg.realtime.overrun_warn_ms:
+                        self._overrun(deadline, late_s, 0)
                 now = self.clock.now()
                 w0 = self.wall.now()
                 frame = self.mocap.latest()
@@ -484,9 +529,12 @@ class ExperimentRunner:
                 self.stop_all(reason)
             if self.world is not None:
                 self.world.advance(1)  # the vehicles read their stop commands
+            elif self.fleet is not None:
+                self.clock.sleep_until(self.clock.now() + 0.2)  # let the stop commands arrive
             for tr in self.transports.values():
                 tr.close()
             self.mocap.close()
+            self._stop_fleet()
             self.wall_time_s = self.wall.now() - wall0
             from .results import write_results
 

@@ -22,12 +22,20 @@ writing ``sim.pos_m[0] = ...`` changes the simulation (assigning a whole array c
 Ground contact: z never goes below 0. A vehicle touching the ground whose net vertical force
 (``Uz cosθ cosφ − M g``) is ≤ 0 rests: z = 0, zero velocity, level (φ = θ = 0) with zero body rates,
 its horizontal position and yaw held, so that it neither slides nor tips over on the ground.
+
+Two code paths compute the same step (they agree to floating-point rounding, ≈ 1e-15 relative):
+for a few vehicles (``n ≤ QuadrotorBackend.scalar_max_n``) plain float arithmetic on the ``math``
+module, which beats numpy on tiny arrays by an order of magnitude (a numpy call costs ≈ 1 µs whatever
+its size); for larger teams the matrix form below, vectorised over vehicles. :meth:`QuadrotorBackend.step_n`
+integrates several steps with the PWM held, reading and writing the packed state only once.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,6 +98,157 @@ _DIRECTION[0, 1], _DIRECTION[1, 1] = -0.5, 0.5
 _DIRECTION[8 + 3, 2], _DIRECTION[8 + 2, 2] = 0.5, 0.5
 
 
+@dataclass(frozen=True, slots=True)
+class _ScalarStepConstants:
+    """Constants of one step of length ``h`` [s] for the scalar path (see :meth:`QuadrotorBackend._step_matrix`).
+
+    With the motor level v(τ) = u + (v0 − u) e^{−ω τ}, a quantity driven by v integrates to a v0-part
+    and a u-part with the weights below (τ = h/2 and τ = h are the RK4 stages).
+    """
+
+    h: float
+    """Step [s]."""
+    half: float
+    """h/2 [s]."""
+    d_half: float
+    """e^{−ω h/2}."""
+    d_full: float
+    """e^{−ω h}."""
+    i2_half: float
+    """∫0^{h/2} ∫0^s e^{−ω r} dr ds [s²]: weight of the v0-part of an angular acceleration in an angle."""
+    i2_full: float
+    """The same at τ = h [s²]."""
+    ia_half: float
+    """(h/2)²/2 − i2_half [s²]: weight of the u-part in an angle at h/2."""
+    ia_full: float
+    """h²/2 − i2_full [s²]."""
+    i1_full: float
+    """∫0^h e^{−ω s} ds [s]: weight of the v0-part in a rate."""
+    hm_i1: float
+    """h − i1_full [s]: weight of the u-part in a rate."""
+    c_v: float
+    """h/6 [s]: RK4 (Simpson) weight of the end stages in Δv."""
+    c_p: float
+    """h²/6 [s²]: weight of the first stage in Δp (twice that for the middle stage)."""
+    g_dv: float
+    """g·h [m/s]: gravity's Δv."""
+    g_dp: float
+    """g·h²/2 [m]: gravity's Δp."""
+
+    @classmethod
+    def of(cls, h: float, motor_bw_radps: float, gravity_mps2: float) -> _ScalarStepConstants:
+        """The constants of a step of ``h`` [s] for motor bandwidth ω [rad/s] and gravity g [m/s²]."""
+        w = motor_bw_radps
+        half = 0.5 * h
+        d_half = math.exp(-w * half)
+        d_full = math.exp(-w * h)
+        i1_half = (1.0 - d_half) / w
+        i1_full = (1.0 - d_full) / w
+        i2_half = (half - i1_half) / w
+        i2_full = (h - i1_full) / w
+        return cls(
+            h=h,
+            half=half,
+            d_half=d_half,
+            d_full=d_full,
+            i2_half=i2_half,
+            i2_full=i2_full,
+            ia_half=0.5 * half * half - i2_half,
+            ia_full=0.5 * h * h - i2_full,
+            i1_full=i1_full,
+            hm_i1=h - i1_full,
+            c_v=h / 6.0,
+            c_p=h * h / 6.0,
+            g_dv=gravity_mps2 * h,
+            g_dp=0.5 * gravity_mps2 * h * h,
+        )
+
+
+def _integrate_scalar(
+    s: list[float],
+    u: Sequence[float],
+    ke: Sequence[float],
+    n_steps: int,
+    c: _ScalarStepConstants,
+    torque: tuple[float, float, float],
+    inv_mass: float,
+    g: float,
+) -> list[float]:
+    """Advance one vehicle ``n_steps`` steps of ``c.h`` seconds with the PWM ``u`` held; plain floats.
+
+    ``s`` is the packed state row (16 floats, see :attr:`QuadrotorBackend.state`), ``ke`` the thrust
+    gain of each motor K·e_i [N per PWM unit], ``torque`` = (L/Jxx, L/Jyy, K_yaw/Jzz) [1/(kg·m)]. The
+    arithmetic is that of the vectorised path written out (closed-form motor lag and attitude, RK4 on
+    the translation, ground contact); returns the new row.
+    """
+    sin, cos = math.sin, math.cos
+    px, py, pz, vx, vy, vz, ph, th, ps, wp, wt, wy, m1, m2, m3, m4 = s
+    k1, k2, k3, k4 = ke[0], ke[1], ke[2], ke[3]
+    u1, u2, u3, u4 = u[0], u[1], u[2], u[3]
+    kphi, kth, kpsi = torque
+    h, half = c.h, c.half
+    d_h, d_f = c.d_half, c.d_full
+    i2_h, i2_f, i1_f = c.i2_half, c.i2_full, c.i1_full
+    c_v, c_p, g_dv, g_dp = c.c_v, c.c_p, c.g_dv, c.g_dp
+    # The u-parts are constant while the PWM is held.
+    b1, b2, b3, b4 = k1 * u1, k2 * u2, k3 * u3, k4 * u4
+    aup, aut, auy = kphi * (b3 - b4), kth * (b1 - b2), kpsi * (b1 + b2 - b3 - b4)
+    uph_h, uth_h, ups_h = aup * c.ia_half, aut * c.ia_half, auy * c.ia_half
+    uph_f, uth_f, ups_f = aup * c.ia_full, aut * c.ia_full, auy * c.ia_full
+    uwp, uwt, uwy = aup * c.hm_i1, aut * c.hm_i1, auy * c.hm_i1
+    sb = (b1 + b2 + b3 + b4) * inv_mass
+    uz_u_h, uz_u_f = sb * (1.0 - d_h), sb * (1.0 - d_f)
+    mu1, mu2, mu3, mu4 = u1 * (1.0 - d_f), u2 * (1.0 - d_f), u3 * (1.0 - d_f), u4 * (1.0 - d_f)
+    for _ in range(n_steps):
+        a1, a2, a3, a4 = k1 * m1, k2 * m2, k3 * m3, k4 * m4
+        sa = (a1 + a2 + a3 + a4) * inv_mass
+        avp, avt, avy = kphi * (a3 - a4), kth * (a1 - a2), kpsi * (a1 + a2 - a3 - a4)
+        # thrust direction R e3 = (sψ sφ + cψ sθ cφ, sψ sθ cφ − cψ sφ, cθ cφ) and Uz/M at τ = 0, h/2, h
+        sph, cph, sth, cth, sps, cps = sin(ph), cos(ph), sin(th), cos(th), sin(ps), cos(ps)
+        uz0 = sa
+        ax0 = (sps * sph + cps * sth * cph) * uz0
+        ay0 = (sps * sth * cph - cps * sph) * uz0
+        az0 = cth * cph * uz0
+        ph1 = ph + wp * half + avp * i2_h + uph_h
+        th1 = th + wt * half + avt * i2_h + uth_h
+        ps1 = ps + wy * half + avy * i2_h + ups_h
+        sph, cph, sth, cth, sps, cps = sin(ph1), cos(ph1), sin(th1), cos(th1), sin(ps1), cos(ps1)
+        uz1 = sa * d_h + uz_u_h
+        ax1 = (sps * sph + cps * sth * cph) * uz1
+        ay1 = (sps * sth * cph - cps * sph) * uz1
+        az1 = cth * cph * uz1
+        ph2 = ph + wp * h + avp * i2_f + uph_f
+        th2 = th + wt * h + avt * i2_f + uth_f
+        ps2 = ps + wy * h + avy * i2_f + ups_f
+        sph, cph, sth, cth, sps, cps = sin(ph2), cos(ph2), sin(th2), cos(th2), sin(ps2), cos(ps2)
+        uz2 = sa * d_f + uz_u_f
+        ax2 = (sps * sph + cps * sth * cph) * uz2
+        ay2 = (sps * sth * cph - cps * sph) * uz2
+        thrust_z = cth * cph * uz2
+        # RK4 on ṗ = v, v̇ = a(τ): Δv = h/6 (a0 + 4 a½ + a1), Δp = h v0 + h²/6 (a0 + 2 a½)
+        px0, py0, pz0, ps0 = px, py, pz, ps
+        px += h * vx + c_p * (ax0 + 2.0 * ax1)
+        py += h * vy + c_p * (ay0 + 2.0 * ay1)
+        pz += h * vz + (c_p * (az0 + 2.0 * az1) - g_dp)
+        vx += c_v * (ax0 + 4.0 * ax1 + ax2)
+        vy += c_v * (ay0 + 4.0 * ay1 + ay2)
+        vz += c_v * (az0 + 4.0 * az1 + thrust_z) - g_dv
+        ph, th, ps = ph2, th2, ps2
+        wp += avp * i1_f + uwp
+        wt += avt * i1_f + uwt
+        wy += avy * i1_f + uwy
+        m1, m2, m3, m4 = m1 * d_f + mu1, m2 * d_f + mu2, m3 * d_f + mu3, m4 * d_f + mu4
+        if pz <= 0.0:  # ground contact (see QuadrotorBackend._ground_contact)
+            pz = 0.0
+            if vz < 0.0:
+                vz = 0.0
+            if thrust_z <= g:  # cannot lift off: rest, level, still
+                if pz0 <= 0.0:
+                    px, py, ps = px0, py0, ps0
+                vx = vy = vz = ph = th = wp = wt = wy = 0.0
+    return [px, py, pz, vx, vy, vz, ph, th, ps, wp, wt, wy, m1, m2, m3, m4]
+
+
 def euler_to_quat_xyzw(euler_rad: FloatArray) -> FloatArray:
     """Quaternions (body → world, scalar last) of ZYX Euler angles ``(..., 3)`` = (roll, pitch, yaw) [rad].
 
@@ -119,7 +278,14 @@ class QuadrotorBackend:
     :param yaw0_rad: initial yaw angles, shape ``(n,)`` [rad].
     :param motor_level0: optional initial motor level (lagged PWM) for every motor, scalar or ``(n, 4)``;
         default ``pwm_min`` (motors idle). Also used as the initial PWM command.
+
+    Teams of at most :attr:`scalar_max_n` vehicles are integrated with plain floats, larger ones with
+    the vectorised matrix form (the results agree to rounding).
     """
+
+    scalar_max_n: ClassVar[int] = 8
+    """Largest team integrated with plain floats (measured: the scalar path costs ≈ 8 µs per vehicle and
+    step, the vectorised one ≈ 45 µs per step whatever ``n``). Set to 0 to force the vectorised path."""
 
     def __init__(
         self,
@@ -171,6 +337,8 @@ class QuadrotorBackend:
         self._rk4: FloatArray = np.zeros((2, 3))
         self._grav: FloatArray = np.zeros((2, 3))
         self._mot: FloatArray = np.zeros((8, 4))
+        self._torque = (p.arm_m / p.jxx_kgm2, p.arm_m / p.jyy_kgm2, p.k_yaw_nm / p.jzz_kgm2)
+        self._scalar: _ScalarStepConstants | None = None
 
     # ------------------------------------------------------------------ state views
 
@@ -248,10 +416,17 @@ class QuadrotorBackend:
 
         Each value is saturated to ``[pwm_min, pwm_max]``; NaN becomes ``pwm_min``.
         """
-        u = np.asarray(pwm, dtype=np.float64).reshape(4)
+        if isinstance(pwm, np.ndarray):
+            pwm = pwm.reshape(4).tolist()
+        if len(pwm) != 4:
+            raise ValueError(f"set_pwm needs 4 values, got {len(pwm)}")
         p = self.params
-        u = np.where(np.isnan(u), p.pwm_min, u)
-        self._u[i] = np.clip(u, p.pwm_min, p.pwm_max)
+        lo, hi = p.pwm_min, p.pwm_max
+        out = []
+        for value in pwm:
+            v = float(value)
+            out.append(lo if v != v or v < lo else hi if v > hi else v)  # v != v: NaN
+        self._u[i] = out
 
     # ------------------------------------------------------------------ dynamics
 
@@ -300,6 +475,40 @@ class QuadrotorBackend:
     def step(self, dt_s: float) -> None:
         """Advance every vehicle by ``dt_s`` seconds (one fixed step, PWM held; use ``dt_s`` ≤ 2 ms).
 
+        See :meth:`_step_vectorised` for the method; small teams take the scalar path (same arithmetic).
+        """
+        self.step_n(dt_s, 1)
+
+    def step_n(self, dt_s: float, n_steps: int) -> None:
+        """Advance every vehicle by ``n_steps`` fixed steps of ``dt_s`` seconds, the PWM held throughout.
+
+        Identical (to rounding) to calling :meth:`step` ``n_steps`` times; cheaper, because the packed
+        state is read and written once and the step constants are computed once.
+        """
+        if not dt_s > 0.0:
+            raise ValueError("dt_s must be > 0")
+        if n_steps < 0:
+            raise ValueError("n_steps must be >= 0")
+        if n_steps == 0:
+            return
+        if self.n <= self.scalar_max_n:
+            c = self._scalar
+            if c is None or c.h != dt_s:
+                p = self.params
+                c = self._scalar = _ScalarStepConstants.of(dt_s, p.motor_bw_radps, p.gravity_mps2)
+            x, u, ke = self._x, self._u.tolist(), self._eff8.tolist()
+            rows = x.tolist()
+            for i in range(self.n):
+                x[i] = _integrate_scalar(rows[i], u[i], ke[i], n_steps, c, self._torque, self._inv_mass, self._g)
+            for _ in range(n_steps):
+                self.t_s += dt_s
+        else:
+            for _ in range(n_steps):
+                self._step_vectorised(dt_s)
+
+    def _step_vectorised(self, dt_s: float) -> None:
+        """One step of ``dt_s`` [s] for all vehicles at once, as numpy array arithmetic.
+
         The motor lag and the attitude dynamics are linear with an input known over the step
         (v(τ) = u + (v0 − u) e^{−ω_m τ}), so they are integrated in closed form (one matrix product for
         all vehicles); the translational dynamics then see an acceleration that depends only on time
@@ -307,8 +516,6 @@ class QuadrotorBackend:
         here reduce to Simpson's rule). This equals a full-state RK4 step up to O(h⁵) at a fraction
         of its cost (there is no drag or other state feedback in Eq. 2).
         """
-        if not dt_s > 0.0:
-            raise ValueError("dt_s must be > 0")
         b = self._step_matrix(dt_s)
         x = self._x
         n = self.n

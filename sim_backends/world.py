@@ -228,8 +228,9 @@ class SimWorld:
         """Cut or restore a vehicle's radio (both directions), for link-loss experiments."""
         self.onboard[vehicle].link_up = up
         port = self.ports.get(vehicle)
-        if port is not None:
-            port.medium.set_connected(port.channel_name, up)
+        medium = getattr(port, "medium", None)
+        if medium is not None:  # loopback: the medium itself drops the datagrams
+            medium.set_connected(port.channel_name, up)  # type: ignore[union-attr]
 
     # ------------------------------------------------------------------ physics and mocap
     def advance(self, n_steps: int) -> None:

@@ -1,0 +1,218 @@
+"""The simulated fleet as its own process, for real-time loopback runs (HIL rehearsal).
+
+``python -m sim_backends.fleet EXPERIMENT.yaml [--set k=v ...] --epoch-ns N --natnet-port P``
+
+One process owns the physics of every simulated vehicle (:class:`~sim_backends.world.SimWorld`),
+listens on each vehicle's real transport (the vehicle end of its URL, see
+:mod:`sim_backends.vehicle_links`), and serves the vehicles' poses as real NatNet datagrams with the
+:class:`~sim_backends.natnet_server.NatNetServerEmulator` on 127.0.0.1, so the ground station's real
+NatNet client, encoders and decoders are exercised exactly as in the lab. When a vehicle talks CAN
+through socketcand, the process also runs the user-space socketcand broker.
+
+Time: the fleet's simulated clock follows ``CLOCK_MONOTONIC`` from the ground station's epoch
+(``--epoch-ns``), so vehicle timestamps and ground-station timestamps share one time base, as a lab
+synchronises its machines. The process prints ``READY`` on stdout once every port is open, and exits
+on SIGTERM/SIGINT or after ``--duration`` seconds, closing everything.
+
+:func:`world_from_config` is also what lockstep runs use to build their in-process world.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from drivers.url import DriverUrl
+from ground_station.clock import MonotonicClock, SimClock
+from ground_station.config import ExperimentConfig, UavVehicleConfig, load_config
+
+from .vehicle_links import VehiclePort, make_vehicle_port
+from .world import FddSimSpec, MocapSimSpec, ScheduledFault, SimVehicleSpec, SimWorld
+
+log = logging.getLogger(__name__)
+
+
+def world_from_config(
+    cfg: ExperimentConfig, clock: SimClock, ports: Mapping[str, Any], realtime: bool = False
+) -> SimWorld:
+    """The simulated fleet of an experiment: vehicles, initial poses, mocap, FDD, faults, outages."""
+    specs = []
+    for v in cfg.vehicles:
+        if not v.enabled:
+            continue
+        ip = v.initial_pose
+        pose0 = (ip.x_m, ip.y_m, ip.z_m, math.radians(ip.heading_deg))
+        if isinstance(v, UavVehicleConfig):
+            specs.append(SimVehicleSpec(v.name, "uav", v.rigid_body_id, pose0, quad=v.quadrotor_params()))
+        else:
+            specs.append(SimVehicleSpec(v.name, "ugv", v.rigid_body_id, pose0, ugv=v.unicycle_params()))
+    sim = cfg.simulation
+    m = sim.mocap
+    body = {v.name: v.rigid_body_id for v in cfg.vehicles}
+    outages = tuple((body[o.vehicle], o.start_s, o.end_s) for o in m.outages)
+    fdd = sim.fdd
+    return SimWorld(
+        specs=specs,
+        ports=dict(ports),
+        clock=clock,
+        # In real time the NatNet emulator adds the transport latency itself; the world adds none.
+        mocap=MocapSimSpec(
+            m.rate_hz,
+            m.noise_pos_m,
+            math.radians(m.noise_rot_deg),
+            0.0 if realtime else m.latency_s,
+            m.dropout_prob,
+            outages,
+        ),
+        fdd=FddSimSpec(fdd.detection_delay_s, fdd.noise_std, fdd.report_rate_hz, fdd.heartbeat_rate_hz),
+        faults=tuple(ScheduledFault(f.t_s, f.vehicle, tuple(f.gamma)) for f in sim.faults),
+        link_outages=tuple((o.vehicle, o.start_s, o.end_s) for o in sim.link_outages),
+        seed=cfg.seed,
+        watchdog_s=sim.watchdog_s,
+    )
+
+
+def vehicle_ports(cfg: ExperimentConfig, medium: Any = None, clock: Any = None) -> dict[str, VehiclePort]:
+    """The vehicle end of every enabled vehicle's transport."""
+    ports: dict[str, VehiclePort] = {}
+    try:
+        for i, v in enumerate(cfg.vehicles):
+            if v.enabled:
+                ports[v.name] = make_vehicle_port(v.transport, v.name, v.kind, i, clock=clock, medium=medium)
+    except Exception:
+        for p in ports.values():
+            p.close()
+        raise
+    return ports
+
+
+def _socketcand_endpoints(cfg: ExperimentConfig) -> set[tuple[str, int]]:
+    out = set()
+    for v in cfg.vehicles:
+        u = DriverUrl.parse(v.transport)
+        if u.scheme == "can+socketcand":
+            out.add((u.host or "127.0.0.1", u.port or 29536))
+    return out
+
+
+class FleetProcess:
+    """Runs the world on the wall clock, serving NatNet; see the module docstring."""
+
+    def __init__(
+        self,
+        cfg: ExperimentConfig,
+        epoch_ns: int,
+        natnet_port: int,
+        natnet_version: str = "3.1",
+        multicast: bool = False,
+        data_port: int = 1511,
+    ) -> None:
+        self.cfg = cfg
+        self.wall = MonotonicClock(epoch_ns=epoch_ns)
+        self.sim_clock = SimClock(1.0 / cfg.simulation.physics_rate_hz)
+        self.brokers: list[Any] = []
+        for host, port in sorted(_socketcand_endpoints(cfg)):
+            from .socketcand_broker import SocketcandBroker
+
+            self.brokers.append(SocketcandBroker(host=host, port=port).start())
+        self.ports = vehicle_ports(cfg, clock=self.wall)
+        self.world = world_from_config(cfg, self.sim_clock, self.ports, realtime=True)
+        self._lock = threading.Lock()
+        self._served: tuple[Any, ...] = ()
+        from .natnet_server import NatNetServerEmulator
+
+        self.emulator = NatNetServerEmulator(
+            version=natnet_version,
+            bodies=self._bodies,
+            command_port=natnet_port,
+            data_port=data_port,
+            multicast=multicast,
+            rate_hz=cfg.simulation.mocap.rate_hz,
+            latency_s=cfg.simulation.mocap.latency_s,
+            clock=self.wall,
+        )
+        self._stop = threading.Event()
+
+    def _bodies(self, _t: float) -> tuple[Any, ...]:
+        with self._lock:
+            return self._served
+
+    def _publish(self) -> None:
+        from .natnet_server import ServedBody
+
+        frames = self.world.released_frames(self.sim_clock.now())
+        if not frames:
+            return
+        f = frames[-1]
+        served = tuple(ServedBody(b.body_id, b.name, b.pos_m, b.quat_xyzw, 0.0002, b.tracking_valid) for b in f.bodies)
+        with self._lock:
+            self._served = served
+
+    def run(self, duration_s: float, ready: Any = None) -> None:
+        self.emulator.start()
+        # Serve the initial poses before the ground station starts listening.
+        self.world.advance(1)
+        self._publish()
+        if ready is not None:
+            ready()
+        dt = self.sim_clock.step_s
+        chunk = max(1, round(1.0 / (self.cfg.simulation.mocap.rate_hz * dt)))
+        while not self._stop.is_set() and self.wall.now() < duration_s:
+            lag = self.wall.now() - self.sim_clock.now()
+            n = int(lag / dt)
+            if n <= 0:
+                time.sleep(min(dt, 0.0005))
+                continue
+            self.world.advance(min(n, chunk))
+            self._publish()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        self.emulator.stop()
+        for p in self.ports.values():
+            try:
+                p.close()
+            except Exception as exc:
+                log.warning("closing a vehicle port: %s", exc)
+        for b in self.brokers:
+            b.stop()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sim_backends.fleet", description=__doc__)
+    p.add_argument("file")
+    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE")
+    p.add_argument("--epoch-ns", type=int, required=True, help="CLOCK_MONOTONIC ns of the ground station's t = 0")
+    p.add_argument("--natnet-port", type=int, required=True, help="NatNet command port on 127.0.0.1")
+    p.add_argument("--natnet-version", default="3.1")
+    p.add_argument("--natnet-multicast", action="store_true", help="multicast on loopback instead of unicast")
+    p.add_argument("--natnet-data-port", type=int, default=1511)
+    p.add_argument("--duration", type=float, default=3600.0, help="exit after this many seconds of run time")
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="fleet %(levelname)s %(name)s: %(message)s")
+    cfg = load_config(a.file, a.set)
+    fleet = FleetProcess(cfg, a.epoch_ns, a.natnet_port, a.natnet_version, a.natnet_multicast, a.natnet_data_port)
+
+    def on_signal(_sig: int, _frame: object) -> None:
+        fleet.stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        fleet.run(a.duration, ready=lambda: print("READY", flush=True))
+    finally:
+        fleet.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
