@@ -40,6 +40,9 @@ class CoordinatorCounters:
 
 
 class TeamCoordinator:
+    DEADLOCK_S = 0.5
+    DEADLOCK_TURN_RAD = -math.pi / 3  # turn the nominal input 60° clockwise: pass on the right
+
     def __init__(self, cfg: ExperimentConfig, follower_names: list[str], leader_name: str) -> None:
         self.cfg = cfg
         f = cfg.ftcc
@@ -72,6 +75,9 @@ class TeamCoordinator:
                 collision.CbfSettings, f.collision.cbf_settings, "ftcc.collision.cbf_settings", collision.CbfSettings()
             )
             self.cbf = collision.CbfFilter(len(self.followers), cbf_settings)
+        self._stuck_ticks = np.zeros(len(self.followers), dtype=int)
+        self._was_stuck = np.zeros(len(self.followers), dtype=bool)
+        self.deadlock_escapes = 0
         self.n_actuators = {v.name: v.n_actuators for v in cfg.vehicles if v.enabled}
         self.last_rx: dict[str, float] = {}
         self.queue: list[VehicleMessage] = []
@@ -182,10 +188,31 @@ class TeamCoordinator:
         return self.imp_state.offset_m, self.imp_state.offset_rate_mps
 
     def filter_accelerations(self, pos: np.ndarray, vel: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """CBF safety filter on the MPC's accelerations (identity when the option is off)."""
+        """CBF safety filter on the MPC's accelerations (identity when the option is off).
+
+        Deadlock escape: a robot that the filter has held (almost) still against its nominal
+        input for ``DEADLOCK_S`` gets its nominal input turned by ``DEADLOCK_TURN_RAD`` (always
+        the same way, so two robots facing each other both pass on their right) until it moves
+        again. The filter still bounds every output, so this never weakens the guarantee.
+        """
         if self.cbf is None:
             return u
-        return self.cbf.filter(pos, vel, u, self.active_mask())
+        active = self.active_mask()
+        stuck = self._stuck_ticks >= self.DEADLOCK_S * self.cfg.controller.rate_hz
+        u_nom = u.copy()
+        if stuck.any():
+            c, s_ = math.cos(self.DEADLOCK_TURN_RAD), math.sin(self.DEADLOCK_TURN_RAD)
+            ux, uy = u[stuck, 0], u[stuck, 1]
+            u_nom[stuck, 0] = c * ux - s_ * uy
+            u_nom[stuck, 1] = s_ * ux + c * uy
+        out = self.cbf.filter(pos, vel, u_nom, active)
+        speed = np.hypot(vel[:, 0], vel[:, 1])
+        held = np.hypot(*(out - u).T) > 0.5 * np.maximum(np.hypot(u[:, 0], u[:, 1]), 1e-3)
+        blocked = active & (speed < 0.03) & held & (np.hypot(u[:, 0], u[:, 1]) > 0.05)
+        self._stuck_ticks = np.where(blocked, self._stuck_ticks + 1, np.where(speed > 0.06, 0, self._stuck_ticks))
+        self.deadlock_escapes += int(np.count_nonzero(stuck & ~self._was_stuck))
+        self._was_stuck = stuck
+        return out
 
     def summary_counters(self) -> dict[str, Any]:
         c = self.counters
@@ -197,4 +224,5 @@ class TeamCoordinator:
         }
         if self.cbf is not None:
             out["cbf_fallbacks"] = self.cbf.fallback_count
+            out["deadlock_escapes"] = self.deadlock_escapes
         return out

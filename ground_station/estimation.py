@@ -1,19 +1,29 @@
-"""State estimates from motion capture: an alpha–beta tracker per rigid body, vectorised.
+"""State estimates from motion capture: an alpha–beta tracker per rigid body.
 
 Each body's measurement is ``[x, y, z, roll, pitch, yaw]`` (metres, radians; ZYX Euler from the
 quaternion). The tracker predicts with constant velocity, corrects with gains ``alpha`` (position)
 and ``beta`` (velocity), and wraps angle residuals. It is updated with the *capture* time of each
 frame (arrival time minus the reported latency), so estimates are valid at capture time; the
 controllers then use them as the current state.
+
+Two code paths compute the same update (to rounding): plain floats (``math``) for up to
+:attr:`PoseTracker.scalar_max_n` bodies, where a numpy call (≈ 1 µs each, whatever the size) would
+dominate, and numpy across bodies for larger teams.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from .messages import MocapFrame
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_RESET_GAP_S = 0.25  # a body unseen for longer than this is reset to its measurement
 
 
 def quat_to_euler_zyx(q_xyzw: np.ndarray) -> np.ndarray:
@@ -26,6 +36,7 @@ def quat_to_euler_zyx(q_xyzw: np.ndarray) -> np.ndarray:
 
 
 def wrap_pi(a: np.ndarray) -> np.ndarray:
+    """Wrap angles [rad] (any shape) to [−π, π)."""
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -43,7 +54,16 @@ class BodyEstimate:
 
 class PoseTracker:
     """Alpha–beta tracker for n bodies. Mutable by design (it *is* the estimator state), but it is
-    the only mutable object in the tick and owns nothing else."""
+    the only mutable object in the tick and owns nothing else.
+
+    State (numpy, one row per body in ``body_ids`` order): ``x`` ``(n, 6)`` [m, rad] and ``v``
+    ``(n, 6)`` [m/s, rad/s] (position, Euler angles and their rates), ``t_meas`` ``(n,)`` [s] (capture
+    time of the last valid measurement, −inf before), ``seen`` ``(n,)`` bool.
+    """
+
+    scalar_max_n: ClassVar[int] = 24
+    """Largest number of bodies updated with plain floats (measured: ≈ 3 µs per body against
+    ≈ 60 µs per frame for the numpy path). Set to 0 to force the numpy path."""
 
     def __init__(self, body_ids: list[int], alpha: float, beta: float) -> None:
         self.body_ids = list(body_ids)
@@ -56,26 +76,97 @@ class PoseTracker:
         self.seen = np.zeros(n, dtype=bool)
 
     def update(self, frame: MocapFrame) -> None:
+        """Correct every tracked body that ``frame`` holds a valid pose of, at the frame's capture time."""
+        if len(self.body_ids) <= self.scalar_max_n:
+            self._update_scalar(frame)
+        else:
+            self._update_vectorised(frame)
+
+    def _update_scalar(self, frame: MocapFrame) -> None:
+        """:meth:`update` with plain floats, one body at a time (the state arrays are read and written once)."""
         t = frame.capture_t_s
-        rows, pos, quat = [], [], []
+        index = self.index
+        meas = []
+        for b in frame.bodies:
+            i = index.get(b.body_id)
+            if i is not None and b.tracking_valid:
+                meas.append((i, b.pos_m, b.quat_xyzw))
+        if not meas:
+            return
+        atan2, asin = math.atan2, math.asin
+        alpha, beta = self.alpha, self.beta
+        xs, vs, ts, seen = self.x.tolist(), self.v.tolist(), self.t_meas.tolist(), self.seen.tolist()
+        for i, (px, py, pz), (qx, qy, qz, qw) in meas:
+            sp = 2 * (qw * qy - qz * qx)
+            roll = atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+            pitch = asin(-1.0 if sp < -1.0 else 1.0 if sp > 1.0 else sp)
+            yaw = atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            first = not seen[i]
+            dt = 1.0 if first else max(t - ts[i], 1e-6)
+            if first or dt > _RESET_GAP_S:  # seen for the first time, or after a long gap: reset
+                xs[i] = [
+                    px,
+                    py,
+                    pz,
+                    (roll + _PI) % _TWO_PI - _PI,
+                    (pitch + _PI) % _TWO_PI - _PI,
+                    (yaw + _PI) % _TWO_PI - _PI,
+                ]
+                vs[i] = [0.0] * 6
+            else:
+                x0, x1, x2, x3, x4, x5 = xs[i]
+                v0, v1, v2, v3, v4, v5 = vs[i]
+                k = beta / dt
+                p0, p1, p2, p3, p4, p5 = (
+                    x0 + v0 * dt,
+                    x1 + v1 * dt,
+                    x2 + v2 * dt,
+                    x3 + v3 * dt,
+                    x4 + v4 * dt,
+                    x5 + v5 * dt,
+                )
+                r0, r1, r2 = px - p0, py - p1, pz - p2
+                r3 = (roll - p3 + _PI) % _TWO_PI - _PI
+                r4 = (pitch - p4 + _PI) % _TWO_PI - _PI
+                r5 = (yaw - p5 + _PI) % _TWO_PI - _PI
+                xs[i] = [
+                    p0 + alpha * r0,
+                    p1 + alpha * r1,
+                    p2 + alpha * r2,
+                    (p3 + alpha * r3 + _PI) % _TWO_PI - _PI,
+                    (p4 + alpha * r4 + _PI) % _TWO_PI - _PI,
+                    (p5 + alpha * r5 + _PI) % _TWO_PI - _PI,
+                ]
+                vs[i] = [v0 + k * r0, v1 + k * r1, v2 + k * r2, v3 + k * r3, v4 + k * r4, v5 + k * r5]
+            ts[i] = t
+            seen[i] = True
+        self.x[:] = xs
+        self.v[:] = vs
+        self.t_meas[:] = ts
+        self.seen[:] = seen
+
+    def _update_vectorised(self, frame: MocapFrame) -> None:
+        """:meth:`update` with numpy across bodies."""
+        t = frame.capture_t_s
+        rows, meas = [], []
         for b in frame.bodies:
             i = self.index.get(b.body_id)
             if i is None or not b.tracking_valid:
                 continue
             rows.append(i)
-            pos.append(b.pos_m)
-            quat.append(b.quat_xyzw)
+            meas.append(b.pos_m + b.quat_xyzw)
         if not rows:
             return
         idx = np.asarray(rows)
-        z = np.concatenate([np.asarray(pos, dtype=float), quat_to_euler_zyx(np.asarray(quat, dtype=float))], axis=1)
+        m = np.asarray(meas, dtype=float)
+        z = np.concatenate([m[:, 0:3], quat_to_euler_zyx(m[:, 3:7])], axis=1)
         first = ~self.seen[idx]
         dt = np.where(first, 1.0, np.maximum(t - self.t_meas[idx], 1e-6))[:, None]
         pred = self.x[idx] + self.v[idx] * dt
         r = z - pred
         r[:, 3:] = wrap_pi(r[:, 3:])
         # A body seen for the first time (or after a long gap) is reset to the measurement.
-        reset = first | (dt[:, 0] > 0.25)
+        reset = first | (dt[:, 0] > _RESET_GAP_S)
         x_new = pred + self.alpha * r
         v_new = self.v[idx] + (self.beta / dt) * r
         x_new[reset] = z[reset]
@@ -87,13 +178,14 @@ class PoseTracker:
         self.seen[idx] = True
 
     def estimate(self, body_id: int, now_s: float) -> BodyEstimate:
+        """The estimate of body ``body_id`` for use at clock time ``now_s`` [s] (``age_s`` = now − capture)."""
         i = self.index[body_id]
-        x, v = self.x[i], self.v[i]
+        x, v = self.x[i].tolist(), self.v[i].tolist()
         return BodyEstimate(
-            (float(x[0]), float(x[1]), float(x[2])),
-            (float(v[0]), float(v[1]), float(v[2])),
-            (float(x[3]), float(x[4]), float(x[5])),
-            (float(v[3]), float(v[4]), float(v[5])),
+            (x[0], x[1], x[2]),
+            (v[0], v[1], v[2]),
+            (x[3], x[4], x[5]),
+            (v[3], v[4], v[5]),
             float(now_s - self.t_meas[i]),
             bool(self.seen[i]),
         )

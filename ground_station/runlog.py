@@ -1,8 +1,15 @@
 """The run's record: ``log.mcap`` (JSON messages, Foxglove schemas where they fit) and ``events.jsonl``.
 
-Crash safety: the MCAP writer uses small chunks, so a killed process leaves every completed chunk
-readable by a streaming reader; every event is also appended and flushed to ``events.jsonl`` as it
-happens.
+Crash safety: the MCAP writer uses small chunks (:data:`DEFAULT_CHUNK_SIZE`) and hands every completed
+chunk to the operating system at once, so a killed process leaves every completed chunk readable by a
+streaming reader; every event is also appended and flushed to ``events.jsonl`` as it happens.
+
+Cost: a message costs a few µs (JSON text plus ≈ 1 µs of framing) instead of ≈ 20 µs with
+``json.dumps`` and ``mcap.writer.Writer``: :class:`McapWriter` frames message records with one
+``struct`` call into a ``bytearray`` and writes the other records with the ``mcap`` package's own
+record classes; the payloads of the fixed-shape schemas are formatted by templates that give the
+same text as ``json.dumps`` (any other payload goes through the standard library's C encoder).
+``python -m tools.bench`` measures both side by side.
 
 Topics (schema in brackets):
 
@@ -19,10 +26,16 @@ from __future__ import annotations
 
 import json
 import math
+import struct
+import zlib
+from json.encoder import c_make_encoder, encode_basestring_ascii  # type: ignore[attr-defined]
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import Channel, ChunkIndex, DataEnd, Footer, Header, Schema, Statistics, SummaryOffset
+from mcap.writer import MCAP0_MAGIC
 
 _TIME = {
     "type": "object",
@@ -88,31 +101,263 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 }
 
 
+DEFAULT_CHUNK_SIZE = 16 * 1024
+"""Bytes of messages per MCAP chunk: a crash loses at most the chunk in progress (≈ 80 ms of the paper
+experiment's log). Measured per-message cost at 4 / 16 / 64 KiB: see ``docs/benchmarks.md``."""
+
+LIBRARY = "ftcc-ground-station"
+
+# Message record: opcode (1), record length (8), channel id (2), sequence (4), log time (8), publish time (8).
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_MESSAGE_FIELDS = 2 + 4 + 8 + 8
+# Chunk record up to its records: opcode, length, start, end, uncompressed size, crc, compression "" (u32 0), size.
+_CHUNK_HEADER = struct.Struct("<BQQQQIIQ")
+_CHUNK_FIELDS = 8 + 8 + 8 + 4 + 4 + 8
+# Message index record up to its entries: opcode, length, channel id, entries length.
+_INDEX_HEADER = struct.Struct("<BQHI")
+
+
+class McapWriter:
+    """A small MCAP writer for this log: chunked, uncompressed, message- and chunk-indexed, with a summary.
+
+    It writes what ``mcap.writer.Writer(stream, chunk_size, CompressionType.NONE)`` writes (schemas and
+    channels inside the chunks, a message index after each chunk, a summary with schemas, channels,
+    statistics and chunk indexes, CRCs of chunks and summary), at ≈ 1 µs per message instead of ≈ 10 µs:
+    message records are framed with one ``struct`` call into a ``bytearray``, and the records written
+    once per chunk or per file use the ``mcap`` package's own record classes.
+
+    Every completed chunk is written and flushed to the operating system at once (crash safety).
+
+    :param stream: a binary file opened for writing, positioned at its start.
+    :param chunk_size: a chunk is completed as soon as its records reach this many bytes.
+    """
+
+    def __init__(self, stream: IO[bytes], chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+        if chunk_size <= 0:
+            raise ValueError("chunk_size must be > 0")
+        self._stream = stream
+        self._chunk_size = chunk_size
+        self._offset = 0  # bytes written to the stream so far
+        self._buf = bytearray()  # records of the chunk in progress
+        self._index: dict[int, list[int]] = {}  # channel id → [log time, offset in chunk, ...]
+        self._chunk_messages = 0
+        self._chunk_start_ns = 0
+        self._chunk_end_ns = 0
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._counts: dict[int, int] = {}
+        self.message_count = 0
+        self._start_ns = 0
+        self._end_ns = 0
+        self._finished = False
+
+    # ------------------------------------------------------------------ file structure
+    def _write(self, data: bytes | bytearray) -> None:
+        self._stream.write(data)
+        self._offset += len(data)
+
+    def start(self, profile: str = "", library: str = LIBRARY) -> None:
+        """Write the magic and the header record."""
+        rb = RecordBuilder()
+        Header(profile=profile, library=library).write(rb)
+        self._write(MCAP0_MAGIC + rb.end())
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Add a schema (recorded in the current chunk and in the summary); returns its id (1, 2, …)."""
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        rb = RecordBuilder()
+        schema.write(rb)
+        self._buf += rb.end()
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        """Add a channel (recorded in the current chunk and in the summary); returns its id (1, 2, …)."""
+        channel = Channel(
+            id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding, schema_id=schema_id, metadata={}
+        )
+        self._channels.append(channel)
+        self._counts[channel.id] = 0
+        rb = RecordBuilder()
+        channel.write(rb)
+        self._buf += rb.end()
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time_ns: int, data: bytes, publish_time_ns: int) -> None:
+        """Append one message record to the chunk in progress (times in ns); complete the chunk when full."""
+        buf = self._buf
+        idx = self._index.get(channel_id)
+        if idx is None:
+            idx = self._index[channel_id] = []
+        idx.append(log_time_ns)
+        idx.append(len(buf))
+        buf += _MESSAGE_HEADER.pack(0x05, _MESSAGE_FIELDS + len(data), channel_id, 0, log_time_ns, publish_time_ns)
+        buf += data
+        if self._chunk_messages == 0:
+            self._chunk_start_ns = self._chunk_end_ns = log_time_ns
+        elif log_time_ns < self._chunk_start_ns:
+            self._chunk_start_ns = log_time_ns
+        elif log_time_ns > self._chunk_end_ns:
+            self._chunk_end_ns = log_time_ns
+        self._chunk_messages += 1
+        self._counts[channel_id] += 1
+        if len(buf) >= self._chunk_size:
+            self.flush_chunk()
+
+    def flush_chunk(self) -> None:
+        """Complete the chunk in progress (if it holds a message): chunk, message indexes, flushed to the OS."""
+        if self._chunk_messages == 0:
+            return
+        data = bytes(self._buf)
+        start, end = self._chunk_start_ns, self._chunk_end_ns
+        chunk = (
+            _CHUNK_HEADER.pack(0x06, _CHUNK_FIELDS + len(data), start, end, len(data), zlib.crc32(data), 0, len(data))
+            + data
+        )
+        chunk_offset = self._offset
+        index_offset = chunk_offset + len(chunk)
+        offsets: dict[int, int] = {}
+        parts = [chunk]
+        pos = index_offset
+        for channel_id, entries in self._index.items():
+            record = _INDEX_HEADER.pack(0x07, 2 + 4 + 8 * len(entries), channel_id, 8 * len(entries))
+            record += struct.pack(f"<{len(entries)}Q", *entries)
+            offsets[channel_id] = pos
+            pos += len(record)
+            parts.append(record)
+        blob = b"".join(parts)
+        self._write(blob)
+        self._stream.flush()
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=start,
+                message_end_time=end,
+                chunk_start_offset=chunk_offset,
+                chunk_length=len(chunk),
+                message_index_offsets=offsets,
+                message_index_length=len(blob) - len(chunk),
+                compression="",
+                compressed_size=len(data),
+                uncompressed_size=len(data),
+            )
+        )
+        if self.message_count == 0:
+            self._start_ns, self._end_ns = start, end
+        else:
+            self._start_ns, self._end_ns = min(self._start_ns, start), max(self._end_ns, end)
+        self.message_count += self._chunk_messages
+        self._buf = bytearray()
+        self._index = {}
+        self._chunk_messages = 0
+
+    def finish(self) -> None:
+        """Complete the last chunk, then write the data end, the summary, the footer and the closing magic."""
+        if self._finished:
+            return
+        self._finished = True
+        self.flush_chunk()
+        if self._buf:  # schemas or channels registered after the last message: keep them in the data section
+            self._write(self._buf)
+            self._buf = bytearray()
+        rb = RecordBuilder()
+        DataEnd(data_section_crc=0).write(rb)
+        self._write(rb.end())
+        summary_start = self._offset
+        sb = RecordBuilder()
+        groups: list[SummaryOffset] = []
+
+        def group(opcode: int, records: list[Any]) -> None:
+            begin = sb.count
+            for r in records:
+                r.write(sb)
+            groups.append(
+                SummaryOffset(group_opcode=opcode, group_start=summary_start + begin, group_length=sb.count - begin)
+            )
+
+        group(Opcode.SCHEMA, list(self._schemas))
+        group(Opcode.CHANNEL, list(self._channels))
+        stats = Statistics(
+            attachment_count=0,
+            channel_count=len(self._channels),
+            channel_message_counts={k: v for k, v in self._counts.items() if v},
+            chunk_count=len(self._chunk_indexes),
+            message_count=self.message_count,
+            metadata_count=0,
+            message_start_time=self._start_ns,
+            message_end_time=self._end_ns,
+            schema_count=len(self._schemas),
+        )
+        group(Opcode.STATISTICS, [stats])
+        group(Opcode.CHUNK_INDEX, list(self._chunk_indexes))
+        group(Opcode.ATTACHMENT_INDEX, [])
+        group(Opcode.METADATA_INDEX, [])
+        summary_offset_start = summary_start + sb.count
+        for g in groups:
+            g.write(sb)
+        summary = sb.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc)
+        self._write(summary)
+        rb = RecordBuilder()
+        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(rb)
+        self._write(rb.end() + MCAP0_MAGIC)
+        self._stream.flush()
+
+
+def _not_serialisable(obj: Any) -> Any:
+    raise TypeError(f"Object of type {type(obj).__name__} is not JSON serializable")
+
+
+# The standard library's C JSON encoder, made once (``json.dumps`` makes one per call and checks cycles):
+# the same text as ``json.dumps(obj)`` for the plain dict/list/tuple/str/number payloads of this log.
+_encode_c = (
+    c_make_encoder(None, _not_serialisable, encode_basestring_ascii, None, ": ", ", ", False, False, True)
+    if c_make_encoder is not None
+    else None
+)
+
+
+def json_bytes(payload: Any) -> bytes:
+    """``json.dumps(payload).encode()``, faster (no cycle check; the C encoder made once)."""
+    if _encode_c is None:
+        return json.dumps(payload).encode()
+    return "".join(_encode_c(payload, 0)).encode()
+
+
+_POSE_TEMPLATE = (
+    '{"timestamp": {"sec": %d, "nsec": %d}, "frame_id": "world", "pose": {"position": {"x": %r, "y": %r, "z": %r}, '
+    '"orientation": {"x": %r, "y": %r, "z": %r, "w": %r}}}'
+)
+
+
 def _stamp(t_s: float) -> dict[str, int]:
     sec = math.floor(t_s)
     return {"sec": int(sec), "nsec": round((t_s - sec) * 1e9)}
 
 
-def _ns(t_s: float) -> int:
-    return max(0, round(t_s * 1e9))
-
-
 class RunLog:
-    """Writes the run's MCAP log and event journal. ``enabled=False`` keeps events only in memory."""
+    """Writes the run's MCAP log and event journal. ``mcap=False`` keeps events only (journal and memory).
 
-    def __init__(self, run_dir: Path, mcap: bool = True, chunk_size: int = 32 * 1024) -> None:
+    :param run_dir: the run directory (``log.mcap`` and ``events.jsonl`` are created in it).
+    :param mcap: write ``log.mcap``.
+    :param chunk_size: MCAP chunk size [bytes] (small for crash safety).
+    """
+
+    def __init__(self, run_dir: Path, mcap: bool = True, chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
         self.run_dir = run_dir
         self.events: list[dict[str, Any]] = []
         self._events_file: IO[str] = open(run_dir / "events.jsonl", "w", buffering=1)  # noqa: SIM115
         self._file: IO[bytes] | None = None
-        self._writer: Writer | None = None
+        self._writer: McapWriter | None = None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._pose_topics: dict[str, str] = {}
         self.messages = 0
         if mcap:
             self._file = open(run_dir / "log.mcap", "wb")  # noqa: SIM115
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.NONE)
-            self._writer.start(profile="", library="ftcc-ground-station")
+            self._writer = McapWriter(self._file, chunk_size=chunk_size)
+            self._writer.start(profile="", library=LIBRARY)
 
     def _channel(self, topic: str, schema: str) -> int:
         ch = self._channels.get(topic)
@@ -130,27 +375,48 @@ class RunLog:
         return ch
 
     def log(self, topic: str, schema: str, t_s: float, payload: dict[str, Any]) -> None:
-        if self._writer is None:
+        """Log ``payload`` (JSON-able) on ``topic`` with schema ``schema`` (a key of :data:`SCHEMAS`) at ``t_s`` [s]."""
+        self.log_bytes(topic, schema, t_s, json_bytes(payload))
+
+    def log_bytes(self, topic: str, schema: str, t_s: float, data: bytes) -> None:
+        """Log an already encoded JSON message ``data`` on ``topic`` at ``t_s`` [s]."""
+        writer = self._writer
+        if writer is None:
             return
-        ch = self._channel(topic, schema)
-        ns = _ns(t_s)
-        self._writer.add_message(ch, log_time=ns, data=json.dumps(payload).encode(), publish_time=ns)
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self._channel(topic, schema)
+        ns = round(t_s * 1e9) if t_s > 0.0 else 0  # log time [ns], never negative
+        writer.add_message(ch, ns, data, ns)
         self.messages += 1
 
     def pose(self, vehicle: str, t_s: float, pos: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> None:
-        self.log(
-            f"/pose/{vehicle}",
-            "foxglove.PoseInFrame",
-            t_s,
-            {
-                "timestamp": _stamp(t_s),
-                "frame_id": "world",
-                "pose": {
-                    "position": dict(zip("xyz", pos, strict=True)),
-                    "orientation": dict(zip("xyzw", quat_xyzw, strict=True)),
-                },
-            },
-        )
+        """Log a ``foxglove.PoseInFrame`` of ``vehicle`` in frame ``world`` at ``t_s`` [s].
+
+        :param pos: position (x, y, z) [m].
+        :param quat_xyzw: orientation, unit quaternion body → world, scalar last.
+        """
+        if self._writer is None:
+            return
+        topic = self._pose_topics.get(vehicle)
+        if topic is None:
+            topic = self._pose_topics[vehicle] = f"/pose/{vehicle}"
+        values = (*pos, *quat_xyzw)
+        if len(values) == 7 and all(type(v) is float for v in values) and math.isfinite(sum(values)):
+            sec = math.floor(t_s)
+            data = (_POSE_TEMPLATE % (sec, round((t_s - sec) * 1e9), *values)).encode()
+        else:  # anything unusual (NaN, numpy scalars, wrong lengths) takes the general encoder
+            data = json_bytes(
+                {
+                    "timestamp": _stamp(t_s),
+                    "frame_id": "world",
+                    "pose": {
+                        "position": dict(zip("xyz", pos, strict=True)),
+                        "orientation": dict(zip("xyzw", quat_xyzw, strict=True)),
+                    },
+                }
+            )
+        self.log_bytes(topic, "foxglove.PoseInFrame", t_s, data)
 
     def event(self, t_s: float, type_: str, vehicle: str = "", level: int = 2, **fields: Any) -> dict[str, Any]:
         """Record an event (decision, fault, warning): journal, MCAP and the in-memory list."""
@@ -175,6 +441,7 @@ class RunLog:
         return ev
 
     def close(self) -> None:
+        """Finish the MCAP file (summary and indexes) and close both files; safe to call twice."""
         if self._writer is not None:
             self._writer.finish()
             self._writer = None

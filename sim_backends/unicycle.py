@@ -65,9 +65,9 @@ class UnicycleBackend:
     - ``wheel_radius_m``, ``half_track_m``, ``wheel_speed_max_radps`` — ``(n,)`` parameter arrays.
     """
 
-    scalar_max_n: ClassVar[int] = 12
-    """Largest team integrated with plain floats (measured: ≈ 1.5 µs per robot and call against ≈ 15 µs
-    per call for the numpy path). Set to 0 to force the numpy path."""
+    scalar_max_n: ClassVar[int] = 40
+    """Largest team integrated with plain floats (measured on the 2-core bench machine: ≈ 8 µs + 1 µs per
+    robot per call for the scalar path, ≈ 50 µs per call for the numpy path). 0 forces the numpy path."""
 
     def __init__(self, params: Sequence[UnicycleParams] | UnicycleParams, pose0: npt.ArrayLike) -> None:
         pose = np.array(pose0, dtype=np.float64, copy=True)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -92,6 +93,9 @@ class _Onboard:
 
 _LATCHING = {"estop", "fault", "exit", "error", "link_loss"}
 
+# Largest team whose mocap frames are perturbed and built with plain floats (numpy beyond).
+_MOCAP_SCALAR_MAX_N = 24
+
 
 @dataclass
 class SimWorld:
@@ -144,9 +148,7 @@ class SimWorld:
         for s in self.specs:
             port = self.ports.get(s.name)
             ob = self.onboard[s.name]
-            if port is None or not ob.link_up:
-                continue
-            for cmd in port.receive():
+            for cmd in port.receive() if port is not None and ob.link_up else ():
                 ob.last_cmd_t = now
                 if isinstance(cmd, StopCommand):
                     ob.stopped = True
@@ -173,27 +175,28 @@ class SimWorld:
         """On-board landing for stopped UAVs: level attitude, descend at 0.3 m/s, motors off on the ground."""
         if self.quad is None:
             return
+        quad = self.quad
+        p = quad.params
         for s in self.uavs:
             if not self.onboard[s.name].stopped:
                 continue
             i = self.uav_index[s.name]
-            p = self.quad.params
-            st = self.quad.state_of(i)
-            if st.pos_m[2] <= 0.02:
-                self.quad.set_pwm(i, (p.pwm_min,) * 4)
+            x = quad.state[i].tolist()  # [pos(3), vel(3), euler(3), euler rate(3), motor level(4)]
+            if x[2] <= 0.02:
+                quad.set_pwm(i, (p.pwm_min,) * 4)
                 continue
-            roll, pitch, _ = st.euler_rad
-            rr, pr, yr = st.euler_rate_radps
+            roll, pitch = x[6], x[7]
+            rr, pr, yr = x[9], x[10], x[11]
             u_phi = p.jxx_kgm2 * (-16.0 * roll - 8.0 * rr)
             u_theta = p.jyy_kgm2 * (-16.0 * pitch - 8.0 * pr)
             u_psi = p.jzz_kgm2 * (-4.0 * yr)
-            vz_err = -0.3 - st.vel_mps[2]
+            vz_err = -0.3 - x[5]
             uz = p.mass_kg * (p.gravity_mps2 + 2.0 * vz_err) / max(math.cos(roll) * math.cos(pitch), 0.5)
             f12 = (uz + u_psi / p.k_yaw_nm) / 2
             f34 = (uz - u_psi / p.k_yaw_nm) / 2
             f1, f2 = (f12 + u_theta / p.arm_m) / 2, (f12 - u_theta / p.arm_m) / 2
             f3, f4 = (f34 + u_phi / p.arm_m) / 2, (f34 - u_phi / p.arm_m) / 2
-            self.quad.set_pwm(i, tuple(f / p.k_thrust_n for f in (f1, f2, f3, f4)))
+            quad.set_pwm(i, tuple(f / p.k_thrust_n for f in (f1, f2, f3, f4)))
 
     def _fdd_and_heartbeats(self, now: float) -> None:
         while self._fault_i < len(self._faults) and self._faults[self._fault_i].t_s <= now + 1e-12:
@@ -234,7 +237,14 @@ class SimWorld:
 
     # ------------------------------------------------------------------ physics and mocap
     def advance(self, n_steps: int) -> None:
-        """Run ``n_steps`` physics steps, advancing the clock; commands are read at the start."""
+        """Run ``n_steps`` physics steps, advancing the clock; commands are read at the start.
+
+        The commands are held over the whole call, so each backend integrates the stretch up to the
+        next mocap sample in one ``step_n`` call (the same result as single steps, to rounding); a UAV in
+        its on-board landing failsafe is integrated step by step, since the failsafe sets its PWM at
+        every physics step. A mocap frame is sampled whenever the clock reaches a multiple of the
+        mocap period.
+        """
         now = self.clock.now()
         for name, t0, t1 in self.link_outages:
             up = not (t0 <= now < t1)
@@ -243,30 +253,69 @@ class SimWorld:
         self._receive(now)
         self._fdd_and_heartbeats(now)
         dt = self.clock.step_s
-        for _ in range(n_steps):
-            self._failsafe_land()
-            if self.quad is not None:
-                self.quad.step(dt)
-            if self.ground is not None:
-                self.ground.step(dt)
-            self.clock.advance(1)
-            if self.clock.ticks % self._mocap_div == 0:
+        div = self._mocap_div
+        quad, ground = self.quad, self.ground
+        landing = quad is not None and any(self.onboard[s.name].stopped for s in self.uavs)
+        left = n_steps
+        while left > 0:
+            k = min(left, div - self.clock.ticks % div)  # steps up to the next mocap sample (or the end)
+            if quad is not None:
+                if landing:
+                    for _ in range(k):
+                        self._failsafe_land()
+                        quad.step(dt)
+                else:
+                    quad.step_n(dt, k)
+            if ground is not None:
+                ground.step_n(dt, k)
+            self.clock.advance(k)
+            left -= k
+            if self.clock.ticks % div == 0:
                 self._sample_mocap()
+
+    @cached_property
+    def _spec_rows(self) -> tuple[list[int], list[int]]:
+        """Positions in ``specs`` of the UAVs (backend order) and of the UGVs (backend order)."""
+        return (
+            [k for k, s in enumerate(self.specs) if s.kind == "uav"],
+            [k for k, s in enumerate(self.specs) if s.kind == "ugv"],
+        )
 
     def true_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """True positions (n,3) and quaternions (n,4) of every vehicle, in spec order."""
         pos = np.zeros((len(self.specs), 3))
         quat = np.zeros((len(self.specs), 4))
+        uav_rows, ugv_rows = self._spec_rows
         if self.quad is not None:
             p, q = self.quad.poses()
-            for s, i in self.uav_index.items():
-                k = self._spec_pos(s)
-                pos[k], quat[k] = p[i], q[i]
+            pos[uav_rows], quat[uav_rows] = p, q
         if self.ground is not None:
             p, q = self.ground.poses()
-            for s, i in self.ugv_index.items():
-                k = self._spec_pos(s)
-                pos[k], quat[k] = p[i], q[i]
+            pos[ugv_rows], quat[ugv_rows] = p, q
+        return pos, quat
+
+    def _true_poses_lists(self) -> tuple[list[list[float]], list[list[float]]]:
+        """:meth:`true_poses` as lists of floats (``n`` × [x, y, z] m, ``n`` × [x, y, z, w]), plain ``math``."""
+        n = len(self.specs)
+        pos: list[list[float]] = [[]] * n
+        quat: list[list[float]] = [[]] * n
+        uav_rows, ugv_rows = self._spec_rows
+        sin, cos = math.sin, math.cos
+        if self.quad is not None:
+            for k, x in zip(uav_rows, self.quad.state.tolist(), strict=True):
+                pos[k] = x[0:3]
+                hr, hp, hy = 0.5 * x[6], 0.5 * x[7], 0.5 * x[8]
+                cr, cp, cy, sr, sp, sy = cos(hr), cos(hp), cos(hy), sin(hr), sin(hp), sin(hy)
+                quat[k] = [
+                    sr * cp * cy - cr * sp * sy,
+                    cr * sp * cy + sr * cp * sy,
+                    cr * cp * sy - sr * sp * cy,
+                    cr * cp * cy + sr * sp * sy,
+                ]
+        if self.ground is not None:
+            for k, (x, y, heading) in zip(ugv_rows, self.ground.pose.tolist(), strict=True):
+                pos[k] = [x, y, 0.0]
+                quat[k] = [0.0, 0.0, sin(0.5 * heading), cos(0.5 * heading)]
         return pos, quat
 
     def _spec_pos(self, name: str) -> int:
@@ -276,34 +325,53 @@ class SimWorld:
         raise KeyError(name)
 
     def _sample_mocap(self) -> None:
+        """Sample every vehicle's true pose with noise and dropouts into a frame released ``latency_s`` later.
+
+        The random draws are, in order and shape, position noise ``(n, 3)``, rotation noise ``(n, 3)``
+        and dropout uniforms ``(n,)`` (each only when enabled), so a seed gives the same stream as
+        ever. Small teams perturb and build the frame with plain floats, large ones with numpy.
+        """
         t = self.clock.now()
-        pos, quat = self.true_poses()
         n = len(self.specs)
         m = self.mocap
-        if m.noise_pos_m > 0:
-            pos = pos + self.rng.normal(0.0, m.noise_pos_m, size=(n, 3))
-        if m.noise_rot_rad > 0:
-            quat = _perturb(quat, self.rng.normal(0.0, m.noise_rot_rad, size=(n, 3)))
-        valid = np.ones(n, dtype=bool)
+        rng = self.rng
+        if n <= _MOCAP_SCALAR_MAX_N:
+            pos, quat = self._true_poses_lists()
+            if m.noise_pos_m > 0:
+                noise = rng.normal(0.0, m.noise_pos_m, size=(n, 3)).tolist()
+                pos = [[p[0] + e[0], p[1] + e[1], p[2] + e[2]] for p, e in zip(pos, noise, strict=True)]
+            if m.noise_rot_rad > 0:
+                rot = rng.normal(0.0, m.noise_rot_rad, size=(n, 3)).tolist()
+                quat = [_perturb_one(q, r) for q, r in zip(quat, rot, strict=True)]
+        else:
+            pa, qa = self.true_poses()
+            if m.noise_pos_m > 0:
+                pa = pa + rng.normal(0.0, m.noise_pos_m, size=(n, 3))
+            if m.noise_rot_rad > 0:
+                qa = _perturb(qa, rng.normal(0.0, m.noise_rot_rad, size=(n, 3)))
+            pos, quat = pa.tolist(), qa.tolist()
+        valid = [True] * n
         if m.dropout_prob > 0:
-            valid &= self.rng.random(n) >= m.dropout_prob
+            valid = (rng.random(n) >= m.dropout_prob).tolist()
+        body_ids = self._mocap_body_ids
         for body, t0, t1 in m.outages:
-            valid &= ~((self._body_ids == body) & (t0 <= t) & (t < t1))
+            if t0 <= t < t1:
+                for k, b in enumerate(body_ids):
+                    if b == body:
+                        valid[k] = False
         bodies = tuple(
-            RigidBodyPose(
-                int(self._body_ids[k]),
-                (float(pos[k, 0]), float(pos[k, 1]), float(pos[k, 2])),
-                (float(quat[k, 0]), float(quat[k, 1]), float(quat[k, 2]), float(quat[k, 3])),
-                bool(valid[k]),
-                0.0,
-                self.specs[k].name,
-            )
-            for k in range(n)
+            RigidBodyPose(b, (p[0], p[1], p[2]), (q[0], q[1], q[2], q[3]), ok, 0.0, s.name)
+            for b, p, q, ok, s in zip(body_ids, pos, quat, valid, self.specs, strict=True)
         )
         self._frame_no += 1
         self.frames_sampled += 1
         # The frame is captured at t and reaches the ground station latency_s later.
         self._pending.append(MocapFrame(t + m.latency_s, self._frame_no, bodies, m.latency_s))
+
+    @cached_property
+    def _mocap_body_ids(self) -> list[int]:
+        """Rigid-body ids in spec order, as Python ints."""
+        return [int(b) for b in self._body_ids]
 
     def released_frames(self, now_s: float) -> list[MocapFrame]:
         """Frames whose arrival time has come, oldest first (removed from the pending queue)."""
@@ -311,6 +379,22 @@ class SimWorld:
         while self._pending and self._pending[0].t_s <= now_s + 1e-12:
             out.append(self._pending.popleft())
         return out
+
+
+def _perturb_one(q: list[float], r: list[float]) -> list[float]:
+    """:func:`_perturb` for one quaternion ``q`` (x, y, z, w) and one rotation vector ``r`` [rad], plain floats."""
+    rx, ry, rz = r
+    ang = math.sqrt(rx * rx + ry * ry + rz * rz)
+    half = 0.5 * ang
+    s = math.sin(half) / ang if ang > 1e-12 else 0.5
+    x2, y2, z2, w2 = rx * s, ry * s, rz * s, math.cos(half)
+    x1, y1, z1, w1 = q
+    x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+    y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+    z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    return [x / norm, y / norm, z / norm, w / norm]
 
 
 def _perturb(quat: np.ndarray, rotvec: np.ndarray) -> np.ndarray:

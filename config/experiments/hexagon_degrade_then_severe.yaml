@@ -1,10 +1,10 @@
 # Beyond the paper: a degraded robot slows the team, then another robot fails severely.
 version: 1
 experiment: hexagon_degrade_then_severe
-description: "1 + 6 hexagon; f3 degraded (γ 0.3) at 20 s, then f6 severe at 35 s"
+description: "1 + 6 hexagon; f3 degraded (γ 0.3) at 15 s, then f4 (at the back, left behind) severe at 25 s"
 mode: lockstep
 seed: 2
-duration_s: 60
+duration_s: 70
 
 vehicle_types:
   qball_x4:
@@ -78,8 +78,8 @@ simulation:
   physics_rate_hz: 1000
   mocap: {rate_hz: 200, noise_pos_m: 0.0002, noise_rot_deg: 0.05, latency_s: 0.004}
   faults:
-    - {t_s: 20.0, vehicle: f3, gamma: [0.3, 0.0]}
-    - {t_s: 35.0, vehicle: f6, gamma: [0.9, 0.9]}
+    - {t_s: 15.0, vehicle: f3, gamma: [0.3, 0.0]}
+    - {t_s: 25.0, vehicle: f4, gamma: [0.9, 0.9]}
 
 ftcc:
   assignment_cost: squared_distance

@@ -95,9 +95,9 @@ def test_two_simultaneous_severe_faults(tmp_path: Path) -> None:
 def test_degraded_then_severe(tmp_path: Path) -> None:
     summary, runner = run("hexagon_degrade_then_severe.yaml", tmp_path)
     kinds = [(d["decision"], d["vehicle"]) for d in decisions(summary)]
-    assert kinds == [("degrade", "f3"), ("reassign", "f6")]
+    assert kinds == [("degrade", "f3"), ("reassign", "f4")]
     assert summary["vehicles"]["f3"]["status"] == "degraded"
-    assert summary["vehicles"]["f6"]["status"] == "removed"
+    assert summary["vehicles"]["f4"]["status"] == "removed"
     assert summary["ftcc"]["replanner"]["gamma"] == pytest.approx(0.3, abs=0.05)
     assert_survivors_in_slots(summary)
     assert summary["min_ground_separation_m"] > safety_distance(runner)
