@@ -306,6 +306,9 @@ class RealtimeConfig(_Frozen):
     natnet_multicast: bool = False
     startup_timeout_s: PosF = 20.0
     overrun_warn_ms: PosF = 2.0
+    fleet_groups: list[list[str]] = Field(default_factory=list)
+    """Vehicles simulated in processes of their own (one process per group); the rest share the main one."""
+    pose_feed_port: Annotated[int, Field(ge=1024, le=65535)] = 15520
 
 
 class OutputsConfig(_Frozen):
@@ -515,6 +518,14 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             issues.append(("mocap.source", "sim:// works only in lockstep; real time needs natnet:// (or replay://)"))
         if cfg.mode == "lockstep" and mocap_url.scheme == "natnet":
             issues.append(("mocap.source", "natnet:// needs mode: realtime (--realtime)"))
+    grouped: set[str] = set()
+    for g, group in enumerate(cfg.realtime.fleet_groups):
+        for j, name in enumerate(group):
+            if name not in names:
+                issues.append((f"realtime.fleet_groups[{g}][{j}]", f"no vehicle named {name!r}"))
+            elif name in grouped:
+                issues.append((f"realtime.fleet_groups[{g}][{j}]", f"{name!r} is already in another group"))
+            grouped.add(name)
     for i, v in enumerate(cfg.vehicles):
         scheme = v.transport.split("://", 1)[0]
         if cfg.mode == "realtime" and scheme == "loopback":

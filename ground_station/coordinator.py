@@ -80,20 +80,30 @@ class TeamCoordinator:
         self.deadlock_escapes = 0
         self.n_actuators = {v.name: v.n_actuators for v in cfg.vehicles if v.enabled}
         self.last_rx: dict[str, float] = {}
+        self.t_start_s = 0.0  # set by the runner when the loop starts
         self.queue: list[VehicleMessage] = []
         self.counters = CoordinatorCounters()
 
     # ------------------------------------------------------------------ FDD listener
-    def on_message(self, msg: VehicleMessage, now_s: float) -> None:
+    def on_message(self, msg: VehicleMessage, now_s: float) -> str | None:
+        """Record a vehicle message. Returns ``"link_restored"`` when a vehicle removed for link loss
+        is heard again (it stays removed: the operator decides whether it may rejoin)."""
+        event = None
         if msg.vehicle in self.n_actuators:
+            last = self.last_rx.get(msg.vehicle, self.t_start_s)
+            vs = self.state.vehicles.get(msg.vehicle)
+            removed_for_link = vs is not None and vs.health == "removed" and vs.cause == supervisor.CAUSE_LINK_LOSS
+            if removed_for_link and now_s - last > self.settings.link_timeout_s:
+                event = "link_restored"
             self.last_rx[msg.vehicle] = now_s
         if isinstance(msg, FaultReport):
             self.counters.reports_received += 1
             self.queue.append(msg)
+        return event
 
     def link_ages(self, now_s: float) -> dict[str, float]:
-        """Seconds since each vehicle was last heard from (run start counts as heard)."""
-        return {v: now_s - self.last_rx.get(v, 0.0) for v in self.n_actuators}
+        """Seconds since each vehicle was last heard from (the start of the loop counts as heard)."""
+        return {v: now_s - self.last_rx.get(v, self.t_start_s) for v in self.n_actuators}
 
     # ------------------------------------------------------------------ tick
     def control_tick(

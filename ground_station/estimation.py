@@ -56,34 +56,64 @@ class PoseTracker:
     """Alpha–beta tracker for n bodies. Mutable by design (it *is* the estimator state), but it is
     the only mutable object in the tick and owns nothing else.
 
-    State (numpy, one row per body in ``body_ids`` order): ``x`` ``(n, 6)`` [m, rad] and ``v``
-    ``(n, 6)`` [m/s, rad/s] (position, Euler angles and their rates), ``t_meas`` ``(n,)`` [s] (capture
-    time of the last valid measurement, −inf before), ``seen`` ``(n,)`` bool.
+    State (one row per body in ``body_ids`` order), read through properties: ``x`` ``(n, 6)`` [m, rad]
+    and ``v`` ``(n, 6)`` [m/s, rad/s] (position, Euler angles and their rates), ``t_meas`` ``(n,)`` [s]
+    (capture time of the last valid measurement, −inf before), ``seen`` ``(n,)`` bool. Up to
+    :attr:`scalar_max_n` bodies the state is kept as Python floats and the properties return copies;
+    beyond, it is kept in numpy arrays and the properties return them. Only :meth:`update` changes it.
     """
 
-    scalar_max_n: ClassVar[int] = 24
-    """Largest number of bodies updated with plain floats (measured: ≈ 3 µs per body against
-    ≈ 60 µs per frame for the numpy path). Set to 0 to force the numpy path."""
+    scalar_max_n: ClassVar[int] = 40
+    """Largest number of bodies kept and updated as plain floats (measured: ≈ 3 µs per body against
+    ≈ 130 µs per frame for the numpy path). Read at construction; 0 forces the numpy path."""
 
     def __init__(self, body_ids: list[int], alpha: float, beta: float) -> None:
         self.body_ids = list(body_ids)
         self.index = {b: i for i, b in enumerate(self.body_ids)}
         n = len(body_ids)
+        self.n = n
         self.alpha, self.beta = alpha, beta
-        self.x = np.zeros((n, 6))
-        self.v = np.zeros((n, 6))
-        self.t_meas = np.full(n, -np.inf)
-        self.seen = np.zeros(n, dtype=bool)
+        self._scalar = n <= self.scalar_max_n
+        # scalar mode: lists of floats
+        self._xl: list[list[float]] = [[0.0] * 6 for _ in range(n)]
+        self._vl: list[list[float]] = [[0.0] * 6 for _ in range(n)]
+        self._tl: list[float] = [-math.inf] * n
+        self._seenl: list[bool] = [False] * n
+        # numpy mode: arrays
+        self._x = np.zeros((n, 6))
+        self._v = np.zeros((n, 6))
+        self._t = np.full(n, -np.inf)
+        self._seen = np.zeros(n, dtype=bool)
+
+    @property
+    def x(self) -> np.ndarray:
+        """Positions and Euler angles ``(n, 6)`` [m, rad] (do not write: a copy in scalar mode)."""
+        return np.array(self._xl, dtype=float).reshape(self.n, 6) if self._scalar else self._x
+
+    @property
+    def v(self) -> np.ndarray:
+        """Velocities and Euler-angle rates ``(n, 6)`` [m/s, rad/s] (do not write: a copy in scalar mode)."""
+        return np.array(self._vl, dtype=float).reshape(self.n, 6) if self._scalar else self._v
+
+    @property
+    def t_meas(self) -> np.ndarray:
+        """Capture time of each body's last valid measurement ``(n,)`` [s], −inf before the first."""
+        return np.array(self._tl, dtype=float) if self._scalar else self._t
+
+    @property
+    def seen(self) -> np.ndarray:
+        """``(n,)`` True once a body has had a valid measurement."""
+        return np.array(self._seenl, dtype=bool) if self._scalar else self._seen
 
     def update(self, frame: MocapFrame) -> None:
         """Correct every tracked body that ``frame`` holds a valid pose of, at the frame's capture time."""
-        if len(self.body_ids) <= self.scalar_max_n:
+        if self._scalar:
             self._update_scalar(frame)
         else:
             self._update_vectorised(frame)
 
     def _update_scalar(self, frame: MocapFrame) -> None:
-        """:meth:`update` with plain floats, one body at a time (the state arrays are read and written once)."""
+        """:meth:`update` with plain floats, one body at a time."""
         t = frame.capture_t_s
         index = self.index
         meas = []
@@ -95,7 +125,7 @@ class PoseTracker:
             return
         atan2, asin = math.atan2, math.asin
         alpha, beta = self.alpha, self.beta
-        xs, vs, ts, seen = self.x.tolist(), self.v.tolist(), self.t_meas.tolist(), self.seen.tolist()
+        xs, vs, ts, seen = self._xl, self._vl, self._tl, self._seenl
         for i, (px, py, pz), (qx, qy, qz, qw) in meas:
             sp = 2 * (qw * qy - qz * qx)
             roll = atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
@@ -140,10 +170,6 @@ class PoseTracker:
                 vs[i] = [v0 + k * r0, v1 + k * r1, v2 + k * r2, v3 + k * r3, v4 + k * r4, v5 + k * r5]
             ts[i] = t
             seen[i] = True
-        self.x[:] = xs
-        self.v[:] = vs
-        self.t_meas[:] = ts
-        self.seen[:] = seen
 
     def _update_vectorised(self, frame: MocapFrame) -> None:
         """:meth:`update` with numpy across bodies."""
@@ -160,34 +186,42 @@ class PoseTracker:
         idx = np.asarray(rows)
         m = np.asarray(meas, dtype=float)
         z = np.concatenate([m[:, 0:3], quat_to_euler_zyx(m[:, 3:7])], axis=1)
-        first = ~self.seen[idx]
-        dt = np.where(first, 1.0, np.maximum(t - self.t_meas[idx], 1e-6))[:, None]
-        pred = self.x[idx] + self.v[idx] * dt
+        first = ~self._seen[idx]
+        dt = np.where(first, 1.0, np.maximum(t - self._t[idx], 1e-6))[:, None]
+        pred = self._x[idx] + self._v[idx] * dt
         r = z - pred
         r[:, 3:] = wrap_pi(r[:, 3:])
         # A body seen for the first time (or after a long gap) is reset to the measurement.
         reset = first | (dt[:, 0] > _RESET_GAP_S)
         x_new = pred + self.alpha * r
-        v_new = self.v[idx] + (self.beta / dt) * r
+        v_new = self._v[idx] + (self.beta / dt) * r
         x_new[reset] = z[reset]
         v_new[reset] = 0.0
         x_new[:, 3:] = wrap_pi(x_new[:, 3:])
-        self.x[idx] = x_new
-        self.v[idx] = v_new
-        self.t_meas[idx] = t
-        self.seen[idx] = True
+        self._x[idx] = x_new
+        self._v[idx] = v_new
+        self._t[idx] = t
+        self._seen[idx] = True
+
+    def all_seen(self) -> bool:
+        """True once every body has had a valid measurement."""
+        return all(self._seenl) if self._scalar else bool(self._seen.all())
 
     def estimate(self, body_id: int, now_s: float) -> BodyEstimate:
         """The estimate of body ``body_id`` for use at clock time ``now_s`` [s] (``age_s`` = now − capture)."""
         i = self.index[body_id]
-        x, v = self.x[i].tolist(), self.v[i].tolist()
+        if self._scalar:
+            x, v, t, seen = self._xl[i], self._vl[i], self._tl[i], self._seenl[i]
+        else:
+            x, v = self._x[i].tolist(), self._v[i].tolist()
+            t, seen = float(self._t[i]), bool(self._seen[i])
         return BodyEstimate(
             (x[0], x[1], x[2]),
             (v[0], v[1], v[2]),
             (x[3], x[4], x[5]),
             (v[3], v[4], v[5]),
-            float(now_s - self.t_meas[i]),
-            bool(self.seen[i]),
+            float(now_s - t),
+            seen,
         )
 
     def ages(self, now_s: float) -> np.ndarray:

@@ -30,7 +30,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import foxglove
@@ -217,7 +217,10 @@ class PublishStats:
 
 @dataclass
 class _Trail:
-    points: deque[tuple[float, float, float]] = field(default_factory=deque)
+    """A vehicle's bounded trajectory; the Point3 objects are built once, when a point is kept."""
+
+    last: tuple[float, float, float]
+    points: deque[Point3]
     colour_index: int = 0
 
 
@@ -536,20 +539,19 @@ class LiveView:
         self._last_slots = slots
         self._last_ref = leader_ref_xyz
         for name, v in vehicles.items():
+            p = v.pos_m
             tr = self._trails.get(name)
             if tr is None:
                 tr = self._trails[name] = _Trail(
-                    deque(maxlen=self._trail_points), len(self._trails) % len(_TRAIL_PALETTE)
+                    p, deque(maxlen=self._trail_points), len(self._trails) % len(_TRAIL_PALETTE)
                 )
-            p = v.pos_m
-            pts = tr.points
-            if not pts:
-                pts.append(p)
-            else:
-                q = pts[-1]
-                dx, dy, dz = p[0] - q[0], p[1] - q[1], p[2] - q[2]
-                if dx * dx + dy * dy + dz * dz >= self._trail_step2:
-                    pts.append(p)
+                tr.points.append(Point3(x=p[0], y=p[1], z=p[2]))
+                continue
+            q = tr.last
+            dx, dy, dz = p[0] - q[0], p[1] - q[1], p[2] - q[2]
+            if dx * dx + dy * dy + dz * dz >= self._trail_step2:
+                tr.last = p
+                tr.points.append(Point3(x=p[0], y=p[1], z=p[2]))
         # At most one bulk publication per call (the most overdue job that has a subscriber), so
         # that no single call pays for the scene, the plots and the trajectories at once.
         now = self._clock()
@@ -763,7 +765,7 @@ class LiveView:
                         LinePrimitive(
                             type=LinePrimitiveLineType.LineStrip,
                             thickness=0.01,
-                            points=[Point3(x=p[0], y=p[1], z=p[2]) for p in tr.points],
+                            points=list(tr.points),
                             color=_C_TRAIL[tr.colour_index],
                         )
                     ],

@@ -95,6 +95,7 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "ticks": len(run.tick_ms),
             "tick_compute_ms": _percentiles(run.tick_ms),
             "lateness_ms": _percentiles(run.lateness_ms) if run.lateness_ms else None,
+            "e2e_latency_ms": _percentiles(run.e2e_ms) if run.e2e_ms else None,
             "overruns": run.overruns,
             "skipped_ticks": run.skipped_ticks,
         },

@@ -109,7 +109,7 @@ class ExperimentRunner:
         self.cfg = cfg
         self.config_path = config_path
         self.overrides = list(overrides or [])
-        self.fleet: subprocess.Popen[str] | None = None
+        self.fleet: dict[str, tuple[subprocess.Popen[str], Any]] = {}
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
@@ -163,6 +163,7 @@ class ExperimentRunner:
         self.limits_seen = CommandLimits()
         self.tick_ms: list[float] = []
         self.lateness_ms: list[float] = []
+        self.e2e_ms: list[float] = []
         self.overruns = 0
         self.skipped_ticks = 0
         self.seq = 0
@@ -176,49 +177,63 @@ class ExperimentRunner:
         return world_from_config(self.cfg, self.sim_clock, ports)
 
     def _spawn_fleet(self) -> None:
-        """Start the simulated fleet (physics, vehicle ends of the transports, NatNet emulator) as a child."""
+        """Start the simulated fleet as child processes: the main one (physics of the ungrouped vehicles,
+        their transports' vehicle ends, the NatNet emulator) and one per ``realtime.fleet_groups`` entry."""
         rt = self.cfg.realtime
         assert isinstance(self.clock, MonotonicClock)
-        cmd = [
+        base = [
             sys.executable, "-m", "sim_backends.fleet", str(self.config_path),
             "--epoch-ns", str(self.clock.epoch_ns),
-            "--natnet-port", str(rt.natnet_port),
-            "--natnet-version", rt.natnet_version,
             "--duration", str(self.cfg.duration_s + 30.0),
         ]  # fmt: skip
-        if rt.natnet_multicast:
-            cmd.append("--natnet-multicast")
         for ov in self.overrides:
-            cmd += ["--set", ov]
-        self.fleet_log = open(self.run_dir / "fleet.log", "w")  # noqa: SIM115 - closed in _stop_fleet
-        self.fleet = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.fleet_log, text=True)
-        assert self.fleet.stdout is not None
-        deadline = self.wall.now() + rt.startup_timeout_s
+            base += ["--set", ov]
+        grouped = {n for g in rt.fleet_groups for n in g}
+        main_vehicles = [v.name for v in self.cfg.vehicles if v.enabled and v.name not in grouped]
+        main = [*base, "--natnet-port", str(rt.natnet_port), "--natnet-version", rt.natnet_version]
+        if rt.natnet_multicast:
+            main.append("--natnet-multicast")
+        if rt.fleet_groups:
+            main += ["--pose-listen", str(rt.pose_feed_port)]
+        main += ["--vehicles", ",".join(main_vehicles)]
+        self._start_child("main", main)
+        for group in rt.fleet_groups:
+            self._start_child(
+                "+".join(group), [*base, "--vehicles", ",".join(group), "--pose-feed", str(rt.pose_feed_port)]
+            )
+
+    def _start_child(self, name: str, cmd: list[str]) -> None:
+        log_file = open(self.run_dir / f"fleet-{name}.log", "w")  # noqa: SIM115 - closed in _stop_fleet
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log_file, text=True)
+        self.fleet[name] = (proc, log_file)
+        assert proc.stdout is not None
+        deadline = self.wall.now() + self.cfg.realtime.startup_timeout_s
         line = ""
-        while self.wall.now() < deadline:
-            if self.fleet.poll() is not None:
-                break
-            line = self.fleet.stdout.readline()
+        while self.wall.now() < deadline and proc.poll() is None:
+            line = proc.stdout.readline()
             if line.strip() == "READY":
-                self.log.event(self.clock.now(), "fleet_started", pid=self.fleet.pid)
+                self.log.event(self.clock.now(), "fleet_started", group=name, pid=proc.pid)
                 return
         self._stop_fleet()
-        raise RuntimeError(f"simulated fleet did not start (see {self.run_dir / 'fleet.log'}); last output {line!r}")
+        raise RuntimeError(
+            f"simulated fleet {name!r} did not start (see {self.run_dir}/fleet-{name}.log); last output {line!r}"
+        )
 
     def _stop_fleet(self) -> None:
-        if self.fleet is None:
-            return
-        if self.fleet.poll() is None:
-            self.fleet.send_signal(signal.SIGTERM)
-            try:
-                self.fleet.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.fleet.kill()
-                self.fleet.wait()
-        if self.fleet.stdout is not None:
-            self.fleet.stdout.close()
-        self.fleet_log.close()
-        self.fleet = None
+        for name, (proc, log_file) in list(self.fleet.items()):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+            else:
+                self.log.event(self.clock.now(), "fleet_exited", group=name, returncode=proc.returncode, level=3)
+            if proc.stdout is not None:
+                proc.stdout.close()
+            log_file.close()
+        self.fleet.clear()
 
     # ------------------------------------------------------------------ sending
     def _send(self, cmd: Command) -> None:
@@ -441,7 +456,8 @@ class ExperimentRunner:
     def _drain_reports(self, now: float) -> None:
         for tr in self.transports.values():
             for msg in tr.poll():
-                self.coord.on_message(msg, now)
+                if self.coord.on_message(msg, now) == "link_restored":
+                    self.log.event(now, "link_restored", msg.vehicle, level=3)
 
     def run(self) -> dict[str, Any]:
         cfg = self.cfg
@@ -457,6 +473,7 @@ class ExperimentRunner:
             for tr in self.transports.values():
                 tr.open()
             t_start = self.clock.now()
+            self.coord.t_start_s = t_start
             self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)
             k = -1
             while k + 1 < n_ticks:
@@ -514,6 +531,9 @@ class ExperimentRunner:
                         )
                         self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
                 self.tick_ms.append((self.wall.now() - w0) * 1e3)
+                if frame is not None and not self.lockstep:
+                    # end to end: the datagram's arrival (stamped by the driver) → this tick's commands sent
+                    self.e2e_ms.append((self.clock.now() - frame.t_s) * 1e3)
                 if self.progress is not None and k % 50 == 0:
                     self.progress(now, cfg.duration_s)
         except KeyboardInterrupt:
@@ -529,7 +549,7 @@ class ExperimentRunner:
                 self.stop_all(reason)
             if self.world is not None:
                 self.world.advance(1)  # the vehicles read their stop commands
-            elif self.fleet is not None:
+            elif self.fleet:
                 self.clock.sleep_until(self.clock.now() + 0.2)  # let the stop commands arrive
             for tr in self.transports.values():
                 tr.close()

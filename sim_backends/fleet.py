@@ -23,10 +23,12 @@ import argparse
 import logging
 import math
 import signal
+import socket
+import struct
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
 from drivers.url import DriverUrl
@@ -40,12 +42,18 @@ log = logging.getLogger(__name__)
 
 
 def world_from_config(
-    cfg: ExperimentConfig, clock: SimClock, ports: Mapping[str, Any], realtime: bool = False
+    cfg: ExperimentConfig,
+    clock: SimClock,
+    ports: Mapping[str, Any],
+    realtime: bool = False,
+    vehicles: Collection[str] | None = None,
 ) -> SimWorld:
-    """The simulated fleet of an experiment: vehicles, initial poses, mocap, FDD, faults, outages."""
+    """The simulated fleet of an experiment (or of the ``vehicles`` subset): vehicles, initial poses,
+    mocap, FDD, faults, outages."""
+    mine = {v.name for v in cfg.vehicles if v.enabled and (vehicles is None or v.name in vehicles)}
     specs = []
     for v in cfg.vehicles:
-        if not v.enabled:
+        if v.name not in mine:
             continue
         ip = v.initial_pose
         pose0 = (ip.x_m, ip.y_m, ip.z_m, math.radians(ip.heading_deg))
@@ -72,19 +80,21 @@ def world_from_config(
             outages,
         ),
         fdd=FddSimSpec(fdd.detection_delay_s, fdd.noise_std, fdd.report_rate_hz, fdd.heartbeat_rate_hz),
-        faults=tuple(ScheduledFault(f.t_s, f.vehicle, tuple(f.gamma)) for f in sim.faults),
-        link_outages=tuple((o.vehicle, o.start_s, o.end_s) for o in sim.link_outages),
+        faults=tuple(ScheduledFault(f.t_s, f.vehicle, tuple(f.gamma)) for f in sim.faults if f.vehicle in mine),
+        link_outages=tuple((o.vehicle, o.start_s, o.end_s) for o in sim.link_outages if o.vehicle in mine),
         seed=cfg.seed,
         watchdog_s=sim.watchdog_s,
     )
 
 
-def vehicle_ports(cfg: ExperimentConfig, medium: Any = None, clock: Any = None) -> dict[str, VehiclePort]:
-    """The vehicle end of every enabled vehicle's transport."""
+def vehicle_ports(
+    cfg: ExperimentConfig, medium: Any = None, clock: Any = None, vehicles: Collection[str] | None = None
+) -> dict[str, VehiclePort]:
+    """The vehicle end of every enabled vehicle's transport (or of the ``vehicles`` subset)."""
     ports: dict[str, VehiclePort] = {}
     try:
         for i, v in enumerate(cfg.vehicles):
-            if v.enabled:
+            if v.enabled and (vehicles is None or v.name in vehicles):
                 ports[v.name] = make_vehicle_port(v.transport, v.name, v.kind, i, clock=clock, medium=medium)
     except Exception:
         for p in ports.values():
@@ -102,61 +112,106 @@ def _socketcand_endpoints(cfg: ExperimentConfig) -> set[tuple[str, int]]:
     return out
 
 
+_POSE = struct.Struct("<H3f4f?")
+
+
 class FleetProcess:
-    """Runs the world on the wall clock, serving NatNet; see the module docstring."""
+    """Runs the world on the wall clock; see the module docstring.
+
+    The *main* fleet process (``pose_listen_port``) serves NatNet for every body: its own, and those
+    that *group* processes (``pose_feed``) send it over UDP on 127.0.0.1 at the mocap rate. A group
+    process that dies leaves its robot where it was, still seen by the mocap, and silent on its link:
+    exactly a vehicle whose computer crashed.
+    """
 
     def __init__(
         self,
         cfg: ExperimentConfig,
         epoch_ns: int,
-        natnet_port: int,
+        natnet_port: int | None,
         natnet_version: str = "3.1",
         multicast: bool = False,
         data_port: int = 1511,
+        vehicles: Collection[str] | None = None,
+        pose_listen_port: int | None = None,
+        pose_feed: tuple[str, int] | None = None,
     ) -> None:
         self.cfg = cfg
         self.wall = MonotonicClock(epoch_ns=epoch_ns)
         self.sim_clock = SimClock(1.0 / cfg.simulation.physics_rate_hz)
         self.brokers: list[Any] = []
-        for host, port in sorted(_socketcand_endpoints(cfg)):
-            from .socketcand_broker import SocketcandBroker
+        if natnet_port is not None:  # the main process also hosts the socketcand broker(s)
+            for host, port in sorted(_socketcand_endpoints(cfg)):
+                from .socketcand_broker import SocketcandBroker
 
-            self.brokers.append(SocketcandBroker(host=host, port=port).start())
-        self.ports = vehicle_ports(cfg, clock=self.wall)
-        self.world = world_from_config(cfg, self.sim_clock, self.ports, realtime=True)
+                self.brokers.append(SocketcandBroker(host=host, port=port).start())
+        self.ports = vehicle_ports(cfg, clock=self.wall, vehicles=vehicles)
+        self.world = world_from_config(cfg, self.sim_clock, self.ports, realtime=True, vehicles=vehicles)
         self._lock = threading.Lock()
-        self._served: tuple[Any, ...] = ()
-        from .natnet_server import NatNetServerEmulator
+        self._served: dict[int, Any] = {}
+        self._feed_out: socket.socket | None = None
+        self._feed_in: socket.socket | None = None
+        self.pose_feed = pose_feed
+        if pose_feed is not None:
+            self._feed_out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if pose_listen_port is not None:
+            self._feed_in = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._feed_in.bind(("127.0.0.1", pose_listen_port))
+            self._feed_in.setblocking(False)
+        self.emulator: Any = None
+        if natnet_port is not None:
+            from .natnet_server import NatNetServerEmulator
 
-        self.emulator = NatNetServerEmulator(
-            version=natnet_version,
-            bodies=self._bodies,
-            command_port=natnet_port,
-            data_port=data_port,
-            multicast=multicast,
-            rate_hz=cfg.simulation.mocap.rate_hz,
-            latency_s=cfg.simulation.mocap.latency_s,
-            clock=self.wall,
-        )
+            self.emulator = NatNetServerEmulator(
+                version=natnet_version,
+                bodies=self._bodies,
+                command_port=natnet_port,
+                data_port=data_port,
+                multicast=multicast,
+                rate_hz=cfg.simulation.mocap.rate_hz,
+                latency_s=cfg.simulation.mocap.latency_s,
+                clock=self.wall,
+            )
         self._stop = threading.Event()
 
     def _bodies(self, _t: float) -> tuple[Any, ...]:
         with self._lock:
-            return self._served
+            return tuple(self._served[k] for k in sorted(self._served))
 
     def _publish(self) -> None:
         from .natnet_server import ServedBody
 
         frames = self.world.released_frames(self.sim_clock.now())
-        if not frames:
-            return
-        f = frames[-1]
-        served = tuple(ServedBody(b.body_id, b.name, b.pos_m, b.quat_xyzw, 0.0002, b.tracking_valid) for b in f.bodies)
-        with self._lock:
-            self._served = served
+        if frames:
+            bodies = frames[-1].bodies
+            if self._feed_out is not None and self.pose_feed is not None:
+                data = b"".join(_POSE.pack(b.body_id, *b.pos_m, *b.quat_xyzw, b.tracking_valid) for b in bodies)
+                try:
+                    self._feed_out.sendto(data, self.pose_feed)
+                except OSError as exc:
+                    log.warning("pose feed: %s", exc)
+            served = {
+                b.body_id: ServedBody(b.body_id, b.name, b.pos_m, b.quat_xyzw, 0.0002, b.tracking_valid) for b in bodies
+            }
+            with self._lock:
+                self._served.update(served)
+        while self._feed_in is not None:
+            try:
+                data = self._feed_in.recv(65535)
+            except BlockingIOError:
+                break
+            if len(data) % _POSE.size:
+                continue  # not a pose feed datagram
+            remote = {}
+            for off in range(0, len(data), _POSE.size):
+                bid, x, y, z, qx, qy, qz, qw, valid = _POSE.unpack_from(data, off)
+                remote[bid] = ServedBody(bid, f"body{bid}", (x, y, z), (qx, qy, qz, qw), 0.0002, valid)
+            with self._lock:
+                self._served.update(remote)
 
     def run(self, duration_s: float, ready: Any = None) -> None:
-        self.emulator.start()
+        if self.emulator is not None:
+            self.emulator.start()
         # Serve the initial poses before the ground station starts listening.
         self.world.advance(1)
         self._publish()
@@ -177,7 +232,8 @@ class FleetProcess:
         self._stop.set()
 
     def close(self) -> None:
-        self.emulator.stop()
+        if self.emulator is not None:
+            self.emulator.stop()
         for p in self.ports.values():
             try:
                 p.close()
@@ -185,6 +241,9 @@ class FleetProcess:
                 log.warning("closing a vehicle port: %s", exc)
         for b in self.brokers:
             b.stop()
+        for sock in (self._feed_in, self._feed_out):
+            if sock is not None:
+                sock.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -192,7 +251,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("file")
     p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE")
     p.add_argument("--epoch-ns", type=int, required=True, help="CLOCK_MONOTONIC ns of the ground station's t = 0")
-    p.add_argument("--natnet-port", type=int, required=True, help="NatNet command port on 127.0.0.1")
+    p.add_argument("--natnet-port", type=int, help="main process: serve NatNet on this 127.0.0.1 command port")
+    p.add_argument("--vehicles", help="comma list: simulate only these vehicles (default all)")
+    p.add_argument("--pose-listen", type=int, help="main process: receive group processes' poses on this port")
+    p.add_argument("--pose-feed", type=int, help="group process: send poses to 127.0.0.1 on this port")
     p.add_argument("--natnet-version", default="3.1")
     p.add_argument("--natnet-multicast", action="store_true", help="multicast on loopback instead of unicast")
     p.add_argument("--natnet-data-port", type=int, default=1511)
@@ -200,7 +262,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="fleet %(levelname)s %(name)s: %(message)s")
     cfg = load_config(a.file, a.set)
-    fleet = FleetProcess(cfg, a.epoch_ns, a.natnet_port, a.natnet_version, a.natnet_multicast, a.natnet_data_port)
+    fleet = FleetProcess(
+        cfg,
+        a.epoch_ns,
+        a.natnet_port,
+        a.natnet_version,
+        a.natnet_multicast,
+        a.natnet_data_port,
+        vehicles=a.vehicles.split(",") if a.vehicles else None,
+        pose_listen_port=a.pose_listen,
+        pose_feed=("127.0.0.1", a.pose_feed) if a.pose_feed else None,
+    )
 
     def on_signal(_sig: int, _frame: object) -> None:
         fleet.stop()

@@ -199,16 +199,16 @@ def _integrate_scalar(
     sb = (b1 + b2 + b3 + b4) * inv_mass
     uz_u_h, uz_u_f = sb * (1.0 - d_h), sb * (1.0 - d_f)
     mu1, mu2, mu3, mu4 = u1 * (1.0 - d_f), u2 * (1.0 - d_f), u3 * (1.0 - d_f), u4 * (1.0 - d_f)
+    # thrust direction R e3 = (sψ sφ + cψ sθ cφ, sψ sθ cφ − cψ sφ, cθ cφ) at the start of the first step;
+    # afterwards that of the previous step's end (the same angles), unless ground contact changed them
+    sph, cph, sth, cth, sps, cps = sin(ph), cos(ph), sin(th), cos(th), sin(ps), cos(ps)
+    dx, dy, dz = sps * sph + cps * sth * cph, sps * sth * cph - cps * sph, cth * cph
     for _ in range(n_steps):
         a1, a2, a3, a4 = k1 * m1, k2 * m2, k3 * m3, k4 * m4
         sa = (a1 + a2 + a3 + a4) * inv_mass
         avp, avt, avy = kphi * (a3 - a4), kth * (a1 - a2), kpsi * (a1 + a2 - a3 - a4)
-        # thrust direction R e3 = (sψ sφ + cψ sθ cφ, sψ sθ cφ − cψ sφ, cθ cφ) and Uz/M at τ = 0, h/2, h
-        sph, cph, sth, cth, sps, cps = sin(ph), cos(ph), sin(th), cos(th), sin(ps), cos(ps)
-        uz0 = sa
-        ax0 = (sps * sph + cps * sth * cph) * uz0
-        ay0 = (sps * sth * cph - cps * sph) * uz0
-        az0 = cth * cph * uz0
+        # accelerations (without gravity) at τ = 0, h/2, h: direction × Uz/M
+        ax0, ay0, az0 = dx * sa, dy * sa, dz * sa
         ph1 = ph + wp * half + avp * i2_h + uph_h
         th1 = th + wt * half + avt * i2_h + uth_h
         ps1 = ps + wy * half + avy * i2_h + ups_h
@@ -221,10 +221,9 @@ def _integrate_scalar(
         th2 = th + wt * h + avt * i2_f + uth_f
         ps2 = ps + wy * h + avy * i2_f + ups_f
         sph, cph, sth, cth, sps, cps = sin(ph2), cos(ph2), sin(th2), cos(th2), sin(ps2), cos(ps2)
+        dx, dy, dz = sps * sph + cps * sth * cph, sps * sth * cph - cps * sph, cth * cph
         uz2 = sa * d_f + uz_u_f
-        ax2 = (sps * sph + cps * sth * cph) * uz2
-        ay2 = (sps * sth * cph - cps * sph) * uz2
-        thrust_z = cth * cph * uz2
+        ax2, ay2, thrust_z = dx * uz2, dy * uz2, dz * uz2
         # RK4 on ṗ = v, v̇ = a(τ): Δv = h/6 (a0 + 4 a½ + a1), Δp = h v0 + h²/6 (a0 + 2 a½)
         px0, py0, pz0, ps0 = px, py, pz, ps
         px += h * vx + c_p * (ax0 + 2.0 * ax1)
@@ -246,6 +245,7 @@ def _integrate_scalar(
                 if pz0 <= 0.0:
                     px, py, ps = px0, py0, ps0
                 vx = vy = vz = ph = th = wp = wt = wy = 0.0
+                dx, dy, dz = 0.0, 0.0, 1.0  # level: R e3 = e3 whatever the yaw
     return [px, py, pz, vx, vy, vz, ph, th, ps, wp, wt, wy, m1, m2, m3, m4]
 
 

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 from typing import Literal
 
@@ -27,8 +28,10 @@ from ground_station.messages import (
     Heartbeat,
     MocapFrame,
     MotorPwmCommand,
+    Quat,
     RigidBodyPose,
     StopCommand,
+    Vec3,
     WheelSpeedCommand,
 )
 from ground_station.params import QuadrotorParams, UnicycleParams
@@ -95,6 +98,35 @@ _LATCHING = {"estop", "fault", "exit", "error", "link_loss"}
 
 # Largest team whose mocap frames are perturbed and built with plain floats (numpy beyond).
 _MOCAP_SCALAR_MAX_N = 24
+
+
+def _pose_builder() -> Callable[[int, Vec3, Quat, bool, float, str], RigidBodyPose]:
+    """A constructor of :class:`RigidBodyPose` ≈ 3× cheaper than calling the class (≈ 1 µs against ≈ 3 µs).
+
+    A frozen dataclass sets each field through ``object.__setattr__``; this sets the slots directly.
+    It is used only if the class still has exactly the expected fields and no ``__post_init__``
+    (otherwise the class itself is returned), and the result compares equal to the class's own.
+    """
+    expected = ("body_id", "pos_m", "quat_xyzw", "tracking_valid", "mean_error_m", "name")
+    if tuple(f.name for f in fields(RigidBodyPose)) != expected or hasattr(RigidBodyPose, "__post_init__"):
+        return RigidBodyPose
+    s_id, s_pos, s_quat, s_valid, s_err, s_name = (getattr(RigidBodyPose, n).__set__ for n in expected)
+    new = object.__new__
+
+    def build(body_id: int, pos_m: Vec3, quat_xyzw: Quat, valid: bool, err_m: float, name: str) -> RigidBodyPose:
+        pose: RigidBodyPose = new(RigidBodyPose)
+        s_id(pose, body_id)
+        s_pos(pose, pos_m)
+        s_quat(pose, quat_xyzw)
+        s_valid(pose, valid)
+        s_err(pose, err_m)
+        s_name(pose, name)
+        return pose
+
+    return build
+
+
+_make_pose = _pose_builder()
 
 
 @dataclass
@@ -359,8 +391,9 @@ class SimWorld:
                 for k, b in enumerate(body_ids):
                     if b == body:
                         valid[k] = False
+        make = _make_pose
         bodies = tuple(
-            RigidBodyPose(b, (p[0], p[1], p[2]), (q[0], q[1], q[2], q[3]), ok, 0.0, s.name)
+            make(b, (p[0], p[1], p[2]), (q[0], q[1], q[2], q[3]), ok, 0.0, s.name)
             for b, p, q, ok, s in zip(body_ids, pos, quat, valid, self.specs, strict=True)
         )
         self._frame_no += 1

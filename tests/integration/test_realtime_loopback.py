@@ -22,7 +22,7 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path) -> Non
     rc = main(
         [
             "run",
-            str(EXP / "paper_case1_realtime.yaml"),
+            str(EXP / "paper_case1_hil.yaml"),
             "--out",
             str(out),
             "-q",
@@ -65,3 +65,48 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path) -> Non
     assert n > 1000
     frames = list(can.LogReader(str(out / "can.log")))
     assert len(frames) > 100
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_killing_a_vehicle_process_mid_run(tmp_path: Path) -> None:
+    """f2's process is killed: it is declared lost within the link timeout, f1 is re-assigned, the run ends cleanly."""
+    import json
+    import threading
+
+    from ground_station.config import load_config
+    from ground_station.runner import ExperimentRunner
+
+    overrides = ["duration_s=18", "simulation.faults=[]", "outputs.figures=false"]
+    cfg = load_config(EXP / "paper_case1_hil.yaml", overrides)
+    runner = ExperimentRunner(cfg, tmp_path, config_path=EXP / "paper_case1_hil.yaml", overrides=overrides)
+    killed: dict[str, float] = {}
+
+    def kill() -> None:
+        proc, _ = runner.fleet["f2"]
+        proc.kill()
+        killed["t"] = runner.clock.now()
+
+    timer = threading.Timer(8.0, kill)
+    timer.start()
+    try:
+        summary = runner.run()
+    finally:
+        timer.cancel()
+    assert "t" in killed
+    (d,) = [e for e in summary["events"] if e["type"] == "decision"]
+    assert d["decision"] == "reassign" and d["removed"] == {"f2": "link_loss"}
+    timeout = runner.coord.settings.link_timeout_s
+    assert killed["t"] < d["t_s"] <= killed["t"] + timeout + 0.5
+    assert d["slot_map"] == {"f1": {"distance_m": 0.75, "angle_deg": 90.0}}
+    exited = [e for e in summary["events"] if e["type"] == "fleet_exited"]
+    assert [e["group"] for e in exited] == ["f2"]
+    # the logs are intact: the journal parses, the MCAP has its summary
+    events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert "stop_all" in [e["type"] for e in events[-3:]]
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "log.mcap", "rb") as fh:
+        assert make_reader(fh).get_summary() is not None
+    # the other links kept their commands flowing
+    assert summary["links"]["f1"]["sent"] > 800 and summary["links"]["leader"]["sent"] > 3000

@@ -3,7 +3,7 @@
 # 127.0.0.1 and the mocap arrives as NatNet datagrams from the emulator. Exactly the lab path, robots replaced.: one Qball-X4 leader, two QGV followers,
 # triangle formation (0.75 m, 120°) and (0.75 m, 240°). Lockstep against loopback simulated vehicles.
 version: 1
-experiment: paper_case1_realtime
+experiment: paper_case1_hil
 description: "Paper Case 1 in real time: fleet in its own process over MAVLink, CAN (socketcand) and Zenoh, NatNet mocap"
 mode: realtime
 seed: 1
@@ -27,7 +27,7 @@ vehicles:
   - name: leader
     type: qball_x4
     rigid_body_id: 1
-    transport: mavlink+udpout://127.0.0.1:14661?sysid=1
+    transport: mavlink+udpout://127.0.0.1:14661?sysid=1&key_file=config/keys/sim_leader.key
     initial_pose: {x_m: -0.5652, y_m: 0.4467, z_m: 0.0, heading_deg: 0}
   - name: f1
     type: qgv
@@ -74,6 +74,7 @@ realtime:
   spawn_fleet: true
   natnet_port: 15661
   natnet_version: "3.1"
+  fleet_groups: [[f1], [f2]]   # each follower in a process of its own; the leader with the NatNet emulator
 
 outputs:
   dir: runs
