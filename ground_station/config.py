@@ -305,6 +305,8 @@ class RealtimeConfig(_Frozen):
     natnet_version: Literal["3.0", "3.1", "4.0", "4.1", "4.2"] = "3.1"
     natnet_multicast: bool = False
     startup_timeout_s: PosF = 20.0
+    start_delay_s: PosF = 6.0
+    """With spawn_fleet: t = 0 (loop, mission and the fleet's fault schedule) is this long after launch."""
     overrun_warn_ms: PosF = 2.0
     fleet_groups: list[list[str]] = Field(default_factory=list)
     """Vehicles simulated in processes of their own (one process per group); the rest share the main one."""

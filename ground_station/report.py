@@ -128,7 +128,8 @@ def timeline_events(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
             t_f = round(float(e["t_s"]) - float(e["since_fault_s"]), 3)
             if t_f not in known_faults:
                 known_faults.add(t_f)
-                extra.append({"t_s": t_f, "type": "fault", "vehicle": "", "inferred": True})
+                who = e.get("vehicle", "") if "fault" in str(e.get("cause", "")) else ""
+                extra.append({"t_s": t_f, "type": "fault", "vehicle": who, "inferred": True})
     out = events + extra
     for e in out:
         e["category"] = event_category(e)
@@ -301,12 +302,17 @@ def _fit_figures(figs: list[_Figure], budget_bytes: int) -> list[_Figure]:
 
 
 def _histogram_png(
-    values: Sequence[float], title: str, xlabel: str, marks: Sequence[tuple[float, str, str]]
+    series: Sequence[tuple[Sequence[float], str, str]],
+    title: str,
+    xlabel: str,
+    marks: Sequence[tuple[float, str, str]],
 ) -> bytes | None:
-    """A histogram (log count axis) as PNG bytes; ``marks``: (x, label, colour) vertical lines."""
-    a = np.asarray(values, dtype=float)
-    a = a[np.isfinite(a)]
-    if not a.size:
+    """A stacked histogram (log count axis) as PNG bytes. ``series``: (values, label, colour);
+    ``marks``: (x, label, colour) vertical lines."""
+    data = [(np.asarray(v, dtype=float), lab, c) for v, lab, c in series]
+    data = [(v[np.isfinite(v)], lab, c) for v, lab, c in data]
+    data = [d for d in data if d[0].size]
+    if not data:
         return None
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -314,10 +320,17 @@ def _histogram_png(
     fig = Figure(figsize=(6.4, 2.6), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    hi = float(a.max())
-    lo = min(0.0, float(a.min()))
+    hi = max(float(v.max()) for v, _, _ in data)
+    lo = min(0.0, *(float(v.min()) for v, _, _ in data))
     bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 101)
-    ax.hist(a, bins=bins.tolist(), color="#4c72b0", edgecolor="none")
+    ax.hist(
+        [v for v, _, _ in data],
+        bins=bins.tolist(),
+        color=[c for _, _, c in data],
+        label=[lab for _, lab, _ in data],
+        stacked=True,
+        edgecolor="none",
+    )
     ax.set_yscale("log")
     for x, label, colour in marks:
         if math.isfinite(x):
@@ -326,12 +339,24 @@ def _histogram_png(
     ax.set_ylabel("ticks")
     ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
-    if marks:
-        ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
+
+
+def _split_control_ticks(tick_ms: Sequence[float], loop: Mapping[str, Any]) -> tuple[list[float], list[float]] | None:
+    """(control ticks, inner-only ticks) when the loop runs ``inner_rate_hz / rate_hz`` > 1 inner
+    ticks per control tick (the control tick is tick 0, m, 2m, …), else None."""
+    rate, inner = loop.get("rate_hz"), loop.get("inner_rate_hz")
+    if not isinstance(rate, int | float) or not isinstance(inner, int | float) or rate <= 0:
+        return None
+    m = round(float(inner) / float(rate))
+    if m <= 1 or abs(m * float(rate) - float(inner)) > 1e-6 * float(inner):
+        return None
+    a = list(tick_ms)
+    return a[::m], [x for k, x in enumerate(a) if k % m]
 
 
 # ---------------------------------------------------------------------- HTML sections
@@ -424,7 +449,7 @@ def _event_details(e: Mapping[str, Any]) -> str:
             bits.append("speed after/before: " + _e(", ".join(ratios)))
         return " · ".join(bits)
     if e.get("inferred"):
-        return "fault injected (time inferred from the decision's detection delay)"
+        return "actuator fault (time inferred from the decision's detection delay, since_fault_s)"
     skip = {"t_s", "type", "vehicle", "category", "level"}
     for k, v in e.items():
         if k not in skip:
@@ -504,26 +529,35 @@ def render_report(
     # --- timing histograms (small, made here)
     tick_stats = _stats(tick_ms)
     late_stats = _stats(lateness_ms) if lateness_ms is not None else {}
+    split = _split_control_ticks(tick_ms, loop)
+    timing_rows: list[tuple[str, Sequence[float] | None]] = [("tick compute, all ticks", tick_ms)]
+    if split is not None:
+        timing_rows += [("· control ticks (MPC, LQR, supervisor)", split[0]), ("· inner-only ticks (SMC)", split[1])]
+    timing_rows.append(("tick lateness", lateness_ms))
+
+    def marks_for(st: Mapping[str, float]) -> list[tuple[float, str, str]]:
+        m = [(st["p50"], f"p50 {st['p50']:.3f} ms", "#2e9e4f"), (st["p99"], f"p99 {st['p99']:.3f} ms", "#d99a00")]
+        if period_ms and st["max"] >= 0.5 * period_ms:
+            m.append((period_ms, f"period {period_ms:g} ms", "#d61f1f"))
+        return m
+
     hist_imgs: list[tuple[str, bytes]] = []
-    marks: list[tuple[float, str, str]] = []
     if tick_stats:
-        marks = [
-            (tick_stats["p50"], f"p50 {tick_stats['p50']:.3f} ms", "#2e9e4f"),
-            (tick_stats["p99"], f"p99 {tick_stats['p99']:.3f} ms", "#d99a00"),
-        ]
-        if period_ms and tick_stats["max"] >= 0.5 * period_ms:
-            marks.append((period_ms, f"period {period_ms:g} ms", "#d61f1f"))
-        png = _histogram_png(tick_ms, "Tick compute time", "compute time per tick (ms)", marks)
+        series = (
+            [(split[0], "control ticks", "#c2410c"), (split[1], "inner-only ticks", "#4c72b0")]
+            if split is not None
+            else [(tick_ms, "ticks", "#4c72b0")]
+        )
+        png = _histogram_png(series, "Tick compute time", "compute time per tick (ms)", marks_for(tick_stats))
         if png:
             hist_imgs.append(("Tick compute time (wall clock, from reading mocap to the last command sent)", png))
-    if late_stats:
-        lm = [
-            (late_stats["p50"], f"p50 {late_stats['p50']:.3f} ms", "#2e9e4f"),
-            (late_stats["p99"], f"p99 {late_stats['p99']:.3f} ms", "#d99a00"),
-        ]
-        if period_ms and late_stats["max"] >= 0.5 * period_ms:
-            lm.append((period_ms, f"period {period_ms:g} ms", "#d61f1f"))
-        png = _histogram_png(lateness_ms or [], "Tick lateness", "start of tick after its deadline (ms)", lm)
+    if late_stats and lateness_ms is not None:
+        png = _histogram_png(
+            [(lateness_ms, "ticks", "#4c72b0")],
+            "Tick lateness",
+            "start of tick after its deadline (ms)",
+            marks_for(late_stats),
+        )
         if png:
             hist_imgs.append(("Tick lateness (how late each tick started against its schedule)", png))
 
@@ -715,7 +749,7 @@ def render_report(
 
     # timing
     a("<section id='timing'><h2>Loop timing</h2>")
-    a(_timing_table([("tick compute", tick_ms), ("tick lateness", lateness_ms)], period_ms))
+    a(_timing_table(timing_rows, period_ms))
     if hist_imgs:
         a("<div class='figs'>")
         for cap, png in hist_imgs:

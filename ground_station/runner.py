@@ -123,7 +123,10 @@ class ExperimentRunner:
             self.sim_clock = SimClock(1.0 / cfg.simulation.physics_rate_hz)
             self.clock = self.sim_clock
         else:
-            self.clock = clock or MonotonicClock()
+            # With a spawned fleet, t = 0 lies start_delay_s ahead: the children start meanwhile, and the
+            # loop, the world's fault schedule and the mission all begin at the same t = 0, as in lockstep.
+            delay_ns = int(cfg.realtime.start_delay_s * 1e9) if cfg.realtime.spawn_fleet else 0
+            self.clock = clock or MonotonicClock(epoch_ns=time.monotonic_ns() + delay_ns)
         self.log = RunLog(run_dir, mcap=cfg.outputs.mcap)
         self.medium = LoopbackMedium()
         self.world: SimWorld | None = self._build_world() if self.lockstep else None
@@ -472,6 +475,11 @@ class ExperimentRunner:
             self.mocap.open()
             for tr in self.transports.values():
                 tr.open()
+            if not self.lockstep and cfg.realtime.spawn_fleet:
+                late = self.clock.now()
+                if late > 0:
+                    self.log.event(late, "late_start", level=3, late_s=round(late, 3))
+                self.clock.sleep_until(0.0)
             t_start = self.clock.now()
             self.coord.t_start_s = t_start
             self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)

@@ -110,3 +110,31 @@ def test_killing_a_vehicle_process_mid_run(tmp_path: Path) -> None:
         assert make_reader(fh).get_summary() is not None
     # the other links kept their commands flowing
     assert summary["links"]["f1"]["sent"] > 800 and summary["links"]["leader"]["sent"] > 3000
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_hil_outcome_matches_lockstep(tmp_path: Path) -> None:
+    """paper_case1_hil (real time, real protocols) ends where paper_case1_severe (lockstep) ends: 5 cm, 5°."""
+    import json
+
+    assert main(["run", str(EXP / "paper_case1_severe.yaml"), "--out", str(tmp_path / "ls"), "-q",
+                 "--set", "outputs.figures=false"]) == 0  # fmt: skip
+    assert main(["run", str(EXP / "paper_case1_hil.yaml"), "--out", str(tmp_path / "rt"), "-q",
+                 "--set", "outputs.figures=false"]) == 0  # fmt: skip
+    ls = json.loads((tmp_path / "ls" / "summary.json").read_text())
+    rt = json.loads((tmp_path / "rt" / "summary.json").read_text())
+    # The survivor's outcome matches to 5 cm / 5°. The removed robot's stopping point is not compared:
+    # it drives ~0.85 s on a 90 %-dead wheel before the stop arrives, and where a spinning robot halts
+    # depends on the exact tick at which the stop lands (measured: 0.18 m apart).
+    a, b = ls["formation"]["f1"], rt["formation"]["f1"]
+    assert abs(a["final_distance_m"] - b["final_distance_m"]) < 0.05, (a, b)
+    assert abs((a["final_angle_deg"] - b["final_angle_deg"] + 180) % 360 - 180) < 5.0, (a, b)
+    for name in ("f1", "f2"):
+        assert ls["vehicles"][name]["status"] == rt["vehicles"][name]["status"]
+    (d_ls,) = [e for e in ls["events"] if e["type"] == "decision"]
+    (d_rt,) = [e for e in rt["events"] if e["type"] == "decision"]
+    assert d_rt["decision"] == d_ls["decision"] == "reassign"
+    assert abs(d_rt["t_s"] - d_ls["t_s"]) < 0.5
+    for key in ("tick_compute_ms", "lateness_ms", "e2e_latency_ms"):
+        assert set(rt["loop"][key]) == {"p50", "p99", "max"}
