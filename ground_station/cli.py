@@ -6,6 +6,7 @@ Exit codes: 0 success; 1 run failed; 2 bad configuration or usage.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from pathlib import Path
@@ -98,6 +99,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from .config import ConfigError
+    from .replay import ReplayError, replay
+
+    try:
+        rep = replay(Path(args.run), tolerance=args.tolerance, overrides=args.set or [])
+    except (ReplayError, ConfigError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(rep, indent=2))
+    return 0 if rep["identical"] else 1
+
+
 def _cmd_natnet(args: argparse.Namespace) -> int:
     from tools.natnet_cli import main as natnet_main
 
@@ -120,6 +134,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock")
     r.add_argument("-q", "--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
+    rp = sub.add_parser("replay", help="re-run a recorded run's controllers on its mocap; exit 1 if commands differ")
+    rp.add_argument("run", help="run directory (or its log.mcap)")
+    rp.add_argument("--tolerance", type=float, default=0.0, help="allowed absolute difference per value")
+    rp.add_argument("--set", action="append", metavar="PATH=VALUE", help="change the config for the replay")
+    rp.set_defaults(func=_cmd_replay)
     n = sub.add_parser("natnet", help="NatNet tools: decode captures, listen to a stream", add_help=False)
     n.add_argument("rest", nargs=argparse.REMAINDER)
     n.set_defaults(func=_cmd_natnet)

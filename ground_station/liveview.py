@@ -63,6 +63,10 @@ HOST = "127.0.0.1"
 """The only interface the live view ever binds."""
 DEFAULT_PORT = 8765
 WORLD_FRAME = "world"
+STATUS_MIN_INTERVAL_S = 0.05
+"""Status snapshots triggered by events are at least this far apart (s, wall clock)."""
+SERVER_STATUS_PER_S = 20
+"""At most this many warning/error events per second also go out as server status messages."""
 
 Status = Literal["active", "degraded", "removed", "hold"]
 _LOG_LEVELS = {
@@ -407,6 +411,9 @@ class LiveView:
         self._recent: deque[dict[str, Any]] = deque(maxlen=max(1, recent_events))
         self._seq = 0
         self._status_ids: deque[str] = deque()
+        self._last_status_wall = -math.inf
+        self._server_status_window = -math.inf
+        self._server_status_count = 0
         self._stopped = False
         self._warned_not_started = False
         self.stats = PublishStats()
@@ -508,15 +515,24 @@ class LiveView:
         self._events_json.log(record, log_time=_ns(t_s))
         self._recent.append(record)
         self.stats.events += 1
+        now = self._clock()
         if level >= 3:
-            sid = f"event-{self._seq}"
-            slevel = foxglove.StatusLevel.Error if level >= 4 else foxglove.StatusLevel.Warning
-            self._server.publish_status(f"t={t_s:.2f} s {text}", slevel, id=sid)
-            self.stats.server_status += 1
-            self._status_ids.append(sid)
-            if len(self._status_ids) > 10:
-                self._server.remove_status([self._status_ids.popleft()])
-        self._publish_status(self._clock())
+            if now - self._server_status_window >= 1.0:
+                self._server_status_window, self._server_status_count = now, 0
+            if self._server_status_count < SERVER_STATUS_PER_S:  # bounded: a flood must not fill the control plane
+                self._server_status_count += 1
+                sid = f"event-{self._seq}"
+                slevel = foxglove.StatusLevel.Error if level >= 4 else foxglove.StatusLevel.Warning
+                self._server.publish_status(f"t={t_s:.2f} s {text}", slevel, id=sid)
+                self.stats.server_status += 1
+                self._status_ids.append(sid)
+                if len(self._status_ids) > 10:
+                    self._server.remove_status([self._status_ids.popleft()])
+        # a fresh snapshot now, or at the next tick when one went out less than 50 ms ago
+        if now - self._last_status_wall >= STATUS_MIN_INTERVAL_S:
+            self._publish_status(now)
+        else:
+            self._next["status"] = min(self._next["status"], self._last_status_wall + STATUS_MIN_INTERVAL_S)
         self._next["scene"] = 0.0
 
     # ------------------------------------------------------------------ ticks (rate-limited)
@@ -576,6 +592,7 @@ class LiveView:
     def _publish_status(self, now: float) -> bool:
         assert self._status is not None
         self._next["status"] = now + self._status_period
+        self._last_status_wall = now
         if not self._status.has_sinks():
             return False
         msg = {

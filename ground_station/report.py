@@ -198,14 +198,9 @@ def collect_warnings(
             continue
         cat = event_category(e)
         t = _num(e.get("t_s"), 2, "s")
-        if cat == "error":
-            out.append(
-                ReportWarning(W, f"t = {t}: {e.get('type')} {e.get('vehicle', '')} {e.get('message', '')}".rstrip())
-            )
-        elif cat == "warning":
-            out.append(
-                ReportWarning(W, f"t = {t}: {e.get('type')} {e.get('vehicle', '')} {e.get('cause', '')}".rstrip())
-            )
+        if cat in ("error", "warning"):
+            what = " ".join(str(x) for x in (e.get("type"), e.get("vehicle"), e.get("cause"), e.get("message")) if x)
+            out.append(ReportWarning(W, f"t = {t}: {what}"))
         elif e.get("type") == "decision" and e.get("decision") == "reassign" and e.get("recovery_s", 0) is None:
             out.append(
                 ReportWarning(

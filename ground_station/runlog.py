@@ -98,6 +98,11 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         },
     },
     "gs.Event": {"type": "object", "properties": {"t_s": {"type": "number"}, "type": {"type": "string"}}},
+    "gs.Tick": {"type": "object", "properties": {"k": {"type": "integer"}, "t_s": {"type": "number"}}},
+    "gs.Report": {
+        "type": "object",
+        "properties": {"type": {"type": "string"}, "t_s": {"type": "number"}, "gamma": {"type": "array"}},
+    },
 }
 
 

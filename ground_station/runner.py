@@ -41,7 +41,17 @@ from .control import uav as uavc
 from .control import ugv as ugvc
 from .coordinator import TeamCoordinator
 from .estimation import PoseTracker
-from .messages import Command, MotorPwmCommand, StopCommand, StopReason, WheelSpeedCommand
+from .messages import (
+    Command,
+    FaultReport,
+    Heartbeat,
+    MocapFrame,
+    MotorPwmCommand,
+    StopCommand,
+    StopReason,
+    VehicleMessage,
+    WheelSpeedCommand,
+)
 from .runlog import RunLog
 from .trajectory import LeaderTrajectory
 
@@ -105,6 +115,7 @@ class ExperimentRunner:
         progress: Callable[[float, float], None] | None = None,
         config_path: Path | None = None,
         overrides: list[str] | None = None,
+        drivers: tuple[MocapSource, dict[str, Transport]] | None = None,
     ) -> None:
         self.cfg = cfg
         self.config_path = config_path
@@ -121,23 +132,29 @@ class ExperimentRunner:
         self.clock: Clock
         if self.lockstep:
             self.sim_clock = SimClock(1.0 / cfg.simulation.physics_rate_hz)
-            self.clock = self.sim_clock
+            self.clock = clock or self.sim_clock
         else:
             # With a spawned fleet, t = 0 lies start_delay_s ahead: the children start meanwhile, and the
             # loop, the world's fault schedule and the mission all begin at the same t = 0, as in lockstep.
             delay_ns = int(cfg.realtime.start_delay_s * 1e9) if cfg.realtime.spawn_fleet else 0
             self.clock = clock or MonotonicClock(epoch_ns=time.monotonic_ns() + delay_ns)
         self.log = RunLog(run_dir, mcap=cfg.outputs.mcap)
+        (run_dir / "config.json").write_text(cfg.model_dump_json(indent=1) + "\n")
         self.medium = LoopbackMedium()
-        self.world: SimWorld | None = self._build_world() if self.lockstep else None
-        ctx_base = DriverContext(clock=self.clock, run_dir=run_dir, medium=self.medium, world=self.world)
-        self.mocap: MocapSource = make_mocap_source(cfg.mocap.source, ctx_base)
+        self.world: SimWorld | None = None
+        self.mocap: MocapSource
         self.transports: dict[str, Transport] = {}
-        for i, v in enumerate(cfg.vehicles):
-            if not v.enabled:
-                continue
-            ctx = DriverContext(self.clock, run_dir, self.medium, self.world, CodecContext(v.name, v.kind, i))
-            self.transports[v.name] = make_transport(v.transport, v.name, ctx)
+        if drivers is not None:  # replay: recorded mocap and reports, no world
+            self.mocap, self.transports = drivers
+        else:
+            self.world = self._build_world() if self.lockstep else None
+            ctx_base = DriverContext(clock=self.clock, run_dir=run_dir, medium=self.medium, world=self.world)
+            self.mocap = make_mocap_source(cfg.mocap.source, ctx_base)
+            for i, v in enumerate(cfg.vehicles):
+                if not v.enabled:
+                    continue
+                ctx = DriverContext(self.clock, run_dir, self.medium, self.world, CodecContext(v.name, v.kind, i))
+                self.transports[v.name] = make_transport(v.transport, v.name, ctx)
 
         # controllers
         leader = cfg.leader
@@ -157,6 +174,7 @@ class ExperimentRunner:
         self.active = self.coord.active_mask()
         self.leader_hold_xyz: tuple[float, float, float] | None = None
         self.aborted = False
+        self.ref = uavc.UavReference((0.0, 0.0, 0.0))
         self.trajectory = LeaderTrajectory(cfg.trajectory, (leader.initial_pose.x_m, leader.initial_pose.y_m))
         body_ids = [v.rigid_body_id for v in cfg.vehicles if v.enabled]
         self.body_of = {v.name: v.rigid_body_id for v in cfg.vehicles if v.enabled}
@@ -445,6 +463,31 @@ class ExperimentRunner:
             q = _euler_to_quat(*e.euler_rad)
             self.log.pose(name, now, e.pos_m, q)
 
+    def _tick(self, k: int, now: float) -> MocapFrame | None:
+        """Everything one tick does after its time has come: mocap, reports, controllers, commands.
+
+        Inputs are logged so that :mod:`ground_station.replay` can feed the same tick the same data:
+        ``/tick`` (k, t), ``/mocap`` (every frame consumed) and ``/reports/<vehicle>``.
+        """
+        self.log.log("/tick", "gs.Tick", now, {"k": k, "t_s": now})
+        frame = self.mocap.latest()
+        if frame is not None:
+            self.tracker.update(frame)
+            self.log.log("/mocap", "gs.MocapFrame", now, mocap_payload(frame))
+        self._drain_reports(now)
+        if not self.tracker.seen.all():
+            # No pose yet for some vehicle: nothing may move (idle motors, wheels at zero).
+            self._hold_before_first_pose(now)
+        else:
+            if k % self.multiple == 0:
+                self.ref = self._outer_tick(now, k)
+            if not self.aborted:
+                pwm, self.uav_state = uavc.inner_step(
+                    self.uav_design, self.uav_state, self._leader_estimate(now), self.ref
+                )
+                self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
+        return frame
+
     def _overrun(self, deadline: float, late_s: float, skipped: int) -> None:
         self.overruns += 1
         self.skipped_ticks += skipped
@@ -459,6 +502,7 @@ class ExperimentRunner:
     def _drain_reports(self, now: float) -> None:
         for tr in self.transports.values():
             for msg in tr.poll():
+                self.log.log(f"/reports/{msg.vehicle}", "gs.Report", now, report_payload(msg))
                 if self.coord.on_message(msg, now) == "link_restored":
                     self.log.event(now, "link_restored", msg.vehicle, level=3)
 
@@ -468,7 +512,6 @@ class ExperimentRunner:
         n_ticks = round(cfg.duration_s * cfg.inner_rate_hz)
         steps = cfg.physics_steps_per_inner() if self.lockstep else 0
         reason: StopReason = "exit"
-        ref = uavc.UavReference((0.0, 0.0, 0.0))
         try:
             if not self.lockstep and cfg.realtime.spawn_fleet:
                 self._spawn_fleet()
@@ -503,41 +546,7 @@ class ExperimentRunner:
                         self._overrun(deadline, late_s, 0)
                 now = self.clock.now()
                 w0 = self.wall.now()
-                frame = self.mocap.latest()
-                if frame is not None:
-                    self.tracker.update(frame)
-                    if k % self.multiple == 0:
-                        self.log.log(
-                            "/mocap",
-                            "gs.MocapFrame",
-                            now,
-                            {
-                                "t_s": frame.t_s,
-                                "frame_number": frame.frame_number,
-                                "latency_s": frame.latency_s,
-                                "bodies": [
-                                    {
-                                        "id": b.body_id,
-                                        "pos_m": b.pos_m,
-                                        "quat_xyzw": b.quat_xyzw,
-                                        "valid": b.tracking_valid,
-                                    }
-                                    for b in frame.bodies
-                                ],
-                            },
-                        )
-                self._drain_reports(now)
-                if not self.tracker.seen.all():
-                    # No pose yet for some vehicle: nothing may move (idle motors, wheels at zero).
-                    self._hold_before_first_pose(now)
-                else:
-                    if k % self.multiple == 0:
-                        ref = self._outer_tick(now, k)
-                    if not self.aborted:
-                        pwm, self.uav_state = uavc.inner_step(
-                            self.uav_design, self.uav_state, self._leader_estimate(now), ref
-                        )
-                        self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
+                frame = self._tick(k, now)
                 self.tick_ms.append((self.wall.now() - w0) * 1e3)
                 if frame is not None and not self.lockstep:
                     # end to end: the datagram's arrival (stamped by the driver) → this tick's commands sent
@@ -569,6 +578,27 @@ class ExperimentRunner:
             summary = write_results(self)
             self.log.close()
         return summary
+
+
+def mocap_payload(frame: MocapFrame) -> dict[str, Any]:
+    return {
+        "t_s": frame.t_s,
+        "frame_number": frame.frame_number,
+        "latency_s": frame.latency_s,
+        "bodies": [
+            {"id": b.body_id, "pos_m": b.pos_m, "quat_xyzw": b.quat_xyzw, "valid": b.tracking_valid,
+             "mean_error_m": b.mean_error_m, "name": b.name}
+            for b in frame.bodies
+        ],
+    }  # fmt: skip
+
+
+def report_payload(msg: VehicleMessage) -> dict[str, Any]:
+    if isinstance(msg, FaultReport):
+        return {"type": "fault", "t_s": msg.t_s, "gamma": list(msg.gamma), "seq": msg.seq}
+    if isinstance(msg, Heartbeat):
+        return {"type": "heartbeat", "t_s": msg.t_s, "seq": msg.seq}
+    return {"type": "telemetry", "t_s": msg.t_s, "values": [list(kv) for kv in msg.values]}
 
 
 def _euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:

@@ -41,6 +41,7 @@ class FoxgloveClient:
     messages: list[Received] = field(default_factory=list)
     statuses: list[dict[str, Any]] = field(default_factory=list)
     times_ns: list[int] = field(default_factory=list)
+    auto_subscribe: tuple[str, ...] = ()  # topic prefixes subscribed to as soon as they are advertised
     _decoders: dict[str, Any] = field(default_factory=dict)
 
     def __enter__(self) -> FoxgloveClient:
@@ -84,6 +85,9 @@ class FoxgloveClient:
             elif op == "advertise":
                 for c in msg["channels"]:
                     self.channels[c["id"]] = c
+                new = [c["topic"] for c in msg["channels"] if c["topic"].startswith(self.auto_subscribe)]
+                if self.auto_subscribe and new:
+                    self.subscribe(new)
             elif op == "unadvertise":
                 for cid in msg["channelIds"]:
                     self.channels.pop(cid, None)
@@ -105,7 +109,7 @@ class FoxgloveClient:
         subs, done = [], []
         for topic in topics:
             ch = self.channel(topic)
-            if ch is None:
+            if ch is None or ch["id"] in self.subscriptions.values():
                 continue
             sid = len(self.subscriptions) + 1
             self.subscriptions[sid] = ch["id"]

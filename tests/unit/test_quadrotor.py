@@ -299,3 +299,52 @@ def test_constructor_validates_shapes() -> None:
     sim = QuadrotorBackend(P, [[0.0, 0.0, 0.0]], [0.0])
     with pytest.raises(ValueError):
         sim.step(0.0)
+
+
+# --------------------------------------------------------------------------- code paths
+
+
+def _random_flight(sim: QuadrotorBackend, seed: int, n_cmd: int = 100, steps_per_cmd: int = 20) -> None:
+    """Random PWM every 20 ms (take-off from the ground, contact, a weak motor), advanced with step_n."""
+    rng = np.random.default_rng(seed)
+    for k in range(n_cmd):
+        for i in range(sim.n):
+            sim.set_pwm(i, rng.uniform(0.022, 0.036, 4) if k > 5 else rng.uniform(0.0, 0.03, 4))
+        if k == 50:
+            sim.set_motor_effectiveness(sim.n - 1, [0.6, 1.0, 1.0, 0.9])
+        sim.step_n(DT, steps_per_cmd)
+
+
+def test_scalar_and_vectorised_paths_agree() -> None:
+    """The plain-float path (small teams) and the numpy path (large teams) are the same arithmetic."""
+    start = [[0.0, 0.0, 0.0], [0.5, 0.2, 0.3], [0.0, 0.0, 5.0]]
+    scalar = QuadrotorBackend(P, start, [0.1, 0.5, -2.0])
+    assert scalar.n <= QuadrotorBackend.scalar_max_n
+    saved = QuadrotorBackend.scalar_max_n
+    try:
+        QuadrotorBackend.scalar_max_n = 0
+        vectorised = QuadrotorBackend(P, start, [0.1, 0.5, -2.0])
+        _random_flight(vectorised, 11)
+    finally:
+        QuadrotorBackend.scalar_max_n = saved
+    _random_flight(scalar, 11)
+    assert np.ptp(scalar.state[:, 6:9]) > 0.1  # the attitude really moved
+    np.testing.assert_allclose(scalar.state, vectorised.state, rtol=0.0, atol=1e-10)
+    assert scalar.t_s == vectorised.t_s
+
+
+def test_step_n_equals_repeated_step() -> None:
+    a = QuadrotorBackend(P, [[0.2, 0.0, 0.0]], [0.3])
+    b = QuadrotorBackend(P, [[0.2, 0.0, 0.0]], [0.3])
+    for sim in (a, b):
+        sim.set_pwm(0, [0.036, 0.035, 0.0355, 0.0352])
+    a.step_n(DT, 700)
+    run(b, 0.7)
+    np.testing.assert_allclose(a.state, b.state, rtol=0.0, atol=1e-13)
+    assert a.t_s == b.t_s
+    a.step_n(DT, 0)  # no step: nothing changes
+    np.testing.assert_array_equal(a.state, b.state)
+    with pytest.raises(ValueError):
+        a.step_n(0.0, 3)
+    with pytest.raises(ValueError):
+        a.step_n(DT, -1)

@@ -138,3 +138,48 @@ def test_bad_construction() -> None:
     sim = UnicycleBackend(P, np.zeros((1, 3)))
     with pytest.raises(ValueError):
         sim.step(0.0)
+
+
+def test_step_n_equals_repeated_steps_on_both_paths() -> None:
+    rng = np.random.default_rng(4)
+    pose0 = rng.uniform(-2.0, 2.0, (5, 3))
+    wheels = rng.uniform(-12.0, 12.0, (5, 2))
+    saved = UnicycleBackend.scalar_max_n
+    try:
+        for limit in (saved, 0):  # plain floats, then numpy
+            UnicycleBackend.scalar_max_n = limit
+            a, b = UnicycleBackend(P, pose0), UnicycleBackend(P, pose0)
+            for sim in (a, b):
+                sim.set_all_wheels(wheels)
+                sim.set_loss(2, 0.0, 0.8)
+            a.step_n(0.001, 250)
+            run(b, 0.25, 0.001)
+            np.testing.assert_allclose(a.pose, b.pose, atol=1e-12)
+            np.testing.assert_allclose(a.v_mps, b.v_mps, atol=1e-15)
+            np.testing.assert_allclose(a.omega_radps, b.omega_radps, atol=1e-15)
+            assert a.t_s == b.t_s
+    finally:
+        UnicycleBackend.scalar_max_n = saved
+
+
+def test_scalar_and_vectorised_paths_agree() -> None:
+    rng = np.random.default_rng(5)
+    pose0 = rng.uniform(-2.0, 2.0, (6, 3))
+    sims = []
+    saved = UnicycleBackend.scalar_max_n
+    try:
+        for limit in (saved, 0):
+            UnicycleBackend.scalar_max_n = limit
+            sims.append(UnicycleBackend(P, pose0))
+    finally:
+        UnicycleBackend.scalar_max_n = saved
+    for _ in range(200):
+        w = rng.uniform(-14.0, 14.0, (6, 2))
+        w[0] = [3.0, 3.0]  # a straight line (ω = 0: the sinc limit)
+        for sim in sims:
+            for i in range(6):
+                sim.set_wheels(i, w[i, 0], w[i, 1])
+            sim.step_n(0.001, 5)
+    a, b = sims
+    np.testing.assert_allclose(a.pose, b.pose, atol=1e-12)
+    assert np.all(a.pose[:, 2] >= -math.pi) and np.all(a.pose[:, 2] < math.pi)

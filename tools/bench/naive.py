@@ -11,12 +11,14 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
 import ground_station.runlog as runlog
+import ground_station.runner as runner_mod
 from ground_station.estimation import PoseTracker
 from ground_station.messages import MocapFrame, RigidBodyPose
 from sim_backends import world as world_mod
@@ -94,11 +96,6 @@ def legacy_sample_mocap(self: SimWorld) -> None:
     self._pending.append(MocapFrame(t + m.latency_s, self._frame_no, bodies, m.latency_s))
 
 
-def legacy_json_bytes(payload: Any) -> bytes:
-    """``json.dumps(payload).encode()``."""
-    return json.dumps(payload).encode()
-
-
 class LibraryMcapWriter:
     """:class:`ground_station.runlog.McapWriter`'s interface on the ``mcap`` package's own ``Writer``."""
 
@@ -128,23 +125,36 @@ class LibraryMcapWriter:
         self._writer.finish()
 
 
-def legacy_pose(
-    self: runlog.RunLog, vehicle: str, t_s: float, pos: tuple[float, ...], quat_xyzw: tuple[float, ...]
-) -> None:
-    """:meth:`RunLog.pose` as it was: a nested dict through the general encoder."""
-    self.log(
-        f"/pose/{vehicle}",
-        "foxglove.PoseInFrame",
-        t_s,
-        {
-            "timestamp": runlog._stamp(t_s),
-            "frame_id": "world",
-            "pose": {
-                "position": dict(zip("xyz", pos, strict=True)),
-                "orientation": dict(zip("xyzw", quat_xyzw, strict=True)),
+class LegacyRunLog(runlog.RunLog):
+    """:class:`ground_station.runlog.RunLog` as it was: ``json.dumps`` per message, ``mcap.writer.Writer``."""
+
+    def __init__(self, run_dir: Path, mcap: bool = True, chunk_size: int = runlog.DEFAULT_CHUNK_SIZE) -> None:
+        super().__init__(run_dir, mcap=False, chunk_size=chunk_size)
+        if mcap:
+            self._file = open(run_dir / "log.mcap", "wb")  # noqa: SIM115
+            writer = LibraryMcapWriter(self._file, chunk_size=chunk_size)
+            writer.start(profile="", library=runlog.LIBRARY)
+            self._writer = writer  # type: ignore[assignment]
+
+    def log(self, topic: str, schema: str, t_s: float, payload: dict[str, Any]) -> None:
+        """Log ``payload`` encoded by ``json.dumps``."""
+        self.log_bytes(topic, schema, t_s, json.dumps(payload).encode())
+
+    def pose(self, vehicle: str, t_s: float, pos: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> None:
+        """Log a pose as a nested dict through ``json.dumps``."""
+        self.log(
+            f"/pose/{vehicle}",
+            "foxglove.PoseInFrame",
+            t_s,
+            {
+                "timestamp": runlog._stamp(t_s),
+                "frame_id": "world",
+                "pose": {
+                    "position": dict(zip("xyz", pos, strict=True)),
+                    "orientation": dict(zip("xyzw", quat_xyzw, strict=True)),
+                },
             },
-        },
-    )
+        )
 
 
 @contextmanager
@@ -167,19 +177,15 @@ def naive_mode() -> Iterator[None]:
     """Within the block, every optimisation of issue 6 in the simulator, the estimator and the log is undone.
 
     Physics, estimator: numpy paths only, one physics step at a time; mocap: :func:`legacy_sample_mocap`;
-    log: ``json.dumps`` and :class:`LibraryMcapWriter`. Runs built inside the block use them throughout.
+    log: :class:`LegacyRunLog`. Runners built inside the block use them throughout.
     """
     saved: list[tuple[Any, str, Any]] = [
         (SimWorld, "advance", SimWorld.advance),
-        (runlog, "McapWriter", runlog.McapWriter),
-        (runlog, "json_bytes", runlog.json_bytes),
-        (runlog.RunLog, "pose", runlog.RunLog.pose),
+        (runner_mod, "RunLog", runner_mod.RunLog),
     ]
     try:
         SimWorld.advance = legacy_advance  # type: ignore[method-assign]
-        runlog.McapWriter = LibraryMcapWriter  # type: ignore[misc,assignment]
-        runlog.json_bytes = legacy_json_bytes
-        runlog.RunLog.pose = legacy_pose  # type: ignore[method-assign]
+        runner_mod.RunLog = LegacyRunLog  # type: ignore[misc]
         with scalar_paths(False):
             yield
     finally:

@@ -91,6 +91,4 @@ def team_config_dict(
 
 def team_config(n_followers: int, duration_s: float = 10.0, seed: int = 1, *, mcap: bool = True) -> ExperimentConfig:
     """:func:`team_config_dict`, validated into an :class:`~ground_station.config.ExperimentConfig`."""
-    return load_config_dict(
-        team_config_dict(n_followers, duration_s, seed, mcap=mcap), f"bench team 1+{n_followers}"
-    )
+    return load_config_dict(team_config_dict(n_followers, duration_s, seed, mcap=mcap), f"bench team 1+{n_followers}")

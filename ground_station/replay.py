@@ -1,0 +1,228 @@
+"""Replay: re-run the ground station on a recorded run and report where its commands differ.
+
+``ground-station replay RUN_DIR`` reads the run's ``config.json`` and ``log.mcap`` and drives the
+very same :class:`~ground_station.runner.ExperimentRunner` tick by tick with the recorded inputs:
+the tick index and time (``/tick``), every mocap frame the loop consumed (``/mocap``) and every
+vehicle message it drained (``/reports/<vehicle>``). No world, no sockets: the commands the replay
+computes are captured and compared, one by one, with the recorded ``/command/<vehicle>`` messages.
+A lockstep run replays exactly (the regression check for controller changes); a real-time run
+replays its decisions and controllers on the timing it had.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from collections import defaultdict
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.reader import make_reader
+
+from drivers.base import DriverContext, MocapSource, Transport
+from drivers.url import DriverUrl
+
+from .config import load_config_dict
+from .messages import (
+    Command,
+    FaultReport,
+    Heartbeat,
+    MocapFrame,
+    MotorPwmCommand,
+    RigidBodyPose,
+    StopCommand,
+    Telemetry,
+    VehicleMessage,
+    WheelSpeedCommand,
+)
+
+
+class ReplayError(ValueError):
+    """The run directory cannot be replayed (missing or unreadable files); the text says which."""
+
+
+class _Clock:
+    """The replay's clock: set to each recorded tick's time."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t_s: float) -> None:
+        self.t = max(self.t, t_s)
+
+
+def _ns(t: float) -> int:
+    return round(t * 1e9)
+
+
+class _RecordedMocap(MocapSource):
+    scheme = "recorded"
+
+    def __init__(self, clock: _Clock, frames: dict[int, MocapFrame]) -> None:
+        super().__init__(DriverUrl.parse("recorded://"), DriverContext(clock))
+        self.frames = frames
+        self.clock = clock
+
+    def _poll(self) -> MocapFrame | None:
+        return self.frames.get(_ns(self.clock.now()))
+
+
+class _RecordedTransport(Transport):
+    scheme = "recorded"
+
+    def __init__(self, vehicle: str, clock: _Clock, reports: dict[int, list[VehicleMessage]]) -> None:
+        super().__init__(DriverUrl.parse("recorded://" + vehicle), vehicle, DriverContext(clock))
+        self.reports = reports
+        self.clock = clock
+        self.sent: list[Command] = []
+
+    def _send(self, command: Command) -> None:
+        self.sent.append(command)
+
+    def _poll(self) -> list[VehicleMessage]:
+        return self.reports.pop(_ns(self.clock.now()), [])
+
+
+@dataclass
+class Recording:
+    config: dict[str, Any]
+    ticks: list[tuple[int, float]] = field(default_factory=list)
+    frames: dict[int, MocapFrame] = field(default_factory=dict)
+    reports: dict[str, dict[int, list[VehicleMessage]]] = field(default_factory=lambda: defaultdict(dict))
+    commands: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
+
+
+def _messages(path: Path) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            yield channel.topic, message.log_time, json.loads(message.data)
+
+
+def _report(vehicle: str, d: dict[str, Any]) -> VehicleMessage:
+    if d["type"] == "fault":
+        return FaultReport(vehicle, d["t_s"], tuple(d["gamma"]), d["seq"])
+    if d["type"] == "heartbeat":
+        return Heartbeat(vehicle, d["t_s"], d["seq"])
+    return Telemetry(vehicle, d["t_s"], tuple((k, v) for k, v in d["values"]))
+
+
+def load_recording(run: Path) -> Recording:
+    run_dir = run.parent if run.suffix == ".mcap" else run
+    mcap_path = run if run.suffix == ".mcap" else run / "log.mcap"
+    for p in (run_dir / "config.json", mcap_path):
+        if not p.exists():
+            raise ReplayError(f"{p}: missing (a run directory holds config.json and log.mcap)")
+    rec = Recording(json.loads((run_dir / "config.json").read_text()))
+    for topic, t_ns, d in _messages(mcap_path):
+        if topic == "/tick":
+            rec.ticks.append((d["k"], d["t_s"]))
+        elif topic == "/mocap":
+            bodies = tuple(
+                RigidBodyPose(
+                    b["id"], tuple(b["pos_m"]), tuple(b["quat_xyzw"]), b["valid"], b.get("mean_error_m", 0.0),
+                    b.get("name", ""),
+                )
+                for b in d["bodies"]
+            )  # fmt: skip
+            rec.frames[t_ns] = MocapFrame(d["t_s"], d["frame_number"], bodies, d["latency_s"])
+        elif topic.startswith("/reports/"):
+            v = topic.split("/", 2)[2]
+            rec.reports[v].setdefault(t_ns, []).append(_report(v, d))
+        elif topic.startswith("/command/"):
+            rec.commands[topic.split("/", 2)[2]].append(d)
+    if not rec.ticks:
+        raise ReplayError(f"{mcap_path}: no /tick messages (recorded by an older version, or outputs.mcap was off)")
+    return rec
+
+
+def _as_dict(c: Command) -> dict[str, Any]:
+    if isinstance(c, MotorPwmCommand):
+        return {"t_s": c.t_s, "pwm": list(c.pwm)}
+    if isinstance(c, WheelSpeedCommand):
+        return {"t_s": c.t_s, "right_radps": c.right_radps, "left_radps": c.left_radps}
+    assert isinstance(c, StopCommand)
+    return {"t_s": c.t_s, "reason": c.reason}
+
+
+def _differs(a: dict[str, Any], b: dict[str, Any], tol: float) -> bool:
+    if a.keys() != b.keys():
+        return True
+    for k, va in a.items():
+        vb = b[k]
+        if isinstance(va, list):
+            if len(va) != len(vb) or any(abs(x - y) > tol for x, y in zip(va, vb, strict=True)):
+                return True
+        elif isinstance(va, float) and isinstance(vb, (int, float)):
+            if not (abs(va - vb) <= tol or (math.isnan(va) and math.isnan(vb))):
+                return True
+        elif va != vb:
+            return True
+    return False
+
+
+def replay(
+    run: Path, tolerance: float = 0.0, max_diffs: int = 20, overrides: list[str] | None = None
+) -> dict[str, Any]:
+    """Replay a recorded run; returns a report (``identical``, per-vehicle counts, first differences).
+
+    ``overrides`` (``dotted.path=value``) change the configuration for the replay, e.g. to see what
+    a new controller gain would have commanded on the recorded data."""
+    rec = load_recording(run)
+    raw = dict(rec.config)
+    raw["mode"] = "lockstep"
+    raw["outputs"] = {**raw.get("outputs", {}), "mcap": False, "figures": False}
+    raw["mocap"] = {"source": "sim://"}
+    raw["realtime"] = {**raw.get("realtime", {}), "spawn_fleet": False}
+    for v in raw["vehicles"]:  # the dump is already layered: the type names have done their work
+        v.pop("type", None)
+        if str(v.get("transport", "")).split("://")[0] != "loopback":
+            v["transport"] = "loopback://" + v["name"]
+    cfg = load_config_dict(raw, "config.json", overrides or [])
+    from .runner import ExperimentRunner
+
+    clock = _Clock()
+    mocap = _RecordedMocap(clock, rec.frames)
+    transports = {
+        v.name: _RecordedTransport(v.name, clock, dict(rec.reports.get(v.name, {}))) for v in cfg.vehicles if v.enabled
+    }
+    with tempfile.TemporaryDirectory() as d:
+        runner = ExperimentRunner(cfg, Path(d), clock=clock, drivers=(mocap, dict(transports)))
+        mocap.open()
+        for tr in transports.values():
+            tr.open()
+        for k, t in rec.ticks:
+            clock.t = t
+            runner._tick(k, t)
+            if runner.aborted:
+                break
+        runner.log.close()
+    report: dict[str, Any] = {"run": str(run), "ticks": len(rec.ticks), "tolerance": tolerance, "vehicles": {}}
+    diffs: list[dict[str, Any]] = []
+    identical = True
+    for name, tr in transports.items():
+        recorded = rec.commands.get(name, [])
+        # the recording ends with the stop commands of the run's exit path, which the replay does not run
+        replayed = [_as_dict(c) for c in tr.sent]
+        n = min(len(recorded), len(replayed))
+        bad = [i for i in range(n) if _differs(replayed[i], recorded[i], tolerance)]
+        extra_recorded = [c for c in recorded[n:] if "reason" not in c]
+        ok = not bad and len(replayed) <= len(recorded) and not extra_recorded
+        identical &= ok
+        report["vehicles"][name] = {
+            "recorded": len(recorded),
+            "replayed": len(replayed),
+            "differing": len(bad),
+            "identical": ok,
+        }
+        for i in bad[: max(0, max_diffs - len(diffs))]:
+            diffs.append({"vehicle": name, "index": i, "recorded": recorded[i], "replayed": replayed[i]})
+    report["identical"] = identical
+    report["first_differences"] = diffs
+    return report

@@ -1,0 +1,41 @@
+"""Smoke run of the benchmarks (``python -m tools.bench --quick``) so that they never rot.
+
+No timing is asserted: only that every benchmark runs, that the report is complete, and that each
+optimised part and its naive alternative compute the same thing.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from tools.bench import suite
+from tools.bench.__main__ import main
+
+
+def test_quick_bench_runs_and_writes_the_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    doc = tmp_path / "benchmarks.md"
+    assert main(["--quick", "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    for heading in ("## Machine", "## Lockstep speed", "## Tick compute", "## Hot parts"):
+        assert heading in text
+    assert "1 leader + 2" in text and "1 leader + 6" in text
+    assert "written to" in capsys.readouterr().out
+
+
+def test_optimised_parts_agree_with_the_naive_ones() -> None:
+    pairs = suite.bench_components([2, 45], n=10)  # 45: the numpy paths of every part too
+    parts = {p.part for p in pairs}
+    assert {"quadrotor physics, 5 steps", "unicycle physics, 5 steps", "mocap frame", "pose tracker update"} <= parts
+    for p in pairs:
+        assert p.fast.n > 0 and p.naive.n > 0
+        if not math.isnan(p.agree):
+            assert p.agree < 1e-9, (p.part, p.size, p.agree)
+
+
+def test_whole_run_same_summary_with_and_without_optimisations() -> None:
+    (row,) = suite.bench_lockstep(quick=True, repeat=1, compare_naive=True)
+    assert row.same_result
+    assert row.rtf > 0 and row.rtf_naive > 0

@@ -1,0 +1,39 @@
+"""Replay reproduces a recorded lockstep run's commands exactly, and notices a controller change."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ground_station.cli import main
+from ground_station.replay import ReplayError, replay
+
+EXP = Path(__file__).resolve().parents[2] / "config" / "experiments"
+
+
+@pytest.mark.slow
+def test_replay_reproduces_commands_exactly_and_detects_changes(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    # a fault at 8 s so that the replay also re-takes the supervisor's decision and the stop command
+    rc = main(["run", str(EXP / "paper_case1_severe.yaml"), "--out", str(run), "-q",
+               "--set", "duration_s=14", "--set", "outputs.figures=false",
+               "--set", "simulation.faults=[{t_s: 8.0, vehicle: f2, gamma: [0.0, 0.9]}]"])  # fmt: skip
+    assert rc == 0
+    rep = replay(run)
+    assert rep["identical"], rep["first_differences"]
+    assert rep["ticks"] == 14 * 200
+    for v in ("leader", "f1", "f2"):
+        assert rep["vehicles"][v]["differing"] == 0 and rep["vehicles"][v]["replayed"] > 100
+    # f2 was removed: its stop(fault) command was recomputed, then nothing more was sent to it
+    assert rep["vehicles"]["f2"]["replayed"] < rep["vehicles"]["f1"]["replayed"]
+    changed = replay(run, overrides=["controller.mpc.q_pos=20"])
+    assert not changed["identical"] and changed["vehicles"]["f1"]["differing"] > 0
+    assert changed["vehicles"]["leader"]["differing"] == 0  # the UAV controller did not change
+    assert main(["replay", str(run)]) == 0
+    assert main(["replay", str(run), "--set", "controller.mpc.q_pos=20"]) == 1
+
+
+def test_replay_refuses_a_directory_without_a_recording(tmp_path: Path) -> None:
+    with pytest.raises(ReplayError, match=r"config\.json"):
+        replay(tmp_path)

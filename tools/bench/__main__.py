@@ -1,0 +1,216 @@
+"""``python -m tools.bench [--quick]``: run the benchmarks, print the tables, write ``docs/benchmarks.md``.
+
+    python -m tools.bench                 # full suite (a few minutes), writes docs/benchmarks.md
+    python -m tools.bench --quick         # tiny sizes, a few seconds, writes nothing unless --doc is given
+    python -m tools.bench --profile       # also a cProfile summary of the paper case in the report
+
+Every figure is a median and a 99th percentile over many samples; side-by-side pairs (the program's
+code and the naive alternative, see :mod:`tools.bench.naive`) are measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import math
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import suite
+
+DOC = suite.REPO / "docs" / "benchmarks.md"
+
+
+@dataclass
+class Results:
+    """Everything one invocation measured, with its context."""
+
+    command: str
+    quick: bool
+    started_utc: str = ""
+    machine: dict[str, str] = field(default_factory=dict)
+    components: list[suite.Pair] = field(default_factory=list)
+    ticks: list[suite.TickRow] = field(default_factory=list)
+    lockstep: list[suite.LockstepRow] = field(default_factory=list)
+    profile: list[tuple[str, int, float, float]] = field(default_factory=list)
+    elapsed_s: float = 0.0
+
+
+def machine_info() -> dict[str, str]:
+    """CPU, cores, OS, Python and library versions, load, and the git revision of the tree."""
+    cpu = platform.processor() or "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions = []
+    for pkg in ("numpy", "scipy", "osqp", "mcap"):
+        try:
+            versions.append(f"{pkg} {importlib.metadata.version(pkg)}")
+        except importlib.metadata.PackageNotFoundError:
+            versions.append(f"{pkg} ?")
+    try:
+        rev = subprocess.run(
+            ["git", "-C", str(suite.REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(suite.REPO), "status", "--porcelain"], capture_output=True, text=True, check=False
+        ).stdout.strip()
+        rev = (rev or "?") + (" + uncommitted changes" if dirty else "")
+    except OSError:
+        rev = "?"
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
+    return {
+        "cpu": cpu,
+        "cores": str(os.cpu_count()),
+        "os": platform.platform(),
+        "python": platform.python_version(),
+        "libraries": ", ".join(versions),
+        "load average at start (1/5/15 min)": " / ".join(f"{x:.2f}" for x in load),
+        "tree": rev,
+    }
+
+
+def _f(x: float, digits: int = 1) -> str:
+    if math.isnan(x):
+        return "–"
+    if math.isinf(x):
+        return "∞"
+    return f"{x:.{digits}f}"
+
+
+def _met(flag: bool | None) -> str:
+    return "–" if flag is None else ("**met**" if flag else "**not met**")
+
+
+def render(r: Results) -> str:
+    """The report as Markdown (also what is printed)."""
+    out: list[str] = []
+    w = out.append
+    w("# Benchmarks")
+    w("")
+    w(f"Measured {r.started_utc} with `{r.command}` ({'quick' if r.quick else 'full'} run, {r.elapsed_s:.0f} s).")
+    w("Regenerate with `make bench` (= `python -m tools.bench`); `--quick` is the smoke run the tests use.")
+    w("")
+    w("## Machine")
+    w("")
+    for k, v in r.machine.items():
+        w(f"- {k}: {v}")
+    w("")
+    w("Figures are wall-clock medians and 99th percentiles over many samples; this 2-vCPU VM is noisy")
+    w("(±50 % between runs, random stalls of 1–14 ms), so compare figures of one run with each other.")
+    w("")
+    if r.lockstep:
+        w("## Lockstep speed (whole experiments, simulation included)")
+        w("")
+        w("Real-time factor = simulated time / wall time of the loop (results and figures excluded). *Naive* is")
+        w("the same run inside `tools.bench.naive.naive_mode()`: numpy physics one step at a time, the old mocap")
+        w("sampler, numpy-only pose tracker, `json.dumps` + `mcap.Writer` log (what the program did before).")
+        w("")
+        w("| experiment | wall [s] | RTF | naive wall [s] | naive RTF | speed-up | same summary | target | status |")
+        w("|---|---:|---:|---:|---:|---:|---|---:|---|")
+        for row in r.lockstep:
+            wall = sorted(row.wall_s)[len(row.wall_s) // 2]
+            nw = sorted(row.wall_naive_s)[len(row.wall_naive_s) // 2] if row.wall_naive_s else math.nan
+            same = "–" if row.same_result is None else ("yes" if row.same_result else "no")
+            target = f"≥ {row.target_rtf:g}×" if row.target_rtf else "–"
+            w(
+                f"| {row.experiment} | {_f(wall, 2)} | {_f(row.rtf)}× | {_f(nw, 2)} | {_f(row.rtf_naive)}× "
+                f"| {_f(row.rtf / row.rtf_naive, 2)}× | {same} | {target} | {_met(row.met)} |"
+            )
+        w("")
+    if r.ticks:
+        w("## Tick compute (mocap frame in → every command encoded and logged)")
+        w("")
+        w("`ExperimentRunner.tick_ms` of a lockstep run of each team (nominal, no fault, log on): the tick the")
+        w("program runs, without the simulator's share. *Control* ticks (every 4th, 50 Hz) run the MPC and send")
+        w("every command; the others only the UAV inner loop. *Rebuilt* is the same run with")
+        w("`FormationMpc(..., rebuild_each_tick=True)` (a new OSQP problem every tick, the naive way).")
+        w("Budget: a 360 Hz mocap frame lasts 2.78 ms.")
+        w("")
+        w(
+            "| team | all ticks p50 / p99 [ms] | control p50 / p99 [ms] | rebuilt control p50 / p99 [ms] "
+            "| ratio p50 / p99 | target (p99, all ticks) | status |"
+        )
+        w("|---|---:|---:|---:|---:|---:|---|")
+        for t in r.ticks:
+            target = f"≤ {t.target_ms:g} ms" if t.target_ms is not None else "–"
+            w(
+                f"| 1 leader + {t.team[2:]} | {_f(t.all_ticks.median, 3)} / {_f(t.all_ticks.p99, 3)} "
+                f"| {_f(t.control.median, 3)} / {_f(t.control.p99, 3)} "
+                f"| {_f(t.control_rebuild.median, 3)} / {_f(t.control_rebuild.p99, 3)} "
+                f"| {_f(t.ratio_p50, 2)}× / {_f(t.ratio_p99, 2)}× | {target} | {_met(t.met)} |"
+            )
+        w("")
+    if r.components:
+        w("## Hot parts, side by side with the naive alternative")
+        w("")
+        w("Per call, in µs. *Agree* is the largest absolute difference between the two results (same inputs).")
+        w("")
+        w("| part | size | program p50 / p99 [µs] | naive p50 / p99 [µs] | speed-up (p50) | agree | how |")
+        w("|---|---|---:|---:|---:|---:|---|")
+        for p in r.components:
+            agree = "–" if math.isnan(p.agree) else f"{p.agree:.1e}"
+            w(
+                f"| {p.part} | {p.size} | {_f(p.fast.median)} / {_f(p.fast.p99)} | {_f(p.naive.median)} / "
+                f"{_f(p.naive.p99)} | {_f(p.ratio, 2)}× | {agree} | {p.note} |"
+            )
+        w("")
+    if r.profile:
+        w("## Profile of the paper case (cProfile, own time)")
+        w("")
+        w("| function | calls | own [s] | cumulative [s] |")
+        w("|---|---:|---:|---:|")
+        for name, calls, own, cum in r.profile:
+            w(f"| `{name}` | {calls} | {own:.3f} | {cum:.3f} |")
+        w("")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tools.bench", description=__doc__.split("\n", 1)[0])
+    p.add_argument("--quick", action="store_true", help="tiny sizes, a few seconds (the test suite's smoke run)")
+    p.add_argument("--doc", type=Path, default=None, help=f"write the report here (full run default: {DOC})")
+    p.add_argument("--no-doc", action="store_true", help="do not write the report")
+    p.add_argument("--repeat", type=int, default=1, help="runs per whole experiment (lockstep speed)")
+    p.add_argument("--no-naive", action="store_true", help="skip the naive whole-experiment runs")
+    p.add_argument("--profile", action="store_true", help="add a cProfile summary of the paper case")
+    p.add_argument("--skip", default="", help="comma-separated sections to skip: components,ticks,lockstep")
+    args = p.parse_args(argv)
+    skip = {s.strip() for s in args.skip.split(",") if s.strip()}
+    quick = bool(args.quick)
+    r = Results(command="python -m tools.bench " + shlex.join(argv if argv is not None else sys.argv[1:]), quick=quick)
+    r.started_utc = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    r.machine = machine_info()
+    t0 = time.perf_counter()
+    sizes = (2, 6) if quick else (2, 6, 20, 50, 100)
+    if "components" not in skip:
+        r.components = suite.bench_components(sizes, n=100 if quick else 2000)
+    if "ticks" not in skip:
+        r.ticks = suite.bench_ticks(sizes, duration_s=0.5 if quick else 8.0)
+    if "lockstep" not in skip:
+        r.lockstep = suite.bench_lockstep(quick, max(1, args.repeat), compare_naive=not args.no_naive)
+    if args.profile and not quick:
+        r.profile = suite.profile_case(suite.lockstep_cases(False)[0][1])
+    r.elapsed_s = time.perf_counter() - t0
+    text = render(r)
+    print(text)
+    doc = args.doc if args.doc is not None else (None if quick else DOC)
+    if doc is not None and not args.no_doc:
+        doc.parent.mkdir(parents=True, exist_ok=True)
+        doc.write_text(text + "\n")
+        print(f"\nwritten to {doc}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
