@@ -112,6 +112,19 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0 if rep["identical"] else 1
 
 
+def _cmd_ctl(args: argparse.Namespace) -> int:
+    from .control_channel import find_run, send
+
+    try:
+        run_dir = Path(args.run) if args.run else find_run(Path(args.runs))
+        answer = send(run_dir, args.command, tuple(args.args))
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(answer))
+    return 0 if answer.get("ok") else 1
+
+
 def _cmd_natnet(args: argparse.Namespace) -> int:
     from tools.natnet_cli import main as natnet_main
 
@@ -139,6 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--tolerance", type=float, default=0.0, help="allowed absolute difference per value")
     rp.add_argument("--set", action="append", metavar="PATH=VALUE", help="change the config for the replay")
     rp.set_defaults(func=_cmd_replay)
+    c = sub.add_parser("ctl", help="operator commands to a running ground station (authenticated, 127.0.0.1)")
+    c.add_argument("command", choices=["estop", "land", "pause", "resume", "inject"])
+    c.add_argument("args", nargs="*", help="inject: VEHICLE G1,G2 (loss of effectiveness per actuator)")
+    c.add_argument("--run", help="run directory of the ground station (default: the latest running one)")
+    c.add_argument("--runs", default="runs", help="where to look for running ground stations")
+    c.set_defaults(func=_cmd_ctl)
     n = sub.add_parser("natnet", help="NatNet tools: decode captures, listen to a stream", add_help=False)
     n.add_argument("rest", nargs=argparse.REMAINDER)
     n.set_defaults(func=_cmd_natnet)

@@ -308,6 +308,8 @@ class RealtimeConfig(_Frozen):
     start_delay_s: PosF = 6.0
     """With spawn_fleet: t = 0 (loop, mission and the fleet's fault schedule) is this long after launch."""
     overrun_warn_ms: PosF = 2.0
+    operator_channel: bool = True
+    """Listen for ``ground-station ctl`` commands (e-stop, land, pause, resume, inject) on 127.0.0.1."""
     fleet_groups: list[list[str]] = Field(default_factory=list)
     """Vehicles simulated in processes of their own (one process per group); the rest share the main one."""
     pose_feed_port: Annotated[int, Field(ge=1024, le=65535)] = 15520

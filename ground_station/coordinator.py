@@ -81,6 +81,7 @@ class TeamCoordinator:
         self.n_actuators = {v.name: v.n_actuators for v in cfg.vehicles if v.enabled}
         self.last_rx: dict[str, float] = {}
         self.t_start_s = 0.0  # set by the runner when the loop starts
+        self.paused = False  # operator pause: path time frozen
         self.queue: list[VehicleMessage] = []
         self.counters = CoordinatorCounters()
 
@@ -142,7 +143,10 @@ class TeamCoordinator:
                 self.shapes,
                 self.cost,
             )
-        self.rp_state = replanner.step(self.rp_state, self.state.worst_gamma, dt_s, self.rp_settings)
+        # paused: the mission (path time) stands still; the team holds where the reference stopped
+        self.rp_state = replanner.step(
+            self.rp_state, self.state.worst_gamma, 0.0 if self.paused else dt_s, self.rp_settings
+        )
         if self.followers:
             imp_active = (
                 self.active_mask() if self.cfg.ftcc.collision.impedance else np.zeros(len(self.followers), bool)
@@ -186,6 +190,8 @@ class TeamCoordinator:
             return np.array(r.pos_m), np.array(r.vel_mps), np.array(r.acc_mps2)
 
         pos, vel, acc = replanner.reference(self.rp_state, ref_fn, self.rp_settings)
+        if self.paused:
+            vel, acc = np.zeros(3), np.zeros(3)
         return ReferenceSample(
             (float(pos[0]), float(pos[1]), float(pos[2])),
             (float(vel[0]), float(vel[1]), float(vel[2])),

@@ -21,6 +21,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -121,6 +122,9 @@ class ExperimentRunner:
         self.config_path = config_path
         self.overrides = list(overrides or [])
         self.fleet: dict[str, tuple[subprocess.Popen[str], Any]] = {}
+        self.control: Any = None  # control_channel.ControlServer in real-time runs
+        self.operator_queue: deque[Any] = deque()  # commands from the terminal's keys (thread-safe append)
+        self.landing_since: float | None = None
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
@@ -323,11 +327,21 @@ class ExperimentRunner:
         # --- leader reference (re-planned), held in place while its rigid body is not tracked
         r = self.coord.leader_reference(self.trajectory)
         ref = uavc.UavReference(r.pos_m, r.vel_mps, r.acc_mps2, r.yaw_rad)
+        if self.landing_since is not None:
+            # operator "land": descend at 0.3 m/s where the leader is, then stop everything and end
+            z = max(0.0, self.trajectory.cfg.takeoff_height_m - 0.3 * (now - self.landing_since))
+            if self.leader_hold_xyz is None:
+                self.leader_hold_xyz = lead.pos_m
+            ref = uavc.UavReference((self.leader_hold_xyz[0], self.leader_hold_xyz[1], z), yaw_rad=r.yaw_rad)
+            if z == 0.0 and lead.pos_m[2] < 0.05:
+                self._abort(now, "operator", "landed on operator request")
         leader_age = mocap_ages[self.leader_name]
         if leader_age > self.coord.settings.mocap_timeout_s:
             self._abort(now, "mocap_loss", f"leader rigid body lost for {leader_age:.2f} s")
             return ref
-        if leader_age > self.coord.settings.mocap_hold_s:
+        if self.landing_since is not None:
+            pass
+        elif leader_age > self.coord.settings.mocap_hold_s:
             if self.leader_hold_xyz is None:
                 self.leader_hold_xyz = lead.pos_m
                 self.log.event(now, "hold", self.leader_name, level=3, cause="mocap_dropout")
@@ -488,6 +502,41 @@ class ExperimentRunner:
                 self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
         return frame
 
+    def _operator(self, now: float) -> None:
+        """Apply the operator's commands (control channel and terminal keys). E-stop first, always."""
+        cmds = list(self.control.poll()) if self.control is not None else []
+        while self.operator_queue:
+            cmds.append(self.operator_queue.popleft())
+        for c in sorted(cmds, key=lambda c: c.cmd != "estop"):
+            self.log.event(now, "operator_command", level=3, cmd=c.cmd, args=list(c.args))
+            if c.cmd == "estop":
+                self._abort(now, "estop", "operator e-stop")
+                return
+            if c.cmd == "land":
+                if self.landing_since is None:
+                    self.landing_since = now
+            elif c.cmd == "pause":
+                self.coord.paused = True
+            elif c.cmd == "resume":
+                self.coord.paused = False
+            elif c.cmd == "inject":
+                self._inject(now, c.args)
+
+    def _inject(self, now: float, args: tuple[str, ...]) -> None:
+        try:
+            vehicle, gammas = args[0], tuple(float(g) for g in args[1].split(","))
+            n = self.cfg.vehicle(vehicle).n_actuators
+        except (IndexError, ValueError, KeyError):
+            self.log.event(now, "inject_refused", level=3, reason=f"expected VEHICLE G1,G2,... got {list(args)}")
+            return
+        if len(gammas) != n or not all(0.0 <= g <= 1.0 for g in gammas):
+            self.log.event(now, "inject_refused", vehicle, level=3, reason=f"{n} values in [0, 1] needed")
+        elif self.world is None:
+            self.log.event(now, "inject_refused", vehicle, level=3, reason="fault injection needs the in-process world")
+        else:
+            self.world.inject_fault(vehicle, gammas)
+            self.log.event(now, "fault_injected", vehicle, level=3, gamma=list(gammas))
+
     def _overrun(self, deadline: float, late_s: float, skipped: int) -> None:
         self.overruns += 1
         self.skipped_ticks += skipped
@@ -523,6 +572,10 @@ class ExperimentRunner:
                 if late > 0:
                     self.log.event(late, "late_start", level=3, late_s=round(late, 3))
                 self.clock.sleep_until(0.0)
+            if not self.lockstep and cfg.realtime.operator_channel:
+                from .control_channel import ControlServer
+
+                self.control = ControlServer(self.run_dir)
             t_start = self.clock.now()
             self.coord.t_start_s = t_start
             self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)
@@ -546,6 +599,9 @@ class ExperimentRunner:
                         self._overrun(deadline, late_s, 0)
                 now = self.clock.now()
                 w0 = self.wall.now()
+                self._operator(now)
+                if self.aborted:
+                    break
                 frame = self._tick(k, now)
                 self.tick_ms.append((self.wall.now() - w0) * 1e3)
                 if frame is not None and not self.lockstep:
@@ -572,6 +628,8 @@ class ExperimentRunner:
                 tr.close()
             self.mocap.close()
             self._stop_fleet()
+            if self.control is not None:
+                self.control.close()
             self.wall_time_s = self.wall.now() - wall0
             from .results import write_results
 

@@ -261,6 +261,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=3600.0, help="exit after this many seconds of run time")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="fleet %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("sim_backends.world").setLevel(logging.INFO)  # every stop a vehicle receives
     cfg = load_config(a.file, a.set)
     fleet = FleetProcess(
         cfg,

@@ -284,8 +284,9 @@ class QuadrotorBackend:
     """
 
     scalar_max_n: ClassVar[int] = 8
-    """Largest team integrated with plain floats (measured: the scalar path costs ≈ 8 µs per vehicle and
-    step, the vectorised one ≈ 45 µs per step whatever ``n``). Set to 0 to force the vectorised path."""
+    """Largest team integrated with plain floats (measured: the scalar path costs ≈ 6 µs per vehicle and
+    step, the vectorised one ≈ 50 µs per step whatever ``n``). Read at construction; 0 forces the vectorised
+    path."""
 
     def __init__(
         self,
@@ -338,6 +339,7 @@ class QuadrotorBackend:
         self._grav: FloatArray = np.zeros((2, 3))
         self._mot: FloatArray = np.zeros((8, 4))
         self._torque = (p.arm_m / p.jxx_kgm2, p.arm_m / p.jyy_kgm2, p.k_yaw_nm / p.jzz_kgm2)
+        self._use_scalar = self.n <= self.scalar_max_n  # the code path, chosen once
         self._scalar: _ScalarStepConstants | None = None
 
     # ------------------------------------------------------------------ state views
@@ -491,7 +493,7 @@ class QuadrotorBackend:
             raise ValueError("n_steps must be >= 0")
         if n_steps == 0:
             return
-        if self.n <= self.scalar_max_n:
+        if self._use_scalar:
             c = self._scalar
             if c is None or c.h != dt_s:
                 p = self.params

@@ -67,7 +67,8 @@ class UnicycleBackend:
 
     scalar_max_n: ClassVar[int] = 40
     """Largest team integrated with plain floats (measured on the 2-core bench machine: ≈ 8 µs + 1 µs per
-    robot per call for the scalar path, ≈ 50 µs per call for the numpy path). 0 forces the numpy path."""
+    robot per call for the scalar path, ≈ 50 µs per call for the numpy path). Read at construction; 0 forces
+    the numpy path."""
 
     def __init__(self, params: Sequence[UnicycleParams] | UnicycleParams, pose0: npt.ArrayLike) -> None:
         pose = np.array(pose0, dtype=np.float64, copy=True)
@@ -97,6 +98,7 @@ class UnicycleBackend:
         self.wheel_cmd: FloatArray = np.zeros((n, 2))
         self.gamma: FloatArray = np.zeros((n, 2))
         self.t_s: float = 0.0
+        self._use_scalar = n <= self.scalar_max_n  # the code path, chosen once
         # per robot (r/2 [m], r/(2h) [1]) as floats for the scalar path
         self._geom: list[tuple[float, float]] = [
             (0.5 * p.wheel_radius_m, p.wheel_radius_m / (2.0 * p.half_track_m)) for p in plist
@@ -167,7 +169,7 @@ class UnicycleBackend:
         if n_steps == 0:
             return
         span = dt_s * n_steps
-        if self.n <= self.scalar_max_n:
+        if self._use_scalar:
             self._arc_scalar(span)
         else:
             self._arc_vectorised(span)

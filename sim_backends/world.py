@@ -12,6 +12,7 @@ The world knows only physics and the wire: it never imports the loop or the cont
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from collections.abc import Callable
@@ -95,6 +96,7 @@ class _Onboard:
 
 
 _LATCHING = {"estop", "fault", "exit", "error", "link_loss"}
+log = logging.getLogger(__name__)
 
 # Largest team whose mocap frames are perturbed and built with plain floats (numpy beyond).
 _MOCAP_SCALAR_MAX_N = 24
@@ -183,6 +185,8 @@ class SimWorld:
             for cmd in port.receive() if port is not None and ob.link_up else ():
                 ob.last_cmd_t = now
                 if isinstance(cmd, StopCommand):
+                    if not ob.stopped or not ob.latched:
+                        log.info("vehicle %s: stop (%s) received at t=%.4f", s.name, cmd.reason, now)
                     ob.stopped = True
                     ob.latched = ob.latched or cmd.reason in _LATCHING
                     self._apply_stop(s)
@@ -258,6 +262,11 @@ class SimWorld:
                 port.send(FaultReport(s.name, now, tuple(noisy), ob.fault_seq))
                 ob.fault_seq += 1
                 ob.next_fault_t = now + 1.0 / self.fdd.report_rate_hz
+
+    def inject_fault(self, vehicle: str, gamma: tuple[float, ...]) -> None:
+        """Apply a loss of effectiveness now (operator fault injection in experiments)."""
+        now = self.clock.now()
+        self._faults.insert(self._fault_i, ScheduledFault(now, vehicle, gamma))
 
     def set_link(self, vehicle: str, up: bool) -> None:
         """Cut or restore a vehicle's radio (both directions), for link-loss experiments."""

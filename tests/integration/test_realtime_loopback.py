@@ -138,3 +138,59 @@ def test_hil_outcome_matches_lockstep(tmp_path: Path) -> None:
     assert abs(d_rt["t_s"] - d_ls["t_s"]) < 0.5
     for key in ("tick_compute_ms", "lateness_ms", "e2e_latency_ms"):
         assert set(rt["loop"][key]) == {"p50", "p99", "max"}
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_estop_from_a_second_terminal_stops_every_vehicle_within_100_ms(tmp_path: Path) -> None:
+    import json
+    import re
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from ground_station.config import load_config
+    from ground_station.runner import ExperimentRunner
+
+    overrides = ["duration_s=30", "simulation.faults=[]", "outputs.figures=false"]
+    cfg = load_config(EXP / "paper_case1_hil.yaml", overrides)
+    runner = ExperimentRunner(cfg, tmp_path, config_path=EXP / "paper_case1_hil.yaml", overrides=overrides)
+    answers: list[str] = []
+
+    def operator() -> None:
+        while not (tmp_path / "control.json").exists():
+            time.sleep(0.05)
+        time.sleep(3.0)
+        # a forged command (wrong key) is refused and changes nothing
+        forged = dict(json.loads((tmp_path / "control.json").read_text()), key="00" * 32)
+        (tmp_path / "forged").mkdir()
+        (tmp_path / "forged" / "control.json").write_text(json.dumps(forged))
+        answers.append(subprocess.run([sys.executable, "-m", "ground_station.cli", "ctl", "estop", "--run",
+                                       str(tmp_path / "forged")], capture_output=True, text=True).stdout)  # fmt: skip
+        time.sleep(0.5)
+        answers.append(subprocess.run([sys.executable, "-m", "ground_station.cli", "ctl", "estop", "--run",
+                                       str(tmp_path)], capture_output=True, text=True).stdout)  # fmt: skip
+
+    th = threading.Thread(target=operator)
+    th.start()
+    t0 = time.monotonic()
+    summary = runner.run()
+    th.join()
+    assert time.monotonic() - t0 < 25  # the run ended at the e-stop, not at 30 s
+    assert '"ok": false' in answers[0] and '"ok": true' in answers[1]
+    (ev,) = [e for e in summary["events"] if e["type"] == "operator_command"]
+    assert ev["cmd"] == "estop"
+    t_estop = ev["t_s"]
+    assert [e for e in summary["events"] if e["type"] == "abort"][0]["message"] == "operator e-stop"
+    # every simulated vehicle (three processes) logged the e-stop's arrival, within 100 ms
+    received = {}
+    for log in tmp_path.glob("fleet-*.log"):
+        for m in re.finditer(r"vehicle (\w+): stop \((\w+)\) received at t=([-\d.]+)", log.read_text()):
+            received.setdefault(m.group(1), (m.group(2), float(m.group(3))))
+    assert set(received) == {"leader", "f1", "f2"}, received
+    for name, (reason, t) in received.items():
+        assert reason == "estop", (name, reason)
+        assert 0.0 <= t - t_estop < 0.1, (name, t - t_estop)
+    assert (tmp_path / "summary.json").exists() and (tmp_path / "events.jsonl").exists()
+    assert not (tmp_path / "control.json").exists()  # the channel was closed with the run

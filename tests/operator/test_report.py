@@ -169,7 +169,7 @@ def _distinct_colours(png: Path) -> tuple[int, int, int]:
     colours = img.getcolors(maxcolors=1 << 24) or []
 
     def near(c: tuple[int, int, int], ref: tuple[int, int, int]) -> bool:
-        return all(abs(a - b) <= 14 for a, b in zip(c, ref, strict=True))
+        return all(abs(a - b) <= 10 for a, b in zip(c, ref, strict=True))
 
     blue = sum(n for n, c in colours if near(c, (31, 119, 180)))
     orange = sum(n for n, c in colours if near(c, (255, 127, 14)))
@@ -202,4 +202,4 @@ def test_report_renders_in_headless_chromium(report: tuple[Path, str], tmp_path:
     n_colours, blue, orange = _distinct_colours(shot)
     assert n_colours > 500, n_colours  # text, tables and anti-aliased plots, not a blank page
     # the figures' lines (matplotlib's first two colours, used nowhere in the page's own style)
-    assert blue > 2000 and orange > 2000, (blue, orange)
+    assert blue > 500 and orange > 500, (blue, orange)

@@ -324,9 +324,9 @@ def test_scalar_and_vectorised_paths_agree() -> None:
     try:
         QuadrotorBackend.scalar_max_n = 0
         vectorised = QuadrotorBackend(P, start, [0.1, 0.5, -2.0])
-        _random_flight(vectorised, 11)
     finally:
         QuadrotorBackend.scalar_max_n = saved
+    _random_flight(vectorised, 11)
     _random_flight(scalar, 11)
     assert np.ptp(scalar.state[:, 6:9]) > 0.1  # the attitude really moved
     np.testing.assert_allclose(scalar.state, vectorised.state, rtol=0.0, atol=1e-10)

@@ -159,7 +159,10 @@ class LegacyRunLog(runlog.RunLog):
 
 @contextmanager
 def scalar_paths(enabled: bool) -> Iterator[None]:
-    """Within the block, allow (``True``: the defaults) or forbid (``False``) the plain-float code paths."""
+    """Within the block, allow (``True``: the defaults) or forbid (``False``) the plain-float code paths.
+
+    The backends and the tracker choose their path at construction: build them inside the block.
+    """
     classes: tuple[type[Any], ...] = (QuadrotorBackend, UnicycleBackend, PoseTracker)
     saved = [c.scalar_max_n for c in classes]
     try:

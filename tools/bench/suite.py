@@ -148,9 +148,8 @@ def bench_components(sizes: Sequence[int], n: int) -> list[Pair]:
     qb.set_pwm(0, u)
 
     def quad_naive() -> None:
-        with naive.scalar_paths(False):
-            for _ in range(steps):
-                qb.step(dt)
+        for _ in range(steps):
+            qb.step(dt)
 
     pairs.append(
         _pair(
@@ -170,14 +169,14 @@ def bench_components(sizes: Sequence[int], n: int) -> list[Pair]:
         pose0 = rng.uniform(-2.0, 2.0, (m, 3))
         wheels = rng.uniform(-10.0, 10.0, (m, 2))
         ua = UnicycleBackend(UnicycleParams(), pose0)
-        ub = UnicycleBackend(UnicycleParams(), pose0)
+        with naive.scalar_paths(False):
+            ub = UnicycleBackend(UnicycleParams(), pose0)
         ua.set_all_wheels(wheels)
         ub.set_all_wheels(wheels)
 
         def ugv_naive(ub: UnicycleBackend = ub) -> None:
-            with naive.scalar_paths(False):
-                for _ in range(steps):
-                    ub.step(dt)
+            for _ in range(steps):
+                ub.step(dt)
 
         def ugv_agree(ua: UnicycleBackend = ua, ub: UnicycleBackend = ub) -> float:
             d = ua.pose - ub.pose
