@@ -182,7 +182,7 @@ def test_estop_from_a_second_terminal_stops_every_vehicle_within_100_ms(tmp_path
     (ev,) = [e for e in summary["events"] if e["type"] == "operator_command"]
     assert ev["cmd"] == "estop"
     t_estop = ev["t_s"]
-    assert [e for e in summary["events"] if e["type"] == "abort"][0]["message"] == "operator e-stop"
+    assert next(e for e in summary["events"] if e["type"] == "abort")["message"] == "operator e-stop"
     # every simulated vehicle (three processes) logged the e-stop's arrival, within 100 ms
     received = {}
     for log in tmp_path.glob("fleet-*.log"):
