@@ -9,6 +9,7 @@ Subclasses implement two or three methods; the base owns statistics, context man
 
 from __future__ import annotations
 
+import logging
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,9 @@ if TYPE_CHECKING:
     from ground_station.clock import Clock
 
     from .codec import CodecContext
+
+
+log = logging.getLogger(__name__)
 
 
 class DriverError(RuntimeError):
@@ -58,6 +62,43 @@ class LinkStats:
             "decode_errors": self.decode_errors,
             "last_error": self.last_error,
         }
+
+
+@dataclass(slots=True)
+class Liveness:
+    """Heartbeat bookkeeping shared by the network transports: a peer is lost after ``lost_after``
+    missed heartbeats of ``period_s`` (or at once when its presence, e.g. a liveliness token, goes)."""
+
+    name: str
+    period_s: float = 1.0
+    lost_after: int = 3
+    last_heartbeat_s: float = 0.0
+    lost: bool = False
+    lost_count: int = 0
+    recovered_count: int = 0
+
+    def start(self, now_s: float) -> None:
+        self.last_heartbeat_s = now_s  # a grace period from the moment the link opens
+
+    def alive(self, now_s: float) -> bool:
+        return now_s - self.last_heartbeat_s <= self.lost_after * self.period_s
+
+    def beat(self, now_s: float) -> None:
+        self.last_heartbeat_s = max(self.last_heartbeat_s, now_s)
+        if self.lost:
+            self.lost = False
+            self.recovered_count += 1
+            log.warning("%s: heartbeats are back, link restored", self.name)
+
+    def update(self, now_s: float, present: bool = True) -> bool:
+        """Record a transition to lost; returns True exactly when the link has just been lost."""
+        if not self.lost and (not present or not self.alive(now_s)):
+            self.lost = True
+            self.lost_count += 1
+            why = "presence gone" if not present else f"no heartbeat for {now_s - self.last_heartbeat_s:.2f} s"
+            log.warning("%s: link lost (%s, limit %d × %.2f s)", self.name, why, self.lost_after, self.period_s)
+            return True
+        return False
 
 
 class _Lifetime:

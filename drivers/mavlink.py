@@ -34,7 +34,7 @@ from typing import BinaryIO
 
 from ground_station.messages import Command, Heartbeat, RigidBodyPose, VehicleMessage
 
-from .base import DriverContext, DriverError, Transport
+from .base import DriverContext, DriverError, Liveness, Transport
 from .codec import CodecContext
 from .mavlink_codec import MavlinkCodec, SigningConfig, SigningTimestampStore, load_key
 from .url import DriverUrl, DriverUrlError
@@ -98,47 +98,6 @@ class TlogWriter:
 
 
 # ------------------------------------------------------------------------------------------ liveness
-
-
-@dataclass(slots=True)
-class Liveness:
-    """Heartbeat bookkeeping: a peer is lost after ``lost_after`` missed heartbeats."""
-
-    name: str
-    period_s: float = 1.0
-    lost_after: int = 3
-    last_heartbeat_s: float = 0.0
-    lost: bool = False
-    lost_count: int = 0
-    recovered_count: int = 0
-
-    def start(self, now_s: float) -> None:
-        self.last_heartbeat_s = now_s  # a grace period from the moment the link opens
-
-    def alive(self, now_s: float) -> bool:
-        return now_s - self.last_heartbeat_s <= self.lost_after * self.period_s
-
-    def beat(self, now_s: float) -> None:
-        self.last_heartbeat_s = max(self.last_heartbeat_s, now_s)
-        if self.lost:
-            self.lost = False
-            self.recovered_count += 1
-            log.warning("%s: heartbeats are back, link restored", self.name)
-
-    def update(self, now_s: float) -> bool:
-        """Record a transition to lost; returns True exactly when the link has just been lost."""
-        if not self.lost and not self.alive(now_s):
-            self.lost = True
-            self.lost_count += 1
-            log.warning(
-                "%s: link lost (no heartbeat for %.2f s, limit %d × %.2f s)",
-                self.name,
-                now_s - self.last_heartbeat_s,
-                self.lost_after,
-                self.period_s,
-            )
-            return True
-        return False
 
 
 # ------------------------------------------------------------------------------------------ options

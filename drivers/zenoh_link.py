@@ -47,7 +47,7 @@ from ground_station.messages import (
     VehicleMessage,
 )
 
-from .base import DriverContext, DriverError, Transport
+from .base import DriverContext, DriverError, Liveness, Transport
 from .codec import CodecContext, DecodeError, WireCodec
 from .url import DriverUrl, DriverUrlError
 
@@ -204,41 +204,6 @@ def _undeclare(*entities: Any) -> None:
 
 
 # ------------------------------------------------------------------------------------------ liveness
-
-
-@dataclass(slots=True)
-class Liveness:
-    """Heartbeat bookkeeping: a peer is lost after ``lost_after`` missed heartbeats."""
-
-    name: str
-    period_s: float = 1.0
-    lost_after: int = 3
-    last_heartbeat_s: float = 0.0
-    lost: bool = False
-    lost_count: int = 0
-    recovered_count: int = 0
-
-    def start(self, now_s: float) -> None:
-        self.last_heartbeat_s = now_s
-
-    def alive(self, now_s: float) -> bool:
-        return now_s - self.last_heartbeat_s <= self.lost_after * self.period_s
-
-    def beat(self, now_s: float) -> None:
-        self.last_heartbeat_s = max(self.last_heartbeat_s, now_s)
-        if self.lost:
-            self.lost = False
-            self.recovered_count += 1
-            log.warning("%s: heartbeats are back, link restored", self.name)
-
-    def update(self, now_s: float, present: bool = True) -> bool:
-        if not self.lost and (not present or not self.alive(now_s)):
-            self.lost = True
-            self.lost_count += 1
-            why = "liveliness token gone" if not present else f"no heartbeat for {now_s - self.last_heartbeat_s:.2f} s"
-            log.warning("%s: link lost (%s)", self.name, why)
-            return True
-        return False
 
 
 # ------------------------------------------------------------------------------------------ transport

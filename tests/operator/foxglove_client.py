@@ -12,6 +12,7 @@ import json
 import struct
 import time
 from collections.abc import Callable, Iterable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,14 +45,16 @@ class FoxgloveClient:
     auto_subscribe: tuple[str, ...] = ()  # topic prefixes subscribed to as soon as they are advertised
     _decoders: dict[str, Any] = field(default_factory=dict)
 
+    _stack: ExitStack = field(default_factory=ExitStack)
+
     def __enter__(self) -> FoxgloveClient:
         # proxy=None: never route a loopback test through an environment proxy
-        self.ws = connect(self.url, subprotocols=list(SUBPROTOCOLS), proxy=None, open_timeout=5, compression=None)  # type: ignore[arg-type]
+        cm = connect(self.url, subprotocols=list(SUBPROTOCOLS), proxy=None, open_timeout=5, compression=None)  # type: ignore[arg-type]
+        self.ws = self._stack.enter_context(cm)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.ws is not None:
-            self.ws.close()
+        self._stack.close()
 
     @property
     def subprotocol(self) -> str | None:
