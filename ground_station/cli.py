@@ -62,12 +62,21 @@ def _print_table(summary: dict[str, object]) -> None:
     )
 
 
+def _ask_operator() -> bool:
+    if not sys.stdin.isatty():
+        print("preflight: GO, but stdin is not a terminal: pass --yes to start without confirmation", file=sys.stderr)
+        return False
+    return input("Preflight GO. Start the experiment? Type 'yes': ").strip().lower() == "yes"
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .runner import ExperimentRunner, default_run_dir
+    from .runner import ExperimentRunner, PreflightRefused, default_run_dir
 
     overrides = list(args.set or [])
     if args.realtime:
         overrides.append("mode=realtime")
+    if args.shadow:
+        overrides.append("realtime.shadow=true")
     try:
         cfg = load_config(args.file, overrides)
     except ConfigError as exc:
@@ -91,7 +100,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
             config_path=Path(args.file),
             overrides=overrides,
         )
-        summary = runner.run()
+        runner.on_preflight = lambda text: prog.console.print(text, markup=False, highlight=False)
+        if not args.yes:
+            runner.confirm = _ask_operator
+        try:
+            summary = runner.run()
+        except PreflightRefused as exc:
+            print(f"preflight: no-go, nothing was moved (see {run_dir / 'preflight.txt'})", file=sys.stderr)
+            print(str(exc).splitlines()[-1], file=sys.stderr)
+            return 3
         prog.update(task, completed=cfg.duration_s)
     if not args.quiet:
         _print_table(summary)
@@ -145,6 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="run directory (default runs/<experiment>-<UTC time>/)")
     r.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a config value")
     r.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock")
+    r.add_argument("--yes", action="store_true", help="start after a GO preflight without asking")
+    r.add_argument("--shadow", action="store_true", help="compute and log every command, send none")
     r.add_argument("-q", "--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser("replay", help="re-run a recorded run's controllers on its mocap; exit 1 if commands differ")

@@ -25,11 +25,11 @@ class Clock(Protocol):
 class SimClock:
     """Simulated time in integer ticks of the physics step, so that no float drift accumulates."""
 
-    def __init__(self, step_s: float) -> None:
+    def __init__(self, step_s: float, start_s: float = 0.0) -> None:
         if step_s <= 0:
             raise ValueError("SimClock step_s must be > 0")
         self.step_s = step_s
-        self._ticks = 0
+        self._ticks = round(start_s / step_s)  # may be negative: a fleet launched before the run's t = 0
 
     def now(self) -> float:
         return self._ticks * self.step_s

@@ -295,6 +295,15 @@ class MocapConfig(_Frozen):
     source: str = "sim://"
 
 
+class PreflightConfig(_Frozen):
+    enabled: bool | None = None
+    """None: on in the lab (no spawned fleet), off for simulated fleets unless asked."""
+    window_s: PosF = 1.5
+    min_mocap_rate_hz: PosF = 80.0
+    max_jump_m: PosF = 0.1
+    max_age_s: PosF = 0.2
+
+
 class RealtimeConfig(_Frozen):
     """Real-time runs. With ``spawn_fleet`` the simulated fleet runs as a child process behind the
     real transports and serves NatNet on 127.0.0.1 (``natnet_port``); without it (the lab) the
@@ -308,6 +317,9 @@ class RealtimeConfig(_Frozen):
     start_delay_s: PosF = 6.0
     """With spawn_fleet: t = 0 (loop, mission and the fleet's fault schedule) is this long after launch."""
     overrun_warn_ms: PosF = 2.0
+    preflight: PreflightConfig = PreflightConfig()
+    shadow: bool = False
+    """Compute and log every command from the live mocap, send none (the safe first step with new code)."""
     operator_channel: bool = True
     """Listen for ``ground-station ctl`` commands (e-stop, land, pause, resume, inject) on 127.0.0.1."""
     fleet_groups: list[list[str]] = Field(default_factory=list)

@@ -63,9 +63,10 @@ class PoseTracker:
     beyond, it is kept in numpy arrays and the properties return them. Only :meth:`update` changes it.
     """
 
-    scalar_max_n: ClassVar[int] = 40
-    """Largest number of bodies kept and updated as plain floats (measured: ≈ 3 µs per body against
-    ≈ 130 µs per frame for the numpy path). Read at construction; 0 forces the numpy path."""
+    scalar_max_n: ClassVar[int] = 60
+    """Largest number of bodies kept and updated as plain floats (measured on the 2-core bench machine:
+    ≈ 3.4 µs per body against ≈ 130 µs + 1 µs per body for the numpy path, crossover ≈ 60 bodies).
+    Read at construction; 0 forces the numpy path."""
 
     def __init__(self, body_ids: list[int], alpha: float, beta: float) -> None:
         self.body_ids = list(body_ids)

@@ -10,14 +10,18 @@
 * ``/events`` (``foxglove.Log``, protobuf) and ``/events/structured`` (JSON, ``gs.Event``): every
   event, published the moment :meth:`LiveView.publish_event` is called;
 * ``/status`` (JSON, ``gs.LiveStatus``): a self-contained snapshot of the small state (every
-  vehicle's status and γ, the slot map, the last events), on every event and at ``status_hz``.
+  vehicle's status and γ, the slot map, the last events), after every event (≤ 20/s) and at
+  ``status_hz``.
 
 Drop policy (see ``docs/live-view.md``): events are never throttled or coalesced, and warnings and
 errors are also sent as server status messages, which travel on the WebSocket control plane and
 are never dropped behind data. Bulk data is rate-limited on the wall clock (scene ≤ ``scene_hz``,
 trajectories ≤ ``trail_hz``, plots ≤ ``plot_hz``), latest-only: a tick that falls between two
-publications only updates the state that the next one sends. Nothing bulky is built while no
-client subscribes to it, so :meth:`LiveView.publish_tick` costs a few µs with nobody watching.
+publications only updates the state that the next one sends; at most one bulk job runs per call.
+With the defaults a client subscribed to everything receives ≈ 24 + 10 per vehicle messages per
+second, so the server's per-client queue (1024 messages, oldest data dropped first) holds ≈ 10 s
+of a stalled client (1 UAV + 6 UGVs) before anything is dropped. Nothing bulky is built while no
+client subscribes to it, so :meth:`LiveView.publish_tick` costs ≈ 10–60 µs with nobody watching.
 
 The server binds 127.0.0.1 only: there is deliberately no way to choose another interface.
 """
@@ -56,6 +60,8 @@ from foxglove.messages import (
     Vector3,
 )
 from foxglove.websocket import Capability, WebSocketServer
+
+from .report import event_category
 
 log = logging.getLogger(__name__)
 
@@ -302,16 +308,18 @@ def _fmt(v: Any) -> str:
 
 
 def event_level(event: Mapping[str, Any]) -> int:
-    """foxglove.Log level of an event: its ``level`` if given, else from its type and decision."""
+    """foxglove.Log level of an event: its ``level`` if given, else from its category
+    (:func:`ground_station.report.event_category`: error 4; fault, warning, operator 3; the
+    decisions ``reassign``/``degrade``/``hold``/``abort`` 3; anything else 2)."""
     lvl = event.get("level")
-    if isinstance(lvl, int) and 1 <= lvl <= 5:
+    if isinstance(lvl, int) and not isinstance(lvl, bool) and 1 <= lvl <= 5:
         return lvl
-    typ = str(event.get("type", ""))
-    if typ in ("error", "abort"):
+    cat = event_category(event)
+    if cat == "error":
         return 4
-    if typ in ("fault", "warning", "hold", "interrupted"):
+    if cat in ("fault", "warning", "operator"):
         return 3
-    if typ == "decision" and event.get("decision") in ("reassign", "degrade", "hold", "abort"):
+    if cat == "decision" and event.get("decision") in ("reassign", "degrade", "hold", "abort"):
         return 3
     return 2
 
@@ -412,6 +420,7 @@ class LiveView:
         self._seq = 0
         self._status_ids: deque[str] = deque()
         self._last_status_wall = -math.inf
+        self._scene_first = False
         self._server_status_window = -math.inf
         self._server_status_count = 0
         self._stopped = False
@@ -495,9 +504,11 @@ class LiveView:
     # ------------------------------------------------------------------ events (never throttled)
     def publish_event(self, event: Mapping[str, Any]) -> None:
         """Publish one event (a ``RunLog.event`` dict: ``t_s``, ``type``, ``vehicle``, fields; an
-        optional ``level`` 1–5) at once on ``/events`` and ``/events/structured``, then a fresh
-        ``/status`` snapshot; warnings and errors also as a server status message (control plane).
-        The next tick publishes the scene whatever the rate limit, so a status change shows at once."""
+        optional ``level`` 1–5) at once on ``/events`` and ``/events/structured``, numbered ``#seq``;
+        then a fresh ``/status`` snapshot (at most one per 50 ms: a burst coalesces into the next
+        tick's). Warnings and errors also go out as a server status message (control plane, at most
+        20 per second). The next scene that is due goes out before any other bulk job, so a
+        status change shows within one scene period."""
         if not self._ready():
             return
         assert self._events is not None and self._events_json is not None and self._server is not None
@@ -533,7 +544,7 @@ class LiveView:
             self._publish_status(now)
         else:
             self._next["status"] = min(self._next["status"], self._last_status_wall + STATUS_MIN_INTERVAL_S)
-        self._next["scene"] = 0.0
+        self._scene_first = True  # the status change shows in the next scene that is due (≤ 1/scene_hz)
 
     # ------------------------------------------------------------------ ticks (rate-limited)
     def publish_tick(
@@ -572,7 +583,12 @@ class LiveView:
         # that no single call pays for the scene, the plots and the trajectories at once.
         now = self._clock()
         nxt = self._next
-        for job in sorted((j for j in ("scene", "plot", "trail", "status") if now >= nxt[j]), key=nxt.__getitem__):
+        due = sorted((j for j in ("scene", "plot", "trail", "status") if now >= nxt[j]), key=nxt.__getitem__)
+        if self._scene_first and "scene" in due:
+            self._scene_first = False
+            due.remove("scene")
+            due.insert(0, "scene")
+        for job in due:
             if job == "status":
                 published = self._publish_status(now)
             else:

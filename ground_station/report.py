@@ -41,7 +41,7 @@ FIGURE_CAPTIONS: dict[str, str] = {
     "wheel_setpoints": "Wheel setpoints sent to the ground robots",
 }
 STATUS_CLASS = {"active": "ok", "nominal": "ok", "hold": "warn", "degraded": "deg", "removed": "bad"}
-CATEGORY_ORDER = ("error", "fault", "decision", "warning", "info")
+CATEGORY_ORDER = ("error", "fault", "decision", "warning", "operator", "info")
 
 
 @dataclass(frozen=True)
@@ -98,36 +98,61 @@ def _stats(values: Sequence[float]) -> dict[str, float]:
     }
 
 
+ERROR_TYPES = frozenset({"error", "abort"})
+FAULT_TYPES = frozenset({"fault", "fault_injected", "fault_report"})
+WARNING_TYPES = frozenset(
+    {
+        "warning",
+        "hold",
+        "interrupted",
+        "overrun",
+        "late_start",
+        "inject_refused",
+        "link_lost",
+        "link_restored",
+        "fleet_exited",
+    }
+)
+OPERATOR_TYPES = frozenset({"operator_command", "estop", "land", "pause", "resume_mission"})
+
+
 def event_category(ev: Mapping[str, Any]) -> str:
-    """``error``, ``fault``, ``decision``, ``warning`` or ``info`` for an event dict."""
+    """``error``, ``fault``, ``decision``, ``warning``, ``operator`` or ``info`` for an event dict:
+    by its ``level`` when the dict carries one (≥ 4 error, 3 warning), else by its ``type``."""
     typ = str(ev.get("type", ""))
-    if typ in ("error", "abort"):
+    lvl = ev.get("level")
+    if typ in ERROR_TYPES or (typ == "preflight" and ev.get("go") is False):
         return "error"
-    if typ.startswith("fault") or typ == "fault_injected":
+    if typ in FAULT_TYPES:
         return "fault"
     if typ == "decision":
         return "decision"
-    lvl = ev.get("level")
-    if typ in ("warning", "hold", "interrupted") or (isinstance(lvl, int) and lvl >= 3):
-        return "warning" if not (isinstance(lvl, int) and lvl >= 4) else "error"
-    return "info"
+    if typ in OPERATOR_TYPES:
+        return "operator"
+    if isinstance(lvl, int) and not isinstance(lvl, bool):
+        return "error" if lvl >= 4 else "warning" if lvl == 3 else "info"
+    return "warning" if typ in WARNING_TYPES else "info"
 
 
 def timeline_events(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
     """The run's events in time order, each with ``category``; scheduled faults that only show
     through a decision's ``since_fault_s`` are added as ``fault`` events (``inferred: True``)."""
     events = [dict(e) for e in summary.get("events", []) if isinstance(e, Mapping)]
-    known_faults = {round(float(e.get("t_s", 0.0)), 3) for e in events if event_category(e) == "fault"}
+    known: list[float] = [float(e.get("t_s", 0.0)) for e in events if event_category(e) == "fault"]
+
+    def is_known(t: float) -> bool:  # a fault already on the timeline within 50 ms
+        return any(abs(t - k) <= 0.05 for k in known)
+
     extra: list[dict[str, Any]] = []
     for f in summary.get("faults", []) or []:  # an explicit schedule, if the summary carries one
-        if isinstance(f, Mapping) and "t_s" in f and round(float(f["t_s"]), 3) not in known_faults:
+        if isinstance(f, Mapping) and isinstance(f.get("t_s"), int | float) and not is_known(float(f["t_s"])):
             extra.append({"type": "fault", **dict(f), "scheduled": True})
-            known_faults.add(round(float(f["t_s"]), 3))
+            known.append(float(f["t_s"]))
     for e in events:
         if e.get("type") == "decision" and isinstance(e.get("since_fault_s"), int | float):
             t_f = round(float(e["t_s"]) - float(e["since_fault_s"]), 3)
-            if t_f not in known_faults:
-                known_faults.add(t_f)
+            if not is_known(t_f):
+                known.append(t_f)
                 who = e.get("vehicle", "") if "fault" in str(e.get("cause", "")) else ""
                 extra.append({"t_s": t_f, "type": "fault", "vehicle": who, "inferred": True})
     out = events + extra
@@ -193,14 +218,14 @@ def collect_warnings(
             out.append(ReportWarning(N if name == "mocap" else W, f"{what}: {c['dropped']} message(s) dropped."))
         if c.get("last_error"):
             out.append(ReportWarning(W, f"{what}: last error: {c['last_error']}"))
+    flagged: dict[str, list[Mapping[str, Any]]] = {}
     for e in summary.get("events", []) or []:
         if not isinstance(e, Mapping):
             continue
         cat = event_category(e)
         t = _num(e.get("t_s"), 2, "s")
         if cat in ("error", "warning"):
-            what = " ".join(str(x) for x in (e.get("type"), e.get("vehicle"), e.get("cause"), e.get("message")) if x)
-            out.append(ReportWarning(W, f"t = {t}: {what}"))
+            flagged.setdefault(str(e.get("type")), []).append(e)
         elif e.get("type") == "decision" and e.get("decision") == "reassign" and e.get("recovery_s", 0) is None:
             out.append(
                 ReportWarning(
@@ -210,6 +235,15 @@ def collect_warnings(
             )
         elif e.get("type") == "stop_all" and e.get("reason") not in (None, "exit"):
             out.append(ReportWarning(W, f"t = {t}: every vehicle stopped ({e.get('reason')})."))
+    for typ, evs in flagged.items():  # every one if few, else one line per type
+        if len(evs) <= 3:
+            for e in evs:
+                keys = ("vehicle", "cause", "reason", "message")
+                what = " ".join(str(x) for x in (typ, *(e.get(k) for k in keys)) if x)
+                out.append(ReportWarning(W, f"t = {_num(e.get('t_s'), 2, 's')}: {what}"))
+        else:
+            t0, t1 = _num(evs[0].get("t_s"), 2, "s"), _num(evs[-1].get("t_s"), 2, "s")
+            out.append(ReportWarning(W, f"{typ} × {len(evs)} (first at t = {t0}, last at t = {t1}); see the timeline."))
     loop = summary.get("loop") or {}
     inner = loop.get("inner_rate_hz")
     if isinstance(inner, int | float) and inner > 0 and len(tick_ms):
@@ -266,7 +300,7 @@ def _reencode(fig: _Figure, scale: float) -> _Figure:
     if scale < 0.999:
         w, h = max(1, round(img.width * scale)), max(1, round(img.height * scale))
         img = img.resize((w, h), Image.Resampling.LANCZOS)
-    img = img.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    img = img.quantize(colors=256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
     buf = io.BytesIO()
     img.save(buf, format="PNG", optimize=True)
     data = buf.getvalue()
@@ -368,12 +402,12 @@ table{border-collapse:collapse;width:100%;font-size:13px}th,td{border-bottom:1px
 padding:5px 8px;text-align:left;vertical-align:top}th{background:#eef1f5;font-weight:600}
 td.n,th.n{text-align:right;font-variant-numeric:tabular-nums}
 .kv{display:grid;grid-template-columns:repeat(auto-fill,minmax(180px,1fr));gap:8px}
-.kv div{background:#eef1f5;border-radius:6px;padding:8px 10px}.kv b{display:block;font-size:11px;
+.kv div{background:#eef1f5;border-radius:6px;padding:8px 10px;overflow-wrap:anywhere}.kv b{display:block;font-size:11px;
 color:var(--mute);font-weight:600;text-transform:uppercase;letter-spacing:.03em}.kv span{font-size:16px}
 .badge{display:inline-block;border-radius:10px;padding:1px 8px;font-size:12px;font-weight:600;color:#fff}
 .ok{background:var(--ok)}.warn{background:var(--warn)}.deg{background:var(--deg)}.bad{background:var(--bad)}
 .cat-info{background:var(--info)}.cat-decision{background:var(--dec)}.cat-fault{background:var(--fault)}
-.cat-warning{background:var(--warn)}.cat-error{background:var(--err)}
+.cat-warning{background:var(--warn)}.cat-error{background:var(--err)}.cat-operator{background:#2563eb}
 ul.warnings{margin:0;padding-left:0;list-style:none}ul.warnings li{padding:5px 10px;margin:3px 0;border-radius:5px}
 li.warning{background:#fff4e0;border-left:4px solid var(--deg)}
 li.note{background:#eef1f5;border-left:4px solid var(--info)}
@@ -456,7 +490,14 @@ def _timeline_svg(events: Sequence[Mapping[str, Any]], duration_s: float) -> str
     """An inline SVG strip: the run's time axis with one marker per event."""
     W, H, x0, x1 = 1000, 92, 40, 980
     dur = duration_s if duration_s > 0 else max([float(e.get("t_s", 0.0)) for e in events] + [1.0])
-    colours = {"info": "#6b7280", "decision": "#c2410c", "fault": "#b91c1c", "warning": "#d99a00", "error": "#7f1d1d"}
+    colours = {
+        "info": "#6b7280",
+        "decision": "#c2410c",
+        "fault": "#b91c1c",
+        "warning": "#d99a00",
+        "error": "#7f1d1d",
+        "operator": "#2563eb",
+    }
     step = next((s for s in (1, 2, 5, 10, 20, 30, 60, 120, 300, 600, 1800, 3600) if dur / s <= 12), 3600)
     parts = [f'<svg class="tl" viewBox="0 0 {W} {H}" role="img" aria-label="event timeline">']
     parts.append(f'<line x1="{x0}" y1="60" x2="{x1}" y2="60" stroke="#9aa5b1" stroke-width="2"/>')
@@ -753,7 +794,7 @@ def render_report(
                 f"<figcaption>{_e(cap)}</figcaption></figure>"
             )
         a("</div>")
-    if lateness_ms is None:
+    if not lateness_ms:
         a("<p><small>No lateness samples were recorded for this run (lockstep runs have none).</small></p>")
     a("</section>")
 

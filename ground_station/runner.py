@@ -59,6 +59,10 @@ from .trajectory import LeaderTrajectory
 log = logging.getLogger(__name__)
 
 
+class PreflightRefused(RuntimeError):
+    """Preflight said no-go (or the operator declined); the message is the go/no-go table."""
+
+
 def wrap_deg(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
 
@@ -125,6 +129,11 @@ class ExperimentRunner:
         self.control: Any = None  # control_channel.ControlServer in real-time runs
         self.operator_queue: deque[Any] = deque()  # commands from the terminal's keys (thread-safe append)
         self.landing_since: float | None = None
+        self.locks: Any = None  # preflight.IdLocks held for the run
+        self.preflight_started: float | None = None
+        self.on_preflight: Callable[[str], None] | None = None  # shows the go/no-go table
+        self.confirm: Callable[[], bool] | None = None  # asks the operator; None = no confirmation (--yes)
+        self.shadow = cfg.realtime.shadow
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
@@ -140,7 +149,9 @@ class ExperimentRunner:
         else:
             # With a spawned fleet, t = 0 lies start_delay_s ahead: the children start meanwhile, and the
             # loop, the world's fault schedule and the mission all begin at the same t = 0, as in lockstep.
-            delay_ns = int(cfg.realtime.start_delay_s * 1e9) if cfg.realtime.spawn_fleet else 0
+            rt = cfg.realtime
+            delay_s = rt.start_delay_s + (rt.preflight.window_s + 2.0 if rt.preflight.enabled else 0.0)
+            delay_ns = int(delay_s * 1e9) if rt.spawn_fleet else 0
             self.clock = clock or MonotonicClock(epoch_ns=time.monotonic_ns() + delay_ns)
         self.log = RunLog(run_dir, mcap=cfg.outputs.mcap)
         (run_dir / "config.json").write_text(cfg.model_dump_json(indent=1) + "\n")
@@ -266,7 +277,8 @@ class ExperimentRunner:
         tr = self.transports.get(cmd.vehicle)
         if tr is None:
             return
-        tr.send(cmd)
+        if not self.shadow:
+            tr.send(cmd)
         t = cmd.t_s
         if isinstance(cmd, MotorPwmCommand):
             self.limits_seen.pwm_min = min(self.limits_seen.pwm_min, *cmd.pwm)
@@ -502,6 +514,32 @@ class ExperimentRunner:
                 self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
         return frame
 
+    def _preflight_enabled(self) -> bool:
+        pf = self.cfg.realtime.preflight
+        return pf.enabled if pf.enabled is not None else not self.cfg.realtime.spawn_fleet
+
+    def _preflight(self) -> None:
+        """Go/no-go before anything moves; raises :class:`PreflightRefused` on a no-go or a refusal."""
+        from . import preflight as pf
+
+        c = self.cfg.realtime.preflight
+        self.preflight_started = self.clock.now()
+        self.locks = pf.IdLocks()
+        checks = pf.static_checks(self.cfg, self.locks) + pf.live_checks(
+            self, c.window_s, c.min_mocap_rate_hz, c.max_jump_m, c.max_age_s
+        )
+        text = pf.table(checks)
+        (self.run_dir / "preflight.txt").write_text(text + "\n")
+        ok = pf.go(checks)
+        self.log.event(self.clock.now(), "preflight", level=2 if ok else 4, go=ok,
+                       no_go=[f"{x.check} {x.subject}: {x.detail}" for x in checks if not x.ok])  # fmt: skip
+        if self.on_preflight is not None:
+            self.on_preflight(text)
+        if not ok:
+            raise PreflightRefused(text)
+        if self.confirm is not None and not self.confirm():
+            raise PreflightRefused(text + "\noperator did not confirm")
+
     def _operator(self, now: float) -> None:
         """Apply the operator's commands (control channel and terminal keys). E-stop first, always."""
         cmds = list(self.control.poll()) if self.control is not None else []
@@ -567,6 +605,8 @@ class ExperimentRunner:
             self.mocap.open()
             for tr in self.transports.values():
                 tr.open()
+            if not self.lockstep and self._preflight_enabled():
+                self._preflight()
             if not self.lockstep and cfg.realtime.spawn_fleet:
                 late = self.clock.now()
                 if late > 0:
@@ -609,6 +649,9 @@ class ExperimentRunner:
                     self.e2e_ms.append((self.clock.now() - frame.t_s) * 1e3)
                 if self.progress is not None and k % 50 == 0:
                     self.progress(now, cfg.duration_s)
+        except PreflightRefused:
+            reason = "exit"
+            raise
         except KeyboardInterrupt:
             reason = "operator"
             self.log.event(self.clock.now(), "interrupted", level=3)
@@ -630,6 +673,8 @@ class ExperimentRunner:
             self._stop_fleet()
             if self.control is not None:
                 self.control.close()
+            if self.locks is not None:
+                self.locks.release()
             self.wall_time_s = self.wall.now() - wall0
             from .results import write_results
 

@@ -138,7 +138,8 @@ class FleetProcess:
     ) -> None:
         self.cfg = cfg
         self.wall = MonotonicClock(epoch_ns=epoch_ns)
-        self.sim_clock = SimClock(1.0 / cfg.simulation.physics_rate_hz)
+        # The world runs from launch (before the run's t = 0: vehicles at rest, heartbeating, tracked).
+        self.sim_clock = SimClock(1.0 / cfg.simulation.physics_rate_hz, start_s=min(self.wall.now(), 0.0))
         self.brokers: list[Any] = []
         if natnet_port is not None:  # the main process also hosts the socketcand broker(s)
             for host, port in sorted(_socketcand_endpoints(cfg)):
@@ -170,7 +171,7 @@ class FleetProcess:
                 multicast=multicast,
                 rate_hz=cfg.simulation.mocap.rate_hz,
                 latency_s=cfg.simulation.mocap.latency_s,
-                clock=self.wall,
+                clock=MonotonicClock(),  # the server's own clock, like Motive's: from launch, never negative
             )
         self._stop = threading.Event()
 

@@ -90,8 +90,8 @@ class _Onboard:
     gamma_reported: tuple[float, ...] = ()
     hb_seq: int = 0
     fault_seq: int = 0
-    next_hb_t: float = 0.0
-    next_fault_t: float = 0.0
+    next_hb_t: float = -math.inf
+    next_fault_t: float = -math.inf
     link_up: bool = True
 
 
@@ -99,7 +99,7 @@ _LATCHING = {"estop", "fault", "exit", "error", "link_loss"}
 log = logging.getLogger(__name__)
 
 # Largest team whose mocap frames are perturbed and built with plain floats (numpy beyond).
-_MOCAP_SCALAR_MAX_N = 24
+_MOCAP_SCALAR_MAX_N = 80  # measured crossover ≈ 85 bodies (2-core bench machine)
 
 
 def _pose_builder() -> Callable[[int, Vec3, Quat, bool, float, str], RigidBodyPose]:

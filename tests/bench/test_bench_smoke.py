@@ -11,6 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from ground_station.estimation import PoseTracker
+from sim_backends import world as world_mod
+from sim_backends.unicycle import UnicycleBackend
 from tools.bench import suite
 from tools.bench.__main__ import main
 
@@ -25,8 +28,13 @@ def test_quick_bench_runs_and_writes_the_report(tmp_path: Path, capsys: pytest.C
     assert "written to" in capsys.readouterr().out
 
 
-def test_optimised_parts_agree_with_the_naive_ones() -> None:
-    pairs = suite.bench_components([2, 45], n=10)  # 45: the numpy paths of every part too
+@pytest.mark.parametrize("numpy_paths", [False, True])
+def test_optimised_parts_agree_with_the_naive_ones(numpy_paths: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    if numpy_paths:  # the program's own numpy paths (large teams) against the naive code
+        monkeypatch.setattr(world_mod, "_MOCAP_SCALAR_MAX_N", 0)
+        monkeypatch.setattr(UnicycleBackend, "scalar_max_n", 0)
+        monkeypatch.setattr(PoseTracker, "scalar_max_n", 0)
+    pairs = suite.bench_components([2, 7], n=10)
     parts = {p.part for p in pairs}
     assert {"quadrotor physics, 5 steps", "unicycle physics, 5 steps", "mocap frame", "pose tracker update"} <= parts
     for p in pairs:

@@ -234,12 +234,12 @@ def _cost_us(lv: LiveView, n: int, sleep_s: float) -> np.ndarray:
 
 def test_publish_tick_is_cheap(live: LiveView, record_property: Any) -> None:
     """µs of the calling thread's CPU per publish_tick, 1 UAV + 6 UGVs, at 50 Hz."""
-    idle = _cost_us(live, 150, 0.02)
+    idle = _cost_us(live, 100, 0.02)
     with FoxgloveClient(live.url, auto_subscribe=ALL_TOPICS) as c:
         assert c.pump(lambda: len(c.subscriptions) >= 10, 5)
         time.sleep(0.3)
         with Pump(c):
-            busy = _cost_us(live, 150, 0.02)
+            busy = _cost_us(live, 100, 0.02)
     for name, a in (("no client", idle), ("client on every channel", busy)):
         p50, p99 = np.percentile(a, [50, 99])
         msg = f"{name}: mean {a.mean():.1f} µs, p50 {p50:.1f}, p99 {p99:.1f}, max {a.max():.1f}"

@@ -159,6 +159,34 @@ def test_timeline_orders_and_categorises_events() -> None:
         (30.0, "error"),
     ]
     assert ev[2]["vehicle"] == "f3" and ev[2]["inferred"]
+    # a logged fault near the inferred time is not duplicated
+    summary["events"].append({"t_s": 20.01, "type": "fault_injected", "vehicle": "f3", "gamma": [0.0, 0.4]})
+    assert [e["type"] for e in timeline_events(summary)].count("fault") == 0
+
+
+def test_event_categories_and_warning_aggregation() -> None:
+    from ground_station.report import event_category
+
+    cats = {
+        "overrun": "warning",
+        "late_start": "warning",
+        "link_restored": "warning",
+        "operator_command": "operator",
+        "fault_injected": "fault",
+        "stop_all": "info",
+        "resume": "info",
+        "abort": "error",
+    }
+    for typ, cat in cats.items():
+        assert event_category({"type": typ}) == cat, typ
+    assert event_category({"type": "preflight", "go": False}) == "error"
+    assert event_category({"type": "preflight", "go": True}) == "info"
+    assert event_category({"type": "start", "level": 4}) == "error"
+    summary = {"events": [{"t_s": 0.5 * k, "type": "overrun", "late_ms": 7.0} for k in range(1, 41)]}
+    summary["events"].append({"t_s": 9.0, "type": "link_restored", "vehicle": "f1"})
+    texts = [w.text for w in collect_warnings(summary, [])]
+    assert "overrun × 40 (first at t = 0.50 s, last at t = 20.00 s); see the timeline." in texts
+    assert "t = 9.00 s: link_restored f1" in texts
 
 
 def _distinct_colours(png: Path) -> tuple[int, int, int]:

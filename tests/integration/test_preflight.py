@@ -1,0 +1,94 @@
+"""Preflight refusals: each no-go names its reason, and nothing moves."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from ground_station.config import load_config
+from ground_station.preflight import IdLocks, static_checks
+from ground_station.runner import ExperimentRunner, PreflightRefused
+
+HIL = Path(__file__).resolve().parents[2] / "config" / "experiments" / "paper_case1_hil.yaml"
+BASE = ["duration_s=5", "outputs.figures=false", "realtime.preflight.enabled=true", "simulation.faults=[]"]
+
+
+def refused(tmp_path: Path, gs_overrides: list[str], fleet_overrides: list[str] | None = None,
+            during: object = None) -> str:  # fmt: skip
+    cfg = load_config(HIL, [*BASE, *gs_overrides])
+    runner = ExperimentRunner(
+        cfg,
+        tmp_path,
+        config_path=HIL,
+        overrides=[*BASE, *(gs_overrides if fleet_overrides is None else fleet_overrides)],
+    )
+    if callable(during):
+        threading.Thread(target=during, args=(runner,), daemon=True).start()
+    with pytest.raises(PreflightRefused) as ei:
+        runner.run()
+    # nothing moved: no command but the stops of the exit path was sent
+    for name, tr in runner.transports.items():
+        assert tr.stats.sent <= 1, (name, tr.stats.sent)
+    assert (tmp_path / "preflight.txt").read_text().rstrip().endswith("PREFLIGHT: NO-GO")
+    return str(ei.value)
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_missing_rigid_body_is_a_no_go(tmp_path: Path) -> None:
+    text = refused(tmp_path, ["vehicles.f1.rigid_body_id=9"], fleet_overrides=[])
+    assert "mocap   f1      NO-GO  rigid body 9 not seen" in text
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_dead_link_is_a_no_go(tmp_path: Path) -> None:
+    dead = "vehicles.f2.transport=zenoh://127.0.0.1:7671?mode=peer&prefix=ftcc&listen=tcp/127.0.0.1:7671"
+    text = refused(tmp_path, [dead], fleet_overrides=[])
+    assert "link    f2      NO-GO  zenoh: nothing heard" in text
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_stale_mocap_stream_is_a_no_go(tmp_path: Path) -> None:
+    def freeze_mocap(runner: ExperimentRunner) -> None:
+        while runner.preflight_started is None or runner.mocap.stats.received < 40:
+            time.sleep(0.005)  # the preflight window has begun and frames flow...
+        time.sleep(0.3)
+        # ...now they stop
+        pid = runner.fleet["main"][0].pid
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(2.5)
+        os.kill(pid, signal.SIGCONT)
+
+    text = refused(tmp_path, [], during=freeze_mocap)
+    assert "stale: last frame" in text
+
+
+def test_duplicated_vehicle_id_is_a_no_go() -> None:
+    cfg = load_config(HIL, ["vehicles.f1.transport=mavlink+udpout://127.0.0.1:14661?sysid=1"])
+    checks = {(c.check, c.subject): c for c in static_checks(cfg, None)}
+    assert not checks[("ids", "f1")].ok
+    assert "udp:127.0.0.1:14661 also used by leader" in checks[("ids", "f1")].detail
+
+
+def test_another_ground_station_on_the_same_ids_is_a_no_go(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import ground_station.preflight as pf
+
+    monkeypatch.setattr(pf, "LOCK_DIR", tmp_path / "locks")
+    cfg = load_config(HIL)
+    first = IdLocks()
+    try:
+        assert all(c.ok for c in static_checks(cfg, first))
+        second = static_checks(cfg, IdLocks())
+        bad = [c for c in second if not c.ok]
+        assert {c.subject for c in bad} == {"leader", "f1", "f2"}
+        assert f"held by another ground station (pid {os.getpid()})" in bad[0].detail
+    finally:
+        first.release()
+    assert all(c.ok for c in static_checks(cfg, IdLocks()))  # released: free again
