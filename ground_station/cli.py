@@ -93,12 +93,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
         disable=args.quiet or not sys.stderr.isatty(),
     ) as prog:
         task = prog.add_task(cfg.experiment, total=cfg.duration_s)
+        live = None
+        if args.view is not None:
+            from .liveview import LiveView
+
+            live = LiveView(port=args.view).start()
+            prog.console.print(f"live view: connect Foxglove to {live.url} (layout: config/foxglove/layout.json)")
         runner = ExperimentRunner(
             cfg,
             run_dir,
             progress=lambda t, _d: prog.update(task, completed=t),
             config_path=Path(args.file),
             overrides=overrides,
+            liveview=live,
         )
         runner.on_preflight = lambda text: prog.console.print(text, markup=False, highlight=False)
         if not args.yes:
@@ -106,13 +113,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
         try:
             summary = runner.run()
         except PreflightRefused as exc:
+            if live is not None:
+                live.stop()
             print(f"preflight: no-go, nothing was moved (see {run_dir / 'preflight.txt'})", file=sys.stderr)
             print(str(exc).splitlines()[-1], file=sys.stderr)
             return 3
         prog.update(task, completed=cfg.duration_s)
+        if live is not None:
+            live.stop()
     if not args.quiet:
         _print_table(summary)
-        print(f"outputs in {run_dir}/ (summary.json, log.mcap, events.jsonl, figures/)")
+        print(f"outputs in {run_dir}/ (summary.json, report.html, log.mcap, events.jsonl, figures/)")
     return 0
 
 
@@ -164,6 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock")
     r.add_argument("--yes", action="store_true", help="start after a GO preflight without asking")
     r.add_argument("--shadow", action="store_true", help="compute and log every command, send none")
+    r.add_argument("--view", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the live view (Foxglove WebSocket) on 127.0.0.1:PORT (default 8765)")  # fmt: skip
     r.add_argument("-q", "--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser("replay", help="re-run a recorded run's controllers on its mocap; exit 1 if commands differ")

@@ -331,6 +331,7 @@ class OutputsConfig(_Frozen):
     dir: str = "runs"
     mcap: bool = True
     figures: bool = True
+    report: bool = True
     metrics_window_s: PosF = 10.0
 
 

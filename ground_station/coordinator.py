@@ -41,7 +41,7 @@ class CoordinatorCounters:
 
 class TeamCoordinator:
     DEADLOCK_S = 0.5
-    DEADLOCK_TURN_RAD = -math.pi / 3  # turn the nominal input 60° clockwise: pass on the right
+    DEADLOCK_TURN_RAD = math.pi / 3  # turn the nominal input 60°, away from the nearest robot
 
     def __init__(self, cfg: ExperimentConfig, follower_names: list[str], leader_name: str) -> None:
         self.cfg = cfg
@@ -207,20 +207,25 @@ class TeamCoordinator:
         """CBF safety filter on the MPC's accelerations (identity when the option is off).
 
         Deadlock escape: a robot that the filter has held (almost) still against its nominal
-        input for ``DEADLOCK_S`` gets its nominal input turned by ``DEADLOCK_TURN_RAD`` (always
-        the same way, so two robots facing each other both pass on their right) until it moves
-        again. The filter still bounds every output, so this never weakens the guarantee.
+        input for ``DEADLOCK_S`` gets its nominal input turned by ``DEADLOCK_TURN_RAD``, toward the
+        side away from its nearest neighbour, until it moves again. The filter still bounds every
+        output, so this never weakens the guarantee.
         """
         if self.cbf is None:
             return u
         active = self.active_mask()
         stuck = self._stuck_ticks >= self.DEADLOCK_S * self.cfg.controller.rate_hz
         u_nom = u.copy()
-        if stuck.any():
-            c, s_ = math.cos(self.DEADLOCK_TURN_RAD), math.sin(self.DEADLOCK_TURN_RAD)
-            ux, uy = u[stuck, 0], u[stuck, 1]
-            u_nom[stuck, 0] = c * ux - s_ * uy
-            u_nom[stuck, 1] = s_ * ux + c * uy
+        for i in np.flatnonzero(stuck):
+            # turn away from the nearest other robot: the side on which the turned input gains distance
+            d = np.hypot(*(pos - pos[i]).T)
+            d[i] = np.inf
+            j = int(np.argmin(d))
+            away = (pos[i] - pos[j]) / max(float(d[j]), 1e-9)
+            perp = np.array([-u[i, 1], u[i, 0]])
+            turn = self.DEADLOCK_TURN_RAD if float(away @ perp) >= 0 else -self.DEADLOCK_TURN_RAD
+            c, s_ = math.cos(turn), math.sin(turn)
+            u_nom[i] = (c * u[i, 0] - s_ * u[i, 1], s_ * u[i, 0] + c * u[i, 1])
         out = self.cbf.filter(pos, vel, u_nom, active)
         speed = np.hypot(vel[:, 0], vel[:, 1])
         held = np.hypot(*(out - u).T) > 0.5 * np.maximum(np.hypot(u[:, 0], u[:, 1]), 1e-3)

@@ -178,6 +178,11 @@ def write_results(run: ExperimentRunner) -> dict[str, Any]:
     (run.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if run.cfg.outputs.figures and run.series.t:
         write_figures(run, run.run_dir / "figures")
+    if run.cfg.outputs.report:
+        from .report import write_report
+
+        limits = {v.name: v.limits.wheel_speed_radps for v in run.cfg.vehicles if v.kind == "ugv"}
+        write_report(run.run_dir, summary, run.tick_ms, run.lateness_ms or None, wheel_limits_radps=limits)
     return summary
 
 

@@ -28,6 +28,7 @@ import json
 import math
 import struct
 import zlib
+from collections.abc import Callable
 from json.encoder import c_make_encoder, encode_basestring_ascii  # type: ignore[attr-defined]
 from pathlib import Path
 from typing import IO, Any
@@ -349,9 +350,16 @@ class RunLog:
     :param chunk_size: MCAP chunk size [bytes] (small for crash safety).
     """
 
-    def __init__(self, run_dir: Path, mcap: bool = True, chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        mcap: bool = True,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        sink: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
         self.run_dir = run_dir
         self.events: list[dict[str, Any]] = []
+        self.sink = sink  # e.g. the live view: every event, as it happens
         self._events_file: IO[str] = open(run_dir / "events.jsonl", "w", buffering=1)  # noqa: SIM115
         self._file: IO[bytes] | None = None
         self._writer: McapWriter | None = None
@@ -425,8 +433,10 @@ class RunLog:
 
     def event(self, t_s: float, type_: str, vehicle: str = "", level: int = 2, **fields: Any) -> dict[str, Any]:
         """Record an event (decision, fault, warning): journal, MCAP and the in-memory list."""
-        ev: dict[str, Any] = {"t_s": round(t_s, 6), "type": type_, "vehicle": vehicle, **fields}
+        ev: dict[str, Any] = {"t_s": round(t_s, 6), "type": type_, "vehicle": vehicle, "level": level, **fields}
         self.events.append(ev)
+        if self.sink is not None:
+            self.sink(ev)
         self._events_file.write(json.dumps(ev) + "\n")
         text = f"{type_} {vehicle} " + " ".join(f"{k}={v}" for k, v in fields.items())
         self.log(

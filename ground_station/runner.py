@@ -121,6 +121,7 @@ class ExperimentRunner:
         config_path: Path | None = None,
         overrides: list[str] | None = None,
         drivers: tuple[MocapSource, dict[str, Transport]] | None = None,
+        liveview: Any = None,
     ) -> None:
         self.cfg = cfg
         self.config_path = config_path
@@ -153,7 +154,8 @@ class ExperimentRunner:
             delay_s = rt.start_delay_s + (rt.preflight.window_s + 2.0 if rt.preflight.enabled else 0.0)
             delay_ns = int(delay_s * 1e9) if rt.spawn_fleet else 0
             self.clock = clock or MonotonicClock(epoch_ns=time.monotonic_ns() + delay_ns)
-        self.log = RunLog(run_dir, mcap=cfg.outputs.mcap)
+        self.liveview = liveview  # liveview.LiveView (started by the caller), or None
+        self.log = RunLog(run_dir, mcap=cfg.outputs.mcap, sink=liveview.publish_event if liveview is not None else None)
         (run_dir / "config.json").write_text(cfg.model_dump_json(indent=1) + "\n")
         self.medium = LoopbackMedium()
         self.world: SimWorld | None = None
@@ -407,6 +409,52 @@ class ExperimentRunner:
             self.alt_err_after_takeoff = max(self.alt_err_after_takeoff, abs(lead.pos_m[2] - ref.pos_m[2]))
         return ref
 
+    def _publish_live(
+        self,
+        now: float,
+        lead: uavc.UavEstimate,
+        ref: uavc.UavReference,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        slot_pos: np.ndarray,
+        wheels: np.ndarray,
+    ) -> None:
+        """One control tick to the live view (it throttles bulk data itself; events go at once)."""
+        from .liveview import VehicleView
+
+        views = {
+            self.leader_name: VehicleView(
+                self.leader_name,
+                "uav",
+                lead.pos_m,
+                _euler_to_quat(*lead.euler_rad),
+                status="hold" if self.leader_hold_xyz is not None else "active",
+                command=tuple(self.uav_state.pwm),
+                speed_mps=math.hypot(lead.vel_mps[0], lead.vel_mps[1]),
+                ref_z_m=ref.pos_m[2],
+            )
+        }
+        slots = {}
+        for j, name in enumerate(self.fnames):
+            e = self.tracker.estimate(self.body_of[name], now)
+            status = self.coord.status(name)
+            vs = self.coord.state.vehicles.get(name)
+            views[name] = VehicleView(
+                name,
+                "ugv",
+                (float(pos[j, 0]), float(pos[j, 1]), 0.0),
+                _euler_to_quat(*e.euler_rad),
+                status=status,  # type: ignore[arg-type]
+                gamma=(float(vs.gamma),) if vs is not None else (),
+                command=(float(wheels[j, 0]), float(wheels[j, 1])),
+                speed_mps=float(np.hypot(vel[j, 0], vel[j, 1])),
+                formation_distance_m=self.series.form_dist[name][-1],
+                formation_angle_deg=self.series.form_angle[name][-1],
+            )
+            if status not in ("removed", "hold"):
+                slots[name] = (float(slot_pos[j, 0]), float(slot_pos[j, 1]))
+        self.liveview.publish_tick(now, views, slots, ref.pos_m)
+
     def _apply_decision(self, d: Any, now: float) -> None:
         info = d.to_dict()
         for key in ("type", "t_s", "vehicle"):
@@ -484,6 +532,8 @@ class ExperimentRunner:
             d[np.eye(len(self.fnames), dtype=bool)] = np.inf
             s.min_sep.append(float(d.min()))
         self.log.log("/estimate", "gs.Estimates", now, {"t_s": now, "vehicles": est_payload})
+        if self.liveview is not None:
+            self._publish_live(now, lead, ref, pos, vel, slot_pos, wheels)
         for name, body in self.body_of.items():
             e = self.tracker.estimate(body, now)
             q = _euler_to_quat(*e.euler_rad)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from foxglove_client import FoxgloveClient
 from operator_helpers import CASE1, REPO, SHORT_RUN
+from websockets.exceptions import ConnectionClosed
 
 from ground_station.config import load_config
 from ground_station.liveview import (
@@ -28,7 +29,7 @@ from ground_station.liveview import (
     event_text,
     foxglove_layout,
 )
-from ground_station.runner import ExperimentRunner, _euler_to_quat
+from ground_station.runner import ExperimentRunner
 
 log = logging.getLogger(__name__)
 pytestmark = pytest.mark.network
@@ -90,8 +91,11 @@ class Pump:
         self._thread = threading.Thread(target=self._run, name="fg-test-client", daemon=True)
 
     def _run(self) -> None:
-        while not self._stop.is_set():
-            self.client.pump(self._stop.is_set, 0.2)
+        try:
+            while not self._stop.is_set():
+                self.client.pump(self._stop.is_set, 0.2)
+        except ConnectionClosed:  # the server went away first: nothing more to read
+            pass
 
     def __enter__(self) -> Pump:
         self._thread.start()
@@ -320,65 +324,13 @@ def test_shipped_layout_matches_the_channels() -> None:
     assert sorted(leaves(shipped["layout"])) == sorted(cfg)
 
 
-class LiveRunner(ExperimentRunner):
-    """Reference integration of the live view into the loop (what runner.py can do): every event
-    goes to :meth:`LiveView.publish_event` as it is logged, every control tick to ``publish_tick``."""
-
-    def __init__(self, cfg: Any, run_dir: Path, lv: LiveView) -> None:
-        super().__init__(cfg, run_dir)
-        self.lv = lv
-        log_event = self.log.event
-
-        def event(t_s: float, type_: str, vehicle: str = "", level: int = 2, **fields: Any) -> dict[str, Any]:
-            ev = log_event(t_s, type_, vehicle, level, **fields)
-            lv.publish_event({**ev, "level": level})
-            return ev
-
-        self.log.event = event  # type: ignore[method-assign]
-
-    def _record(self, now: float, lead: Any, ref: Any, pos: Any, vel: Any, slot_pos: Any, wheels: Any) -> None:
-        super()._record(now, lead, ref, pos, vel, slot_pos, wheels)
-        views = {
-            self.leader_name: VehicleView(
-                self.leader_name,
-                "uav",
-                lead.pos_m,
-                _euler_to_quat(*lead.euler_rad),
-                status="hold" if self.leader_hold_xyz is not None else "active",
-                command=tuple(self.uav_state.pwm),
-                speed_mps=math.hypot(lead.vel_mps[0], lead.vel_mps[1]),
-                ref_z_m=ref.pos_m[2],
-            )
-        }
-        slots = {}
-        for j, name in enumerate(self.fnames):
-            e = self.tracker.estimate(self.body_of[name], now)
-            status = self.coord.status(name)
-            vs = self.coord.state.vehicles.get(name)
-            views[name] = VehicleView(
-                name,
-                "ugv",
-                (float(pos[j, 0]), float(pos[j, 1]), 0.0),
-                _euler_to_quat(*e.euler_rad),
-                status=status,  # type: ignore[arg-type]
-                gamma=(float(vs.gamma),) if vs is not None else (),
-                command=(float(wheels[j, 0]), float(wheels[j, 1])),
-                speed_mps=float(np.hypot(vel[j, 0], vel[j, 1])),
-                formation_distance_m=self.series.form_dist[name][-1],
-                formation_angle_deg=self.series.form_angle[name][-1],
-            )
-            if status not in ("removed", "hold"):
-                slots[name] = (float(slot_pos[j, 0]), float(slot_pos[j, 1]))
-        self.lv.publish_tick(now, views, slots, ref.pos_m)
-
-
 def test_client_follows_a_lockstep_run(tmp_path: Path) -> None:
     """Issue 7: a WebSocket client connected during a lockstep run receives the scene and the events."""
     with LiveView(port=0) as lv, FoxgloveClient(lv.url, auto_subscribe=ALL_TOPICS) as c:
         assert c.pump(lambda: len(c.subscriptions) >= 3, 5)
         time.sleep(0.3)
         with Pump(c):
-            summary = LiveRunner(load_config(CASE1, SHORT_RUN), tmp_path, lv).run()
+            summary = ExperimentRunner(load_config(CASE1, SHORT_RUN), tmp_path, liveview=lv).run()
             time.sleep(0.5)
     decisions = [e for e in summary["events"] if e["type"] == "decision"]
     assert decisions and decisions[0]["vehicle"] == "f2"

@@ -128,8 +128,10 @@ class LibraryMcapWriter:
 class LegacyRunLog(runlog.RunLog):
     """:class:`ground_station.runlog.RunLog` as it was: ``json.dumps`` per message, ``mcap.writer.Writer``."""
 
-    def __init__(self, run_dir: Path, mcap: bool = True, chunk_size: int = runlog.DEFAULT_CHUNK_SIZE) -> None:
-        super().__init__(run_dir, mcap=False, chunk_size=chunk_size)
+    def __init__(
+        self, run_dir: Path, mcap: bool = True, chunk_size: int = runlog.DEFAULT_CHUNK_SIZE, **kwargs: Any
+    ) -> None:
+        super().__init__(run_dir, mcap=False, chunk_size=chunk_size, **kwargs)
         if mcap:
             self._file = open(run_dir / "log.mcap", "wb")  # noqa: SIM115
             writer = LibraryMcapWriter(self._file, chunk_size=chunk_size)
