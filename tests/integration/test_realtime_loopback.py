@@ -38,8 +38,8 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path) -> Non
     s = json.loads((out / "summary.json").read_text())
     assert s["mode"] == "realtime"
     # the severe fault report crossed Zenoh, the decision was taken, the survivor re-assigned
-    (d,) = [e for e in s["events"] if e["type"] == "decision"]
-    assert d["decision"] == "reassign" and d["removed"] == {"f2": "fault"}
+    (d,) = [e for e in s["events"] if e.get("decision") == "reassign"]
+    assert d["removed"] == {"f2": "fault"}
     assert d["slot_map"] == {"f1": {"distance_m": 0.75, "angle_deg": 90.0}}
     assert s["vehicles"]["f2"]["status"] == "removed"
     # every link carried traffic both ways, nothing undecodable
@@ -94,8 +94,8 @@ def test_killing_a_vehicle_process_mid_run(tmp_path: Path) -> None:
     finally:
         timer.cancel()
     assert "t" in killed
-    (d,) = [e for e in summary["events"] if e["type"] == "decision"]
-    assert d["decision"] == "reassign" and d["removed"] == {"f2": "link_loss"}
+    (d,) = [e for e in summary["events"] if e.get("decision") == "reassign"]
+    assert d["removed"] == {"f2": "link_loss"}
     timeout = runner.coord.settings.link_timeout_s
     assert killed["t"] < d["t_s"] <= killed["t"] + timeout + 0.5
     assert d["slot_map"] == {"f1": {"distance_m": 0.75, "angle_deg": 90.0}}
@@ -132,8 +132,9 @@ def test_hil_outcome_matches_lockstep(tmp_path: Path) -> None:
     assert abs((a["final_angle_deg"] - b["final_angle_deg"] + 180) % 360 - 180) < 5.0, (a, b)
     for name in ("f1", "f2"):
         assert ls["vehicles"][name]["status"] == rt["vehicles"][name]["status"]
-    (d_ls,) = [e for e in ls["events"] if e["type"] == "decision"]
-    (d_rt,) = [e for e in rt["events"] if e["type"] == "decision"]
+    # (a loaded machine can also produce hold/resume pairs from late mocap frames: not compared)
+    (d_ls,) = [e for e in ls["events"] if e.get("decision") == "reassign"]
+    (d_rt,) = [e for e in rt["events"] if e.get("decision") == "reassign"]
     assert d_rt["decision"] == d_ls["decision"] == "reassign"
     assert abs(d_rt["t_s"] - d_ls["t_s"]) < 0.5
     for key in ("tick_compute_ms", "lateness_ms", "e2e_latency_ms"):

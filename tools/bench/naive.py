@@ -190,7 +190,7 @@ def naive_mode() -> Iterator[None]:
     ]
     try:
         SimWorld.advance = legacy_advance  # type: ignore[method-assign]
-        runner_mod.RunLog = LegacyRunLog  # type: ignore[misc]
+        runner_mod.RunLog = LegacyRunLog  # type: ignore[misc,assignment]
         with scalar_paths(False):
             yield
     finally:
