@@ -103,6 +103,8 @@ class _VehicleBase(_Frozen):
     rigid_body_id: Annotated[int, Field(ge=0, le=65535)]
     rigid_body_name: str = ""
     transport: str
+    forward_mocap: bool = False
+    """Send the vehicle its own mocap pose (MAVLink ATT_POS_MOCAP, Zenoh ``<prefix>/<vehicle>/pose``)."""
     initial_pose: InitialPose = InitialPose()
 
 
@@ -545,6 +547,8 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             grouped.add(name)
     for i, v in enumerate(cfg.vehicles):
         scheme = v.transport.split("://", 1)[0]
+        if v.forward_mocap and not (scheme.startswith("mavlink+") or scheme == "zenoh"):
+            issues.append((f"vehicles[{i}].forward_mocap", f"{scheme} cannot carry poses (mavlink or zenoh can)"))
         if cfg.mode == "realtime" and scheme == "loopback":
             issues.append((f"vehicles[{i}].transport", "loopback:// works only in lockstep; use mavlink/can/zenoh"))
     f = cfg.formation

@@ -135,6 +135,7 @@ class ExperimentRunner:
         self.on_preflight: Callable[[str], None] | None = None  # shows the go/no-go table
         self.confirm: Callable[[], bool] | None = None  # asks the operator; None = no confirmation (--yes)
         self.shadow = cfg.realtime.shadow
+        self.forward = [v.name for v in cfg.vehicles if v.enabled and v.forward_mocap]
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
@@ -550,6 +551,8 @@ class ExperimentRunner:
         if frame is not None:
             self.tracker.update(frame)
             self.log.log("/mocap", "gs.MocapFrame", now, mocap_payload(frame))
+            if self.forward and k % self.multiple == 0 and not self.shadow:
+                self._forward_mocap(now, frame)
         self._drain_reports(now)
         if not self.tracker.seen.all():
             # No pose yet for some vehicle: nothing may move (idle motors, wheels at zero).
@@ -624,6 +627,14 @@ class ExperimentRunner:
         else:
             self.world.inject_fault(vehicle, gammas)
             self.log.event(now, "fault_injected", vehicle, level=3, gamma=list(gammas))
+
+    def _forward_mocap(self, now: float, frame: MocapFrame) -> None:
+        """Optional mocap forwarding (``forward_mocap: true``) at the control rate, valid bodies only."""
+        for name in self.forward:
+            pose = frame.body(self.body_of[name])
+            tr = self.transports.get(name)
+            if pose is not None and pose.tracking_valid and tr is not None and name not in self.stop_sent:
+                tr.send_pose(now, pose)  # type: ignore[attr-defined]
 
     def _overrun(self, deadline: float, late_s: float, skipped: int) -> None:
         self.overruns += 1

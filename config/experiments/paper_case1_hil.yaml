@@ -28,6 +28,7 @@ vehicles:
     type: qball_x4
     rigid_body_id: 1
     transport: mavlink+udpout://127.0.0.1:14661?sysid=1&key_file=config/keys/sim_leader.key
+    forward_mocap: true   # ATT_POS_MOCAP to the autopilot, as a PX4/ArduPilot vehicle would want
     initial_pose: {x_m: -0.5652, y_m: 0.4467, z_m: 0.0, heading_deg: 0}
   - name: f1
     type: qgv

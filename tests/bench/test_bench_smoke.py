@@ -45,5 +45,6 @@ def test_optimised_parts_agree_with_the_naive_ones(numpy_paths: bool, monkeypatc
 
 def test_whole_run_same_summary_with_and_without_optimisations() -> None:
     (row,) = suite.bench_lockstep(quick=True, repeat=1, compare_naive=True)
-    assert row.same_result
+    assert row.final_diff_m is not None and row.final_diff_m < 1e-6
+    assert row.same_summary
     assert row.rtf > 0 and row.rtf_naive > 0

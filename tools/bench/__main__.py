@@ -116,16 +116,23 @@ def render(r: Results) -> str:
         w("the same run inside `tools.bench.naive.naive_mode()`: numpy physics one step at a time, the old mocap")
         w("sampler, numpy-only pose tracker, `json.dumps` + `mcap.Writer` log (what the program did before).")
         w("")
-        w("| experiment | wall [s] | RTF | naive wall [s] | naive RTF | speed-up | same summary | target | status |")
-        w("|---|---:|---:|---:|---:|---:|---|---:|---|")
+        w("*Final Δ* is the largest distance between a vehicle's final true position in the two runs, *same")
+        w("summary* whether `summary.json`'s figures (rounded to 0.1 mm, 0.01°) are identical.")
+        w("")
+        w(
+            "| experiment | wall [s] | RTF | naive wall [s] | naive RTF | speed-up | final Δ [m] | same summary "
+            "| target | status |"
+        )
+        w("|---|---:|---:|---:|---:|---:|---:|---|---:|---|")
         for row in r.lockstep:
             wall = sorted(row.wall_s)[len(row.wall_s) // 2]
             nw = sorted(row.wall_naive_s)[len(row.wall_naive_s) // 2] if row.wall_naive_s else math.nan
-            same = "–" if row.same_result is None else ("yes" if row.same_result else "no")
+            same = "–" if row.same_summary is None else ("yes" if row.same_summary else "last digit differs")
+            diff = "–" if row.final_diff_m is None else f"{row.final_diff_m:.1e}"
             target = f"≥ {row.target_rtf:g}×" if row.target_rtf else "–"
             w(
                 f"| {row.experiment} | {_f(wall, 2)} | {_f(row.rtf)}× | {_f(nw, 2)} | {_f(row.rtf_naive)}× "
-                f"| {_f(row.rtf / row.rtf_naive, 2)}× | {same} | {target} | {_met(row.met)} |"
+                f"| {_f(row.rtf / row.rtf_naive, 2)}× | {diff} | {same} | {target} | {_met(row.met)} |"
             )
         w("")
     if r.ticks:

@@ -426,8 +426,10 @@ class LockstepRow:
     wall_s: list[float]
     wall_naive_s: list[float] = field(default_factory=list)
     target_rtf: float | None = None
-    same_result: bool | None = None
-    """The naive run's summary (vehicles, formation, separation, UAV) equals the program's."""
+    final_diff_m: float | None = None
+    """Largest distance between a vehicle's final true position in the naive run and in the program's [m]."""
+    same_summary: bool | None = None
+    """The naive run's summary (vehicles, formation, separation, UAV; rounded to 0.1 mm) equals the program's."""
 
     @property
     def rtf(self) -> float:
@@ -445,12 +447,15 @@ class LockstepRow:
         return None if self.target_rtf is None else self.rtf >= self.target_rtf
 
 
-def _run_whole(cfg: ExperimentConfig) -> tuple[float, dict[str, Any]]:
-    """Run one experiment; returns the loop's wall time [s] (results writing excluded) and the summary."""
+def _run_whole(cfg: ExperimentConfig) -> tuple[float, dict[str, Any], np.ndarray]:
+    """Run one experiment; returns the loop's wall time [s] (results writing excluded), the summary and
+    the final true positions of the vehicles ``(n, 3)`` [m]."""
     with tempfile.TemporaryDirectory() as d:
         gc.collect()
-        summary = ExperimentRunner(cfg, Path(d)).run()
-    return float(summary["wall_time_s"]), summary
+        runner = ExperimentRunner(cfg, Path(d))
+        summary = runner.run()
+        final = runner.world.true_poses()[0] if runner.world is not None else np.zeros((0, 3))
+    return float(summary["wall_time_s"]), summary, final
 
 
 def _result_keys(summary: dict[str, Any]) -> dict[str, Any]:
@@ -474,17 +479,15 @@ def bench_lockstep(quick: bool, repeat: int, compare_naive: bool) -> list[Lockst
     rows = []
     for label, cfg, target in lockstep_cases(quick):
         row = LockstepRow(label, cfg.duration_s, [], target_rtf=target)
-        summaries = []
-        for _ in range(repeat):
-            wall, summary = _run_whole(cfg)
+        for _ in range(repeat):  # alternate, so that load changes on the machine hit both alike
+            wall, summary, final = _run_whole(cfg)
             row.wall_s.append(wall)
-            summaries.append(summary)
-        if compare_naive:
-            for _ in range(repeat):
+            if compare_naive:
                 with naive.naive_mode():
-                    wall, summary = _run_whole(cfg)
-                row.wall_naive_s.append(wall)
-            row.same_result = _result_keys(summary) == _result_keys(summaries[0])
+                    wall_n, summary_n, final_n = _run_whole(cfg)
+                row.wall_naive_s.append(wall_n)
+                row.final_diff_m = float(np.linalg.norm(final - final_n, axis=1).max())
+                row.same_summary = _result_keys(summary) == _result_keys(summary_n)
         rows.append(row)
     return rows
 
