@@ -83,44 +83,60 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     run_dir = Path(args.out) if args.out else default_run_dir(cfg)
+    from rich.live import Live
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    with Progress(
+    interactive = sys.stderr.isatty() and not args.quiet
+    status_view = interactive and cfg.mode == "realtime"
+    prog = Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         TextColumn("{task.completed:.1f}/{task.total:.0f} s"),
         TimeRemainingColumn(),
-        disable=args.quiet or not sys.stderr.isatty(),
-    ) as prog:
-        task = prog.add_task(cfg.experiment, total=cfg.duration_s)
-        live = None
-        if args.view is not None:
-            from .liveview import LiveView
+        disable=not interactive or status_view,
+    )
+    task = prog.add_task(cfg.experiment, total=cfg.duration_s)
+    live = None
+    if args.view is not None:
+        from .liveview import LiveView
 
-            live = LiveView(port=args.view).start()
-            prog.console.print(f"live view: connect Foxglove to {live.url} (layout: config/foxglove/layout.json)")
-        runner = ExperimentRunner(
-            cfg,
-            run_dir,
-            progress=lambda t, _d: prog.update(task, completed=t),
-            config_path=Path(args.file),
-            overrides=overrides,
-            liveview=live,
-        )
-        runner.on_preflight = lambda text: prog.console.print(text, markup=False, highlight=False)
-        if not args.yes:
-            runner.confirm = _ask_operator
-        try:
-            summary = runner.run()
-        except PreflightRefused as exc:
-            if live is not None:
-                live.stop()
-            print(f"preflight: no-go, nothing was moved (see {run_dir / 'preflight.txt'})", file=sys.stderr)
-            print(str(exc).splitlines()[-1], file=sys.stderr)
-            return 3
-        prog.update(task, completed=cfg.duration_s)
-        if live is not None:
-            live.stop()
+        live = LiveView(port=args.view).start()
+        prog.console.print(f"live view: connect Foxglove to {live.url} (layout: config/foxglove/layout.json)")
+    runner = ExperimentRunner(cfg, run_dir, config_path=Path(args.file), overrides=overrides, liveview=live)
+    runner.on_preflight = lambda text: prog.console.print(text, markup=False, highlight=False)
+    if not args.yes:
+        runner.confirm = _ask_operator
+    keys = None
+    board: Live | None = None
+    if status_view:
+        from .console import KeyReader, status_table
+
+        runner.show_status = True
+        board = Live(console=prog.console, refresh_per_second=4, transient=False)
+        runner.progress = lambda _t, _d: board.update(status_table(runner)) if board is not None else None
+        keys = KeyReader(runner.operator_queue)
+    else:
+        runner.progress = lambda t, _d: prog.update(task, completed=t)
+    try:
+        with prog:
+            if board is not None:
+                board.start()
+            if keys is not None:
+                keys.start()
+            try:
+                summary = runner.run()
+            finally:
+                if keys is not None:
+                    keys.stop()
+                if board is not None:
+                    board.stop()
+                if live is not None:
+                    live.stop()
+            prog.update(task, completed=cfg.duration_s)
+    except PreflightRefused as exc:
+        print(f"preflight: no-go, nothing was moved (see {run_dir / 'preflight.txt'})", file=sys.stderr)
+        print(str(exc).splitlines()[-1], file=sys.stderr)
+        return 3
     if not args.quiet:
         _print_table(summary)
         print(f"outputs in {run_dir}/ (summary.json, report.html, log.mcap, events.jsonl, figures/)")

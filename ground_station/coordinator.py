@@ -144,9 +144,8 @@ class TeamCoordinator:
                 self.cost,
             )
         # paused: the mission (path time) stands still; the team holds where the reference stopped
-        self.rp_state = replanner.step(
-            self.rp_state, self.state.worst_gamma, 0.0 if self.paused else dt_s, self.rp_settings
-        )
+        if not self.paused:
+            self.rp_state = replanner.step(self.rp_state, self.state.worst_gamma, dt_s, self.rp_settings)
         if self.followers:
             imp_active = (
                 self.active_mask() if self.cfg.ftcc.collision.impedance else np.zeros(len(self.followers), bool)

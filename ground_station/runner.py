@@ -136,6 +136,8 @@ class ExperimentRunner:
         self.confirm: Callable[[], bool] | None = None  # asks the operator; None = no confirmation (--yes)
         self.shadow = cfg.realtime.shadow
         self.forward = [v.name for v in cfg.vehicles if v.enabled and v.forward_mocap]
+        self.show_status = False  # keep last_command for the operator's status table
+        self.last_command: dict[str, str] = {}
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
@@ -282,6 +284,8 @@ class ExperimentRunner:
             return
         if not self.shadow:
             tr.send(cmd)
+        if self.show_status:
+            self.last_command[cmd.vehicle] = _describe(cmd)
         t = cmd.t_s
         if isinstance(cmd, MotorPwmCommand):
             self.limits_seen.pwm_min = min(self.limits_seen.pwm_min, *cmd.pwm)
@@ -742,6 +746,14 @@ class ExperimentRunner:
             summary = write_results(self)
             self.log.close()
         return summary
+
+
+def _describe(cmd: Command) -> str:
+    if isinstance(cmd, MotorPwmCommand):
+        return "pwm " + " ".join(f"{p:.4f}" for p in cmd.pwm)
+    if isinstance(cmd, WheelSpeedCommand):
+        return f"wheels R {cmd.right_radps:+.2f} L {cmd.left_radps:+.2f} rad/s"
+    return f"STOP ({cmd.reason})"
 
 
 def mocap_payload(frame: MocapFrame) -> dict[str, Any]:
