@@ -225,6 +225,23 @@ class PoseTracker:
             seen,
         )
 
+    def planar(self, body_ids: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ground-plane state of several bodies at once, in the order of ``body_ids``.
+
+        Returns positions ``(m, 2)`` [m] (x, y), velocities ``(m, 2)`` [m/s] and yaw angles ``(m,)``
+        [rad]: what :meth:`estimate` gives per body, without building one :class:`BodyEstimate` each.
+        """
+        rows = [self.index[b] for b in body_ids]
+        m = len(rows)
+        if self._scalar:
+            xs, vs = self._xl, self._vl
+            pos = np.array([(xs[i][0], xs[i][1]) for i in rows], dtype=float).reshape(m, 2)
+            vel = np.array([(vs[i][0], vs[i][1]) for i in rows], dtype=float).reshape(m, 2)
+            yaw = np.array([xs[i][5] for i in rows], dtype=float).reshape(m)
+            return pos, vel, yaw
+        idx = np.asarray(rows, dtype=np.intp)
+        return self._x[idx, 0:2], self._v[idx, 0:2], self._x[idx, 5]
+
     def ages(self, now_s: float) -> np.ndarray:
         """Seconds since each body's last valid measurement (inf if never seen), shape (n,)."""
         return now_s - self.t_meas

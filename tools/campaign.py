@@ -16,6 +16,7 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -144,6 +145,42 @@ def report(results: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def markdown(rep: dict[str, Any], command: str, elapsed_s: float, n_runs: int) -> str:
+    """The campaign's result as the ``docs/campaign.md`` page."""
+    lines = [
+        "# Monte-Carlo fault campaign",
+        "",
+        f"Command: `{command}` ({n_runs} lockstep runs in {elapsed_s:.0f} s on this 2-core machine).",
+        "",
+        "Each scenario (seeded, the same scenarios for every option): 1 leader + 2..6 followers in the library",
+        "shape for their count, started near their slots with random offsets and headings; one or two faulty",
+        "robots (the first severe, γ ∈ [0.75, 1]; a second one severe or degraded, γ ∈ [0.15, 0.5]) at random",
+        "times in 12–22 s; the leader flies a 1.2 m straight leg at 0.04 m/s; 40 s; assignment cost",
+        "`squared_distance`; physics 500 Hz, control 50 Hz. *Collision*: two ground robots closer than the",
+        "sum of their safety radii (0.4 m) at any control tick. *Reached*: every survivor within 3 cm of its",
+        "slot over the last 5 s. *Recovery*: decision → every survivor within 3 cm and staying there.",
+        "",
+        "| avoidance | scenarios | collisions | reached the new formation | min separation [m] "
+        "| recovery p50 / p90 / max [s] | recoveries not reached |",
+        "|---|---:|---:|---:|---:|---|---:|",
+    ]
+    for opt, r in rep.items():
+        rc = r["recovery_s"]
+        lines.append(
+            f"| {opt} | {r['scenarios']} | {r['collision_fraction']:.1%} | {r['reached_formation_fraction']:.1%} "
+            f"| {r['min_separation_m']:.3f} | {rc['p50']} / {rc['p90']} / {rc['max']} | {rc['never']} |"
+        )
+    lines += [
+        "",
+        "Seeds with a collision, per option (re-run one with `python -m tools.campaign --first-seed S "
+        "--scenarios 1 --options O`):",
+        "",
+    ]
+    for opt, r in rep.items():
+        lines.append(f"- {opt}: {r['collided_seeds'] or 'none'}")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.campaign", description=__doc__)
     p.add_argument("--scenarios", type=int, default=200)
@@ -152,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=mp.cpu_count())
     p.add_argument("--duration", type=float, default=40.0)
     p.add_argument("--out", type=Path, help="write the full results and the report as JSON")
+    p.add_argument("--markdown", type=Path, help="write the report as a markdown page (docs/campaign.md)")
     a = p.parse_args(argv)
     opts = [o for o in a.options.split(",") if o]
     for o in opts:
@@ -165,11 +203,14 @@ def main(argv: list[str] | None = None) -> int:
     elapsed = time.monotonic() - t0
     print(json.dumps(rep, indent=2))
     print(f"{len(jobs)} runs in {elapsed:.0f} s on {a.workers} workers")
+    command = "python -m tools.campaign " + " ".join(argv if argv is not None else sys.argv[1:])
+    if a.markdown:
+        a.markdown.write_text(markdown(rep, command, elapsed, len(jobs)))
     if a.out:
         a.out.write_text(
             json.dumps(
                 {
-                    "command": "python -m tools.campaign " + " ".join(argv or []),
+                    "command": command,
                     "report": rep,
                     "elapsed_s": round(elapsed, 1),
                     "results": sorted(results, key=lambda r: (r["option"], r["seed"])),

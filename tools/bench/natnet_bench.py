@@ -586,7 +586,15 @@ def main(argv: list[str] | None = None, out: TextIO | None = None) -> int:
     if (args.repeat is not None and args.repeat < 1) or (args.number is not None and args.number < 1):
         print("natnet_bench: --repeat and --number must be >= 1", file=sys.stderr)
         return 2
-    shown = [a for a in args_list if not a.startswith("--doc")]
+    shown: list[str] = []  # the command as run, without --doc PATH (a temporary path is noise in the doc)
+    skip = False
+    for a in args_list:
+        if skip:
+            skip = False
+        elif a == "--doc":
+            skip = True
+        elif not a.startswith("--doc="):
+            shown.append(a)
     command = shlex.join(["python", "-m", "tools.bench.natnet_bench", *shown])
     report = run(
         quick=args.quick,
