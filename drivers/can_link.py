@@ -28,6 +28,7 @@ import can
 
 from ground_station.messages import Command, Heartbeat, VehicleMessage
 
+from .background_io import BackgroundWriter
 from .base import DriverContext, DriverError, Liveness, Transport
 from .can_codec import CanCodec, CanFrame
 from .codec import DecodeError
@@ -112,7 +113,8 @@ def from_message(msg: can.Message) -> CanFrame:
 class _SharedLog:
     def __init__(self, path: Path, channel: str) -> None:
         self.path = path
-        self.writer = can.CanutilsLogWriter(path, channel=channel, append=True)
+        # written by a thread: a disk stall must never block the tick
+        self.writer = can.CanutilsLogWriter(BackgroundWriter(path, "ab", text=True), channel=channel)  # type: ignore[arg-type]
         self.users = 0
 
 

@@ -30,10 +30,10 @@ import socket
 import struct
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import BinaryIO
 
 from ground_station.messages import Command, Heartbeat, RigidBodyPose, VehicleMessage
 
+from .background_io import BackgroundSaver, BackgroundWriter
 from .base import DriverContext, DriverError, Liveness, Transport
 from .codec import CodecContext
 from .mavlink_codec import MavlinkCodec, SigningConfig, SigningTimestampStore, load_key
@@ -51,7 +51,7 @@ MAX_DATAGRAM = 65535
 class _SharedTlog:
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.file: BinaryIO = path.open("ab")
+        self.file = BackgroundWriter(path, "ab")  # never blocks the tick on the disk
         self.users = 0
         self.dirty = False
 
@@ -212,6 +212,7 @@ class MavlinkTransport(Transport):
             raise DriverUrlError(f"{url.raw!r}: {exc}") from exc
         self._store = SigningTimestampStore(self.options.signing_state if self.options.key else None)
         self.liveness = Liveness(f"mavlink[{vehicle}]", self.options.heartbeat_s, self.options.lost_after)
+        self._saver = BackgroundSaver(self._store.save)
         self._sock: socket.socket | None = None
         self._peer: tuple[str, int] | None = None
         self._tlog: TlogWriter | None = None
@@ -346,7 +347,7 @@ class MavlinkTransport(Transport):
         self._heartbeat_if_due(now)
         self.liveness.update(now)
         if self.signed and now >= self._next_save_s:
-            self._store.save(self.codec.signing_timestamp)
+            self._saver.submit(self.codec.signing_timestamp)  # in a thread: a rename can stall for seconds
             self._next_save_s = now + self.SIGNING_SAVE_PERIOD_S
         if self._tlog is not None:
             self._tlog.flush()

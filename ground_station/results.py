@@ -98,6 +98,7 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "e2e_latency_ms": _percentiles(run.e2e_ms) if run.e2e_ms else None,
             "overruns": run.overruns,
             "skipped_ticks": run.skipped_ticks,
+            "stalls": run.stalls,
         },
         "links": {name: tr.stats.as_dict() for name, tr in run.transports.items()},
         "mocap": run.mocap.stats.as_dict(),

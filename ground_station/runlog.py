@@ -38,6 +38,8 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, DataEnd, Footer, Header, Schema, Statistics, SummaryOffset
 from mcap.writer import MCAP0_MAGIC
 
+from drivers.background_io import BackgroundWriter
+
 _TIME = {
     "type": "object",
     "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
@@ -138,7 +140,7 @@ class McapWriter:
     :param chunk_size: a chunk is completed as soon as its records reach this many bytes.
     """
 
-    def __init__(self, stream: IO[bytes], chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+    def __init__(self, stream: IO[bytes] | BackgroundWriter, chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
         if chunk_size <= 0:
             raise ValueError("chunk_size must be > 0")
         self._stream = stream
@@ -360,15 +362,16 @@ class RunLog:
         self.run_dir = run_dir
         self.events: list[dict[str, Any]] = []
         self.sink = sink  # e.g. the live view: every event, as it happens
-        self._events_file: IO[str] = open(run_dir / "events.jsonl", "w", buffering=1)  # noqa: SIM115
-        self._file: IO[bytes] | None = None
+        # Both files are written by background threads: a disk stall never blocks the tick.
+        self._events_file = BackgroundWriter(run_dir / "events.jsonl", "wb", text=True, flush_s=0.05)
+        self._file: BackgroundWriter | None = None
         self._writer: McapWriter | None = None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._pose_topics: dict[str, str] = {}
         self.messages = 0
         if mcap:
-            self._file = open(run_dir / "log.mcap", "wb")  # noqa: SIM115
+            self._file = BackgroundWriter(run_dir / "log.mcap", "wb")
             self._writer = McapWriter(self._file, chunk_size=chunk_size)
             self._writer.start(profile="", library=LIBRARY)
 

@@ -20,6 +20,7 @@ import math
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -137,6 +138,10 @@ class ExperimentRunner:
         self.shadow = cfg.realtime.shadow
         self.forward = [v.name for v in cfg.vehicles if v.enabled and v.forward_mocap]
         self.show_status = False  # keep last_command for the operator's status table
+        self._tick_started: tuple[int, float | None] = (-1, None)
+        self._loop_thread: int | None = None
+        self._stall_stop = threading.Event()
+        self.stalls: list[dict[str, Any]] = []
         self.last_command: dict[str, str] = {}
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -640,6 +645,21 @@ class ExperimentRunner:
             if pose is not None and pose.tracking_valid and tr is not None and name not in self.stop_sent:
                 tr.send_pose(now, pose)  # type: ignore[attr-defined]
 
+    def _watch_stalls(self, stop: Any) -> None:
+        """Real time: if one tick runs longer than 0.5 s, record where the loop thread is stuck."""
+        import traceback
+
+        main_id = threading.main_thread().ident if self._loop_thread is None else self._loop_thread
+        reported = -1
+        while not stop.wait(0.1):
+            k, started = self._tick_started
+            if started is not None and k != reported and self.wall.now() - started > 0.5:
+                frame = sys._current_frames().get(main_id or 0)
+                stack = "".join(traceback.format_stack(frame)) if frame is not None else "?"
+                log.error("tick %d stalled for > 0.5 s at:\n%s", k, stack)
+                self.stalls.append({"tick": k, "stack": stack[-2000:]})
+                reported = k
+
     def _overrun(self, deadline: float, late_s: float, skipped: int) -> None:
         self.overruns += 1
         self.skipped_ticks += skipped
@@ -681,6 +701,10 @@ class ExperimentRunner:
                 from .control_channel import ControlServer
 
                 self.control = ControlServer(self.run_dir)
+            if not self.lockstep:
+                self._loop_thread = threading.get_ident()
+                watcher = threading.Thread(target=self._watch_stalls, args=(self._stall_stop,), daemon=True)
+                watcher.start()
             t_start = self.clock.now()
             self.coord.t_start_s = t_start
             self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)
@@ -704,10 +728,12 @@ class ExperimentRunner:
                         self._overrun(deadline, late_s, 0)
                 now = self.clock.now()
                 w0 = self.wall.now()
+                self._tick_started = (k, w0)
                 self._operator(now)
                 if self.aborted:
                     break
                 frame = self._tick(k, now)
+                self._tick_started = (k, None)
                 self.tick_ms.append((self.wall.now() - w0) * 1e3)
                 if frame is not None and not self.lockstep:
                     # end to end: the datagram's arrival (stamped by the driver) → this tick's commands sent
@@ -734,6 +760,7 @@ class ExperimentRunner:
                 self.clock.sleep_until(self.clock.now() + 0.2)  # let the stop commands arrive
             for tr in self.transports.values():
                 tr.close()
+            self._stall_stop.set()
             self.mocap.close()
             self._stop_fleet()
             if self.control is not None:

@@ -192,6 +192,7 @@ def test_estop_from_a_second_terminal_stops_every_vehicle_within_100_ms(tmp_path
     assert set(received) == {"leader", "f1", "f2"}, received
     for name, (reason, t) in received.items():
         assert reason == "estop", (name, reason)
-        assert 0.0 <= t - t_estop < 0.1, (name, t - t_estop)
+        # the fleet stamps receipt with its physics clock, which runs up to one 5 ms chunk behind the wall
+        assert -0.006 <= t - t_estop < 0.1, (name, t - t_estop)
     assert (tmp_path / "summary.json").exists() and (tmp_path / "events.jsonl").exists()
     assert not (tmp_path / "control.json").exists()  # the channel was closed with the run

@@ -1,0 +1,65 @@
+"""Background writers: everything written reaches the file, in order; writes never wait for the disk."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+from drivers.background_io import BackgroundSaver, BackgroundWriter
+
+
+def test_all_writes_arrive_in_order(tmp_path: Path) -> None:
+    w = BackgroundWriter(tmp_path / "f.bin")
+    for i in range(10_000):
+        w.write(i.to_bytes(4, "little"))
+    w.close()
+    data = (tmp_path / "f.bin").read_bytes()
+    assert [int.from_bytes(data[i : i + 4], "little") for i in range(0, len(data), 4)] == list(range(10_000))
+
+
+def test_data_is_on_disk_shortly_without_close(tmp_path: Path) -> None:
+    w = BackgroundWriter(tmp_path / "t.txt", text=True, flush_s=0.02)
+    w.write("line\n")
+    deadline = time.monotonic() + 2.0
+    while (tmp_path / "t.txt").read_text() != "line\n" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert (tmp_path / "t.txt").read_text() == "line\n"
+    w.close()
+
+
+def test_a_slow_disk_does_not_block_the_writer(tmp_path: Path) -> None:
+    w = BackgroundWriter(tmp_path / "slow.bin")
+    gate = threading.Event()
+    real_write = w._file.write
+
+    def stalled(data: bytes) -> int:
+        gate.wait(5.0)  # the disk is stuck
+        return real_write(data)
+
+    w._file.write = stalled  # type: ignore[method-assign]
+    t0 = time.monotonic()
+    for _ in range(1000):
+        w.write(b"x" * 100)
+    assert time.monotonic() - t0 < 0.5  # the caller never waited for the stuck disk
+    gate.set()
+    w.close()
+    assert (tmp_path / "slow.bin").stat().st_size == 100_000
+
+
+def test_saver_keeps_only_the_latest_pending_value() -> None:
+    saved: list[int] = []
+    gate = threading.Event()
+
+    def save(v: int) -> None:
+        gate.wait(2.0)
+        saved.append(v)
+
+    s = BackgroundSaver(save)
+    for v in range(5):
+        s.submit(v)
+    gate.set()
+    deadline = time.monotonic() + 2.0
+    while len(saved) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert saved == [0, 4]
