@@ -10,6 +10,7 @@ wait. :meth:`close` drains the queue. A process killed with SIGKILL loses at mos
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from collections import deque
 from collections.abc import Callable
