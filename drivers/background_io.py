@@ -108,10 +108,8 @@ class BackgroundSaver:
     def _run(self, value: int) -> None:
         nxt: int | None = value
         while nxt is not None:
-            try:
+            with contextlib.suppress(Exception):  # a failed save must not stop later ones (the store logs it)
                 self._save(nxt)
-            except Exception:
-                pass
             with self._lock:
                 nxt, self._next = self._next, None
                 if nxt is None:
