@@ -24,7 +24,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -137,6 +137,9 @@ class ExperimentRunner:
         self.confirm: Callable[[], bool] | None = None  # asks the operator; None = no confirmation (--yes)
         self.shadow = cfg.realtime.shadow
         self.forward = [v.name for v in cfg.vehicles if v.enabled and v.forward_mocap]
+        # rigid body name → the id the vehicle is tracked under (mapping by name, when configured)
+        self.by_name = {v.rigid_body_name: v.rigid_body_id for v in cfg.vehicles if v.enabled and v.rigid_body_name}
+        self._ids_by_name = set(self.by_name.values())
         self.show_status = False  # keep last_command for the operator's status table
         self._tick_started: tuple[int, float | None] = (-1, None)
         self._loop_thread: int | None = None
@@ -558,6 +561,8 @@ class ExperimentRunner:
         self.log.log("/tick", "gs.Tick", now, {"k": k, "t_s": now})
         frame = self.mocap.latest()
         if frame is not None:
+            if self.by_name:
+                frame = self._map_by_name(frame)
             self.tracker.update(frame)
             self.log.log("/mocap", "gs.MocapFrame", now, mocap_payload(frame))
             if self.forward and k % self.multiple == 0 and not self.shadow:
@@ -636,6 +641,17 @@ class ExperimentRunner:
         else:
             self.world.inject_fault(vehicle, gammas)
             self.log.event(now, "fault_injected", vehicle, level=3, gamma=list(gammas))
+
+    def _map_by_name(self, frame: MocapFrame) -> MocapFrame:
+        """Vehicles configured with ``rigid_body_name`` take the body of that name (Motive's asset
+        name, from the model definitions), whatever id Motive gave it; renamed copies, never mutated."""
+        taken = self._ids_by_name
+        bodies = tuple(
+            replace(b, body_id=self.by_name[b.name]) if b.name in self.by_name else b
+            for b in frame.bodies
+            if b.name in self.by_name or b.body_id not in taken  # an unnamed body must not shadow a named one
+        )
+        return replace(frame, bodies=bodies)
 
     def _forward_mocap(self, now: float, frame: MocapFrame) -> None:
         """Optional mocap forwarding (``forward_mocap: true``) at the control rate, valid bodies only."""

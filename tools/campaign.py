@@ -145,7 +145,7 @@ def report(results: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def markdown(rep: dict[str, Any], command: str, elapsed_s: float, n_runs: int) -> str:
+def markdown(rep: dict[str, Any], command: str, elapsed_s: float, n_runs: int, duration_s: float = 40.0) -> str:
     """The campaign's result as the ``docs/campaign.md`` page."""
     lines = [
         "# Monte-Carlo fault campaign",
@@ -155,7 +155,7 @@ def markdown(rep: dict[str, Any], command: str, elapsed_s: float, n_runs: int) -
         "Each scenario (seeded, the same scenarios for every option): 1 leader + 2..6 followers in the library",
         "shape for their count, started near their slots with random offsets and headings; one or two faulty",
         "robots (the first severe, γ ∈ [0.75, 1]; a second one severe or degraded, γ ∈ [0.15, 0.5]) at random",
-        "times in 12–22 s; the leader flies a 1.2 m straight leg at 0.04 m/s; 40 s; assignment cost",
+        f"times in 12–22 s; the leader flies a 1.2 m straight leg at 0.04 m/s; {duration_s:.0f} s; assignment cost",
         "`squared_distance`; physics 500 Hz, control 50 Hz. *Collision*: two ground robots closer than the",
         "sum of their safety radii (0.4 m) at any control tick. *Reached*: every survivor within 3 cm of its",
         "slot over the last 5 s. *Recovery*: decision → every survivor within 3 cm and staying there.",
@@ -198,14 +198,18 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(a.first_seed + i, o, a.duration) for i in range(a.scenarios) for o in opts]
     t0 = time.monotonic()
     with mp.get_context("spawn").Pool(a.workers) as pool:
-        results = list(pool.imap_unordered(run_one, jobs))
+        results = []
+        for i, r in enumerate(pool.imap_unordered(run_one, jobs), 1):
+            results.append(r)
+            if i % 10 == 0 or i == len(jobs):
+                print(f"{i}/{len(jobs)} runs, {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
     rep = report(results)
     elapsed = time.monotonic() - t0
     print(json.dumps(rep, indent=2))
     print(f"{len(jobs)} runs in {elapsed:.0f} s on {a.workers} workers")
     command = "python -m tools.campaign " + " ".join(argv if argv is not None else sys.argv[1:])
     if a.markdown:
-        a.markdown.write_text(markdown(rep, command, elapsed, len(jobs)))
+        a.markdown.write_text(markdown(rep, command, elapsed, len(jobs), a.duration))
     if a.out:
         a.out.write_text(
             json.dumps(

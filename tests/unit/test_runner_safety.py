@@ -79,3 +79,25 @@ def test_malformed_and_out_of_range_reports_are_counted_not_acted_on(tmp_path: P
     assert rejected.get("stale", 0) >= 1
     assert [e for e in summary["events"] if e["type"] == "decision"] == []
     assert summary["vehicles"]["f2"]["status"] == "active"
+
+
+def test_rigid_bodies_can_be_mapped_by_name(tmp_path: Path) -> None:
+    from ground_station.messages import MocapFrame, RigidBodyPose
+
+    cfg = load_config(PAPER, [*SHORT, "vehicles.f1.rigid_body_name=QGV_7"])
+    runner = ExperimentRunner(cfg, tmp_path)
+    q = (0.0, 0.0, 0.0, 1.0)
+    frame = MocapFrame(
+        1.0,
+        5,
+        (
+            RigidBodyPose(41, (1.0, 2.0, 0.0), q, True, 0.0, "QGV_7"),  # Motive's id 41, named as configured
+            RigidBodyPose(2, (9.0, 9.0, 0.0), q, True, 0.0, "other"),  # an unrelated body that has f1's id
+            RigidBodyPose(1, (0.0, 0.0, 1.0), q, True, 0.0, "leader"),
+        ),
+    )
+    out = runner._map_by_name(frame)
+    f1 = out.body(cfg.vehicle("f1").rigid_body_id)
+    assert f1 is not None and f1.pos_m == (1.0, 2.0, 0.0)
+    assert [b.body_id for b in out.bodies] == [2, 1]
+    assert frame.bodies[0].body_id == 41  # the original frame is untouched

@@ -132,11 +132,20 @@ class LegacyRunLog(runlog.RunLog):
         self, run_dir: Path, mcap: bool = True, chunk_size: int = runlog.DEFAULT_CHUNK_SIZE, **kwargs: Any
     ) -> None:
         super().__init__(run_dir, mcap=False, chunk_size=chunk_size, **kwargs)
+        self._legacy_file: IO[bytes] | None = None
         if mcap:
-            self._file = open(run_dir / "log.mcap", "wb")  # noqa: SIM115
-            writer = LibraryMcapWriter(self._file, chunk_size=chunk_size)
+            f = open(run_dir / "log.mcap", "wb")  # noqa: SIM115 - closed in close()
+            writer = LibraryMcapWriter(f, chunk_size=chunk_size)
             writer.start(profile="", library=runlog.LIBRARY)
+            self._legacy_file = f
             self._writer = writer  # type: ignore[assignment]
+
+    def close(self) -> None:
+        """Finish the MCAP file and close it (and the event journal)."""
+        super().close()
+        if self._legacy_file is not None:
+            self._legacy_file.close()
+            self._legacy_file = None
 
     def log(self, topic: str, schema: str, t_s: float, payload: dict[str, Any]) -> None:
         """Log ``payload`` encoded by ``json.dumps``."""
