@@ -93,20 +93,36 @@ class CommandLimits:
     wheel_abs_max: dict[str, float] = field(default_factory=dict)
 
 
-def clamp_command(cmd: Command, cfg: ExperimentConfig) -> Command:
-    """Last line of defence: clamp a command to its vehicle's configured limits (NaN → safe value)."""
-    v = cfg.vehicle(cmd.vehicle)
-    if isinstance(cmd, MotorPwmCommand) and isinstance(v, UavVehicleConfig):
-        lo, hi = v.limits.pwm_min, v.limits.pwm_max
-        pwm = tuple(lo if not math.isfinite(p) else min(max(p, lo), hi) for p in cmd.pwm)
+def command_limits(cfg: ExperimentConfig) -> dict[str, tuple[float, float]]:
+    """Per vehicle, the (low, high) bound of its commands: PWM range (UAV) or ±wheel speed (UGV)."""
+    out: dict[str, tuple[float, float]] = {}
+    for v in cfg.vehicles:
+        if isinstance(v, UavVehicleConfig):
+            out[v.name] = (v.limits.pwm_min, v.limits.pwm_max)
+        else:
+            out[v.name] = (-v.limits.wheel_speed_radps, v.limits.wheel_speed_radps)
+    return out
+
+
+def clamp_command(cmd: Command, limits: dict[str, tuple[float, float]]) -> Command:
+    """Last line of defence: clamp a command to its vehicle's configured limits (NaN → safe value:
+    ``pwm_min`` for a motor, 0 for a wheel)."""
+    lo, hi = limits[cmd.vehicle]
+    if isinstance(cmd, MotorPwmCommand):
+        p = cmd.pwm
+        if all(lo <= x <= hi for x in p):  # the common case: the controller already clamped
+            return cmd
+        pwm = tuple(lo if not math.isfinite(x) else min(max(x, lo), hi) for x in p)
         return MotorPwmCommand(cmd.vehicle, cmd.t_s, (pwm[0], pwm[1], pwm[2], pwm[3]), cmd.seq)
-    if isinstance(cmd, WheelSpeedCommand) and isinstance(v, UgvVehicleConfig):
-        w = v.limits.wheel_speed_radps
+    if isinstance(cmd, WheelSpeedCommand):
+        r, lft = cmd.right_radps, cmd.left_radps
+        if lo <= r <= hi and lo <= lft <= hi:
+            return cmd
 
         def c(x: float) -> float:
-            return 0.0 if not math.isfinite(x) else min(max(x, -w), w)
+            return 0.0 if not math.isfinite(x) else min(max(x, lo), hi)
 
-        return WheelSpeedCommand(cmd.vehicle, cmd.t_s, c(cmd.right_radps), c(cmd.left_radps), cmd.seq)
+        return WheelSpeedCommand(cmd.vehicle, cmd.t_s, c(r), c(lft), cmd.seq)
     return cmd
 
 
@@ -197,7 +213,9 @@ class ExperimentRunner:
         self.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(self.followers)))
         self.fl_state = ugvc.FlState.zeros(len(self.followers))
         self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
+        self.limits = command_limits(cfg)
         self.coord = TeamCoordinator(cfg, self.fnames, leader.name)
+        self._follower_ids = [v.rigid_body_id for v in self.followers]
         self.slots = self.coord.slots_array()
         self.active = self.coord.active_mask()
         self.leader_hold_xyz: tuple[float, float, float] | None = None
@@ -286,7 +304,7 @@ class ExperimentRunner:
 
     # ------------------------------------------------------------------ sending
     def _send(self, cmd: Command) -> None:
-        cmd = clamp_command(cmd, self.cfg)
+        cmd = clamp_command(cmd, self.limits)
         tr = self.transports.get(cmd.vehicle)
         if tr is None:
             return
@@ -336,10 +354,7 @@ class ExperimentRunner:
     def _outer_tick(self, now: float, k: int) -> uavc.UavReference:
         lead = self._leader_estimate(now)
         n = len(self.followers)
-        ests = [self.tracker.estimate(self.body_of[f], now) for f in self.fnames]
-        pos = np.array([e.pos_m[:2] for e in ests]).reshape(n, 2)
-        vel = np.array([e.vel_mps[:2] for e in ests]).reshape(n, 2)
-        heading = np.array([e.euler_rad[2] for e in ests]).reshape(n)
+        pos, vel, heading = self.tracker.planar(self._follower_ids)
         ages = self.tracker.ages(now)
         mocap_ages = {name: float(ages[self.tracker.index[b]]) for name, b in self.body_of.items()}
 
@@ -568,7 +583,7 @@ class ExperimentRunner:
             if self.forward and k % self.multiple == 0 and not self.shadow:
                 self._forward_mocap(now, frame)
         self._drain_reports(now)
-        if not self.tracker.seen.all():
+        if not self.tracker.all_seen():
             # No pose yet for some vehicle: nothing may move (idle motors, wheels at zero).
             self._hold_before_first_pose(now)
         else:

@@ -11,17 +11,17 @@ import pytest
 from drivers.codec import CodecContext, WireCodec
 from ground_station.config import load_config
 from ground_station.messages import FaultReport, MotorPwmCommand, StopCommand, WheelSpeedCommand
-from ground_station.runner import ExperimentRunner, clamp_command
+from ground_station.runner import ExperimentRunner, clamp_command, command_limits
 
 PAPER = Path(__file__).resolve().parents[2] / "config" / "experiments" / "paper_nominal.yaml"
 SHORT = ["duration_s=3", "outputs.figures=false", "outputs.mcap=false"]
 
 
 def test_clamp_command_enforces_limits_and_removes_nan() -> None:
-    cfg = load_config(PAPER)
-    pwm = clamp_command(MotorPwmCommand("leader", 0.0, (math.nan, -1.0, 0.03, 7.0)), cfg)
+    lim = command_limits(load_config(PAPER))
+    pwm = clamp_command(MotorPwmCommand("leader", 0.0, (math.nan, -1.0, 0.03, 7.0)), lim)
     assert isinstance(pwm, MotorPwmCommand) and pwm.pwm == (0.0, 0.0, 0.03, 0.05)
-    w = clamp_command(WheelSpeedCommand("f1", 0.0, 99.0, math.inf), cfg)
+    w = clamp_command(WheelSpeedCommand("f1", 0.0, 99.0, math.inf), lim)
     assert isinstance(w, WheelSpeedCommand) and (w.right_radps, w.left_radps) == (12.0, 0.0)
 
 
