@@ -28,6 +28,17 @@ def _r(x: float, nd: int = 4) -> float:
     return round(float(x), nd)
 
 
+def _strict(o: Any) -> Any:
+    """NaN/inf (e.g. a pose never measured) become null: summary.json stays strict JSON."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _strict(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_strict(v) for v in o]
+    return o
+
+
 def build_summary(run: ExperimentRunner) -> dict[str, Any]:
     cfg = run.cfg
     s = run.series
@@ -176,7 +187,8 @@ def _recovery_time(
 
 def write_results(run: ExperimentRunner) -> dict[str, Any]:
     summary = build_summary(run)
-    (run.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    summary = _strict(summary)
+    (run.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     if run.cfg.outputs.figures and run.series.t:
         write_figures(run, run.run_dir / "figures")
     if run.cfg.outputs.report:

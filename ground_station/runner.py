@@ -147,6 +147,7 @@ class ExperimentRunner:
         self.control: Any = None  # control_channel.ControlServer in real-time runs
         self.operator_queue: deque[Any] = deque()  # commands from the terminal's keys (thread-safe append)
         self.landing_since: float | None = None
+        self.landing_reason: tuple[StopReason, str] = ("operator", "landed on operator request")
         self.locks: Any = None  # preflight.IdLocks held for the run
         self.preflight_started: float | None = None
         self.on_preflight: Callable[[str], None] | None = None  # shows the go/no-go table
@@ -376,7 +377,7 @@ class ExperimentRunner:
                 self.leader_hold_xyz = lead.pos_m
             ref = uavc.UavReference((self.leader_hold_xyz[0], self.leader_hold_xyz[1], z), yaw_rad=r.yaw_rad)
             if z == 0.0 and lead.pos_m[2] < 0.05:
-                self._abort(now, "operator", "landed on operator request")
+                self._abort(now, *self.landing_reason)
         leader_age = mocap_ages[self.leader_name]
         if leader_age > self.coord.settings.mocap_timeout_s:
             self._abort(now, "mocap_loss", f"leader rigid body lost for {leader_age:.2f} s")
@@ -635,6 +636,7 @@ class ExperimentRunner:
             if c.cmd == "land":
                 if self.landing_since is None:
                     self.landing_since = now
+                    self.landing_reason = ("operator", "landed on operator request")
             elif c.cmd == "pause":
                 self.coord.paused = True
             elif c.cmd == "resume":
@@ -740,10 +742,19 @@ class ExperimentRunner:
             self.coord.t_start_s = t_start
             self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)
             k = -1
-            while k + 1 < n_ticks:
+            # Real time: after the experiment the leader lands (descent at 0.3 m/s), then everything is
+            # stopped (disarmed); at most `land_budget` more ticks. Lockstep runs end at duration_s.
+            land_budget = (
+                0 if self.lockstep else round((cfg.trajectory.takeoff_height_m / 0.3 + 5.0) * cfg.inner_rate_hz)
+            )
+            while k + 1 < n_ticks + land_budget:
                 k += 1
                 if self.aborted:
                     break
+                if k >= n_ticks and self.landing_since is None:
+                    self.landing_since = self.clock.now()
+                    self.landing_reason = ("exit", "landed at the end of the experiment")
+                    self.log.event(self.landing_since, "landing", self.leader_name)
                 if self.world is not None:
                     self.world.advance(steps)
                 else:
