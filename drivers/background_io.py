@@ -88,6 +88,38 @@ class BackgroundWriter:
         return self._file.fileno()
 
 
+_SHARED: dict[Path, tuple[BackgroundWriter, int]] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def acquire_shared(path: Path, text: bool = False) -> BackgroundWriter:
+    """The process's one appending writer for ``path`` (several links logging to one file);
+    reference-counted: pair every call with :func:`release_shared`."""
+    key = path.resolve()
+    with _SHARED_LOCK:
+        entry = _SHARED.get(key)
+        if entry is None:
+            key.parent.mkdir(parents=True, exist_ok=True)
+            entry = (BackgroundWriter(key, "ab", text=text), 0)
+        _SHARED[key] = (entry[0], entry[1] + 1)
+        return entry[0]
+
+
+def release_shared(path: Path) -> None:
+    """Drop one user of ``path``'s shared writer; the last one closes the file."""
+    key = path.resolve()
+    with _SHARED_LOCK:
+        entry = _SHARED.get(key)
+        if entry is None:
+            return
+        if entry[1] <= 1:
+            del _SHARED[key]
+            entry[0].close()
+        else:
+            _SHARED[key] = (entry[0], entry[1] - 1)
+            entry[0].flush()
+
+
 class BackgroundSaver:
     """Runs ``save(value)`` in a thread, at most one at a time; a newer value replaces a waiting one."""
 

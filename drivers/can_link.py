@@ -28,7 +28,7 @@ import can
 
 from ground_station.messages import Command, Heartbeat, VehicleMessage
 
-from .background_io import BackgroundWriter
+from .background_io import BackgroundWriter, acquire_shared, release_shared
 from .base import DriverContext, DriverError, Liveness, Transport
 from .can_codec import CanCodec, CanFrame
 from .codec import DecodeError
@@ -110,47 +110,27 @@ def from_message(msg: can.Message) -> CanFrame:
 # ------------------------------------------------------------------------------------------ log
 
 
-class _SharedLog:
+class CanLog:
+    """One candump-format log per path, shared by every CAN link of the process (a background
+    thread writes it, so a disk stall never blocks the tick; the file closes with its last user)."""
+
     def __init__(self, path: Path, channel: str) -> None:
         self.path = path
-        # written by a thread: a disk stall must never block the tick
-        self.writer = can.CanutilsLogWriter(BackgroundWriter(path, "ab", text=True), channel=channel)  # type: ignore[arg-type]
-        self.users = 0
-
-
-_LOGS: dict[Path, _SharedLog] = {}
-
-
-class CanLog:
-    """One candump-format log per path, shared by every CAN link of the process (reference-counted)."""
-
-    def __init__(self, path: Path, channel: str) -> None:
-        key = path.resolve()
-        shared = _LOGS.get(key)
-        if shared is None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            shared = _LOGS[key] = _SharedLog(key, channel)
-        shared.users += 1
-        self._shared: _SharedLog | None = shared
+        self._file: BackgroundWriter | None = acquire_shared(path, text=True)
+        self.writer = can.CanutilsLogWriter(self._file, channel=channel)  # type: ignore[arg-type]
 
     def write(self, msg: can.Message) -> None:
-        if self._shared is not None:
-            self._shared.writer.on_message_received(msg)
+        if self._file is not None:
+            self.writer.on_message_received(msg)
 
     def flush(self) -> None:
-        if self._shared is not None:
-            self._shared.writer.file.flush()
+        if self._file is not None:
+            self._file.flush()
 
     def close(self) -> None:
-        shared, self._shared = self._shared, None
-        if shared is None:
-            return
-        shared.users -= 1
-        if shared.users <= 0:
-            shared.writer.stop()
-            _LOGS.pop(shared.path, None)
-        else:
-            shared.writer.file.flush()
+        if self._file is not None:
+            self._file = None  # the shared file is not the CanutilsLogWriter's to close
+            release_shared(self.path)
 
 
 # ------------------------------------------------------------------------------------------ liveness

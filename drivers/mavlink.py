@@ -33,7 +33,7 @@ from pathlib import Path
 
 from ground_station.messages import Command, Heartbeat, RigidBodyPose, VehicleMessage
 
-from .background_io import BackgroundSaver, BackgroundWriter
+from .background_io import BackgroundSaver, BackgroundWriter, acquire_shared, release_shared
 from .base import DriverContext, DriverError, Liveness, Transport
 from .codec import CodecContext
 from .mavlink_codec import MavlinkCodec, SigningConfig, SigningTimestampStore, load_key
@@ -48,53 +48,26 @@ MAX_DATAGRAM = 65535
 # ------------------------------------------------------------------------------------------ tlog
 
 
-class _SharedTlog:
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.file = BackgroundWriter(path, "ab")  # never blocks the tick on the disk
-        self.users = 0
-        self.dirty = False
-
-
-_TLOGS: dict[Path, _SharedTlog] = {}
-
-
 class TlogWriter:
     """Appends ``timestamp_us (>Q) + packet`` records to one tlog, shared by every link of the process
-    that writes the same path (reference-counted; the file closes with its last user)."""
+    that writes the same path (written by a background thread; the file closes with its last user)."""
 
     def __init__(self, path: Path) -> None:
-        key = path.resolve()
-        shared = _TLOGS.get(key)
-        if shared is None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            shared = _TLOGS[key] = _SharedTlog(key)
-        shared.users += 1
-        self._shared: _SharedTlog | None = shared
+        self.path = path
+        self._file: BackgroundWriter | None = acquire_shared(path)
 
     def write(self, t_s: float, packet: bytes) -> None:
-        shared = self._shared
-        if shared is None:
-            return
-        shared.file.write(_TS.pack(max(0, round(t_s * 1e6))) + packet)
-        shared.dirty = True
+        if self._file is not None:
+            self._file.write(_TS.pack(max(0, round(t_s * 1e6))) + packet)
 
     def flush(self) -> None:
-        shared = self._shared
-        if shared is not None and shared.dirty:
-            shared.file.flush()
-            shared.dirty = False
+        if self._file is not None:
+            self._file.flush()
 
     def close(self) -> None:
-        shared, self._shared = self._shared, None
-        if shared is None:
-            return
-        shared.users -= 1
-        if shared.users <= 0:
-            shared.file.close()
-            _TLOGS.pop(shared.path, None)
-        else:
-            shared.file.flush()
+        if self._file is not None:
+            self._file = None
+            release_shared(self.path)
 
 
 # ------------------------------------------------------------------------------------------ liveness

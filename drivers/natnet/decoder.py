@@ -297,6 +297,29 @@ def _header(data: bytes) -> tuple[int, int]:
 # --------------------------------------------------------------------------------------------- frames
 
 
+def _analog_section(
+    data: bytes, off: int, end: int, ds_on: bool, what: str
+) -> tuple[tuple[AnalogData, ...], int]:
+    """Force plates or devices: count [DS] {id, nCh, nCh × {nFrames, nFrames × f32}}."""
+    if ds_on:
+        n, ds = _I32x2.unpack_from(data, off)
+        off += 8
+    else:
+        (n,) = _I32.unpack_from(data, off)
+        ds = 0
+        off += 4
+    start = off
+    if n < 0 or n * 8 > end - off:
+        raise _bad_count(n, what, start - 8 if ds_on else start - 4, end - off)
+    items = []
+    for _ in range(n):
+        item, off = _decode_analog(data, off, end, what)
+        items.append(item)
+    if ds_on and off - start != ds:
+        raise _size_mismatch(start, off, ds, what)
+    return tuple(items), off
+
+
 def decode_frame(
     data: bytes,
     version: NatNetVersion | str | tuple[int, ...] = NEWEST_VERSION,
@@ -534,41 +557,9 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
     force_plates: tuple[AnalogData, ...] = ()
     devices: tuple[AnalogData, ...] = ()
     if lay.force_plates:
-        if ds_on:
-            n, ds = _I32x2.unpack_from(data, off)
-            off += 8
-        else:
-            (n,) = i32(data, off)
-            off += 4
-        start = off
-        if n < 0 or n * 8 > end - off:
-            raise _bad_count(n, "force-plate", start - 8 if ds_on else start - 4, end - off)
-        if n:
-            items = []
-            for _ in range(n):
-                item, off = _decode_analog(data, off, end, "force-plate")
-                items.append(item)
-            force_plates = tuple(items)
-        if ds_on and off - start != ds:
-            raise _size_mismatch(start, off, ds, "force-plate")
+        force_plates, off = _analog_section(data, off, end, ds_on, "force-plate")
     if lay.devices:
-        if ds_on:
-            n, ds = _I32x2.unpack_from(data, off)
-            off += 8
-        else:
-            (n,) = i32(data, off)
-            off += 4
-        start = off
-        if n < 0 or n * 8 > end - off:
-            raise _bad_count(n, "device", start - 8 if ds_on else start - 4, end - off)
-        if n:
-            items = []
-            for _ in range(n):
-                item, off = _decode_analog(data, off, end, "device")
-                items.append(item)
-            devices = tuple(items)
-        if ds_on and off - start != ds:
-            raise _size_mismatch(start, off, ds, "device")
+        devices, off = _analog_section(data, off, end, ds_on, "device")
 
     # -- suffix
     legacy_latency: float | None = None
