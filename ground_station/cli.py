@@ -1,6 +1,6 @@
-"""``ground-station`` command line: validate, run, natnet tools.
+"""``ground-station`` command line: validate, run, replay, ctl (operator commands), natnet tools.
 
-Exit codes: 0 success; 1 run failed; 2 bad configuration or usage.
+Exit codes: 0 success; 1 run failed (replay: commands differ); 2 bad configuration or usage; 3 preflight no-go.
 """
 
 from __future__ import annotations
