@@ -51,8 +51,10 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path) -> Non
     assert s["mocap"]["received"] > 1000 and s["mocap"]["decode_errors"] == 0
     # loop timing was measured, not assumed
     assert s["loop"]["lateness_ms"] is not None and s["loop"]["ticks"] > 1000
-    # the UAV flew: altitude reached within 5 cm of 1 m
-    assert abs(s["vehicles"]["leader"]["final_pose"]["z_m"] - 1.0) < 0.05
+    # the UAV flew (tracking its altitude reference, take-off and landing included) and landed at the end
+    assert s["uav"]["max_altitude_error_m_after_takeoff"] < 0.1
+    assert s["vehicles"]["leader"]["final_pose"]["z_m"] < 0.1
+    assert [e["message"] for e in s["events"] if e["type"] == "abort"] == ["landed at the end of the experiment"]
     # raw traffic recorded in standard formats
     assert (out / "mavlink.tlog").stat().st_size > 10_000
     os.environ.setdefault("MAVLINK20", "1")
