@@ -24,6 +24,7 @@ import cantools
 from cantools.database.can import Database, Message
 
 from ground_station.messages import (
+    STOP_REASONS,
     Command,
     FaultReport,
     Heartbeat,
@@ -55,16 +56,6 @@ ID_GS_HEARTBEAT = 0x710
 DOWNLINK_IDS = (ID_STOP, ID_WHEEL, ID_PWM, ID_GS_HEARTBEAT)
 UPLINK_IDS = (ID_FAULT, ID_TELEMETRY, ID_HEARTBEAT)
 
-STOP_REASONS: tuple[StopReason, ...] = (
-    "exit",
-    "error",
-    "estop",
-    "link_loss",
-    "fault",
-    "mocap_loss",
-    "operator",
-    "hold",
-)
 
 _BLOB_HDR = struct.Struct("<d")
 _FRAME_HDR = struct.Struct("<IB")

@@ -13,12 +13,12 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from ground_station.messages import (
+    STOP_REASONS,
     Command,
     FaultReport,
     Heartbeat,
     MotorPwmCommand,
     StopCommand,
-    StopReason,
     Telemetry,
     VehicleMessage,
     WheelSpeedCommand,
@@ -71,16 +71,6 @@ class Codec(ABC):
 _HDR = struct.Struct("<2sBBId")
 _MAGIC = b"GS"
 WIRE_VERSION = 1
-_STOP_REASONS: tuple[StopReason, ...] = (
-    "exit",
-    "error",
-    "estop",
-    "link_loss",
-    "fault",
-    "mocap_loss",
-    "operator",
-    "hold",
-)
 _PWM = struct.Struct("<4f")
 _WHEEL = struct.Struct("<2f")
 
@@ -106,7 +96,7 @@ class WireCodec(Codec):
             return self._hdr(1, cmd.seq, cmd.t_s) + _PWM.pack(*cmd.pwm)
         if isinstance(cmd, WheelSpeedCommand):
             return self._hdr(2, cmd.seq, cmd.t_s) + _WHEEL.pack(cmd.right_radps, cmd.left_radps)
-        return self._hdr(3, cmd.seq, cmd.t_s) + bytes([_STOP_REASONS.index(cmd.reason)])
+        return self._hdr(3, cmd.seq, cmd.t_s) + bytes([STOP_REASONS.index(cmd.reason)])
 
     def decode_command(self, data: bytes) -> Command:
         typ, seq, t_s, body = self._split(data)
@@ -117,8 +107,8 @@ class WireCodec(Codec):
         if typ == 2 and len(body) == _WHEEL.size:
             r, lft = _WHEEL.unpack(body)
             return WheelSpeedCommand(v, t_s, r, lft, seq)
-        if typ == 3 and len(body) == 1 and body[0] < len(_STOP_REASONS):
-            return StopCommand(v, t_s, _STOP_REASONS[body[0]], seq)
+        if typ == 3 and len(body) == 1 and body[0] < len(STOP_REASONS):
+            return StopCommand(v, t_s, STOP_REASONS[body[0]], seq)
         raise DecodeError(f"wire: type {typ} with a {len(body)}-byte body is not a command")
 
     def encode_report(self, msg: VehicleMessage) -> bytes:

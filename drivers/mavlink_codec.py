@@ -47,6 +47,7 @@ from typing import Any, ClassVar
 os.environ["MAVLINK20"] = "1"
 
 from ground_station.messages import (
+    STOP_REASONS,
     Command,
     FaultReport,
     Heartbeat,
@@ -71,17 +72,6 @@ FAULT_ARRAY_NAME = "FTCC_GAMMA"
 FORCE_DISARM_MAGIC = 21196.0
 DIALECTS = ("common", "ardupilotmega")
 MAVLINK_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, the signing timestamp epoch
-
-STOP_REASONS: tuple[StopReason, ...] = (
-    "exit",
-    "error",
-    "estop",
-    "link_loss",
-    "fault",
-    "mocap_loss",
-    "operator",
-    "hold",
-)
 
 UAV_PROFILES = ("actuator_target", "do_set_actuator", "rc_override", "bridge")
 UGV_PROFILES = ("actuator_target", "velocity", "bridge")

@@ -10,7 +10,7 @@ body → world, scalar last), ``t_s`` (seconds on the ground station's :class:`~
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -77,6 +77,8 @@ class WheelSpeedCommand:
 
 
 StopReason = Literal["exit", "error", "estop", "link_loss", "fault", "mocap_loss", "operator", "hold"]
+STOP_REASONS: tuple[StopReason, ...] = get_args(StopReason)
+"""Stop reasons in wire order: the codecs send a reason as its index here (append only, never reorder)."""
 
 
 @dataclass(frozen=True, slots=True)
