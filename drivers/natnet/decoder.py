@@ -297,10 +297,9 @@ def _header(data: bytes) -> tuple[int, int]:
 # --------------------------------------------------------------------------------------------- frames
 
 
-def _analog_section(
-    data: bytes, off: int, end: int, ds_on: bool, what: str
-) -> tuple[tuple[AnalogData, ...], int]:
-    """Force plates or devices: count [DS] {id, nCh, nCh × {nFrames, nFrames × f32}}."""
+def _section_count(data: bytes, off: int, end: int, ds_on: bool, item_min: int, what: str) -> tuple[int, int, int]:
+    """A section's ``count [DS]`` header: returns (count, declared size or 0, offset after it); a count
+    that cannot fit in the bytes left (``item_min`` bytes per item) is a decode error."""
     if ds_on:
         n, ds = _I32x2.unpack_from(data, off)
         off += 8
@@ -308,9 +307,15 @@ def _analog_section(
         (n,) = _I32.unpack_from(data, off)
         ds = 0
         off += 4
+    if n < 0 or n * item_min > end - off:
+        raise _bad_count(n, what, off - 8 if ds_on else off - 4, end - off)
+    return n, ds, off
+
+
+def _analog_section(data: bytes, off: int, end: int, ds_on: bool, what: str) -> tuple[tuple[AnalogData, ...], int]:
+    """Force plates or devices: count [DS] {id, nCh, nCh × {nFrames, nFrames × f32}}."""
+    n, ds, off = _section_count(data, off, end, ds_on, 8, what)
     start = off
-    if n < 0 or n * 8 > end - off:
-        raise _bad_count(n, what, start - 8 if ds_on else start - 4, end - off)
     items = []
     for _ in range(n):
         item, off = _decode_analog(data, off, end, what)
@@ -443,15 +448,8 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
         raise _size_mismatch(start, off, ds, "marker-set")
 
     # -- legacy "other" markers: count [DS] n × xyz
-    if ds_on:
-        n, ds = _I32x2.unpack_from(data, off)
-        off += 8
-    else:
-        (n,) = i32(data, off)
-        off += 4
+    n, ds, off = _section_count(data, off, end, ds_on, 12, "other-marker")
     start = off
-    if n < 0 or n * 12 > end - off:
-        raise _bad_count(n, "other-marker", start - 8 if ds_on else start - 4, end - off)
     other = b""
     if n:
         other = data[off : off + 12 * n]
@@ -460,15 +458,8 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
         raise _size_mismatch(start, off, ds, "other-marker")
 
     # -- rigid bodies: count [DS] n × RB(v)
-    if ds_on:
-        n, ds = _I32x2.unpack_from(data, off)
-        off += 8
-    else:
-        (n,) = i32(data, off)
-        off += 4
+    n, ds, off = _section_count(data, off, end, ds_on, 32, "rigid-body")
     start = off
-    if n < 0 or n * 32 > end - off:
-        raise _bad_count(n, "rigid-body", start - 8 if ds_on else start - 4, end - off)
     rigid_bodies: tuple[RigidBody, ...] = ()
     if n == 1 and not lay.rb_legacy_markers:  # the common single-vehicle case, without the loop
         i, x, y, z, qx, qy, qz, qw, e, p = _RB3.unpack_from(data, off)
@@ -482,15 +473,8 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
     # -- skeletons (2.1+): count [DS] {id, nBones, bones × RB(v)}
     skeletons: tuple[Skeleton, ...] = ()
     if lay.skeletons:
-        if ds_on:
-            n, ds = _I32x2.unpack_from(data, off)
-            off += 8
-        else:
-            (n,) = i32(data, off)
-            off += 4
+        n, ds, off = _section_count(data, off, end, ds_on, 8, "skeleton")
         start = off
-        if n < 0 or n * 8 > end - off:
-            raise _bad_count(n, "skeleton", start - 8 if ds_on else start - 4, end - off)
         if n:
             skels = []
             for _ in range(n):
@@ -538,15 +522,8 @@ def _decode_frame_body(data: bytes, end: int, lay: FrameLayout, clock_hz: float 
     lm_struct = lay.lm_struct
     if lm_struct is not None:
         sz = lm_struct.size
-        if ds_on:
-            n, ds = _I32x2.unpack_from(data, off)
-            off += 8
-        else:
-            (n,) = i32(data, off)
-            off += 4
+        n, ds, off = _section_count(data, off, end, ds_on, sz, "labeled-marker")
         start = off
-        if n < 0 or n * sz > end - off:
-            raise _bad_count(n, "labeled-marker", start - 8 if ds_on else start - 4, end - off)
         if n:
             labeled = data[off : off + sz * n]
             off += sz * n
