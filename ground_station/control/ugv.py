@@ -85,6 +85,10 @@ class MpcSettings:
       purpose: OSQP's relative criterion scales with ‖q‖, which grows with the tracking error, and
       eps_rel = 1e-4 let u drift up to 2e-2 m/s² from the optimum in saturated transients; with the
       defaults the returned u was within 1e-3 m/s² of a 1e-9-tolerance solve in those tests.
+    - ``exact_if_inactive``: before calling OSQP, compute the unconstrained minimiser U = −H⁻¹q of
+      every block (one small matrix product); if it satisfies every constraint of every block it
+      *is* the QP's optimum (strictly convex QP), so it is returned exactly and OSQP is not called.
+      OSQP runs, warm-started, whenever any constraint would be violated. False: OSQP every tick.
     """
 
     dt_s: float = 0.02
@@ -103,6 +107,7 @@ class MpcSettings:
     check_termination: int = 5
     time_limit_s: float = 0.0
     adaptive_rho: bool = True
+    exact_if_inactive: bool = True
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:
@@ -151,6 +156,7 @@ class MpcSolveInfo:
     iterations: int
     solve_time_s: float
     braking: BoolArray = field(repr=False)
+    exact: bool = False  # the unconstrained optimum was feasible: returned exactly, OSQP not called
 
 
 def double_integrator_zoh(dt_s: float) -> tuple[FloatArray, FloatArray]:
@@ -240,7 +246,12 @@ class FormationMpc:
         self._steps: FloatArray = np.arange(1, np_ + 1, dtype=np.float64)  # i = 1..Np
 
         self._ncon_block = nc + np_
-        self._a_block = sp.csc_matrix(np.vstack([np.eye(nc), self._count]))
+        a_dense = np.vstack([np.eye(nc), self._count])  # (Nc + Np, Nc) constraint rows of one block
+        self._a_block = sp.csc_matrix(a_dense)
+        self._a_dense_t: FloatArray = np.ascontiguousarray(a_dense.T)
+        self._neg_hinv: FloatArray = np.asarray(-np.linalg.inv(h), dtype=np.float64)  # U_free = q @ (−H⁻¹) (H symmetric)
+        self._osqp_iterate_stale = False  # True after ticks answered without OSQP: re-warm-start it
+        self.exact_solves: int = 0  # ticks whose optimum was the unconstrained one (no OSQP call)
         self._h_triu = sp.csc_matrix(np.triu(h))
         self._mats: dict[int, tuple[sp.csc_matrix, sp.csc_matrix]] = {}
         self._osqp_settings: dict[str, Any] = {
@@ -330,6 +341,20 @@ class FormationMpc:
             self._solver = solver
             self._robots = robots
         return self._solver.solve(raise_error=False)
+
+    def _unconstrained_optimum(self, q_blocks: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray | None:
+        """U = −H⁻¹q per block ``(2k, Nc)`` if it satisfies every constraint (then it is the optimum), else None.
+
+        The naive baseline (``rebuild_each_tick``) always goes through OSQP.
+        """
+        if self.rebuild_each_tick:
+            return None
+        u_free = q_blocks @ self._neg_hinv
+        au = u_free @ self._a_dense_t  # (2k, Nc + Np) constraint values
+        shape = au.shape
+        if bool(np.all(au >= lo.reshape(shape))) and bool(np.all(au <= hi.reshape(shape))):
+            return u_free
+        return None
 
     # ------------------------------------------------------------------ API
 
@@ -425,21 +450,34 @@ class FormationMpc:
                 braking[robots[over]] = True
             qv = q_blocks.ravel()
 
-            try:
-                res = self._run_osqp(robots, qv, lo, hi)
-                status, status_val = str(res.info.status), int(res.info.status_val)
-                iters, run_time = int(res.info.iter), float(res.info.run_time)
-                ok = status_val in _USABLE and res.x is not None and res.y is not None
-            except (osqp.OSQPException, ValueError, RuntimeError) as exc:  # never let the loop die here
-                status, status_val, iters, run_time, ok = f"osqp error: {exc!r}", -1, 0, 0.0, False
-                self._solver = None  # set up afresh next tick
+            res_x: Any = None
+            res_y: Any = None
+            free = self._unconstrained_optimum(q_blocks, lo, hi) if s.exact_if_inactive else None
+            if free is not None:
+                res_x, res_y = free, np.zeros(lo.shape[0])
+                status, status_val, iters, run_time, ok = "solved", 1, 0, 0.0, True
+                self.exact_solves += 1
+                self._osqp_iterate_stale = True
+            else:
+                try:
+                    if self._osqp_iterate_stale and self._solver is not None and np.array_equal(robots, self._robots):
+                        self._solver.warm_start(x=self._x_store[robots].ravel(), y=self._y_store[robots].ravel())
+                    self._osqp_iterate_stale = False
+                    res = self._run_osqp(robots, qv, lo, hi)
+                    status, status_val = str(res.info.status), int(res.info.status_val)
+                    iters, run_time = int(res.info.iter), float(res.info.run_time)
+                    ok = status_val in _USABLE and res.x is not None and res.y is not None
+                    res_x, res_y = res.x, res.y
+                except (osqp.OSQPException, ValueError, RuntimeError) as exc:  # never let the loop die here
+                    status, status_val, iters, run_time, ok = f"osqp error: {exc!r}", -1, 0, 0.0, False
+                    self._solver = None  # set up afresh next tick
             nonfinite = np.zeros(k, dtype=bool)
             if ok:
-                x = np.array(res.x, dtype=np.float64).reshape(k, 2, nc)  # (robot, axis, step)
+                x = np.array(res_x, dtype=np.float64).reshape(k, 2, nc)  # (robot, axis, step)
                 nonfinite = ~np.all(np.isfinite(x), axis=(1, 2))
                 x = np.clip(np.where(np.isfinite(x), x, 0.0), -s.u_max_mps2, s.u_max_mps2)
                 u_seq[robots] = np.transpose(x, (0, 2, 1))
-                y = np.array(res.y, dtype=np.float64).reshape(k, -1)
+                y = np.array(res_y, dtype=np.float64).reshape(k, -1)
                 keep = ~nonfinite & np.all(np.isfinite(y), axis=1)
                 self._x_store[robots[keep]] = x.reshape(k, -1)[keep]
                 self._y_store[robots[keep]] = y[keep]
@@ -452,7 +490,7 @@ class FormationMpc:
                 if self._solver is not None and not self.rebuild_each_tick:
                     self._solver.warm_start(x=self._x_store[robots].ravel(), y=self._y_store[robots].ravel())
             braking[robots[nonfinite]] = True
-            info = MpcSolveInfo(status, status_val, ok, iters, run_time, braking.copy())
+            info = MpcSolveInfo(status, status_val, ok, iters, run_time, braking.copy(), exact=free is not None)
         if np.any(braking):
             u_seq[np.flatnonzero(braking)] = self.braking_input(z[braking])[:, None, :]
         self.last_inputs = u_seq
@@ -600,12 +638,14 @@ def wheels_from_twist(
 
 
 def _wheels(
-    v: FloatArray, om: FloatArray, r: FloatArray, h: FloatArray, wmax: FloatArray
+    v: FloatArray, om: FloatArray, r: FloatArray, h: FloatArray, wmax: FloatArray, eff: FloatArray | None = None
 ) -> tuple[FloatArray, FloatArray]:
     v = np.where(np.isfinite(v), v, 0.0)
     om = np.where(np.isfinite(om), om, 0.0)
     wr = (v + h * om) / r
     wl = (v - h * om) / r
+    if eff is not None:  # known loss of effectiveness: command each wheel what it needs to achieve
+        wr, wl = wr / eff[:, 0], wl / eff[:, 1]
     peak = np.maximum(np.abs(wr), np.abs(wl))
     scale = np.where(peak > wmax, wmax / np.where(peak > 0.0, peak, 1.0), 1.0)
     wr = np.clip(wr * scale, -wmax, wmax)  # the clip only removes rounding above the limit
@@ -649,11 +689,15 @@ def ugv_control_step(
     active: npt.ArrayLike | None = None,
     fl: FlSettings | None = None,
     u_filter: Callable[[FloatArray], FloatArray] | None = None,
+    effectiveness: npt.ArrayLike | None = None,
 ) -> UgvControlOutput:
     """One control tick for ``n`` robots: estimate + references → MPC → FL → wheel setpoints.
 
     ``u_filter``, if given, maps the MPC's accelerations ``(n, 2)`` to the ones FL receives (the
-    CBF safety filter of :mod:`ground_station.ftcc.collision` plugs in here).
+    CBF safety filter of :mod:`ground_station.ftcc.collision` plugs in here). ``effectiveness``
+    ``(n, 2)`` [right, left] ∈ (0, 1] (default all 1): the known 1 − γ of each wheel; each wheel's
+    setpoint is divided by it (then scaled to the limit), and the returned twist is the one the
+    wheels achieve.
 
     - ``pos_m`` ``(n, 2)`` [x, y], ``vel_mps`` ``(n, 2)`` [ẋ, ẏ] (estimates, e.g. mocap finite
       differences), ``heading_rad`` ``(n,)``.
@@ -694,9 +738,11 @@ def ugv_control_step(
     )
     v = np.where(act, v, 0.0)
     om = np.where(act, om, 0.0)
-    wr, wl = _wheels(v, om, r, h, wmax)
-    v_s = r * (wr + wl) * 0.5
-    om_s = r * (wr - wl) / (2.0 * h)
+    eff = None if effectiveness is None else np.clip(np.asarray(effectiveness, dtype=np.float64).reshape(n, 2), 1e-3, 1)
+    wr, wl = _wheels(v, om, r, h, wmax, eff)
+    ar, al = (wr, wl) if eff is None else (wr * eff[:, 0], wl * eff[:, 1])
+    v_s = r * (ar + al) * 0.5
+    om_s = r * (ar - al) / (2.0 * h)
     return UgvControlOutput(
         wheels_radps=np.stack([wr, wl], axis=1),
         twist=np.stack([v_s, om_s], axis=1),

@@ -487,3 +487,29 @@ def test_closed_loop_six_robots_converge_to_moving_hexagon() -> None:
     assert errors[-1].max() < 0.03
     assert errors[-100:].max() < 0.03
     assert max_wheel <= P.wheel_speed_max_radps
+
+
+def test_unconstrained_optimum_is_returned_exactly_when_feasible_and_osqp_runs_otherwise() -> None:
+    """The shortcut may only answer when no constraint binds, and then it is OSQP's answer, only exact."""
+    from dataclasses import replace as dc_replace
+
+    tight = dc_replace(S, eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, exact_if_inactive=False)
+    p0 = np.array([[0.0, 0.0], [1.0, -1.0]])
+    vel = np.array([[0.05, 0.0], [0.0, 0.05]])
+    ref = ramp_ref(p0 + 0.02, vel)  # small error: no bound binds
+    fast, osqp_only = FormationMpc(S, 2), FormationMpc(tight, 2)
+    u_fast = fast.solve(np.column_stack([p0, vel]), ref)
+    u_ref = osqp_only.solve(np.column_stack([p0, vel]), ref)
+    assert fast.last_info.exact and fast.exact_solves == 1 and fast.last_info.iterations == 0
+    assert not osqp_only.last_info.exact and osqp_only.last_info.iterations > 0
+    np.testing.assert_allclose(u_fast, u_ref, atol=1e-6)
+    # a large error saturates the input box: the shortcut must not answer, OSQP does (bounds respected)
+    far = ramp_ref(p0 + 5.0, vel)
+    u_far = fast.solve(np.column_stack([p0, vel]), far)
+    assert not fast.last_info.exact and fast.last_info.iterations > 0 and fast.exact_solves == 1
+    assert np.all(np.abs(u_far) <= S.u_max_mps2 + 1e-9)
+    np.testing.assert_allclose(np.abs(u_far), S.u_max_mps2, atol=1e-3)  # pushing at the limit
+    # back to a small error after OSQP ran: the shortcut answers again and matches a tight OSQP solve
+    u2 = fast.solve(np.column_stack([p0, vel]), ref)
+    assert fast.last_info.exact
+    np.testing.assert_allclose(u2, u_ref, atol=1e-6)
