@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import logging
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
-from ground_station.messages import Command, MocapFrame, VehicleMessage
+from ground_station.messages import ArmAck, ArmCommand, Command, LinkCommand, LinkReport, MocapFrame, VehicleMessage
 
 from .url import DriverUrl
 
@@ -171,6 +172,11 @@ class Transport(_Lifetime, ABC):
     Queue policy: commands are sent immediately (no queueing in the ground station); received
     reports are drained FIFO by :meth:`poll`. A transport never raises on a malformed incoming
     packet: it counts it in ``stats.decode_errors`` and drops it.
+
+    Arming: :meth:`arm` sends an :class:`~ground_station.messages.ArmCommand` through the same
+    :meth:`_send` (each codec maps it to its protocol's arm message); the vehicle's
+    :class:`~ground_station.messages.ArmAck` comes back among the reports, and :meth:`poll` keeps it
+    in :attr:`arm_ack` instead of returning it (the loop never sees acks).
     """
 
     scheme: ClassVar[str] = ""
@@ -180,6 +186,8 @@ class Transport(_Lifetime, ABC):
         self.vehicle = vehicle
         self.ctx = ctx
         self.stats = LinkStats()
+        self.arm_requested: bool | None = None  # the last arm request sent (None: never asked)
+        self.arm_ack: ArmAck | None = None  # the vehicle's answer to that request (None: none yet)
 
     def send(self, command: Command) -> None:
         if not self.is_open:
@@ -187,17 +195,37 @@ class Transport(_Lifetime, ABC):
         self._send(command)
         self.stats.sent += 1
 
+    def arm(self, armed: bool, t_s: float | None = None, seq: int = 0) -> None:
+        """Ask the vehicle to arm (``armed=True``) or disarm; its answer shows in :attr:`arm_ack`
+        (and :attr:`armed`) after a later :meth:`poll`. A new request forgets the previous answer."""
+        if not self.is_open:
+            raise DriverError(f"{type(self).__name__}[{self.vehicle}]: arm() on a link that is not open")
+        self.arm_requested = armed
+        self.arm_ack = None
+        self._send(ArmCommand(self.vehicle, self.ctx.clock.now() if t_s is None else t_s, armed, seq))
+        self.stats.sent += 1
+
+    @property
+    def armed(self) -> bool:
+        """True once the vehicle accepted the last request, and that request was to arm."""
+        ack = self.arm_ack
+        return ack is not None and ack.accepted and ack.armed and self.arm_requested is True
+
     def poll(self) -> list[VehicleMessage]:
         if not self.is_open:
             raise DriverError(f"{type(self).__name__}[{self.vehicle}]: poll() on a link that is not open")
         msgs = self._poll()
+        out: list[VehicleMessage] = [m for m in msgs if not isinstance(m, ArmAck)]
+        if len(out) != len(msgs) and self.arm_requested is not None:  # an ack nobody asked for is dropped
+            self.arm_ack = next(m for m in reversed(msgs) if isinstance(m, ArmAck))
         self.stats.received += len(msgs)
-        return msgs
+        return out
 
     @abstractmethod
-    def _send(self, command: Command) -> None:
-        """Encode and send one command."""
+    def _send(self, command: LinkCommand) -> None:
+        """Encode and send one command (an :class:`~ground_station.messages.ArmCommand` too)."""
 
     @abstractmethod
-    def _poll(self) -> list[VehicleMessage]:
-        """Return every report received since the last call (decoded, valid ones only). Never blocks."""
+    def _poll(self) -> Sequence[LinkReport]:
+        """Return every report received since the last call (decoded, valid ones only; arm acks
+        included). Never blocks."""

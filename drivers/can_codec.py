@@ -25,14 +25,16 @@ from cantools.database.can import Database, Message
 
 from ground_station.messages import (
     STOP_REASONS,
-    Command,
+    ArmAck,
+    ArmCommand,
     FaultReport,
     Heartbeat,
+    LinkCommand,
+    LinkReport,
     MotorPwmCommand,
     StopCommand,
     StopReason,
     Telemetry,
-    VehicleMessage,
     WheelSpeedCommand,
 )
 
@@ -47,14 +49,16 @@ BROADCAST_NODE = 0
 EXTENDED_FLAG = 0x8000_0000
 
 ID_STOP = 0x080
+ID_ARM = 0x090
+ID_ARM_ACK = 0x0A0
 ID_FAULT = 0x100
 ID_WHEEL = 0x200
 ID_PWM = 0x210
 ID_TELEMETRY = 0x300
 ID_HEARTBEAT = 0x700
 ID_GS_HEARTBEAT = 0x710
-DOWNLINK_IDS = (ID_STOP, ID_WHEEL, ID_PWM, ID_GS_HEARTBEAT)
-UPLINK_IDS = (ID_FAULT, ID_TELEMETRY, ID_HEARTBEAT)
+DOWNLINK_IDS = (ID_STOP, ID_ARM, ID_WHEEL, ID_PWM, ID_GS_HEARTBEAT)
+UPLINK_IDS = (ID_ARM_ACK, ID_FAULT, ID_TELEMETRY, ID_HEARTBEAT)
 
 
 _BLOB_HDR = struct.Struct("<d")
@@ -196,8 +200,10 @@ class CanCodec(Codec):
         except Exception as exc:  # cantools raises its own DecodeError and assorted ValueErrors
             raise DecodeError(f"can: {msg.name} 0x{frame.arbitration_id:03X}: {exc}") from exc
 
-    def command_frames(self, cmd: Command) -> list[CanFrame]:
+    def command_frames(self, cmd: LinkCommand) -> list[CanFrame]:
         seq = cmd.seq & 0xFF
+        if isinstance(cmd, ArmCommand):
+            return [self._encode(ID_ARM, {"Armed": int(cmd.armed), "Seq": seq})]
         if isinstance(cmd, StopCommand):
             return [self._encode(ID_STOP, {"Reason": STOP_REASONS.index(cmd.reason), "Seq": seq})]
         if isinstance(cmd, WheelSpeedCommand):
@@ -211,7 +217,13 @@ class CanCodec(Codec):
     def broadcast_stop_frame(self, reason: StopReason, seq: int = 0) -> CanFrame:
         return self._encode(ID_STOP, {"Reason": STOP_REASONS.index(reason), "Seq": seq & 0xFF}, node=BROADCAST_NODE)
 
-    def report_frames(self, msg: VehicleMessage) -> list[CanFrame]:
+    def report_frames(self, msg: LinkReport) -> list[CanFrame]:
+        if isinstance(msg, ArmAck):
+            return [
+                self._encode(
+                    ID_ARM_ACK, {"Armed": int(msg.armed), "Accepted": int(msg.accepted), "Seq": msg.seq & 0xFF}
+                )
+            ]
         if isinstance(msg, FaultReport):
             n = len(msg.gamma)
             if not 1 <= n <= 4:
@@ -236,7 +248,7 @@ class CanCodec(Codec):
             for i, (num, value) in enumerate(known)
         ]
 
-    def command_from_frame(self, frame: CanFrame, t_s: float) -> Command | None:
+    def command_from_frame(self, frame: CanFrame, t_s: float) -> LinkCommand | None:
         """The command in a downlink frame for this node (None for a ground heartbeat)."""
         vals = self._decode(frame)
         v = self.ctx.vehicle
@@ -246,6 +258,8 @@ class CanCodec(Codec):
             if not 0 <= r < len(STOP_REASONS):
                 raise DecodeError(f"can: FTCC_Stop reason {r} is not defined")
             return StopCommand(v, t_s, STOP_REASONS[r], int(vals["Seq"]))
+        if fn == ID_ARM:
+            return ArmCommand(v, t_s, int(vals["Armed"]) == 1, int(vals["Seq"]))
         if fn == ID_WHEEL:
             return WheelSpeedCommand(v, t_s, float(vals["RightRadps"]), float(vals["LeftRadps"]), int(vals["Seq"]))
         if fn == ID_PWM:
@@ -255,11 +269,13 @@ class CanCodec(Codec):
             return None
         raise DecodeError(f"can: 0x{frame.arbitration_id:03X} is not a downlink frame")
 
-    def report_from_frame(self, frame: CanFrame, t_s: float) -> VehicleMessage | None:
+    def report_from_frame(self, frame: CanFrame, t_s: float) -> LinkReport | None:
         """The report in an uplink frame of this node (None while a telemetry record is incomplete)."""
         vals = self._decode(frame)
         v = self.ctx.vehicle
         fn = frame.function
+        if fn == ID_ARM_ACK:
+            return ArmAck(v, t_s, int(vals["Armed"]) == 1, int(vals["Accepted"]) == 1, int(vals["Seq"]))
         if fn == ID_FAULT:
             n = int(vals["Count"])
             if not 1 <= n <= 4:
@@ -286,10 +302,10 @@ class CanCodec(Codec):
 
     # --------------------------------------------------------------------------- Codec (bytes)
 
-    def encode_command(self, cmd: Command) -> bytes:
+    def encode_command(self, cmd: LinkCommand) -> bytes:
         return pack_frames(cmd.t_s, self.command_frames(cmd))
 
-    def decode_command(self, data: bytes) -> Command:
+    def decode_command(self, data: bytes) -> LinkCommand:
         t_s, frames = unpack_frames(data)
         cmds = []
         for f in frames:
@@ -302,10 +318,10 @@ class CanCodec(Codec):
             raise DecodeError(f"can: {len(cmds)} commands in the record, expected 1")
         return cmds[0]
 
-    def encode_report(self, msg: VehicleMessage) -> bytes:
+    def encode_report(self, msg: LinkReport) -> bytes:
         return pack_frames(msg.t_s, self.report_frames(msg))
 
-    def decode_report(self, data: bytes) -> VehicleMessage:
+    def decode_report(self, data: bytes) -> LinkReport:
         t_s, frames = unpack_frames(data)
         out = []
         for f in frames:

@@ -26,7 +26,7 @@ from typing import Any
 
 import can
 
-from ground_station.messages import Command, Heartbeat, VehicleMessage
+from ground_station.messages import Heartbeat, LinkCommand, LinkReport
 
 from .background_io import BackgroundWriter, acquire_shared, release_shared
 from .base import DriverContext, DriverError, Liveness, Transport
@@ -203,7 +203,7 @@ class CanTransport(Transport):
             if self._log is not None:
                 self._log.write(msg)
 
-    def _send(self, command: Command) -> None:
+    def _send(self, command: LinkCommand) -> None:
         self._transmit(self.codec.command_frames(command))
 
     def send_raw(self, frame: CanFrame) -> None:
@@ -216,9 +216,9 @@ class CanTransport(Transport):
             self._transmit([self.codec.gs_heartbeat_frame(self._hb_seq)])
             self._next_heartbeat_s = now + self.options.heartbeat_s
 
-    def _poll(self) -> list[VehicleMessage]:
+    def _poll(self) -> list[LinkReport]:
         bus = self._bus
-        out: list[VehicleMessage] = []
+        out: list[LinkReport] = []
         if bus is None:
             return out
         now = self.ctx.clock.now()

@@ -14,13 +14,15 @@ from typing import ClassVar
 
 from ground_station.messages import (
     STOP_REASONS,
-    Command,
+    ArmAck,
+    ArmCommand,
     FaultReport,
     Heartbeat,
+    LinkCommand,
+    LinkReport,
     MotorPwmCommand,
     StopCommand,
     Telemetry,
-    VehicleMessage,
     WheelSpeedCommand,
 )
 
@@ -45,16 +47,16 @@ class Codec(ABC):
         self.ctx = ctx
 
     @abstractmethod
-    def encode_command(self, cmd: Command) -> bytes: ...
+    def encode_command(self, cmd: LinkCommand) -> bytes: ...
 
     @abstractmethod
-    def decode_command(self, data: bytes) -> Command: ...
+    def decode_command(self, data: bytes) -> LinkCommand: ...
 
     @abstractmethod
-    def encode_report(self, msg: VehicleMessage) -> bytes: ...
+    def encode_report(self, msg: LinkReport) -> bytes: ...
 
     @abstractmethod
-    def decode_report(self, data: bytes) -> VehicleMessage: ...
+    def decode_report(self, data: bytes) -> LinkReport: ...
 
 
 # ----------------------------------------------------------------------------------- wire v1
@@ -64,9 +66,11 @@ class Codec(ABC):
 #   type 1  MotorPwm     : 4 × f32 pwm
 #   type 2  WheelSpeed   : f32 right_radps | f32 left_radps
 #   type 3  Stop         : u8 reason index
+#   type 4  Arm          : u8 armed (1 arm, 0 disarm)
 #   type 16 FaultReport  : u8 n | n × f32 gamma
 #   type 17 Heartbeat    : (empty)
 #   type 18 Telemetry    : u8 n | n × (u8 len | name utf-8 | f64 value)
+#   type 19 ArmAck       : u8 armed | u8 accepted
 
 _HDR = struct.Struct("<2sBBId")
 _MAGIC = b"GS"
@@ -91,14 +95,16 @@ class WireCodec(Codec):
             raise DecodeError(f"wire: unsupported version {ver} (this build speaks {WIRE_VERSION})")
         return typ, seq, t_s, data[_HDR.size :]
 
-    def encode_command(self, cmd: Command) -> bytes:
+    def encode_command(self, cmd: LinkCommand) -> bytes:
         if isinstance(cmd, MotorPwmCommand):
             return self._hdr(1, cmd.seq, cmd.t_s) + _PWM.pack(*cmd.pwm)
         if isinstance(cmd, WheelSpeedCommand):
             return self._hdr(2, cmd.seq, cmd.t_s) + _WHEEL.pack(cmd.right_radps, cmd.left_radps)
+        if isinstance(cmd, ArmCommand):
+            return self._hdr(4, cmd.seq, cmd.t_s) + bytes([1 if cmd.armed else 0])
         return self._hdr(3, cmd.seq, cmd.t_s) + bytes([STOP_REASONS.index(cmd.reason)])
 
-    def decode_command(self, data: bytes) -> Command:
+    def decode_command(self, data: bytes) -> LinkCommand:
         typ, seq, t_s, body = self._split(data)
         v = self.ctx.vehicle
         if typ == 1 and len(body) == _PWM.size:
@@ -109,9 +115,13 @@ class WireCodec(Codec):
             return WheelSpeedCommand(v, t_s, r, lft, seq)
         if typ == 3 and len(body) == 1 and body[0] < len(STOP_REASONS):
             return StopCommand(v, t_s, STOP_REASONS[body[0]], seq)
+        if typ == 4 and len(body) == 1 and body[0] in (0, 1):
+            return ArmCommand(v, t_s, body[0] == 1, seq)
         raise DecodeError(f"wire: type {typ} with a {len(body)}-byte body is not a command")
 
-    def encode_report(self, msg: VehicleMessage) -> bytes:
+    def encode_report(self, msg: LinkReport) -> bytes:
+        if isinstance(msg, ArmAck):
+            return self._hdr(19, msg.seq, msg.t_s) + bytes([int(msg.armed), int(msg.accepted)])
         if isinstance(msg, FaultReport):
             n = len(msg.gamma)
             return self._hdr(16, msg.seq, msg.t_s) + struct.pack(f"<B{n}f", n, *msg.gamma)
@@ -124,9 +134,11 @@ class WireCodec(Codec):
             out += bytes([len(kb)]) + kb + struct.pack("<d", val)
         return bytes(out)
 
-    def decode_report(self, data: bytes) -> VehicleMessage:
+    def decode_report(self, data: bytes) -> LinkReport:
         typ, seq, t_s, body = self._split(data)
         v = self.ctx.vehicle
+        if typ == 19 and len(body) == 2 and body[0] in (0, 1) and body[1] in (0, 1):
+            return ArmAck(v, t_s, body[0] == 1, body[1] == 1, seq)
         if typ == 16 and body and len(body) == 1 + 4 * body[0]:
             n = body[0]
             return FaultReport(v, t_s, struct.unpack_from(f"<{n}f", body, 1), seq)

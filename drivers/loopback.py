@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-from ground_station.messages import Command, VehicleMessage
+from ground_station.messages import LinkCommand, LinkReport
 
 from .base import DriverContext, DriverError, LinkStats, Transport
 from .codec import Codec, CodecContext, DecodeError
@@ -89,11 +89,11 @@ class LoopbackTransport(Transport):
         self.channel_name = url.host or vehicle
         self.codec = _codec_for(url, ctx.codec)
 
-    def _send(self, command: Command) -> None:
+    def _send(self, command: LinkCommand) -> None:
         self.medium.push_down(self.channel_name, self.codec.encode_command(command))
 
-    def _poll(self) -> list[VehicleMessage]:
-        out: list[VehicleMessage] = []
+    def _poll(self) -> list[LinkReport]:
+        out: list[LinkReport] = []
         for data in LoopbackMedium.drain(self.medium.channel(self.channel_name).up):
             try:
                 out.append(self.codec.decode_report(data))
@@ -112,8 +112,8 @@ class LoopbackPort:
         self.codec = codec
         self.stats = LinkStats()
 
-    def receive(self) -> list[Command]:
-        out: list[Command] = []
+    def receive(self) -> list[LinkCommand]:
+        out: list[LinkCommand] = []
         for data in LoopbackMedium.drain(self.medium.channel(self.channel_name).down):
             try:
                 out.append(self.codec.decode_command(data))
@@ -123,6 +123,6 @@ class LoopbackPort:
                 self.stats.last_error = str(exc)
         return out
 
-    def send(self, msg: VehicleMessage) -> None:
+    def send(self, msg: LinkReport) -> None:
         self.medium.push_up(self.channel_name, self.codec.encode_report(msg))
         self.stats.sent += 1

@@ -31,7 +31,7 @@ import struct
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ground_station.messages import Command, Heartbeat, RigidBodyPose, VehicleMessage
+from ground_station.messages import Heartbeat, LinkCommand, LinkReport, RigidBodyPose
 
 from .background_io import BackgroundSaver, BackgroundWriter, acquire_shared, release_shared
 from .base import DriverContext, DriverError, Liveness, Transport
@@ -271,7 +271,7 @@ class MavlinkTransport(Transport):
             return False
         return True
 
-    def _send(self, command: Command) -> None:
+    def _send(self, command: LinkCommand) -> None:
         try:
             msgs = self.codec.command_messages(command)
         except ValueError as exc:
@@ -302,9 +302,9 @@ class MavlinkTransport(Transport):
             self._transmit([self.codec.gcs_heartbeat()])
             self._next_heartbeat_s = now + self.options.heartbeat_s
 
-    def _poll(self) -> list[VehicleMessage]:
+    def _poll(self) -> list[LinkReport]:
         sock = self._sock
-        out: list[VehicleMessage] = []
+        out: list[LinkReport] = []
         if sock is None:
             return out
         now = self.ctx.clock.now()
@@ -326,7 +326,7 @@ class MavlinkTransport(Transport):
             self._tlog.flush()
         return out
 
-    def _handle_datagram(self, data: bytes, addr: tuple[str, int], now: float) -> list[VehicleMessage]:
+    def _handle_datagram(self, data: bytes, addr: tuple[str, int], now: float) -> list[LinkReport]:
         up = self.codec.decode_uplink(data)
         if self._tlog is not None:
             for p in up.packets:
@@ -338,7 +338,7 @@ class MavlinkTransport(Transport):
             self.stats.last_error = up.errors[-1]
             self.signature_refusals += sum("refused" in e for e in up.errors)
             log.debug("mavlink[%s]: %s", self.vehicle, "; ".join(up.errors))
-        reports: list[VehicleMessage] = []
+        reports: list[LinkReport] = []
         for r in up.reports:
             if isinstance(r, Heartbeat):
                 self.liveness.beat(now)

@@ -17,6 +17,10 @@ WheelSpeedCommand (UGV)   ``actuator_target`` (default): SET_ACTUATOR_CONTROL_TA
 StopCommand               estop → MAV_CMD_COMPONENT_ARM_DISARM forced (21196); hold →
                           MAV_CMD_DO_PAUSE_CONTINUE(0); otherwise UAV → MAV_CMD_NAV_LAND,
                           UGV → MAV_CMD_COMPONENT_ARM_DISARM. param3 carries the reason index.
+ArmCommand                MAV_CMD_COMPONENT_ARM_DISARM, param1 = 1 arm / 0 disarm, param3 = NaN
+                          (no stop reason: what tells a plain disarm from a UGV's stop).
+ArmAck (vehicle → GS)     COMMAND_ACK of MAV_CMD_COMPONENT_ARM_DISARM, ACCEPTED or DENIED; the
+                          ground station reads the first one after its request as the answer.
 FaultReport               DEBUG_FLOAT_ARRAY name "FTCC_GAMMA", array_id = seq, data = [n, γ0..γn-1]
                           (``fault=named_value``: NAMED_VALUE_FLOAT "gamma0".."gammaN", decoded too).
 Heartbeat                 HEARTBEAT (vehicle: QUADROTOR / GROUND_ROVER; ground: GCS), seq = packet seq.
@@ -48,15 +52,17 @@ os.environ["MAVLINK20"] = "1"
 
 from ground_station.messages import (
     STOP_REASONS,
-    Command,
+    ArmAck,
+    ArmCommand,
     FaultReport,
     Heartbeat,
+    LinkCommand,
+    LinkReport,
     MotorPwmCommand,
     RigidBodyPose,
     StopCommand,
     StopReason,
     Telemetry,
-    VehicleMessage,
     WheelSpeedCommand,
 )
 from ground_station.params import QuadrotorParams, UnicycleParams
@@ -231,7 +237,7 @@ class ParsedDatagram:
 class Downlink:
     """What a vehicle got from one datagram."""
 
-    commands: list[Command] = field(default_factory=list)
+    commands: list[LinkCommand] = field(default_factory=list)
     poses: list[tuple[float, RigidBodyPose]] = field(default_factory=list)
     gcs_heartbeats: int = 0
     errors: list[str] = field(default_factory=list)
@@ -243,7 +249,7 @@ class Downlink:
 class Uplink:
     """What the ground station got from one datagram."""
 
-    reports: list[VehicleMessage] = field(default_factory=list)
+    reports: list[LinkReport] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     ignored: int = 0
     acks: int = 0
@@ -308,6 +314,8 @@ class MavlinkCodec(Codec):
         self._gcs.signing = shared
         self._veh.signing = shared
         self._named_gamma: dict[int, dict[int, float]] = {}  # time_boot_ms -> {index: gamma}
+        # The arm request sent last (ground end) and not answered yet: COMMAND_ACK names the command only.
+        self._arm_pending: bool | None = None
         self.skipped_names = 0
 
     # --------------------------------------------------------------------------- low level
@@ -339,12 +347,14 @@ class MavlinkCodec(Codec):
             m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE, 3)
         )
 
-    def command_ack(self, command: int) -> bytes:
-        """A COMMAND_ACK(accepted) from the vehicle to the ground station."""
+    def command_ack(self, command: int, accepted: bool = True) -> bytes:
+        """A COMMAND_ACK (ACCEPTED, or DENIED) from the vehicle to the ground station."""
+        return self.pack_vehicle(self._ack_message(command, accepted))
+
+    def _ack_message(self, command: int, accepted: bool) -> Any:
         m = self.mod
-        return self.pack_vehicle(
-            m.MAVLink_command_ack_message(command, m.MAV_RESULT_ACCEPTED, 0, 0, self.gcs_sysid, GCS_COMPID)
-        )
+        result = m.MAV_RESULT_ACCEPTED if accepted else m.MAV_RESULT_DENIED
+        return m.MAVLink_command_ack_message(command, result, 0, 0, self.gcs_sysid, GCS_COMPID)
 
     def parse(self, data: bytes) -> ParsedDatagram:
         """Parse one datagram. Each datagram is framed on its own: a truncated packet never leaks
@@ -380,11 +390,19 @@ class MavlinkCodec(Codec):
 
     # --------------------------------------------------------------------------- commands
 
-    def command_messages(self, cmd: Command) -> list[Any]:
+    def command_messages(self, cmd: LinkCommand) -> list[Any]:
         """The pymavlink message objects for one command (not yet packed)."""
         m = self.mod
         tgt, comp = self.sysid, VEHICLE_COMPID
         t_us = max(0, round(cmd.t_s * 1e6))
+        if isinstance(cmd, ArmCommand):
+            self._arm_pending = cmd.armed
+            arm = 1.0 if cmd.armed else 0.0
+            return [
+                m.MAVLink_command_long_message(
+                    tgt, comp, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, arm, 0, math.nan, 0, 0, 0, 0
+                )
+            ]
         if isinstance(cmd, StopCommand):
             reason = float(STOP_REASONS.index(cmd.reason))
             nan = math.nan
@@ -460,16 +478,20 @@ class MavlinkCodec(Codec):
             )
         ]
 
-    def encode_command(self, cmd: Command) -> bytes:
+    def encode_command(self, cmd: LinkCommand) -> bytes:
         return b"".join(self.pack_gcs(msg) for msg in self.command_messages(cmd))
 
-    def _command_from(self, msg: Any) -> Command | None:
+    def _command_from(self, msg: Any) -> LinkCommand | None:
         """The command a (ground-station-sent) message stands for; None when it maps to none."""
         m, v = self.mod, self.ctx.vehicle
         typ = msg.get_type()
         if typ == "COMMAND_LONG":
             cmd_id = msg.command
             ridx = int(msg.param3) if math.isfinite(msg.param3) and 0 <= msg.param3 < len(STOP_REASONS) else 0
+            if cmd_id == m.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 1:
+                return ArmCommand(v, 0.0, True)
+            if cmd_id == m.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 0 and math.isnan(msg.param3):
+                return ArmCommand(v, 0.0, False)
             if cmd_id == m.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 0:
                 reason: StopReason = "estop" if msg.param2 == FORCE_DISARM_MAGIC else STOP_REASONS[ridx]
                 return StopCommand(v, 0.0, reason)
@@ -550,7 +572,7 @@ class MavlinkCodec(Codec):
         pose = RigidBodyPose(self.sysid, (msg.x, -msg.y, -msg.z), (qx, -qy, -qz, qw))
         return msg.time_usec * 1e-6, pose
 
-    def decode_command(self, data: bytes) -> Command:
+    def decode_command(self, data: bytes) -> LinkCommand:
         down = self.decode_downlink(data)
         if down.errors:
             raise DecodeError(down.errors[0])
@@ -560,8 +582,10 @@ class MavlinkCodec(Codec):
 
     # --------------------------------------------------------------------------- reports
 
-    def report_messages(self, msg: VehicleMessage) -> list[Any]:
+    def report_messages(self, msg: LinkReport) -> list[Any]:
         m = self.mod
+        if isinstance(msg, ArmAck):
+            return [self._ack_message(m.MAV_CMD_COMPONENT_ARM_DISARM, msg.accepted)]
         if isinstance(msg, FaultReport):
             if self.fault_format == "named_value":
                 t_ms = max(0, round(msg.t_s * 1e3)) & 0xFFFFFFFF
@@ -596,7 +620,7 @@ class MavlinkCodec(Codec):
             out.append(m.MAVLink_named_value_float_message(t_ms, name, val))
         return out
 
-    def encode_report(self, msg: VehicleMessage) -> bytes:
+    def encode_report(self, msg: LinkReport) -> bytes:
         return b"".join(self.pack_vehicle(x) for x in self.report_messages(msg))
 
     def _gamma_count(self) -> int:
@@ -629,6 +653,10 @@ class MavlinkCodec(Codec):
                 out.reports.append(Telemetry(v, 0.0, (("battery_v", msg.voltage_battery * 1e-3),)))
             elif typ == "COMMAND_ACK":
                 out.acks += 1
+                if msg.command == self.mod.MAV_CMD_COMPONENT_ARM_DISARM and self._arm_pending is not None:
+                    accepted = msg.result == self.mod.MAV_RESULT_ACCEPTED
+                    asked, self._arm_pending = self._arm_pending, None
+                    out.reports.append(ArmAck(v, 0.0, asked if accepted else not asked, accepted))
             else:
                 out.ignored += 1
         if named:
@@ -658,7 +686,7 @@ class MavlinkCodec(Codec):
         del self._named_gamma[t_ms]
         return FaultReport(self.ctx.vehicle, t_ms * 1e-3, tuple(parts[i] for i in range(n)))
 
-    def decode_report(self, data: bytes) -> VehicleMessage:
+    def decode_report(self, data: bytes) -> LinkReport:
         up = self.decode_uplink(data)
         if up.errors:
             raise DecodeError(up.errors[0])

@@ -7,6 +7,7 @@ Key expressions, per vehicle (``<prefix>`` defaults to ``ftcc``)::
     <prefix>/<vehicle>/fault      vehicle → ground   FaultReport (wire v1)
     <prefix>/<vehicle>/telemetry  vehicle → ground   Telemetry (wire v1)
     <prefix>/<vehicle>/heartbeat  vehicle → ground   Heartbeat (wire v1)
+    <prefix>/<vehicle>/armed      vehicle → ground   ArmAck, the answer to an ArmCommand (wire v1)
     <prefix>/<vehicle>/alive      liveliness token of the vehicle (presence)
     <prefix>/<vehicle>/gs         liveliness token of the ground station's link to that vehicle
 
@@ -20,7 +21,7 @@ scouting is off unless ``scouting=multicast``. One Zenoh session per process is 
 transport with the same mode and endpoints (reference-counted; closed with its last user).
 Subscribers use ring-buffer handlers polled with ``try_recv`` — no Python runs on Zenoh's threads.
 Publishers batch (``express`` off: express publishers lost up to 60 % of a 200-message burst here) and
-use congestion control DROP, except stop commands and fault reports, which BLOCK.
+use congestion control DROP, except stop and arm commands, fault reports and arm acks, which BLOCK.
 
 Other options: ``lost_after=3``, ``heartbeat_s=1.0`` (the vehicle is lost after that many missed
 heartbeats, or at once when its liveliness token disappears).
@@ -38,13 +39,15 @@ from typing import Any
 import zenoh
 
 from ground_station.messages import (
-    Command,
+    ArmAck,
+    ArmCommand,
     FaultReport,
     Heartbeat,
+    LinkCommand,
+    LinkReport,
     RigidBodyPose,
     StopCommand,
     Telemetry,
-    VehicleMessage,
 )
 
 from .base import DriverContext, DriverError, Liveness, Transport
@@ -55,7 +58,12 @@ log = logging.getLogger(__name__)
 
 ENCODING = "application/octet-stream;ftcc-wire/1"
 POSE_ENCODING = "application/octet-stream;ftcc-pose/1"
-REPORT_LEAVES = {"fault": FaultReport, "telemetry": Telemetry, "heartbeat": Heartbeat}
+REPORT_LEAVES: dict[str, type[LinkReport]] = {
+    "fault": FaultReport,
+    "telemetry": Telemetry,
+    "heartbeat": Heartbeat,
+    "armed": ArmAck,
+}
 RING_CAPACITY = 1024
 _BLOCK = zenoh.CongestionControl.BLOCK
 MAX_SAMPLES_PER_POLL = 4096
@@ -258,14 +266,15 @@ class ZenohTransport(Transport):
     def _close(self) -> None:
         self._release()
 
-    def _send(self, command: Command) -> None:
+    def _send(self, command: LinkCommand) -> None:
         pub = self._pub_cmd
         if pub is None:
             return
         data = self.codec.encode_command(command)
         try:
-            if isinstance(command, StopCommand) and self._session is not None:
-                # A stop must not be dropped by congestion control (setpoints may: the next one follows).
+            if isinstance(command, StopCommand | ArmCommand) and self._session is not None:
+                # A stop or an arm request must not be dropped by congestion control (setpoints may:
+                # the next one follows).
                 self._session.put(self._cmd_key, data, encoding=ENCODING, congestion_control=_BLOCK)
             else:
                 pub.put(data)
@@ -284,8 +293,8 @@ class ZenohTransport(Transport):
             raise DriverError(f"zenoh[{self.vehicle}]: send_pose on a link that is not open")
         self._pub_pose.put(encode_pose(t_s, pose))
 
-    def _poll(self) -> list[VehicleMessage]:
-        out: list[VehicleMessage] = []
+    def _poll(self) -> list[LinkReport]:
+        out: list[LinkReport] = []
         sub, live = self._sub, self._live_sub
         if sub is None or live is None:
             return out

@@ -92,6 +92,23 @@ class StopCommand:
 
 
 Command = MotorPwmCommand | WheelSpeedCommand | StopCommand
+"""What the control loop sends every tick (and on exit)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ArmCommand:
+    """Arm (``armed=True``: the motors may run) or disarm a vehicle. Real-time runs arm every vehicle
+    after preflight and disarm them after the landing (:mod:`ground_station.arming`); a disarmed
+    vehicle ignores motion commands. Sent by :meth:`drivers.base.Transport.arm`, never in a tick."""
+
+    vehicle: str
+    t_s: float
+    armed: bool
+    seq: int = 0
+
+
+LinkCommand = Command | ArmCommand
+"""Everything a link carries from the ground station to a vehicle."""
 
 
 # --------------------------------------------------------------------------- reports (vehicle → ground)
@@ -130,3 +147,20 @@ class Telemetry:
 
 
 VehicleMessage = FaultReport | Heartbeat | Telemetry
+
+
+@dataclass(frozen=True, slots=True)
+class ArmAck:
+    """A vehicle's answer to an :class:`ArmCommand`: ``accepted`` whether it did what was asked,
+    ``armed`` its arm state now. Consumed by the transport (:attr:`drivers.base.Transport.arm_ack`),
+    never handed to the loop."""
+
+    vehicle: str
+    t_s: float
+    armed: bool
+    accepted: bool = True
+    seq: int = 0
+
+
+LinkReport = VehicleMessage | ArmAck
+"""Everything a link carries from a vehicle to the ground station."""

@@ -27,9 +27,11 @@ from drivers.url import DriverUrl
 
 from .config import load_config_dict
 from .messages import (
+    ArmCommand,
     Command,
     FaultReport,
     Heartbeat,
+    LinkCommand,
     MocapFrame,
     MotorPwmCommand,
     RigidBodyPose,
@@ -82,8 +84,9 @@ class _RecordedTransport(Transport):
         self.clock = clock
         self.sent: list[Command] = []
 
-    def _send(self, command: Command) -> None:
-        self.sent.append(command)
+    def _send(self, command: LinkCommand) -> None:
+        if not isinstance(command, ArmCommand):  # a replay never arms; only the loop's commands count
+            self.sent.append(command)
 
     def _poll(self) -> list[VehicleMessage]:
         return self.reports.pop(_ns(self.clock.now()), [])

@@ -57,13 +57,14 @@ from drivers.zenoh_link import (
 )
 from ground_station.clock import Clock
 from ground_station.messages import (
-    Command,
+    ArmAck,
     FaultReport,
     Heartbeat,
+    LinkCommand,
+    LinkReport,
     RigidBodyPose,
     StopCommand,
     Telemetry,
-    VehicleMessage,
 )
 
 log = logging.getLogger(__name__)
@@ -77,12 +78,12 @@ class VehiclePort(Protocol):
 
     stats: LinkStats
 
-    def receive(self) -> list[Command]:
-        """Every command received since the last call (valid ones only). Never blocks."""
+    def receive(self) -> list[LinkCommand]:
+        """Every command received since the last call (valid ones only, arm requests too). Never blocks."""
         ...
 
-    def send(self, msg: VehicleMessage) -> None:
-        """Send one report (fault report, heartbeat, telemetry)."""
+    def send(self, msg: LinkReport) -> None:
+        """Send one report (fault report, heartbeat, telemetry, arm ack)."""
         ...
 
     def close(self) -> None:
@@ -166,9 +167,9 @@ class MavlinkVehiclePort:
             return False
         return True
 
-    def receive(self) -> list[Command]:
+    def receive(self) -> list[LinkCommand]:
         sock = self._sock
-        out: list[Command] = []
+        out: list[LinkCommand] = []
         if sock is None:
             return out
         now = _now(self.clock)
@@ -212,7 +213,7 @@ class MavlinkVehiclePort:
             command = m.MAV_CMD_NAV_LAND
         self._tx(self.codec.command_ack(command))
 
-    def send(self, msg: VehicleMessage) -> None:
+    def send(self, msg: LinkReport) -> None:
         packets = [self.codec.pack_vehicle(x) for x in self.codec.report_messages(msg)]
         if packets and self._tx(b"".join(packets)):
             self.stats.sent += 1
@@ -274,9 +275,9 @@ class CanVehiclePort:
                 ok = False
         return ok
 
-    def receive(self) -> list[Command]:
+    def receive(self) -> list[LinkCommand]:
         bus = self._bus
-        out: list[Command] = []
+        out: list[LinkCommand] = []
         if bus is None:
             return out
         now = _now(self.clock)
@@ -306,7 +307,7 @@ class CanVehiclePort:
         self.stats.received += len(out)
         return out
 
-    def send(self, msg: VehicleMessage) -> None:
+    def send(self, msg: LinkReport) -> None:
         frames = self.codec.report_frames(msg)
         if frames and self._tx(frames):
             self.stats.sent += 1
@@ -372,6 +373,7 @@ class ZenohVehiclePort:
                 FaultReport: s.declare_publisher(o.key(vehicle, "fault"), encoding=enc, congestion_control=block),
                 Telemetry: s.declare_publisher(o.key(vehicle, "telemetry"), encoding=enc),
                 Heartbeat: s.declare_publisher(o.key(vehicle, "heartbeat"), encoding=enc),
+                ArmAck: s.declare_publisher(o.key(vehicle, "armed"), encoding=enc, congestion_control=block),
             }
             self._entities.extend(self._pubs.values())
             self._cmd = s.declare_subscriber(o.key(vehicle, "cmd"), zenoh.handlers.RingChannel(RING_CAPACITY))
@@ -385,8 +387,8 @@ class ZenohVehiclePort:
             self.close()
             raise DriverError(f"zenoh vehicle {vehicle}: cannot declare its keys: {exc}") from exc
 
-    def receive(self) -> list[Command]:
-        out: list[Command] = []
+    def receive(self) -> list[LinkCommand]:
+        out: list[LinkCommand] = []
         if self._session is None:
             return out
         for _ in range(MAX_PER_RECEIVE):
@@ -415,7 +417,7 @@ class ZenohVehiclePort:
         self.stats.received += len(out)
         return out
 
-    def send(self, msg: VehicleMessage) -> None:
+    def send(self, msg: LinkReport) -> None:
         if self._session is None:
             raise DriverError(f"zenoh vehicle {self.vehicle}: send on a closed port")
         try:

@@ -36,6 +36,8 @@ def test_dbc_defines_every_frame_and_cantools_accepts_it() -> None:
     names = {m.name for m in db.messages}
     assert names == {
         "FTCC_Stop",
+        "FTCC_Arm",
+        "FTCC_ArmAck",
         "FTCC_FaultReport",
         "FTCC_WheelSetpoint",
         "FTCC_MotorPwm",
