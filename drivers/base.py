@@ -207,9 +207,9 @@ class Transport(_Lifetime, ABC):
 
     @property
     def armed(self) -> bool:
-        """True once the vehicle accepted the last request, and that request was to arm."""
-        ack = self.arm_ack
-        return ack is not None and ack.accepted and ack.armed and self.arm_requested is True
+        """The vehicle's arm state in its answer to the last request (False before any answer);
+        ``arm_ack.accepted`` tells whether it did what was asked."""
+        return self.arm_ack is not None and self.arm_ack.armed
 
     def poll(self) -> list[VehicleMessage]:
         if not self.is_open:

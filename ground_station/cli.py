@@ -1,6 +1,7 @@
 """``ground-station`` command line: validate, run, replay, ctl (operator commands), natnet tools.
 
-Exit codes: 0 success; 1 run failed (replay: commands differ); 2 bad configuration or usage; 3 preflight no-go.
+Exit codes: 0 success; 1 run failed (replay: commands differ); 2 bad configuration or usage; 3 preflight no-go;
+4 a vehicle did not acknowledge arming (real time: nothing started, every vehicle stopped and disarmed).
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ def _ask_operator() -> bool:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from .arming import ArmRefused
     from .runner import ExperimentRunner, PreflightRefused, default_run_dir
 
     overrides = list(args.set or [])
@@ -137,6 +139,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"preflight: no-go, nothing was moved (see {run_dir / 'preflight.txt'})", file=sys.stderr)
         print(str(exc).splitlines()[-1], file=sys.stderr)
         return 3
+    except ArmRefused as exc:
+        print(f"error: {exc} (see {run_dir / 'events.jsonl'})", file=sys.stderr)
+        return 4
     if not args.quiet:
         _print_table(summary)
         print(f"outputs in {run_dir}/ (summary.json, report.html, log.mcap, events.jsonl, figures/)")

@@ -37,6 +37,7 @@ from drivers.registry import make_mocap_source, make_transport
 from sim_backends.fleet import vehicle_ports, world_from_config
 from sim_backends.world import SimWorld
 
+from .arming import arm_vehicles
 from .clock import Clock, MonotonicClock, SimClock
 from .config import ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
 from .control import uav as uavc
@@ -725,6 +726,8 @@ class ExperimentRunner:
                 tr.open()
             if not self.lockstep and self._preflight_enabled():
                 self._preflight()
+            if not self.lockstep and not self.shadow:
+                arm_vehicles(self, armed=True)  # every vehicle acknowledges, or ArmRefused: nothing starts
             if not self.lockstep and cfg.realtime.spawn_fleet:
                 late = self.clock.now()
                 if late > 0:
@@ -800,6 +803,8 @@ class ExperimentRunner:
                 self.world.advance(1)  # the vehicles read their stop commands
             elif self.fleet:
                 self.clock.sleep_until(self.clock.now() + 0.2)  # let the stop commands arrive
+            if not self.lockstep and not self.shadow:
+                arm_vehicles(self, armed=False)  # after the landing and the stops
             for tr in self.transports.values():
                 tr.close()
             self._stall_stop.set()

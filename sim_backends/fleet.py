@@ -84,6 +84,7 @@ def world_from_config(
         link_outages=tuple((o.vehicle, o.start_s, o.end_s) for o in sim.link_outages if o.vehicle in mine),
         seed=cfg.seed,
         watchdog_s=sim.watchdog_s,
+        require_arm=realtime,  # real-time vehicles start disarmed: the runner arms them after preflight
     )
 
 

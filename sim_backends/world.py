@@ -5,7 +5,10 @@ A :class:`SimWorld` owns one :class:`~sim_backends.quadrotor.QuadrotorBackend` (
 simulated vehicle listens on its own :class:`~drivers.loopback.LoopbackPort` and behaves like the
 real one: it applies the latest command, obeys stop (a UGV brakes; a UAV runs an on-board landing
 failsafe), stops by itself when commands stop arriving (watchdog), emulates its on-board FDD
-(reports γ after a detection delay, with noise), and sends heartbeats.
+(reports γ after a detection delay, with noise), and sends heartbeats. With ``require_arm`` (the
+real-time fleet) a vehicle starts disarmed and ignores setpoints until an arm request arms it; it
+answers every arm request with an :class:`~ground_station.messages.ArmAck` (refused: arming after a
+latched stop, disarming a UAV in the air). Lockstep worlds start armed, as before.
 
 The world knows only physics and the wire: it never imports the loop or the controllers.
 """
@@ -25,6 +28,8 @@ import numpy as np
 from drivers.loopback import LoopbackPort
 from ground_station.clock import SimClock
 from ground_station.messages import (
+    ArmAck,
+    ArmCommand,
     FaultReport,
     Heartbeat,
     MocapFrame,
@@ -85,6 +90,8 @@ class _Onboard:
     last_cmd_t: float = -math.inf
     stopped: bool = False
     latched: bool = False  # stop with reason estop/fault/exit/error latches until the run ends
+    armed: bool = True  # False: setpoints are ignored (counted in ignored_disarmed)
+    ignored_disarmed: int = 0
     gamma_true: tuple[float, ...] = ()
     gamma_change_t: float = -math.inf
     gamma_reported: tuple[float, ...] = ()
@@ -142,6 +149,7 @@ class SimWorld:
     link_outages: tuple[tuple[str, float, float], ...] = ()  # (vehicle, start_s, end_s): radio cut
     seed: int = 0
     watchdog_s: float = 0.5
+    require_arm: bool = False  # vehicles start disarmed and need an ArmCommand (real-time fleet)
     _pending: deque[MocapFrame] = field(default_factory=deque)
 
     def __post_init__(self) -> None:
@@ -166,7 +174,9 @@ class SimWorld:
             )
         self.onboard = {
             s.name: _Onboard(
-                gamma_true=(0.0,) * (4 if s.kind == "uav" else 2), gamma_reported=(0.0,) * (4 if s.kind == "uav" else 2)
+                gamma_true=(0.0,) * (4 if s.kind == "uav" else 2),
+                gamma_reported=(0.0,) * (4 if s.kind == "uav" else 2),
+                armed=not self.require_arm,
             )
             for s in self.specs
         }
@@ -184,14 +194,20 @@ class SimWorld:
             ob = self.onboard[s.name]
             for cmd in port.receive() if port is not None and ob.link_up else ():
                 ob.last_cmd_t = now
-                if isinstance(cmd, StopCommand):
+                if isinstance(cmd, ArmCommand):
+                    assert port is not None
+                    self._arm(s, ob, cmd, now, port)
+                elif isinstance(cmd, StopCommand):
                     if not ob.stopped or not ob.latched:
                         log.info("vehicle %s: stop (%s) received at t=%.4f", s.name, cmd.reason, now)
                     ob.stopped = True
                     ob.latched = ob.latched or cmd.reason in _LATCHING
+                    ob.armed = ob.armed and cmd.reason != "estop"  # an e-stop is a forced disarm
                     self._apply_stop(s)
                 elif ob.latched:
                     continue
+                elif not ob.armed:
+                    ob.ignored_disarmed += 1
                 elif isinstance(cmd, WheelSpeedCommand) and s.kind == "ugv" and self.ground is not None:
                     ob.stopped = False
                     self.ground.set_wheels(self.ugv_index[s.name], cmd.right_radps, cmd.left_radps)
@@ -202,6 +218,22 @@ class SimWorld:
             if not ob.stopped and now - ob.last_cmd_t > self.watchdog_s and ob.last_cmd_t > -math.inf:
                 ob.stopped = True
                 self._apply_stop(s)
+
+    def _arm(self, s: SimVehicleSpec, ob: _Onboard, cmd: ArmCommand, now: float, port: LoopbackPort) -> None:
+        """Arm or disarm on request and answer with an ArmAck. Refused: arming after a latched stop
+        (the run is over for this vehicle), disarming a UAV in the air (it must land first)."""
+        if cmd.armed:
+            ok = not ob.latched
+        else:
+            ok = not (s.kind == "uav" and self.quad is not None and self.quad.state[self.uav_index[s.name], 2] > 0.05)
+            if ok:
+                ob.stopped = True  # motors off, wheels at rest
+                self._apply_stop(s)
+        if ok:
+            ob.armed = cmd.armed
+        log.info("vehicle %s: %s request %s at t=%.4f", s.name, "arm" if cmd.armed else "disarm",
+                 "accepted" if ok else "refused", now)  # fmt: skip
+        port.send(ArmAck(s.name, now, ob.armed, ok, cmd.seq))
 
     def _apply_stop(self, s: SimVehicleSpec) -> None:
         if s.kind == "ugv" and self.ground is not None:

@@ -7,7 +7,8 @@ import os
 import socket
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -275,6 +276,17 @@ def build_link(name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | 
         ground.close()
         raise
     return Link(name, kind, url, ground, vehicle, clock, run_dir, medium, broker)
+
+
+@contextmanager
+def open_link(name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | None = None) -> Iterator[Link]:
+    """:func:`build_link`, handshaken; closed on exit."""
+    lk = build_link(name, kind, tmp_path, broker)
+    try:
+        lk.handshake()
+        yield lk
+    finally:
+        lk.close()
 
 
 # ------------------------------------------------------------------------------------------ samples
