@@ -165,6 +165,17 @@ class MocapSource(_Lifetime, ABC):
     def _poll(self) -> MocapFrame | None:
         """Return the newest frame not yet delivered, or None. Never blocks."""
 
+    #: True for sources whose frames are pushed by a receive thread, so that :meth:`wait_frame` can
+    #: block until one arrives (the real-time loop then runs each tick on the frame, not on a timer).
+    pushes_frames: ClassVar[bool] = False
+
+    def wait_frame(self, timeout_s: float) -> float | None:
+        """Wait up to ``timeout_s`` for a frame not yet delivered; its arrival time (s, driver clock) or None.
+
+        Sources that do not push frames (``pushes_frames`` False) return None at once.
+        """
+        return None
+
 
 class Transport(_Lifetime, ABC):
     """A command link to one vehicle. Implement :meth:`_send` and :meth:`_poll`.

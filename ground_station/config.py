@@ -319,6 +319,11 @@ class RealtimeConfig(_Frozen):
     start_delay_s: PosF = 6.0
     """With spawn_fleet: t = 0 (loop, mission and the fleet's fault schedule) is this long after launch."""
     overrun_warn_ms: PosF = 2.0
+    tick_sync: Literal["mocap", "clock"] = "mocap"
+    """``mocap``: each tick runs on the arrival of the mocap frame due for it (within ±½ period of its
+    time on the fixed grid; without a frame, at the end of that window), so a frame's commands leave
+    within one compute time of its arrival. ``clock``: ticks on the fixed grid, whatever the frames do.
+    Sources that do not push frames (sim, replay) always tick on the clock."""
     preflight: PreflightConfig = PreflightConfig()
     shadow: bool = False
     """Compute and log every command from the live mocap, send none (the safe first step with new code)."""

@@ -232,6 +232,9 @@ class ExperimentRunner:
         self.limits_seen = CommandLimits()
         self.tick_ms: list[float] = []
         self.lateness_ms: list[float] = []
+        self.mocap_sync = (
+            not self.lockstep and cfg.realtime.tick_sync == "mocap" and type(self.mocap).pushes_frames
+        )
         self.e2e_ms: list[float] = []
         self.overruns = 0
         self.skipped_ticks = 0
@@ -679,6 +682,29 @@ class ExperimentRunner:
             if pose is not None and pose.tracking_valid and tr is not None and name not in self.stop_sent:
                 tr.send_pose(now, pose)  # type: ignore[attr-defined]
 
+    def _wait_for_tick(self, deadline: float) -> float:
+        """Real time: wait until tick time; return the time the tick was due (lateness is measured from it).
+
+        Clock sync: the tick is due at ``deadline``. Mocap sync (``realtime.tick_sync: mocap`` and a
+        source that pushes frames): the tick is due when the frame for it arrives, i.e. the first frame
+        from ½ period before ``deadline``; without one by ½ period after, it is due then and runs on
+        the last data (the estimator's hold rules apply). So lateness is the wake-up delay either way.
+        """
+        if not self.mocap_sync:
+            self.clock.sleep_until(deadline)
+            return deadline
+        half = 0.5 * self.inner_dt
+        opens, closes = deadline - half, deadline + half
+        self.clock.sleep_until(opens)
+        now = self.clock.now()
+        if now >= closes:
+            return closes  # already past the window (an overrun): run at once, lateness counted from its end
+        arrival = self.mocap.wait_frame(closes - now)
+        if arrival is not None:
+            return max(opens, arrival)
+        self.clock.sleep_until(closes)
+        return closes
+
     def _watch_stalls(self, stop: Any) -> None:
         """Real time: if one tick runs longer than 0.5 s, record where the loop thread is stuck."""
         import traceback
@@ -762,11 +788,12 @@ class ExperimentRunner:
                     self.world.advance(steps)
                 else:
                     deadline = t_start + (k + 1) * self.inner_dt
-                    self.clock.sleep_until(deadline)
-                    late_s = self.clock.now() - deadline
+                    due = self._wait_for_tick(deadline)
+                    late_s = self.clock.now() - due
                     self.lateness_ms.append(late_s * 1e3)
-                    if late_s > self.inner_dt:  # missed whole periods: skip them, never run a burst
-                        skipped = int(late_s / self.inner_dt)
+                    behind_s = self.clock.now() - deadline
+                    if behind_s > self.inner_dt:  # missed whole periods: skip them, never run a burst
+                        skipped = int(behind_s / self.inner_dt)
                         self._overrun(deadline, late_s, skipped)
                         k += skipped
                     elif late_s * 1e3 > cfg.realtime.overrun_warn_ms:

@@ -190,6 +190,7 @@ class NatNetSource(MocapSource):
         self._data: socket.socket | None = None
         self._recorder: NatNetRecorder | None = None
         self._slot: MocapFrame | None = None
+        self._fresh = threading.Event()  # set when a frame lands in the slot, cleared when it is taken
         # decoder state (receive thread)
         self._version: NatNetVersion | None = self.config.version
         self._clock_hz: float | None = None
@@ -282,10 +283,20 @@ class NatNetSource(MocapSource):
             self._recorder.close()
             self._recorder = None
 
+    pushes_frames = True
+
     def _poll(self) -> MocapFrame | None:
         with self._lock:
             frame, self._slot = self._slot, None
+            self._fresh.clear()
         return frame
+
+    def wait_frame(self, timeout_s: float) -> float | None:
+        if not self._fresh.wait(max(0.0, timeout_s)):
+            return None
+        with self._lock:
+            frame = self._slot
+        return frame.t_s if frame is not None else None
 
     # ------------------------------------------------------------------ public state
     @property
@@ -544,6 +555,7 @@ class NatNetSource(MocapSource):
             if self._slot is not None:
                 self.stats.dropped += 1
             self._slot = frame
+            self._fresh.set()
             self._arrivals.append(now)
             for b in bodies:
                 self._last_valid[b.body_id] = b.tracking_valid

@@ -86,9 +86,10 @@ class MpcSettings:
       eps_rel = 1e-4 let u drift up to 2e-2 m/s² from the optimum in saturated transients; with the
       defaults the returned u was within 1e-3 m/s² of a 1e-9-tolerance solve in those tests.
     - ``exact_if_inactive``: before calling OSQP, compute the unconstrained minimiser U = −H⁻¹q of
-      every block (one small matrix product); if it satisfies every constraint of every block it
-      *is* the QP's optimum (strictly convex QP), so it is returned exactly and OSQP is not called.
-      OSQP runs, warm-started, whenever any constraint would be violated. False: OSQP every tick.
+      every block (a few matrix products); if it satisfies every constraint of every block it *is*
+      the QP's optimum (strictly convex QP), so it is returned exactly and OSQP is not called.
+      OSQP runs, warm-started, whenever a constraint would bind (or an active robot's data is not
+      finite). False: OSQP every tick.
     """
 
     dt_s: float = 0.02
@@ -246,10 +247,23 @@ class FormationMpc:
         self._steps: FloatArray = np.arange(1, np_ + 1, dtype=np.float64)  # i = 1..Np
 
         self._ncon_block = nc + np_
-        a_dense = np.vstack([np.eye(nc), self._count])  # (Nc + Np, Nc) constraint rows of one block
-        self._a_block = sp.csc_matrix(a_dense)
-        self._a_dense_t: FloatArray = np.ascontiguousarray(a_dense.T)
+        self._a_block = sp.csc_matrix(np.vstack([np.eye(nc), self._count]))
         self._neg_hinv: FloatArray = np.asarray(-np.linalg.inv(h), dtype=np.float64)  # U_free = q @ (−H⁻¹) (H symmetric)
+        # q of both axes of a robot straight from its z0 (4,) and flattened reference (4·Np,):
+        # q = z0 @ M + ref @ N, (2·Nc,) = [x block, y block]; the same numbers as the block layout below.
+        phi_qg = phi.T @ (qbar @ gam)  # (2, Nc): rows for p0 and v0
+        qg = qbar @ gam  # (2Np, Nc): rows p1, v1, p2, v2, …
+        m_map = np.zeros((4, 2 * nc))
+        n_map = np.zeros((4 * np_, 2 * nc))
+        for axis in range(2):
+            cols = slice(axis * nc, (axis + 1) * nc)
+            m_map[axis, cols] = phi_qg[0]
+            m_map[axis + 2, cols] = phi_qg[1]
+            n_map[axis::4, cols] = -qg[0::2]
+            n_map[axis + 2 :: 4, cols] = -qg[1::2]
+        self._q_from_z: FloatArray = m_map
+        self._q_from_ref: FloatArray = n_map
+        self._count_t: FloatArray = np.ascontiguousarray(self._count.T)  # (Nc, Np)
         self._osqp_iterate_stale = False  # True after ticks answered without OSQP: re-warm-start it
         self.exact_solves: int = 0  # ticks whose optimum was the unconstrained one (no OSQP call)
         self._h_triu = sp.csc_matrix(np.triu(h))
@@ -271,6 +285,7 @@ class FormationMpc:
         self._y_store: FloatArray = np.zeros((n_max, 2 * self._ncon_block))
         self._solver: osqp.OSQP | None = None
         self._robots: IntArray = np.arange(n_max)  # robots in the current OSQP problem
+        self._all_robots: IntArray = np.arange(n_max)
         if not rebuild_each_tick:
             l0, u0 = self._bounds(np.zeros(2 * n_max))
             self._solver = self._new_solver(n_max, np.zeros(2 * n_max * nc), l0, u0)
@@ -342,19 +357,47 @@ class FormationMpc:
             self._robots = robots
         return self._solver.solve(raise_error=False)
 
-    def _unconstrained_optimum(self, q_blocks: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray | None:
-        """U = −H⁻¹q per block ``(2k, Nc)`` if it satisfies every constraint (then it is the optimum), else None.
+    def _solve_unconstrained(self, z: FloatArray, ref: FloatArray, act: BoolArray) -> FloatArray | None:
+        """The answer of :meth:`solve` when it can be had without OSQP, else None.
 
-        The naive baseline (``rebuild_each_tick``) always goes through OSQP.
+        When every active robot's data is finite and sane, U = −H⁻¹q for every block; if that
+        satisfies every constraint (|u| ≤ u_max, predicted |v| ≤ v_max, which implies the relaxed
+        velocity bounds) it is the optimum of the strictly convex QP, returned exactly. A few
+        matrix products for all robots; the naive baseline (``rebuild_each_tick``) never takes it.
         """
-        if self.rebuild_each_tick:
+        s = self.settings
+        if self.rebuild_each_tick or not s.exact_if_inactive:
             return None
-        u_free = q_blocks @ self._neg_hinv
-        au = u_free @ self._a_dense_t  # (2k, Nc + Np) constraint values
-        shape = au.shape
-        if bool(np.all(au >= lo.reshape(shape))) and bool(np.all(au <= hi.reshape(shape))):
-            return u_free
-        return None
+        m = z.shape[0]
+        all_active = bool(act.all())
+        robots = self._all_robots[:m] if all_active else np.flatnonzero(act)
+        k = robots.shape[0]
+        if k == 0:
+            return None
+        zk = z if all_active else z[robots]
+        rk = (ref if all_active else ref[robots]).reshape(k, -1)
+        with np.errstate(invalid="ignore"):  # NaN compares False: not finite, not sane
+            if not (np.abs(zk).max() <= _SANE_LIMIT and np.abs(rk).max() <= _SANE_LIMIT):
+                return None
+        q = (zk @ self._q_from_z + rk @ self._q_from_ref).reshape(2 * k, -1)  # blocks 2j + axis
+        u = q @ self._neg_hinv  # (2k, Nc)
+        if not np.abs(u).max() <= s.u_max_mps2:
+            return None
+        v_pred = zk[:, 2:4].reshape(2 * k, 1) + s.dt_s * (u @ self._count_t)  # (2k, Np)
+        if not np.abs(v_pred).max() <= s.v_max_mps:
+            return None
+        nc = s.control_horizon
+        x = u.reshape(k, 2, nc)
+        u_seq = np.zeros((self.n_max, nc, 2))
+        u_seq[robots] = x.transpose(0, 2, 1)
+        self._x_store[robots] = u.reshape(k, -1)
+        self._y_store[robots] = 0.0  # no constraint active: zero multipliers (OSQP's warm start if needed next)
+        self._osqp_iterate_stale = True
+        self.exact_solves += 1
+        self.last_inputs = u_seq
+        self.last_info = MpcSolveInfo("solved", 1, True, 0, 0.0, np.zeros(m, bool), exact=True)
+        out: FloatArray = u_seq[:m, 0, :].copy()
+        return out
 
     # ------------------------------------------------------------------ API
 
@@ -410,6 +453,9 @@ class FormationMpc:
         act = np.ones(m, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
         if act.shape != (m,):
             raise ValueError(f"active must have shape ({m},), got {act.shape}")
+        fast = self._solve_unconstrained(z, ref, act)
+        if fast is not None:
+            return fast
         with np.errstate(invalid="ignore"):  # NaN compares False: not finite, not sane
             finite = np.all(np.abs(z) <= _SANE_LIMIT, axis=1) & np.all(np.abs(ref) <= _SANE_LIMIT, axis=(1, 2))
 
@@ -450,34 +496,24 @@ class FormationMpc:
                 braking[robots[over]] = True
             qv = q_blocks.ravel()
 
-            res_x: Any = None
-            res_y: Any = None
-            free = self._unconstrained_optimum(q_blocks, lo, hi) if s.exact_if_inactive else None
-            if free is not None:
-                res_x, res_y = free, np.zeros(lo.shape[0])
-                status, status_val, iters, run_time, ok = "solved", 1, 0, 0.0, True
-                self.exact_solves += 1
-                self._osqp_iterate_stale = True
-            else:
-                try:
-                    if self._osqp_iterate_stale and self._solver is not None and np.array_equal(robots, self._robots):
-                        self._solver.warm_start(x=self._x_store[robots].ravel(), y=self._y_store[robots].ravel())
-                    self._osqp_iterate_stale = False
-                    res = self._run_osqp(robots, qv, lo, hi)
-                    status, status_val = str(res.info.status), int(res.info.status_val)
-                    iters, run_time = int(res.info.iter), float(res.info.run_time)
-                    ok = status_val in _USABLE and res.x is not None and res.y is not None
-                    res_x, res_y = res.x, res.y
-                except (osqp.OSQPException, ValueError, RuntimeError) as exc:  # never let the loop die here
-                    status, status_val, iters, run_time, ok = f"osqp error: {exc!r}", -1, 0, 0.0, False
-                    self._solver = None  # set up afresh next tick
+            try:
+                if self._osqp_iterate_stale and self._solver is not None and np.array_equal(robots, self._robots):
+                    self._solver.warm_start(x=self._x_store[robots].ravel(), y=self._y_store[robots].ravel())
+                self._osqp_iterate_stale = False
+                res = self._run_osqp(robots, qv, lo, hi)
+                status, status_val = str(res.info.status), int(res.info.status_val)
+                iters, run_time = int(res.info.iter), float(res.info.run_time)
+                ok = status_val in _USABLE and res.x is not None and res.y is not None
+            except (osqp.OSQPException, ValueError, RuntimeError) as exc:  # never let the loop die here
+                status, status_val, iters, run_time, ok = f"osqp error: {exc!r}", -1, 0, 0.0, False
+                self._solver = None  # set up afresh next tick
             nonfinite = np.zeros(k, dtype=bool)
             if ok:
-                x = np.array(res_x, dtype=np.float64).reshape(k, 2, nc)  # (robot, axis, step)
+                x = np.array(res.x, dtype=np.float64).reshape(k, 2, nc)  # (robot, axis, step)
                 nonfinite = ~np.all(np.isfinite(x), axis=(1, 2))
                 x = np.clip(np.where(np.isfinite(x), x, 0.0), -s.u_max_mps2, s.u_max_mps2)
                 u_seq[robots] = np.transpose(x, (0, 2, 1))
-                y = np.array(res_y, dtype=np.float64).reshape(k, -1)
+                y = np.array(res.y, dtype=np.float64).reshape(k, -1)
                 keep = ~nonfinite & np.all(np.isfinite(y), axis=1)
                 self._x_store[robots[keep]] = x.reshape(k, -1)[keep]
                 self._y_store[robots[keep]] = y[keep]
@@ -490,7 +526,7 @@ class FormationMpc:
                 if self._solver is not None and not self.rebuild_each_tick:
                     self._solver.warm_start(x=self._x_store[robots].ravel(), y=self._y_store[robots].ravel())
             braking[robots[nonfinite]] = True
-            info = MpcSolveInfo(status, status_val, ok, iters, run_time, braking.copy(), exact=free is not None)
+            info = MpcSolveInfo(status, status_val, ok, iters, run_time, braking.copy())
         if np.any(braking):
             u_seq[np.flatnonzero(braking)] = self.braking_input(z[braking])[:, None, :]
         self.last_inputs = u_seq

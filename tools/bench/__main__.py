@@ -200,7 +200,8 @@ def render(r: Results) -> str:
     w("- Results are unchanged to rounding: the *agree* column above (same inputs), and the *final Δ* column")
     w("  (whole closed-loop runs, where the QP solver's 1e-3 tolerance lets rounding differences grow: up to")
     w("  ≈ 1e-5 m over 20 s with 50 robots, enough to flip a last rounded digit of `summary.json` there).")
-    w("- Not measured here: the real-time loop (issue 6 item 4: lateness, end-to-end latency, memory).")
+    w("- The real-time loop (issue 6 item 4: lateness, end-to-end latency, memory) is measured by")
+    w("  `python -m tools.bench.realtime_bench --write` (its section below is kept when this report is rewritten).")
     w("")
     if r.profile:
         w("## Profile of the paper case (cProfile, own time)")
@@ -213,6 +214,16 @@ def render(r: Results) -> str:
             w(f"| `{name}` | {calls} | {own:.3f} | {cum:.3f} |")
         w("")
     return "\n".join(out)
+
+
+def _kept_realtime_section(doc: Path) -> str:
+    """The real-time loop section (written by ``tools.bench.realtime_bench``) of the old report, kept as is."""
+    from .realtime_bench import BEGIN_MARK, END_MARK
+
+    old = doc.read_text() if doc.exists() else ""
+    if BEGIN_MARK not in old or END_MARK not in old:
+        return ""
+    return "\n" + BEGIN_MARK + old.split(BEGIN_MARK, 1)[1].split(END_MARK, 1)[0] + END_MARK + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -246,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = args.doc if args.doc is not None else (None if quick else DOC)
     if doc is not None and not args.no_doc:
         doc.parent.mkdir(parents=True, exist_ok=True)
-        doc.write_text(text + "\n")
+        doc.write_text(text + "\n" + _kept_realtime_section(doc))
         print(f"\nwritten to {doc}")
     return 0
 

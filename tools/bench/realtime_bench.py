@@ -1,0 +1,232 @@
+"""Real-time loop benchmark (issue 6, item 4): lateness, end-to-end latency and memory of a real-time run.
+
+::
+
+    python -m tools.bench.realtime_bench                    # 60 s per mode + a 10-minute memory run (~14 min)
+    python -m tools.bench.realtime_bench --write            # … and update the marked section of docs/benchmarks.md
+    python -m tools.bench.realtime_bench --memory-s 0       # skip the long memory run
+    python -m tools.bench.realtime_bench --quick            # smoke run (a few seconds, numbers meaningless)
+
+What runs: ``ground-station run config/experiments/hexagon_hil.yaml --realtime --yes`` (1 leader + 6
+followers at 200 Hz; the leader on signed MAVLink, f1–f3 on CAN through the socketcand broker, f4–f6 on
+Zenoh, mocap as NatNet datagrams from the emulator; the fleet in three child processes), exactly as an
+operator starts it, once per tick synchronisation side by side in the same invocation:
+
+* ``tick_sync=mocap`` (the default): each tick runs on the arrival of its mocap frame;
+* ``tick_sync=clock``: ticks on the fixed 200 Hz grid, the frame waits for the next tick (the obvious
+  alternative, and what the program did before).
+
+From each run's ``summary.json`` (``loop``): tick lateness (tick start − the time it was due), compute
+time, end-to-end latency (a NatNet datagram's arrival, stamped by the receive thread → the tick's last
+command handed to the transports), overruns. Memory: the ground-station process' resident set
+(``/proc/PID/status`` ``VmRSS``) sampled every second; peak = ``VmHWM``; growth = least-squares slope of
+RSS over the run after its first minute (MiB per minute), from a separate run of ``--memory-s`` seconds.
+
+Targets (issue 6): lateness p99 ≤ 0.3 ms, no overruns, end-to-end p99 ≤ 2 ms, memory flat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final, TextIO
+
+REPO: Final = Path(__file__).resolve().parents[2]
+CONFIG: Final = REPO / "config" / "experiments" / "hexagon_hil.yaml"
+DOC: Final = REPO / "docs" / "benchmarks.md"
+BEGIN_MARK: Final = "<!-- realtime-bench:begin (python -m tools.bench.realtime_bench --write) -->"
+END_MARK: Final = "<!-- realtime-bench:end -->"
+LATENESS_P99_MS: Final = 0.3
+E2E_P99_MS: Final = 2.0
+
+
+@dataclass
+class RunResult:
+    """One real-time run: its ``summary.json`` loop figures and the RSS samples of the ground station."""
+
+    label: str
+    duration_s: float
+    returncode: int
+    loop: dict[str, Any]
+    rss_mib: list[tuple[float, float]] = field(default_factory=list)  # (s since start, MiB)
+    peak_mib: float | None = None
+    wall_s: float = 0.0
+
+    def pct(self, key: str, which: str) -> float | None:
+        v = self.loop.get(key) or {}
+        x = v.get(which)
+        return None if x is None else float(x)
+
+    def growth_mib_per_min(self, skip_s: float = 60.0) -> float | None:
+        pts = [(t, m) for t, m in self.rss_mib if t >= skip_s]
+        if len(pts) < 10:
+            return None
+        ts, ms = [p[0] / 60.0 for p in pts], [p[1] for p in pts]
+        slope, _ = statistics.linear_regression(ts, ms)
+        return float(slope)
+
+
+def _status_mib(pid: int, key: str) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def run_once(label: str, duration_s: float, overrides: list[str], config: Path, out: Path) -> RunResult:
+    """Start one real-time run as an operator would, sample its memory, return its figures."""
+    cmd = [
+        sys.executable, "-m", "ground_station.cli", "run", str(config), "--realtime", "--yes", "-q",
+        "--out", str(out), "--set", f"duration_s={duration_s}", "--set", "outputs.figures=false",
+        "--set", "outputs.report=false",
+    ]  # fmt: skip
+    for o in overrides:
+        cmd += ["--set", o]
+    t0 = time.monotonic()
+    log = open(out.with_suffix(".log"), "w")  # noqa: SIM115 - closed below, after the child ends
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+    rss: list[tuple[float, float]] = []
+    peak: float | None = None
+    while proc.poll() is None:
+        m = _status_mib(proc.pid, "VmRSS")
+        hwm = _status_mib(proc.pid, "VmHWM")
+        if m is not None:
+            rss.append((time.monotonic() - t0, m))
+        if hwm is not None:
+            peak = hwm
+        time.sleep(1.0)
+    log.close()
+    wall = time.monotonic() - t0
+    summary_path = out / "summary.json"
+    loop = json.loads(summary_path.read_text()).get("loop", {}) if summary_path.exists() else {}
+    return RunResult(label, duration_s, proc.returncode, loop, rss, peak, wall)
+
+
+def _f(x: float | None, digits: int = 3) -> str:
+    return "–" if x is None else f"{x:.{digits}f}"
+
+
+def render(runs: list[RunResult], memory: RunResult | None, command: str, quick: bool) -> str:
+    out: list[str] = []
+    w = out.append
+    load = os.getloadavg()
+    w("## Real-time loop (1 + 6 over MAVLink, CAN and Zenoh, 200 Hz)")
+    w("")
+    w(f"Measured {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC with `{command}`"
+      f"{' (QUICK smoke run: numbers meaningless)' if quick else ''}; load average at the end "
+      f"{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f}; python {platform.python_version()}, "
+      f"{os.cpu_count()} cores.")  # fmt: skip
+    w("")
+    w("`config/experiments/hexagon_hil.yaml` run as the operator starts it (`ground-station run … --realtime --yes`),")
+    w("the fleet in three child processes on the same 2 cores. *Lateness*: tick start − the time the tick was due;")
+    w("*e2e*: a NatNet datagram's arrival (receive thread) → the tick's commands handed to the transports.")
+    w("")
+    w("| tick sync | duration [s] | lateness p50 / p99 / max [ms] | compute p50 / p99 [ms] "
+      "| e2e p50 / p99 / max [ms] | overruns | peak RSS [MiB] | status |")  # fmt: skip
+    w("|---|---:|---:|---:|---:|---:|---:|---|")
+    for r in runs:
+        late99, e2e99 = r.pct("lateness_ms", "p99"), r.pct("e2e_latency_ms", "p99")
+        overruns = int(r.loop.get("overruns", -1)) if r.loop else -1
+        met = (
+            r.returncode == 0
+            and late99 is not None
+            and late99 <= LATENESS_P99_MS
+            and e2e99 is not None
+            and e2e99 <= E2E_P99_MS
+            and overruns == 0
+        )
+        status = "met" if met else ("**run failed**" if r.returncode != 0 else "**not met**")
+        w(f"| {r.label} | {r.duration_s:g} "
+          f"| {_f(r.pct('lateness_ms', 'p50'))} / {_f(late99)} / {_f(r.pct('lateness_ms', 'max'))} "
+          f"| {_f(r.pct('tick_compute_ms', 'p50'))} / {_f(r.pct('tick_compute_ms', 'p99'))} "
+          f"| {_f(r.pct('e2e_latency_ms', 'p50'))} / {_f(e2e99)} / {_f(r.pct('e2e_latency_ms', 'max'))} "
+          f"| {overruns} | {_f(r.peak_mib, 1)} | {status} |")  # fmt: skip
+    if len(runs) == 2:
+        a, b = (r.pct("e2e_latency_ms", "p50") for r in runs)
+        c, d = (r.pct("e2e_latency_ms", "p99") for r in runs)
+        if a and b and c and d:
+            w("")
+            w(f"End-to-end latency, clock-synchronised ÷ mocap-synchronised: p50 {b / a:.2f}×, p99 {d / c:.2f}×.")
+    w("")
+    w(f"Targets: lateness p99 ≤ {LATENESS_P99_MS} ms, no overruns, e2e p99 ≤ {E2E_P99_MS} ms.")
+    if memory is not None:
+        g = memory.growth_mib_per_min()
+        first = memory.rss_mib[min(len(memory.rss_mib) - 1, 60)][1] if memory.rss_mib else None
+        last = memory.rss_mib[-1][1] if memory.rss_mib else None
+        w("")
+        w(f"Memory over a {memory.duration_s:g} s run (tick sync mocap, returncode {memory.returncode}): "
+          f"RSS {_f(first, 1)} MiB after 1 min, {_f(last, 1)} MiB at the end, peak {_f(memory.peak_mib, 1)} MiB, "
+          f"growth after the first minute {_f(g, 3)} MiB/min "
+          f"({'flat' if g is not None and abs(g) < 0.5 else 'not flat'}: < 0.5 MiB/min counts as flat); "
+          f"{memory.loop.get('overruns', '–')} overruns, lateness p99 {_f(memory.pct('lateness_ms', 'p99'))} ms, "
+          f"e2e p99 {_f(memory.pct('e2e_latency_ms', 'p99'))} ms.")  # fmt: skip
+    return "\n".join(out)
+
+
+def write_section(doc: Path, text: str) -> None:
+    """Replace the marked section of ``doc`` (append it if there is none)."""
+    old = doc.read_text() if doc.exists() else ""
+    block = f"{BEGIN_MARK}\n{text}\n{END_MARK}"
+    if BEGIN_MARK in old and END_MARK in old:
+        head, rest = old.split(BEGIN_MARK, 1)
+        tail = rest.split(END_MARK, 1)[1]
+        new = head + block + tail
+    else:
+        new = old.rstrip() + "\n\n" + block + "\n"
+    doc.write_text(new)
+
+
+def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
+    out = stdout if stdout is not None else sys.stdout
+    p = argparse.ArgumentParser(prog="python -m tools.bench.realtime_bench", description=__doc__.split("\n", 1)[0])
+    p.add_argument("--duration-s", type=float, default=60.0, help="length of each side-by-side run")
+    p.add_argument("--memory-s", type=float, default=600.0, help="length of the memory run (0: skip)")
+    p.add_argument("--config", type=Path, default=CONFIG)
+    p.add_argument("--quick", action="store_true", help="smoke run: 2 s, no memory run")
+    p.add_argument("--write", action="store_true", help=f"update the marked section of {DOC.name}")
+    p.add_argument("--doc", type=Path, default=DOC)
+    p.add_argument("--keep", type=Path, default=None, help="keep the run directories here")
+    args = p.parse_args(argv)
+    duration = 2.0 if args.quick else args.duration_s
+    memory_s = 0.0 if args.quick else args.memory_s
+    extra = ["realtime.start_delay_s=3"] if args.quick else []
+    command = "python -m tools.bench.realtime_bench " + shlex.join(argv if argv is not None else sys.argv[1:])
+    with tempfile.TemporaryDirectory() as tmp:
+        base = args.keep if args.keep is not None else Path(tmp)
+        base.mkdir(parents=True, exist_ok=True)
+        runs = []
+        for sync in ("mocap", "clock"):
+            print(f"real-time run, tick_sync={sync}, {duration:g} s …", file=out, flush=True)
+            runs.append(run_once(sync, duration, [f"realtime.tick_sync={sync}", *extra], args.config, base / sync))
+        memory = None
+        if memory_s > 0:
+            print(f"memory run, {memory_s:g} s …", file=out, flush=True)
+            memory = run_once("mocap", memory_s, ["realtime.tick_sync=mocap"], args.config, base / "memory")
+    text = render(runs, memory, command, bool(args.quick))
+    print(text, file=out)
+    if args.write:
+        write_section(args.doc, text)
+        print(f"\nwritten to {args.doc}", file=out)
+    failed = [r.label for r in [*runs, *([memory] if memory else [])] if r.returncode != 0]
+    if failed:
+        print(f"runs failed: {failed} (see their .log files)", file=out)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
