@@ -49,7 +49,9 @@ def team_config_dict(
     ]
     followers: dict[str, dict[str, float]] = {}
     for j, slot in enumerate(shape):
-        a = math.radians(slot.angle_deg) + float(rng.uniform(-0.05, 0.05))
+        # displaced by up to ±0.1 m radially and ±0.05 m along the circle (an angle that shrinks with the
+        # radius), so that neighbours at least 0.75 m apart start well outside their safety distance
+        a = math.radians(slot.angle_deg) + float(rng.uniform(-0.05, 0.05)) / max(1.0, slot.distance_m)
         r = slot.distance_m + float(rng.uniform(-0.1, 0.1))
         name = f"f{j + 1}"
         vehicles.append(
