@@ -556,6 +556,7 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             issues.append((f"vehicles[{i}].forward_mocap", f"{scheme} cannot carry poses (mavlink or zenoh can)"))
         if cfg.mode == "realtime" and scheme == "loopback":
             issues.append((f"vehicles[{i}].transport", "loopback:// works only in lockstep; use mavlink/can/zenoh"))
+    issues += _unsafe_starts(cfg)
     f = cfg.formation
     if f.leader not in names:
         issues.append(("formation.leader", f"no vehicle named {f.leader!r}"))
@@ -638,6 +639,27 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             )
         except (ValueError, KeyError) as exc:
             issues.append(("controller.uav", str(exc)))
+    return issues
+
+
+def _unsafe_starts(cfg: ExperimentConfig) -> list[tuple[str, str]]:
+    """Ground robots that start closer than their safety distance (the sum of their safety radii):
+    no avoidance scheme can undo a start inside the safety distance, so it is refused."""
+    issues: list[tuple[str, str]] = []
+    ugvs = [(i, v) for i, v in enumerate(cfg.vehicles) if isinstance(v, UgvVehicleConfig) and v.enabled]
+    for a, (i, vi) in enumerate(ugvs):
+        for j, vj in ugvs[a + 1 :]:
+            d = math.hypot(vj.initial_pose.x_m - vi.initial_pose.x_m, vj.initial_pose.y_m - vi.initial_pose.y_m)
+            ds = vi.limits.safety_radius_m + vj.limits.safety_radius_m
+            if d < ds:
+                issues.append(
+                    (
+                        f"vehicles[{j}].initial_pose",
+                        f"{vj.name!r} starts {d:.3f} m from {vi.name!r} (vehicles[{i}]); ground robots must "
+                        f"start at least their safety distance {ds:.3f} m apart "
+                        f"(safety radii {vi.limits.safety_radius_m:g} + {vj.limits.safety_radius_m:g} m)",
+                    )
+                )
     return issues
 
 

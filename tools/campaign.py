@@ -32,42 +32,76 @@ OPTIONS = {
 }
 
 
-def scenario(seed: int, duration_s: float = 40.0) -> dict[str, Any]:
+def scenario(seed: int, duration_s: float = 45.0) -> dict[str, Any]:
     """A random fault scenario as a raw experiment dict (validated by the normal config loader)."""
+    return drawn_scenario(seed, duration_s)[0]
+
+
+def drawn_scenario(seed: int, duration_s: float = 45.0) -> tuple[dict[str, Any], int]:
+    """:func:`scenario` and how many times its start was redrawn because two ground robots started
+    closer than their safety distance (the config loader refuses such a start)."""
+    from ground_station.config import ConfigError, load_config_dict
     from ground_station.ftcc.shapes import DEFAULT_SHAPES
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 7))
     shape = DEFAULT_SHAPES[n]
-    vehicles: list[dict[str, Any]] = [
-        {
-            "name": "leader",
-            "kind": "uav",
-            "rigid_body_id": 1,
-            "transport": "loopback://leader",
-            "initial_pose": {"x_m": -0.6, "y_m": 0.0},
-        }
-    ]
-    followers = {}
-    for j, slot in enumerate(shape):
-        # start near the slot, displaced at random (but never on top of each other)
-        a = math.radians(slot.angle_deg) + rng.uniform(-0.3, 0.3)
-        r = slot.distance_m + rng.uniform(-0.2, 0.3)
-        name = f"f{j + 1}"
-        vehicles.append(
+    redrawn = 0
+    while True:
+        vehicles: list[dict[str, Any]] = [
             {
-                "name": name,
-                "kind": "ugv",
-                "rigid_body_id": j + 2,
-                "transport": "loopback://" + name,
-                "initial_pose": {
-                    "x_m": -0.6 + r * math.cos(a),
-                    "y_m": r * math.sin(a),
-                    "heading_deg": float(rng.uniform(-180, 180)),
-                },
+                "name": "leader",
+                "kind": "uav",
+                "rigid_body_id": 1,
+                "transport": "loopback://leader",
+                "initial_pose": {"x_m": -0.6, "y_m": 0.0},
             }
-        )
-        followers[name] = {"distance_m": slot.distance_m, "angle_deg": slot.angle_deg}
+        ]
+        followers = {}
+        for j, slot in enumerate(shape):
+            # start near the slot, displaced at random
+            a = math.radians(slot.angle_deg) + rng.uniform(-0.3, 0.3)
+            r = slot.distance_m + rng.uniform(-0.2, 0.3)
+            name = f"f{j + 1}"
+            vehicles.append(
+                {
+                    "name": name,
+                    "kind": "ugv",
+                    "rigid_body_id": j + 2,
+                    "transport": "loopback://" + name,
+                    "initial_pose": {
+                        "x_m": -0.6 + r * math.cos(a),
+                        "y_m": r * math.sin(a),
+                        "heading_deg": float(rng.uniform(-180, 180)),
+                    },
+                }
+            )
+            followers[name] = {"distance_m": slot.distance_m, "angle_deg": slot.angle_deg}
+        raw: dict[str, Any] = {
+            "version": 1,
+            "experiment": f"campaign_{seed}",
+            "seed": seed,
+            "duration_s": duration_s,
+            "vehicles": vehicles,
+            "formation": {"leader": "leader", "followers": followers},
+            "trajectory": {
+                "takeoff_start_s": 0.5,
+                "takeoff_duration_s": 3.0,
+                "path_start_s": 6.0,
+                "path": {"type": "line", "end_m": [0.6, 0.0], "speed_mps": 0.04},
+            },
+            "controller": {"rate_hz": 50, "uav_inner_multiple": 2},
+            "simulation": {"physics_rate_hz": 500, "mocap": {"rate_hz": 100}, "faults": []},
+            "outputs": {"mcap": False, "figures": False, "metrics_window_s": 5.0},
+        }
+        try:
+            load_config_dict(raw, f"scenario {seed}")
+        except ConfigError as exc:
+            if not any(path.endswith(".initial_pose") for path, _ in exc.issues):
+                raise
+            redrawn += 1  # two robots start inside their safety distance: draw the start again
+            continue
+        break
     n_faults = 1 if n == 2 else int(rng.integers(1, 3))
     faulty = rng.choice(n, size=n_faults, replace=False)
     faults = []
@@ -76,23 +110,8 @@ def scenario(seed: int, duration_s: float = 40.0) -> dict[str, Any]:
         g = float(rng.uniform(0.75, 1.0)) if severe else float(rng.uniform(0.15, 0.5))
         wheel = [g, 0.0] if rng.random() < 0.5 else [0.0, g]
         faults.append({"t_s": round(float(rng.uniform(12.0, 22.0)), 2), "vehicle": f"f{j + 1}", "gamma": wheel})
-    return {
-        "version": 1,
-        "experiment": f"campaign_{seed}",
-        "seed": seed,
-        "duration_s": duration_s,
-        "vehicles": vehicles,
-        "formation": {"leader": "leader", "followers": followers},
-        "trajectory": {
-            "takeoff_start_s": 0.5,
-            "takeoff_duration_s": 3.0,
-            "path_start_s": 6.0,
-            "path": {"type": "line", "end_m": [0.6, 0.0], "speed_mps": 0.04},
-        },
-        "controller": {"rate_hz": 50, "uav_inner_multiple": 2},
-        "simulation": {"physics_rate_hz": 500, "mocap": {"rate_hz": 100}, "faults": faults},
-        "outputs": {"mcap": False, "figures": False, "metrics_window_s": 5.0},
-    }
+    raw["simulation"]["faults"] = faults
+    return raw, redrawn
 
 
 def run_one(args: tuple[int, str, float]) -> dict[str, Any]:
@@ -100,7 +119,7 @@ def run_one(args: tuple[int, str, float]) -> dict[str, Any]:
     from ground_station.config import load_config_dict
     from ground_station.runner import ExperimentRunner
 
-    raw = scenario(seed, duration_s)
+    raw, redrawn = drawn_scenario(seed, duration_s)
     raw["ftcc"] = {"assignment_cost": "squared_distance", "collision": OPTIONS[option]}
     cfg = load_config_dict(raw, f"scenario {seed}")
     with tempfile.TemporaryDirectory() as d:
@@ -114,6 +133,7 @@ def run_one(args: tuple[int, str, float]) -> dict[str, Any]:
         "option": option,
         "followers": len(summary["formation"]),
         "faults": raw["simulation"]["faults"],
+        "start_redrawn": redrawn,
         "min_separation_m": summary["min_ground_separation_m"],
         "collision": summary["min_ground_separation_m"] is not None and summary["min_ground_separation_m"] < safety,
         "reached_formation": reached,
@@ -141,11 +161,16 @@ def report(results: list[dict[str, Any]]) -> dict[str, Any]:
                 "max": round(max(rec), 2) if rec else None,
             },
             "collided_seeds": [r["seed"] for r in rs if r["collision"]],
+            "not_reached_seeds": [r["seed"] for r in rs if not r["reached_formation"]],
+            "starts_redrawn": {
+                "scenarios": sum(1 for r in rs if r.get("start_redrawn")),
+                "draws": sum(r.get("start_redrawn", 0) for r in rs),
+            },
         }
     return out
 
 
-def markdown(rep: dict[str, Any], command: str, elapsed_s: float, n_runs: int, duration_s: float = 40.0) -> str:
+def markdown(rep: dict[str, Any], command: str, elapsed_s: float, n_runs: int, duration_s: float = 45.0) -> str:
     """The campaign's result as the ``docs/campaign.md`` page."""
     lines = [
         "# Monte-Carlo fault campaign",
@@ -153,7 +178,8 @@ def markdown(rep: dict[str, Any], command: str, elapsed_s: float, n_runs: int, d
         f"Command: `{command}` ({n_runs} lockstep runs in {elapsed_s:.0f} s on this 2-core machine).",
         "",
         "Each scenario (seeded, the same scenarios for every option): 1 leader + 2..6 followers in the library",
-        "shape for their count, started near their slots with random offsets and headings; one or two faulty",
+        "shape for their count, started near their slots with random offsets and headings (a start with two",
+        "robots closer than their safety distance is refused by the config check and drawn again); one or two faulty",
         "robots (the first severe, γ ∈ [0.75, 1]; a second one severe or degraded, γ ∈ [0.15, 0.5]) at random",
         f"times in 12–22 s; the leader flies a 1.2 m straight leg at 0.04 m/s; {duration_s:.0f} s; assignment cost",
         "`squared_distance`; physics 500 Hz, control 50 Hz. *Collision*: two ground robots closer than the",
@@ -178,6 +204,15 @@ def markdown(rep: dict[str, Any], command: str, elapsed_s: float, n_runs: int, d
     ]
     for opt, r in rep.items():
         lines.append(f"- {opt}: {r['collided_seeds'] or 'none'}")
+    lines += ["", "Seeds that did not reach the new formation, per option:", ""]
+    for opt, r in rep.items():
+        lines.append(f"- {opt}: {r['not_reached_seeds'] or 'none'}")
+    redrawn = next(iter(rep.values()))["starts_redrawn"] if rep else {"scenarios": 0, "draws": 0}
+    lines += [
+        "",
+        f"Starts drawn again (two robots inside their safety distance): {redrawn['scenarios']} scenario(s), "
+        f"{redrawn['draws']} draw(s).",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -187,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first-seed", type=int, default=1000)
     p.add_argument("--options", default="impedance,cbf,both", help="comma list of " + ",".join(OPTIONS))
     p.add_argument("--workers", type=int, default=mp.cpu_count())
-    p.add_argument("--duration", type=float, default=40.0)
+    p.add_argument("--duration", type=float, default=45.0, help="seconds per run (faults at 12–22 s)")
     p.add_argument("--out", type=Path, help="write the full results and the report as JSON")
     p.add_argument("--markdown", type=Path, help="write the report as a markdown page (docs/campaign.md)")
     a = p.parse_args(argv)
