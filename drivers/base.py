@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -43,6 +43,9 @@ class DriverContext:
     medium: Any = None  # drivers.loopback.LoopbackMedium in lockstep
     world: Any = None  # a pose provider for sim:// mocap (sim_backends.world.SimWorld)
     codec: CodecContext | None = None
+    # where a driver records run events (ground_station.runlog.RunLog.event's signature:
+    # ``events(t_s, type, vehicle, level=2, **fields)``); None: python logging only
+    events: Callable[..., object] | None = None
 
 
 @dataclass(slots=True)
@@ -54,14 +57,22 @@ class LinkStats:
     dropped: int = 0
     decode_errors: int = 0
     last_error: str = ""
+    # connection-oriented links (CAN over socketcand): is the connection up, how often it was lost
+    # and reopened; connectionless links keep the defaults
+    connected: bool = True
+    disconnects: int = 0
+    reconnects: int = 0
 
-    def as_dict(self) -> dict[str, int | str]:
+    def as_dict(self) -> dict[str, int | str | bool]:
         return {
             "sent": self.sent,
             "received": self.received,
             "dropped": self.dropped,
             "decode_errors": self.decode_errors,
             "last_error": self.last_error,
+            "connected": self.connected,
+            "disconnects": self.disconnects,
+            "reconnects": self.reconnects,
         }
 
 

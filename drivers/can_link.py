@@ -2,8 +2,9 @@
 
 URLs (the interface is chosen by the scheme)::
 
-    can+socketcand://HOST:PORT?channel=vcan0   python-can's socketcand client (a socketcand daemon on
-                                               the robot, or sim_backends.socketcand_broker in CI)
+    can+socketcand://HOST:PORT?channel=vcan0   a socketcand client (drivers.can_bus.SocketcandClient) to a
+                                               socketcand daemon on the robot, or to
+                                               sim_backends.socketcand_broker in CI; reconnects by itself
     can+socketcan://can0                       Linux SocketCAN (the lab)
     can+virtual://bus0                         python-can's in-process virtual bus (tests)
 
@@ -19,25 +20,24 @@ format (python-can's CanutilsLogWriter; time = run clock), readable by ``can.Log
 from __future__ import annotations
 
 import logging
-import socket
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import can
 
+from ground_station.clock import Clock
 from ground_station.messages import Heartbeat, LinkCommand, LinkReport
 
 from .background_io import BackgroundWriter, acquire_shared, release_shared
-from .base import DriverContext, DriverError, Liveness, Transport
+from .base import DriverContext, DriverError, LinkStats, Liveness, Transport
+from .can_bus import CanPort, LinkEvent, SocketcandClient
 from .can_codec import CanCodec, CanFrame
-from .codec import DecodeError
 from .url import DriverUrl, DriverUrlError
 
 log = logging.getLogger(__name__)
 
 INTERFACES = {"can+socketcand": "socketcand", "can+socketcan": "socketcan", "can+virtual": "virtual"}
-MAX_FRAMES_PER_POLL = 4096
 
 
 # ------------------------------------------------------------------------------------------ options
@@ -78,33 +78,24 @@ class CanOptions:
             dbc=Path(dbc) if dbc else None,
         )
 
+    @property
+    def reconnects(self) -> bool:
+        """A socketcand connection is reopened when it fails (a kernel or virtual bus has no connection)."""
+        return self.interface == "socketcand"
+
     def open_bus(self) -> can.BusABC:
-        """Open the python-can bus. A socketcand daemon that is not there fails at once (python-can's
-        own client would retry for 10 s)."""
+        """Open the bus; a socketcand daemon that is not there or does not answer fails within
+        :data:`drivers.can_bus.CONNECT_TIMEOUT_S`."""
         if self.interface == "socketcand":
             assert self.port is not None
-            try:
-                probe = socket.create_connection((self.host, self.port), timeout=2.0)
-            except OSError as exc:
-                raise DriverError(f"socketcand {self.host}:{self.port} is not reachable: {exc}") from exc
-            probe.close()
-            return can.Bus(interface="socketcand", channel=self.channel, host=self.host, port=self.port, tcp_tune=True)
+            return SocketcandClient(channel=self.channel, host=self.host, port=self.port)
         return can.Bus(interface=self.interface, channel=self.channel)
 
-
-def to_message(frame: CanFrame, t_s: float, channel: str, is_rx: bool) -> can.Message:
-    return can.Message(
-        timestamp=t_s,
-        arbitration_id=frame.arbitration_id,
-        data=frame.data,
-        is_extended_id=frame.is_extended_id,
-        channel=channel,
-        is_rx=is_rx,
-    )
-
-
-def from_message(msg: can.Message) -> CanFrame:
-    return CanFrame(msg.arbitration_id, bytes(msg.data), bool(msg.is_extended_id))
+    def make_port(
+        self, name: str, stats: LinkStats, clock: Clock | None, on_event: Callable[[LinkEvent], None] | None = None
+    ) -> CanPort:
+        """This node's :class:`~drivers.can_bus.CanPort` on the bus (not yet open)."""
+        return CanPort(name, self.open_bus, self.channel, stats, clock, reconnect=self.reconnects, on_event=on_event)
 
 
 # ------------------------------------------------------------------------------------------ log
@@ -133,14 +124,18 @@ class CanLog:
             release_shared(self.path)
 
 
-# ------------------------------------------------------------------------------------------ liveness
-
-
 # ------------------------------------------------------------------------------------------ transport
 
 
 class CanTransport(Transport):
-    """Ground-station end of the CAN link to one vehicle (node)."""
+    """Ground-station end of the CAN link to one vehicle (node).
+
+    Over socketcand the connection is watched: when it is lost (daemon or broker restarted) the link
+    is down at once (``link_alive`` false, ``stats.connected`` false, a ``link_lost`` event), a
+    background thread reconnects with backoff (a ``link_reconnected`` event), and the link is alive
+    again with the vehicle's next heartbeat. Sends never wait for any of it; while the link is down
+    they are counted as dropped.
+    """
 
     scheme = "can+socketcand"
 
@@ -154,23 +149,26 @@ class CanTransport(Transport):
         except ValueError as exc:
             raise DriverUrlError(f"{url.raw!r}: {exc}") from exc
         self.liveness = Liveness(f"can[{vehicle}]", self.options.heartbeat_s, self.options.lost_after)
-        self._bus: can.BusABC | None = None
+        self.port = self.options.make_port(f"can[{vehicle}]", self.stats, ctx.clock, self._on_link_event)
         self._log: CanLog | None = None
         self._next_heartbeat_s = 0.0
         self._hb_seq = 0
-        self.ignored = 0
 
     @property
     def node(self) -> int:
         return self.codec.node
 
+    @property
+    def ignored(self) -> int:
+        return self.port.ignored
+
     def _open(self) -> None:
         try:
-            self._bus = self.options.open_bus()
-        except (can.CanError, OSError, ValueError, TimeoutError) as exc:
-            raise DriverError(f"can[{self.vehicle}]: cannot open {self.url.raw}: {exc}") from exc
+            self.port.open()
+        except DriverError as exc:
+            raise DriverError(f"can[{self.vehicle}]: cannot open {self.url.raw}: {exc.__cause__ or exc}") from exc
         if self.ctx.run_dir is not None:
-            self._log = CanLog(Path(self.ctx.run_dir) / "can.log", self.options.channel)
+            self._log = self.port.log = CanLog(Path(self.ctx.run_dir) / "can.log", self.options.channel)
         now = self.ctx.clock.now()
         self.liveness.start(now)
         self._next_heartbeat_s = now
@@ -179,98 +177,57 @@ class CanTransport(Transport):
 
     def _close(self) -> None:
         try:
-            if self._bus is not None:
-                self._bus.shutdown()
+            self.port.close()
         finally:
-            self._bus = None
+            self.port.log = None
             if self._log is not None:
                 self._log.close()
                 self._log = None
 
-    def _transmit(self, frames: list[CanFrame]) -> None:
-        bus = self._bus
-        if bus is None:
-            return
-        now = self.ctx.clock.now()
-        for f in frames:
-            msg = to_message(f, now, self.options.channel, is_rx=False)
-            try:
-                bus.send(msg, timeout=0.0)
-            except (can.CanError, OSError) as exc:
-                self.stats.dropped += 1
-                self.stats.last_error = f"send: {exc}"
-                continue
-            if self._log is not None:
-                self._log.write(msg)
+    def _on_link_event(self, ev: LinkEvent) -> None:
+        if not ev.up:
+            self.liveness.update(ev.t_s, present=False)
+        else:
+            self._next_heartbeat_s = ev.t_s  # tell the vehicle at once that we are back
+        if self.ctx.events is not None:
+            if ev.up:
+                self.ctx.events(ev.t_s, "link_reconnected", self.vehicle, level=3, transport="can",
+                                attempts=ev.attempts, down_s=round(ev.down_s, 3))  # fmt: skip
+            else:
+                self.ctx.events(ev.t_s, "link_lost", self.vehicle, level=3, transport="can", cause=ev.detail)
 
     def _send(self, command: LinkCommand) -> None:
-        self._transmit(self.codec.command_frames(command))
+        self.port.transmit(self.codec.command_frames(command))
 
     def send_raw(self, frame: CanFrame) -> None:
         """Send one frame as it is (fault injection in tests)."""
-        self._transmit([frame])
+        self.port.transmit([frame])
 
     def _heartbeat_if_due(self, now: float) -> None:
         if now + 1e-9 >= self._next_heartbeat_s:
             self._hb_seq = (self._hb_seq + 1) & 0xFF
-            self._transmit([self.codec.gs_heartbeat_frame(self._hb_seq)])
+            self.port.transmit([self.codec.gs_heartbeat_frame(self._hb_seq)])
             self._next_heartbeat_s = now + self.options.heartbeat_s
 
     def _poll(self) -> list[LinkReport]:
-        bus = self._bus
-        out: list[LinkReport] = []
-        if bus is None:
-            return out
         now = self.ctx.clock.now()
-        for _ in range(MAX_FRAMES_PER_POLL):
-            try:
-                msg = bus.recv(timeout=0.0)
-            except (can.CanError, OSError) as exc:
-                self.stats.last_error = f"recv: {exc}"
-                break
-            if msg is None:
-                break
-            if msg.is_error_frame or msg.is_remote_frame:
-                self.ignored += 1
-                continue
-            frame = from_message(msg)
-            if not self.codec.is_uplink_from_me(frame):
-                self.ignored += 1
-                continue
-            if self._log is not None:
-                self._log.write(_restamp(msg, now, self.options.channel))
-            try:
-                report = self.codec.report_from_frame(frame, now)
-            except DecodeError as exc:
-                self.stats.decode_errors += 1
-                self.stats.last_error = str(exc)
-                continue
+        out: list[LinkReport] = []
+        for report in self.port.receive(self.codec.is_uplink_from_me, lambda f: self.codec.report_from_frame(f, now)):
             if report is None:
                 continue
             if isinstance(report, Heartbeat):
                 self.liveness.beat(now)
             out.append(replace(report, t_s=now))
         self._heartbeat_if_due(now)
-        self.liveness.update(now)
+        self.liveness.update(now, present=self.port.connected)
         if self._log is not None:
             self._log.flush()
         return out
 
     def link_alive(self, now_s: float) -> bool:
-        return self.liveness.alive(now_s)
+        """True while the connection (socketcand) is up and the vehicle's heartbeats arrive."""
+        return self.port.connected and self.liveness.alive(now_s)
 
     @property
     def lost(self) -> bool:
         return self.liveness.lost
-
-
-def _restamp(msg: can.Message, t_s: float, channel: Any) -> can.Message:
-    return can.Message(
-        timestamp=t_s,
-        arbitration_id=msg.arbitration_id,
-        data=msg.data,
-        is_extended_id=msg.is_extended_id,
-        channel=channel,
-        is_rx=True,
-        dlc=msg.dlc,
-    )

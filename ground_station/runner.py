@@ -199,7 +199,9 @@ class ExperimentRunner:
             for i, v in enumerate(cfg.vehicles):
                 if not v.enabled:
                     continue
-                ctx = DriverContext(self.clock, run_dir, self.medium, self.world, CodecContext(v.name, v.kind, i))
+                ctx = DriverContext(
+                    self.clock, run_dir, self.medium, self.world, CodecContext(v.name, v.kind, i), events=self.log.event
+                )
                 self.transports[v.name] = make_transport(v.transport, v.name, ctx)
 
         # controllers

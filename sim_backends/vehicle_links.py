@@ -34,12 +34,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
 
-import can
 import zenoh
 
 from drivers.base import DriverError, LinkStats
 from drivers.can_codec import CanCodec, CanFrame
-from drivers.can_link import CanOptions, from_message, to_message
+from drivers.can_link import CanOptions
 from drivers.codec import CodecContext, DecodeError, WireCodec
 from drivers.loopback import LoopbackMedium, LoopbackPort
 from drivers.mavlink import Liveness, MavlinkOptions
@@ -240,7 +239,8 @@ class MavlinkVehiclePort:
 
 
 class CanVehiclePort:
-    """A simulated vehicle's node on the CAN bus named by the ground station's URL."""
+    """A simulated vehicle's node on the CAN bus named by the ground station's URL (over socketcand,
+    reconnected in the background when the broker or daemon restarts, as on the ground)."""
 
     def __init__(self, url: DriverUrl, vehicle: str, kind: str, index: int, clock: Clock | None = None) -> None:
         self.url = url
@@ -254,52 +254,30 @@ class CanVehiclePort:
         self.stats = LinkStats()
         self.gs_liveness = Liveness(f"can-vehicle[{vehicle}]", o.heartbeat_s, o.lost_after)
         self.gs_liveness.start(_now(clock))
-        self.ignored = 0
         self.gcs_heartbeats = 0
+        self.port = o.make_port(f"can-vehicle[{vehicle}]", self.stats, clock)
         try:
-            self._bus: can.BusABC | None = o.open_bus()
-        except (can.CanError, OSError, ValueError, TimeoutError) as exc:
-            raise DriverError(f"can vehicle {vehicle}: cannot open {url.raw}: {exc}") from exc
+            self.port.open()
+        except DriverError as exc:
+            raise DriverError(f"can vehicle {vehicle}: cannot open {url.raw}: {exc.__cause__ or exc}") from exc
+        self._open = True
+
+    @property
+    def ignored(self) -> int:
+        return self.port.ignored
 
     def _tx(self, frames: list[CanFrame]) -> bool:
-        bus = self._bus
-        if bus is None:
+        if not self._open:
             raise DriverError(f"can vehicle {self.vehicle}: send on a closed port")
-        ok = True
-        for f in frames:
-            try:
-                bus.send(to_message(f, _now(self.clock), self.options.channel, is_rx=False), timeout=0.0)
-            except (can.CanError, OSError) as exc:
-                self.stats.dropped += 1
-                self.stats.last_error = f"send: {exc}"
-                ok = False
-        return ok
+        return self.port.transmit(frames)
 
     def receive(self) -> list[LinkCommand]:
-        bus = self._bus
         out: list[LinkCommand] = []
-        if bus is None:
+        if not self._open:
             return out
         now = _now(self.clock)
-        for _ in range(MAX_PER_RECEIVE):
-            try:
-                msg = bus.recv(timeout=0.0)
-            except (can.CanError, OSError) as exc:
-                self.stats.last_error = f"recv: {exc}"
-                break
-            if msg is None:
-                break
-            frame = from_message(msg)
-            if msg.is_error_frame or msg.is_remote_frame or not self.codec.is_downlink_for_me(frame):
-                self.ignored += 1
-                continue
-            try:
-                cmd = self.codec.command_from_frame(frame, now)
-            except DecodeError as exc:
-                self.stats.decode_errors += 1
-                self.stats.last_error = str(exc)
-                continue
-            if cmd is None:
+        for cmd in self.port.receive(self.codec.is_downlink_for_me, lambda f: self.codec.command_from_frame(f, now)):
+            if cmd is None:  # the ground station's heartbeat
                 self.gcs_heartbeats += 1
                 self.gs_liveness.beat(now)
             else:
@@ -317,12 +295,12 @@ class CanVehiclePort:
         self._tx([frame])
 
     def gs_alive(self, now_s: float) -> bool:
-        return self.gs_liveness.alive(now_s)
+        return self.port.connected and self.gs_liveness.alive(now_s)
 
     def close(self) -> None:
-        bus, self._bus = self._bus, None
-        if bus is not None:
-            bus.shutdown()
+        if self._open:
+            self._open = False
+            self.port.close()
 
 
 # ------------------------------------------------------------------------------------------ Zenoh

@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,6 +19,7 @@ import pytest
 from linkkit import VEHICLE, build_link, free_port, wait_until
 
 from drivers.base import DriverContext
+from drivers.can_bus import SocketcandClient
 from drivers.can_codec import DBC_PATH, FUNCTION_MASK, CanCodec
 from drivers.can_link import CanTransport
 from drivers.codec import CodecContext
@@ -285,3 +287,137 @@ def test_uav_pwm_over_can(virtual_pair: Any) -> None:
     lk.ground.send(MotorPwmCommand(VEHICLE, 0.0, (0.01, 0.02, 0.0286, 0.05)))
     (cmd,) = lk.wait_commands(1)
     assert isinstance(cmd, MotorPwmCommand) and cmd.pwm == pytest.approx((0.01, 0.02, 0.0286, 0.05), abs=1e-6)
+
+
+@pytest.mark.network
+def test_broker_process_killed_and_restarted_both_ends_reconnect(tmp_path: Path) -> None:
+    """The broker process dies (SIGKILL) mid-run and is started again on the same port: the ground
+    station records ``link_lost`` then ``link_reconnected``, retries with backoff meanwhile, and
+    commands and reports flow again."""
+    port = free_port(socket.SOCK_STREAM)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    cmd = [sys.executable, "-m", "sim_backends.socketcand_broker", "--port", str(port)]
+    url = f"can+socketcand://127.0.0.1:{port}?channel=vcan0"
+    clock = SimClock(0.001)
+    events: list[tuple[float, str, str, dict[str, Any]]] = []
+
+    def record(t_s: float, type_: str, vehicle: str = "", level: int = 2, **fields: Any) -> None:
+        events.append((t_s, type_, vehicle, fields))
+
+    procs: list[subprocess.Popen[bytes]] = []
+    tr = vehicle = None
+    try:
+        procs.append(subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.DEVNULL))
+        assert wait_until(lambda: _can_connect(port), timeout=10), "broker did not start"
+        ctx = DriverContext(clock=clock, run_dir=tmp_path, codec=CodecContext(VEHICLE, "ugv", 0), events=record)
+        tr = CanTransport(DriverUrl.parse(url), VEHICLE, ctx)
+        tr.open()
+        vehicle = CanVehiclePort(DriverUrl.parse(url), VEHICLE, "ugv", 0, clock)
+        got: list[Any] = []
+
+        def pump() -> None:
+            assert tr is not None and vehicle is not None
+            got.extend(vehicle.receive())
+            got.extend(tr.poll())
+
+        tr.send(WheelSpeedCommand(VEHICLE, 0.0, 1.0, 1.0, 1))
+        assert wait_until(lambda: any(isinstance(m, WheelSpeedCommand) for m in got), each=pump)
+        procs[0].kill()
+        procs[0].wait(timeout=10)
+        clock.advance(100)
+        assert wait_until(lambda: not tr.stats.connected and not vehicle.stats.connected, each=pump)
+        (lost,) = [e for e in events if e[1] == "link_lost"]
+        assert lost[0] == pytest.approx(0.1) and lost[2] == VEHICLE and lost[3]["transport"] == "can"
+        time.sleep(1.0)  # retries meanwhile (backoff from 0.1 s): none succeeds, nothing blocks
+        pump()
+        assert not tr.stats.connected and tr.port.last_attempt_error
+        clock.advance(1000)
+        procs.append(subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.DEVNULL))
+        assert wait_until(lambda: tr.stats.connected and vehicle.stats.connected, timeout=10, each=pump)
+        (back,) = [e for e in events if e[1] == "link_reconnected"]
+        assert back[0] == pytest.approx(1.1) and back[3]["attempts"] >= 2 and back[3]["down_s"] == pytest.approx(1.0)
+        got.clear()
+        assert wait_until(  # the broker holds a new client's frames until it has surely read its handshake
+            lambda: any(isinstance(m, Telemetry) for m in got),
+            each=lambda: (vehicle.send(Telemetry(VEHICLE, 0.0, (("battery_v", 12.0),))), pump()),
+        )
+        tr.send(StopCommand(VEHICLE, 0.0, "estop", 2))
+        assert wait_until(lambda: any(isinstance(m, StopCommand) for m in got), each=pump)
+        assert tr.stats.disconnects == tr.stats.reconnects == 1
+    finally:
+        for end in (vehicle, tr):
+            if end is not None:
+                end.close()
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                p.wait(timeout=10)
+
+
+class _SilentDaemon:
+    """A TCP server on 127.0.0.1 that accepts and then does nothing (or only the handshake)."""
+
+    def __init__(self, handshake: bool) -> None:
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.handshake = handshake
+        self.conns: list[socket.socket] = []
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        try:
+            conn, _ = self.listener.accept()
+        except OSError:
+            return
+        self.conns.append(conn)
+        if self.handshake:
+            conn.sendall(b"< hi >")
+            for reply in (b"< ok >", b"< ok >"):
+                conn.recv(256)
+                conn.sendall(reply)
+
+    def close(self) -> None:
+        self.listener.close()
+        self.thread.join(timeout=5)
+        for c in self.conns:
+            c.close()
+
+
+@pytest.mark.network
+def test_a_daemon_that_never_answers_fails_the_open_within_the_timeout() -> None:
+    daemon = _SilentDaemon(handshake=False)
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError):
+            SocketcandClient("vcan0", "127.0.0.1", daemon.port, timeout_s=0.3)
+        assert time.monotonic() - t0 < 1.0
+    finally:
+        daemon.close()
+
+
+@pytest.mark.network
+def test_a_daemon_that_stops_reading_is_a_lost_connection_and_sends_never_block() -> None:
+    daemon = _SilentDaemon(handshake=True)
+    try:
+        clock = SimClock(0.001)
+        ctx = DriverContext(clock=clock, codec=CodecContext(VEHICLE, "ugv", 0))
+        tr = CanTransport(DriverUrl.parse(f"can+socketcand://127.0.0.1:{daemon.port}?channel=vcan0"), VEHICLE, ctx)
+        tr.open()
+        try:
+            worst_s = 0.0
+            n = 0
+            while tr.stats.connected and n < 500_000:  # the kernel buffers fill, then our bounded queue
+                t0 = time.perf_counter()
+                tr.send(WheelSpeedCommand(VEHICLE, 0.0, 1.0, 1.0, n))
+                worst_s = max(worst_s, time.perf_counter() - t0)
+                n += 1
+            assert not tr.stats.connected, f"{n} frames sent to a daemon that reads nothing"
+            # whichever comes first: our bounded queue overflows, or the kernel's TCP_USER_TIMEOUT (3 s)
+            assert tr.stats.disconnects == 1
+            assert "stopped reading" in tr.stats.last_error or "timed out" in tr.stats.last_error
+            assert worst_s < 0.05, f"a send took {worst_s * 1e3:.1f} ms"
+        finally:
+            tr.close()
+    finally:
+        daemon.close()

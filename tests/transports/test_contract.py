@@ -4,6 +4,7 @@ all on 127.0.0.1."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ from linkkit import (
 
 from drivers.base import DriverError
 from ground_station.messages import Heartbeat, StopCommand, WheelSpeedCommand
+from sim_backends.socketcand_broker import SocketcandBroker
 
 PARAMS = [
     pytest.param((name, kind), id=f"{name}-{kind}", marks=[pytest.mark.network] if name in NETWORK else [])
@@ -149,3 +151,53 @@ def test_ground_station_heartbeats_reach_the_vehicle_at_1_hz(link: Link) -> None
     clock.advance(3500)
     vehicle.receive()
     assert not vehicle.gs_alive(clock.now())
+
+
+def test_a_restarted_bus_daemon_is_reported_down_then_up_and_traffic_resumes(link: Link) -> None:
+    """The daemon between the two ends (socketcand: the broker) restarts on the same port: both ends
+    report the connection lost at once, never block meanwhile, reconnect by themselves, and traffic
+    flows again both ways."""
+    if link.broker is None:
+        pytest.skip("no daemon between the two ends (connectionless, or a kernel/in-process bus)")
+    tr: Any = link.ground
+    vehicle: Any = link.vehicle
+    clock = link.clock
+    vehicle.send(Heartbeat(VEHICLE, clock.now(), 1))
+    link.wait_reports(1)
+    assert tr.link_alive(clock.now()) and tr.stats.connected and vehicle.stats.connected
+    port = link.broker.port
+    link.broker.stop()
+    # lost: seen by the next calls, both ends, without waiting
+    assert wait_until(lambda: not tr.stats.connected and not vehicle.stats.connected, each=link.pump)
+    assert not tr.link_alive(clock.now()) and tr.lost and tr.liveness.lost_count == 1
+    assert tr.stats.disconnects == 1 and vehicle.stats.disconnects == 1
+    assert not vehicle.gs_alive(clock.now())
+    worst_s = 0.0
+    dropped0 = tr.stats.dropped
+    for i in range(50):  # a second of 50 Hz ticks while the daemon is away: nothing waits
+        t0 = time.perf_counter()
+        tr.send(WheelSpeedCommand(VEHICLE, clock.now(), 1.0, 1.0, i))
+        tr.poll()
+        vehicle.send(Heartbeat(VEHICLE, clock.now(), 2))
+        vehicle.receive()
+        worst_s = max(worst_s, time.perf_counter() - t0)
+        time.sleep(0.02)
+    assert worst_s < 0.005, f"a send/poll took {worst_s * 1e3:.1f} ms while the daemon was down"
+    assert tr.stats.dropped - dropped0 >= 50  # counted, not queued
+    assert not tr.stats.connected
+    with SocketcandBroker("127.0.0.1", port) as restarted:
+        link.broker = restarted
+        assert wait_until(lambda: tr.stats.connected and vehicle.stats.connected, timeout=5.0, each=link.pump)
+        assert tr.stats.reconnects == 1 and vehicle.stats.reconnects == 1
+        link.settle(0.15)  # the broker holds a new client's frames for 100 ms after its handshake
+        link.got_commands.clear()
+        link.got_reports.clear()
+        # frames flow again, both ways; the link is alive with the vehicle's next heartbeat
+        vehicle.send(Heartbeat(VEHICLE, clock.now(), 3))
+        assert any(isinstance(r, Heartbeat) for r in link.wait_reports(1))
+        assert tr.link_alive(clock.now()) and not tr.lost and tr.liveness.recovered_count == 1
+        tr.send(WheelSpeedCommand(VEHICLE, clock.now(), 2.5, -2.5, 99))
+        (cmd,) = link.wait_commands(1)
+        assert isinstance(cmd, WheelSpeedCommand) and cmd.right_radps == pytest.approx(2.5)
+        assert wait_until(lambda: vehicle.gs_alive(clock.now()), each=link.pump)
+        link.close()

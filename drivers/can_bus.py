@@ -1,0 +1,443 @@
+"""One CAN node's connection to its bus, shared by both ends of a CAN link.
+
+* :class:`SocketcandClient` — a socketcand rawmode client (a ``can.BusABC``) made for a control loop.
+  python-can 4.6's own ``socketcand`` interface blocks in ``send`` (``sendall`` on a blocking socket),
+  reads a daemon that went away as "no frame" forever, waits without limit for the handshake and
+  retries a refused connect for 10 s. This client uses python-can's frame conversions and the same
+  protocol, but connects and shakes hands within ``timeout_s``, never blocks afterwards (a frame that
+  does not fit in the socket buffer waits in a bounded queue; a daemon that stops reading is a lost
+  connection), and raises :class:`can.CanOperationError` when the connection ends or resets. TCP
+  keep-alive and ``TCP_USER_TIMEOUT`` find a daemon that vanished without closing (power cut) in ~3 s.
+* :class:`CanPort` — the bus of one node: ``transmit`` frames, ``receive`` the frames meant for it
+  (the receive loop both link ends use), and, for socketcand, reconnection. A lost connection is
+  noticed in ``transmit``/``receive`` (never waited for), reported (:class:`LinkEvent`, ``connected``,
+  ``stats.disconnects``), and a background thread reopens the connection with exponential backoff;
+  the tick thread adopts the new connection at its next call (``stats.reconnects``). Nothing is
+  queued while the link is down: frames sent meanwhile are counted as dropped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import select
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol, TypeVar
+
+import can
+from can.interfaces.socketcand.socketcand import (
+    convert_ascii_message_to_can_message,
+    convert_can_message_to_ascii_message,
+)
+
+from ground_station.clock import Clock
+
+from .base import DriverError, LinkStats
+from .can_codec import CanFrame
+from .codec import DecodeError
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+MAX_FRAMES_PER_RECEIVE = 4096
+CONNECT_TIMEOUT_S = 2.0  # connect + handshake, socketcand
+MAX_PENDING_TX = 64 * 1024  # bytes a daemon may leave unread before the connection is declared lost
+MAX_TOKEN = 256  # longest "< … >" element accepted
+RETRY_MIN_S = 0.1
+RETRY_MAX_S = 2.0
+USER_TIMEOUT_MS = 3000  # unacknowledged data older than this: the kernel drops the connection
+
+
+def to_message(frame: CanFrame, t_s: float, channel: str, is_rx: bool) -> can.Message:
+    return can.Message(
+        timestamp=t_s,
+        arbitration_id=frame.arbitration_id,
+        data=frame.data,
+        is_extended_id=frame.is_extended_id,
+        channel=channel,
+        is_rx=is_rx,
+    )
+
+
+def from_message(msg: can.Message) -> CanFrame:
+    return CanFrame(msg.arbitration_id, bytes(msg.data), bool(msg.is_extended_id))
+
+
+# ------------------------------------------------------------------------------------------ socketcand
+
+
+class SocketcandClient(can.BusABC):
+    """A socketcand rawmode connection that never blocks after the handshake (see the module docstring)."""
+
+    def __init__(self, channel: str, host: str, port: int, timeout_s: float = CONNECT_TIMEOUT_S, **kwargs: Any) -> None:
+        self.channel_info = f"socketcand on {channel}@{host}:{port}"
+        self._channel = channel
+        deadline = time.monotonic() + timeout_s
+        sock = socket.create_connection((host, port), timeout=timeout_s)
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            _tune_keepalive(sock)
+            self._sock = sock
+            self._rx = bytearray()
+            self._expect("< hi >", deadline)
+            sock.sendall(f"< open {channel} >".encode("ascii"))
+            self._expect("< ok >", deadline)
+            sock.sendall(b"< rawmode >")
+            self._expect("< ok >", deadline)
+            sock.setblocking(False)
+        except BaseException:
+            sock.close()
+            raise
+        self._tx = bytearray()
+        self._frames: deque[can.Message] = deque()
+        self._failed = ""  # why the connection is unusable ("" while it works)
+        self.unparsed = 0  # elements that were neither a frame nor a known reply
+        super().__init__(channel=channel, **kwargs)
+
+    # ------------------------------------------------------------------ handshake
+
+    def _token(self, deadline: float) -> str:
+        while True:
+            start = self._rx.find(b"<")
+            end = self._rx.find(b">", max(start, 0))
+            if start >= 0 and end >= 0:
+                token = self._rx[start : end + 1].decode("ascii", errors="replace")
+                del self._rx[: end + 1]
+                return " ".join(token.split())
+            if len(self._rx) > MAX_TOKEN:
+                head = bytes(self._rx[:64])
+                raise can.CanInitializationError(f"{self.channel_info}: no socketcand reply in {head!r}")
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"{self.channel_info}: handshake timed out")
+            self._sock.settimeout(left)
+            data = self._sock.recv(4096)
+            if not data:
+                raise can.CanInitializationError(f"{self.channel_info}: closed during the handshake")
+            self._rx += data
+
+    def _expect(self, reply: str, deadline: float) -> None:
+        got = self._token(deadline)
+        if got != reply:
+            raise can.CanInitializationError(f"{self.channel_info}: expected {reply!r}, got {got!r}")
+
+    # ------------------------------------------------------------------ running
+
+    def _fail(self, why: str) -> can.CanOperationError:
+        self._failed = self._failed or why
+        return can.CanOperationError(f"{self.channel_info}: {self._failed}")
+
+    def _read_available(self) -> None:
+        """Read what the socket holds (never waits) and parse every complete element."""
+        for _ in range(64):
+            try:
+                data = self._sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                self._fail(f"connection lost: {exc}")
+                break
+            if not data:
+                self._fail("connection closed by the daemon")
+                break
+            self._rx += data
+        rx = self._rx
+        while True:
+            start = rx.find(b"<")
+            if start < 0:
+                rx.clear()
+                return
+            end = rx.find(b">", start)
+            if end < 0:
+                if len(rx) - start > MAX_TOKEN:
+                    self.unparsed += 1
+                    rx.clear()
+                else:
+                    del rx[:start]
+                return
+            token = rx[start : end + 1].decode("ascii", errors="replace")
+            del rx[: end + 1]
+            msg: can.Message | None = None
+            if token.startswith(("< frame ", "< error ")):
+                try:
+                    msg = convert_ascii_message_to_can_message(token)
+                except (ValueError, IndexError):
+                    msg = None
+            if msg is None:
+                self.unparsed += 1
+                continue
+            msg.channel = self._channel
+            self._frames.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if not self._frames and not self._failed:
+            if timeout is None or timeout > 0:
+                with contextlib.suppress(OSError, ValueError):
+                    select.select([self._sock], [], [], timeout)
+            self._read_available()
+            self._flush()
+        if self._frames:
+            return self._frames.popleft(), False
+        if self._failed:
+            raise can.CanOperationError(f"{self.channel_info}: {self._failed}")
+        return None, False
+
+    def _flush(self) -> None:
+        while self._tx and not self._failed:
+            try:
+                n = self._sock.send(self._tx)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                self._fail(f"connection lost: {exc}")
+                return
+            del self._tx[:n]
+        if len(self._tx) > MAX_PENDING_TX:
+            self._fail(f"the daemon stopped reading ({len(self._tx)} bytes pending)")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Queue one frame and write what the socket takes now; never waits (``timeout`` is ignored)."""
+        if self._failed:
+            raise can.CanOperationError(f"{self.channel_info}: {self._failed}")
+        self._tx += convert_can_message_to_ascii_message(msg).encode("ascii")
+        self._flush()
+        if self._failed:
+            raise can.CanOperationError(f"{self.channel_info}: {self._failed}")
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._sock.close()
+
+
+def _tune_keepalive(sock: socket.socket) -> None:
+    """Keep-alive probes after 1 s idle, every 1 s, 2 lost = dead; unacknowledged data for 3 s = dead."""
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
+    options = (("TCP_KEEPIDLE", 1), ("TCP_KEEPINTVL", 1), ("TCP_KEEPCNT", 2), ("TCP_USER_TIMEOUT", USER_TIMEOUT_MS))
+    for name, value in options:
+        opt = getattr(socket, name, None)
+        if opt is not None:  # Linux; elsewhere the heartbeat liveness still finds the loss
+            sock.setsockopt(socket.IPPROTO_TCP, opt, value)
+
+
+# ------------------------------------------------------------------------------------------ port
+
+
+@dataclass(frozen=True, slots=True)
+class LinkEvent:
+    """A connection of a CAN port went down (``up=False``) or came back (``up=True``)."""
+
+    t_s: float
+    name: str
+    up: bool
+    detail: str
+    attempts: int = 0  # connection attempts it took (up only)
+    down_s: float = 0.0  # how long it was down (up only)
+
+
+class FrameLog(Protocol):
+    def write(self, msg: can.Message) -> None: ...
+
+
+class CanPort:
+    """One node's bus: transmit, the shared receive loop, reconnection (see the module docstring).
+
+    ``opener`` opens the bus (raising on failure); ``reconnect`` makes a failed bus be reopened in
+    the background (socketcand) instead of only counted (SocketCAN, virtual). ``on_event`` is called
+    from the thread that calls ``transmit``/``receive``; ``log`` gets every frame sent and received.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        opener: Callable[[], can.BusABC],
+        channel: str,
+        stats: LinkStats,
+        clock: Clock | None = None,
+        *,
+        reconnect: bool = False,
+        on_event: Callable[[LinkEvent], None] | None = None,
+        retry_min_s: float = RETRY_MIN_S,
+        retry_max_s: float = RETRY_MAX_S,
+    ) -> None:
+        self.name = name
+        self.opener = opener
+        self.channel = channel
+        self.stats = stats
+        self.clock = clock
+        self.reconnect = reconnect
+        self.on_event = on_event
+        self.retry_min_s = retry_min_s
+        self.retry_max_s = retry_max_s
+        self.log: FrameLog | None = None
+        self.ignored = 0  # well-formed frames for other nodes, error and remote frames
+        self._bus: can.BusABC | None = None
+        self._down_since: float | None = None
+        self._closed = False
+        self._lock = threading.Lock()
+        self._ready: tuple[can.BusABC, int] | None = None  # set by the reconnect thread
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.last_attempt_error = ""
+
+    def _now(self) -> float:
+        return self.clock.now() if self.clock is not None else 0.0
+
+    @property
+    def connected(self) -> bool:
+        return self._bus is not None or self._ready is not None
+
+    # ------------------------------------------------------------------ lifetime
+
+    def open(self) -> None:
+        try:
+            self._bus = self.opener()
+        except (can.CanError, OSError, ValueError) as exc:
+            raise DriverError(f"{self.name}: cannot open the CAN bus: {exc}") from exc
+
+    def close(self) -> None:
+        self._closed = True
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join(timeout=2 * CONNECT_TIMEOUT_S + 1.0)
+        with self._lock:
+            ready, self._ready = self._ready, None
+        for bus in (self._bus, ready[0] if ready else None):
+            if bus is not None:
+                with contextlib.suppress(can.CanError, OSError):
+                    bus.shutdown()
+        self._bus = None
+
+    # ------------------------------------------------------------------ connection state
+
+    def _current(self) -> can.BusABC | None:
+        """The bus to use now, adopting one the reconnect thread has opened."""
+        if self._ready is not None:
+            with self._lock:
+                ready, self._ready = self._ready, None
+            if ready is not None:
+                self._bus, attempts = ready
+                now = self._now()
+                down_s = now - self._down_since if self._down_since is not None else 0.0
+                self._down_since = None
+                self.stats.reconnects += 1
+                self.stats.connected = True
+                self._event(LinkEvent(now, self.name, True, "reconnected", attempts, down_s))
+        return self._bus
+
+    def _lost(self, why: str) -> None:
+        bus, self._bus = self._bus, None
+        if bus is not None:
+            with contextlib.suppress(can.CanError, OSError):
+                bus.shutdown()
+        self._down_since = self._now()
+        self.stats.disconnects += 1
+        self.stats.connected = False
+        self.stats.last_error = why
+        self._event(LinkEvent(self._down_since, self.name, False, why))
+        if not self._closed:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._reconnect, name=f"can-reconnect:{self.name}", daemon=True)
+            self._thread.start()
+
+    def _event(self, ev: LinkEvent) -> None:
+        if ev.up:
+            log.warning("%s: CAN connection back after %.2f s (%d attempts)", ev.name, ev.down_s, ev.attempts)
+        else:
+            log.warning("%s: CAN connection lost (%s); reconnecting in the background", ev.name, ev.detail)
+        if self.on_event is not None:
+            self.on_event(ev)
+
+    def _reconnect(self) -> None:
+        """Background thread: reopen the bus with exponential backoff, hand it over, exit."""
+        delay = self.retry_min_s
+        attempts = 0
+        while not self._stop.wait(delay):
+            attempts += 1
+            try:
+                bus = self.opener()
+            except (can.CanError, OSError, ValueError) as exc:
+                self.last_attempt_error = str(exc)
+                delay = min(2.0 * delay, self.retry_max_s)
+                continue
+            with self._lock:
+                if self._stop.is_set():
+                    bus.shutdown()
+                else:
+                    self._ready = (bus, attempts)
+            return
+
+    def _failed(self, op: str, exc: Exception) -> None:
+        if self.reconnect:
+            self._lost(f"{op}: {exc}")
+        else:
+            self.stats.last_error = f"{op}: {exc}"
+
+    # ------------------------------------------------------------------ traffic
+
+    def transmit(self, frames: Sequence[CanFrame]) -> bool:
+        """Send ``frames`` now (never blocks); False when any was dropped (counted in ``stats.dropped``)."""
+        bus = self._current()
+        if bus is None:
+            self.stats.dropped += len(frames)
+            since = "" if self._down_since is None else f" since t={self._down_since:.3f} s"
+            self.stats.last_error = f"send: link down{since}, reconnecting"
+            return False
+        now = self._now()
+        ok = True
+        for i, f in enumerate(frames):
+            msg = to_message(f, now, self.channel, is_rx=False)
+            try:
+                bus.send(msg, timeout=0.0)
+            except (can.CanError, OSError) as exc:
+                if self.reconnect:
+                    self.stats.dropped += len(frames) - i
+                    self._lost(f"send: {exc}")
+                    return False
+                self.stats.dropped += 1
+                self.stats.last_error = f"send: {exc}"
+                ok = False
+                continue
+            if self.log is not None:
+                self.log.write(msg)
+        return ok
+
+    def receive(self, accept: Callable[[CanFrame], bool], decode: Callable[[CanFrame], T]) -> list[T]:
+        """Drain the bus (never blocks): every frame ``accept`` takes, decoded (``None`` where the frame
+        completes nothing, e.g. a heartbeat or the first frame of a telemetry record). Frames for other
+        nodes, error and remote frames are counted in ``ignored``; frames that do not decode in
+        ``stats.decode_errors``."""
+        bus = self._current()
+        out: list[T] = []
+        if bus is None:
+            return out
+        now = self._now()
+        for _ in range(MAX_FRAMES_PER_RECEIVE):
+            try:
+                msg = bus.recv(timeout=0.0)
+            except (can.CanError, OSError) as exc:
+                self._failed("recv", exc)
+                break
+            if msg is None:
+                break
+            frame = from_message(msg)
+            if msg.is_error_frame or msg.is_remote_frame or not accept(frame):
+                self.ignored += 1
+                continue
+            if self.log is not None:
+                self.log.write(to_message(frame, now, self.channel, is_rx=True))  # run clock, not the bus's
+            try:
+                out.append(decode(frame))
+            except DecodeError as exc:
+                self.stats.decode_errors += 1
+                self.stats.last_error = str(exc)
+        return out
