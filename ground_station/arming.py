@@ -3,8 +3,9 @@ the landing (the sequence is arm, take off, run the experiment, land, stop, disa
 
 :func:`arm_vehicles` sends the request through each vehicle's transport
 (:meth:`drivers.base.Transport.arm`: MAVLink ``MAV_CMD_COMPONENT_ARM_DISARM``, CAN ``FTCC_Arm``,
-Zenoh/loopback wire type 4) and polls every link until each vehicle has answered or
-:data:`ARM_TIMEOUT_S` has passed on the run's clock. Arming is all or nothing: if one vehicle does not
+Zenoh/loopback wire type 4), repeats it every :data:`RESEND_S` to the vehicles that have not answered,
+and polls every link until each vehicle has answered or :data:`ARM_TIMEOUT_S` has passed on the run's
+clock. Arming is all or nothing: if one vehicle does not
 acknowledge (no answer, refused, send failed), :class:`ArmRefused` is raised and the run does not
 start (its exit path stops and disarms every vehicle). Disarming never raises: what did not disarm
 is an event (a UAV in the air refuses, it must land first). Lockstep runs never arm (their simulated
@@ -17,8 +18,11 @@ from typing import Any
 
 from drivers.base import DriverError, Transport
 
-ARM_TIMEOUT_S = 2.0
+ARM_TIMEOUT_S = 3.0
 """How long every vehicle has to acknowledge an arm or disarm request (s, run clock)."""
+RESEND_S = 0.25
+"""An unanswered request is sent again this often (a link may drop the first one: a Zenoh put before
+the vehicle's subscription is matched is lost); vehicles answer a repeated request the same way."""
 POLL_PERIOD_S = 0.005
 
 
@@ -32,21 +36,27 @@ def request(
     """Ask every vehicle (open transport) to arm or disarm and wait for the answers.
 
     Returns vehicle → outcome: ``armed``/``disarmed`` (acknowledged), ``refused (still armed)`` or
-    ``refused (still disarmed)``, ``no answer within T s``, ``link not open`` or ``send failed: …``. Reports that arrive
-    meanwhile are drained and dropped (nothing runs before the start, as in preflight)."""
+    ``refused (still disarmed)``, ``no answer within T s``, ``link not open`` or ``send failed: …``.
+    Reports that arrive meanwhile are drained and dropped (nothing runs before the start, as in
+    preflight)."""
     pending: dict[str, Transport] = {}
     out: dict[str, str] = {}
     t0 = clock.now()
     for name, tr in transports.items():
-        if not tr.is_open:
-            out[name] = "link not open"
-            continue
-        try:
-            tr.arm(armed, t0, seq)
+        if tr.is_open:
             pending[name] = tr
-        except (DriverError, OSError) as exc:
-            out[name] = f"send failed: {exc}"
+        else:
+            out[name] = "link not open"
+    next_send = t0
     while pending:
+        if clock.now() >= next_send:
+            for name, tr in list(pending.items()):
+                try:
+                    tr.arm(armed, clock.now(), seq)
+                except (DriverError, OSError) as exc:
+                    out[name] = f"send failed: {exc}"
+                    del pending[name]
+            next_send = clock.now() + RESEND_S
         for name, tr in list(pending.items()):
             try:
                 tr.poll()

@@ -5,6 +5,7 @@ and loopback transports, with no sockets and no wall clock: the run's clock is a
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,7 @@ from drivers.codec import CodecContext
 from drivers.loopback import LoopbackMedium, LoopbackTransport
 from drivers.sim_mocap import SimMocapSource
 from drivers.url import DriverUrl
-from ground_station.arming import ARM_TIMEOUT_S, ArmRefused
+from ground_station.arming import ARM_TIMEOUT_S, RESEND_S, ArmRefused, request
 from ground_station.clock import SimClock
 from ground_station.config import load_config
 from ground_station.runner import ExperimentRunner
@@ -33,11 +34,16 @@ CODECS = {"leader": "mavlink", "f1": "can", "f2": "wire"}
 
 
 class WorldClock:
-    """A run clock in simulated time: ``sleep_until`` runs the world's physics up to that time."""
+    """A run clock in simulated time: ``sleep_until`` runs the world's physics up to that time (and
+    ``at(t, fn)`` calls ``fn`` once the time has come)."""
 
     def __init__(self, step_s: float) -> None:
         self.sim = SimClock(step_s)
         self.world: SimWorld | None = None
+        self.actions: list[tuple[float, Callable[[], object]]] = []
+
+    def at(self, t_s: float, fn: Callable[[], object]) -> None:
+        self.actions.append((t_s, fn))
 
     def now(self) -> float:
         return self.sim.now()
@@ -47,6 +53,9 @@ class WorldClock:
         if n > 0:
             assert self.world is not None
             self.world.advance(n)
+        for item in [a for a in self.actions if a[0] <= self.sim.now()]:
+            self.actions.remove(item)
+            item[1]()
 
 
 def _runner(tmp_path: Path) -> tuple[ExperimentRunner, SimWorld]:
@@ -100,3 +109,19 @@ def test_a_vehicle_that_does_not_answer_the_arm_request_stops_the_start(tmp_path
     assert disarmed["vehicles"]["leader"] == "disarmed" and disarmed["vehicles"]["f1"] == "disarmed"
     assert not world.onboard["leader"].armed and not world.onboard["f1"].armed
     assert world.true_poses()[0][0][2] == pytest.approx(0.0, abs=1e-6)  # the leader never left the ground
+
+
+def test_an_arm_request_lost_on_the_way_is_sent_again(tmp_path: Path) -> None:
+    runner, world = _runner(tmp_path)
+    clock = runner.clock
+    assert isinstance(clock, WorldClock)
+    world.set_link("f2", False)  # the first request to f2 is lost; the radio comes back at 0.3 s
+    clock.at(0.3, lambda: world.set_link("f2", True))
+    for tr in runner.transports.values():
+        tr.open()
+    assert request(runner.transports, True, clock) == {"leader": "armed", "f1": "armed", "f2": "armed"}
+    assert RESEND_S < clock.now() < ARM_TIMEOUT_S  # answered after a repeat, well within the timeout
+    assert all(ob.armed for ob in world.onboard.values())
+    for tr in runner.transports.values():
+        tr.close()
+    runner.log.close()
