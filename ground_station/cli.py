@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -150,15 +151,55 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from .config import ConfigError
-    from .replay import ReplayError, replay
+    from .replay import ReplayError, load_recording, replay
 
+    if args.view is None and (args.rate is not None or args.no_wait):
+        print("error: --rate and --no-wait go with --view", file=sys.stderr)
+        return 2
+    live = None
     try:
-        rep = replay(Path(args.run), tolerance=args.tolerance, overrides=args.set or [])
-    except (ReplayError, ConfigError) as exc:
+        if args.view is not None:
+            load_recording(Path(args.run))  # refuse a bad run directory before anyone connects
+            from .liveview import LiveView
+
+            live = LiveView(port=args.view).start()
+            say = f"live view: connect Foxglove to {live.url} (layout: config/foxglove/layout.json)"
+            print(say, file=sys.stderr)
+            if not args.no_wait:
+                print("live view: waiting for a client to subscribe (--no-wait starts at once)", file=sys.stderr)
+                live.wait_for_subscriber()
+        rate = 1.0 if args.rate is None else None if math.isinf(args.rate) else args.rate
+        rep = replay(Path(args.run), tolerance=args.tolerance, overrides=args.set or [], view=live, rate=rate)
+    except (ReplayError, ConfigError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("replay interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if live is not None:
+            live.stop()
     print(json.dumps(rep, indent=2))
     return 0 if rep["identical"] else 1
+
+
+def _rate(text: str) -> float:
+    """``--rate``: a speed factor > 0, or ``max`` (infinite: as fast as the replay computes)."""
+    if text.strip().lower() == "max":
+        return math.inf
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not value > 0 or math.isinf(value):
+        raise argparse.ArgumentTypeError(f"expected a speed factor > 0 (1 = real time) or 'max', got {text!r}")
+    return value
+
+
+def _add_view_option(p: argparse.ArgumentParser) -> None:
+    """``--view [PORT]``, the same on ``run`` and ``replay``."""
+    p.add_argument("--view", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the live view (Foxglove WebSocket) on 127.0.0.1:PORT (8765; 0: a free one)")  # fmt: skip
 
 
 def _cmd_ctl(args: argparse.Namespace) -> int:
@@ -196,14 +237,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock")
     r.add_argument("--yes", action="store_true", help="start after a GO preflight without asking")
     r.add_argument("--shadow", action="store_true", help="compute and log every command, send none")
-    r.add_argument("--view", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                   help="serve the live view (Foxglove WebSocket) on 127.0.0.1:PORT (default 8765)")  # fmt: skip
+    _add_view_option(r)
     r.add_argument("-q", "--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser("replay", help="re-run a recorded run's controllers on its mocap; exit 1 if commands differ")
     rp.add_argument("run", help="run directory (or its log.mcap)")
     rp.add_argument("--tolerance", type=float, default=0.0, help="allowed absolute difference per value")
     rp.add_argument("--set", action="append", metavar="PATH=VALUE", help="change the config for the replay")
+    _add_view_option(rp)
+    rp.add_argument("--rate", type=_rate, default=None, metavar="X",
+                    help="with --view: speed, 1 = real time (default), 10 = ten times faster, or max")  # fmt: skip
+    rp.add_argument("--no-wait", action="store_true", help="with --view: start at once, not on the first client")
     rp.set_defaults(func=_cmd_replay)
     c = sub.add_parser("ctl", help="operator commands to a running ground station (authenticated, 127.0.0.1)")
     c.add_argument("command", choices=["estop", "land", "pause", "resume", "inject"])

@@ -487,6 +487,19 @@ class LiveView:
         self._plots.clear()
         log.info("live view stopped (%s)", self.stats)
 
+    def wait_for_subscriber(self, timeout_s: float | None = None, poll_s: float = 0.05) -> bool:
+        """Block until a client subscribes to one of the view's channels (True), or ``timeout_s``
+        passes (False; ``None`` waits for ever). Used by ``replay --view`` to start on the first viewer."""
+        if not self.running:
+            raise RuntimeError("live view: wait_for_subscriber() before start()")
+        chans = [c for c in (self._scene, self._events, self._events_json, self._status) if c is not None]
+        deadline = None if timeout_s is None else self._clock() + timeout_s
+        while not any(c.has_sinks() for c in chans):
+            if deadline is not None and self._clock() >= deadline:
+                return False
+            time.sleep(poll_s)
+        return True
+
     def __enter__(self) -> LiveView:
         return self.start()
 

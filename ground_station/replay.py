@@ -7,6 +7,14 @@ vehicle message it drained (``/reports/<vehicle>``). No world, no sockets: the c
 computes are captured and compared, one by one, with the recorded ``/command/<vehicle>`` messages.
 A lockstep run replays exactly (the regression check for controller changes); a real-time run
 replays its decisions and controllers on the timing it had.
+
+``replay --view`` also streams the replay to the Foxglove live view
+(:class:`~ground_station.liveview.LiveView`, the very publishing code of a live run: same channels,
+schemas and drop policy) at a chosen rate (1.0 = the run's own pace, 10 = ten times faster, or as
+fast as it computes). The scene, the plots and the status come from the re-run (identical to the
+recording for a lockstep run); the event log is the recording's own (``/events/structured``), each
+event published when the replay reaches its time, so the view shows what happened in the run
+(start, preflight, operator commands, decisions, stops) even where a replay cannot recompute it.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from mcap.reader import make_reader
 from drivers.base import DriverContext, MocapSource, Transport
 from drivers.url import DriverUrl
 
+from .clock import MonotonicClock
 from .config import load_config_dict
 from .messages import (
     ArmCommand,
@@ -99,6 +108,7 @@ class Recording:
     frames: dict[int, MocapFrame] = field(default_factory=dict)
     reports: dict[str, dict[int, list[VehicleMessage]]] = field(default_factory=lambda: defaultdict(dict))
     commands: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
+    events: list[dict[str, Any]] = field(default_factory=list)  # /events/structured, as recorded
 
 
 def _messages(path: Path) -> Iterator[tuple[str, int, dict[str, Any]]]:
@@ -140,6 +150,8 @@ def load_recording(run: Path) -> Recording:
             rec.reports[v].setdefault(t_ns, []).append(_report(v, d))
         elif topic.startswith("/command/"):
             rec.commands[topic.split("/", 2)[2]].append(d)
+        elif topic == "/events/structured":
+            rec.events.append(d)
     if not rec.ticks:
         raise ReplayError(f"{mcap_path}: no /tick messages (recorded by an older version, or outputs.mcap was off)")
     return rec
@@ -170,13 +182,64 @@ def _differs(a: dict[str, Any], b: dict[str, Any], tol: float) -> bool:
     return False
 
 
+class _Playback:
+    """``replay --view``: paces the ticks on the wall clock (``rate`` × the run's pace; None: no
+    pacing) and publishes the recorded events to the view as the replay reaches their time."""
+
+    def __init__(self, view: Any, events: list[dict[str, Any]], rate: float | None) -> None:
+        if rate is not None and not rate > 0:
+            raise ValueError(f"replay rate must be > 0 (or None for as fast as possible), got {rate}")
+        self.view = view
+        self.events = sorted(events, key=lambda e: float(e.get("t_s", 0.0)))  # stable: journal order kept
+        self.rate = rate
+        self.published = 0
+        self.wall: MonotonicClock | None = None
+        self.t0 = 0.0
+        self.t_last = 0.0
+
+    def _events_until(self, t: float) -> None:
+        while self.published < len(self.events) and float(self.events[self.published].get("t_s", 0.0)) <= t:
+            self.view.publish_event(self.events[self.published])
+            self.published += 1
+
+    def before_tick(self, t: float) -> None:
+        if self.wall is None:
+            self.wall, self.t0 = MonotonicClock(spin_s=0.0), t
+        elif self.rate is not None:
+            self.wall.sleep_until((t - self.t0) / self.rate)
+        self.t_last = t
+        self._events_until(t)
+
+    def finish(self) -> dict[str, Any]:
+        self._events_until(math.inf)  # the exit path's events (stop_all, …) come after the last tick
+        wall_s = self.wall.now() if self.wall is not None else 0.0
+        run_s = self.t_last - self.t0
+        return {
+            "url": self.view.url,
+            "rate": self.rate if self.rate is not None else "max",
+            "events_published": self.published,
+            "scenes_published": self.view.stats.scenes,
+            "wall_s": round(wall_s, 3),
+            "achieved_rate": round(run_s / wall_s, 2) if wall_s > 0 else None,
+        }
+
+
 def replay(
-    run: Path, tolerance: float = 0.0, max_diffs: int = 20, overrides: list[str] | None = None
+    run: Path,
+    tolerance: float = 0.0,
+    max_diffs: int = 20,
+    overrides: list[str] | None = None,
+    view: Any = None,
+    rate: float | None = 1.0,
 ) -> dict[str, Any]:
     """Replay a recorded run; returns a report (``identical``, per-vehicle counts, first differences).
 
     ``overrides`` (``dotted.path=value``) change the configuration for the replay, e.g. to see what
-    a new controller gain would have commanded on the recorded data."""
+    a new controller gain would have commanded on the recorded data.
+
+    ``view``: a started :class:`~ground_station.liveview.LiveView` to stream the replay to, paced at
+    ``rate`` × the run's own pace (``None``: as fast as it computes); the report then has a ``view``
+    entry (what was published, the achieved rate)."""
     rec = load_recording(run)
     raw = dict(rec.config)
     raw["mode"] = "lockstep"
@@ -195,12 +258,16 @@ def replay(
     transports = {
         v.name: _RecordedTransport(v.name, clock, dict(rec.reports.get(v.name, {}))) for v in cfg.vehicles if v.enabled
     }
+    playback = _Playback(view, rec.events, rate) if view is not None else None
     with tempfile.TemporaryDirectory() as d:
-        runner = ExperimentRunner(cfg, Path(d), clock=clock, drivers=(mocap, dict(transports)))
+        runner = ExperimentRunner(cfg, Path(d), clock=clock, drivers=(mocap, dict(transports)), liveview=view)
+        runner.log.sink = None  # the view gets the recording's events (playback), not the re-run's
         mocap.open()
         for tr in transports.values():
             tr.open()
         for k, t in rec.ticks:
+            if playback is not None:
+                playback.before_tick(t)
             clock.t = t
             runner._tick(k, t)
             if runner.aborted:
@@ -228,4 +295,6 @@ def replay(
             diffs.append({"vehicle": name, "index": i, "recorded": recorded[i], "replayed": replayed[i]})
     report["identical"] = identical
     report["first_differences"] = diffs
+    if playback is not None:
+        report["view"] = playback.finish()
     return report

@@ -38,6 +38,7 @@ class FoxgloveClient:
     ws: ClientConnection | None = None
     server_info: dict[str, Any] = field(default_factory=dict)
     channels: dict[int, dict[str, Any]] = field(default_factory=dict)
+    advertised: dict[str, dict[str, Any]] = field(default_factory=dict)  # topic → channel, kept after unadvertise
     subscriptions: dict[int, int] = field(default_factory=dict)  # subscription id → channel id
     messages: list[Received] = field(default_factory=list)
     statuses: list[dict[str, Any]] = field(default_factory=list)
@@ -88,6 +89,7 @@ class FoxgloveClient:
             elif op == "advertise":
                 for c in msg["channels"]:
                     self.channels[c["id"]] = c
+                    self.advertised[c["topic"]] = c
                 new = [c["topic"] for c in msg["channels"] if c["topic"].startswith(self.auto_subscribe)]
                 if self.auto_subscribe and new:
                     self.subscribe(new)
@@ -127,7 +129,7 @@ class FoxgloveClient:
 
     def decode(self, msg: Received) -> Any:
         """JSON payloads → dict; protobuf payloads → a message built from the advertised schema."""
-        ch = self.channel(msg.topic)
+        ch = self.advertised.get(msg.topic)  # also after the server unadvertised it
         assert ch is not None, msg.topic
         if ch["encoding"] == "json":
             return json.loads(msg.payload)

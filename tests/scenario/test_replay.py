@@ -37,3 +37,15 @@ def test_replay_reproduces_commands_exactly_and_detects_changes(tmp_path: Path) 
 def test_replay_refuses_a_directory_without_a_recording(tmp_path: Path) -> None:
     with pytest.raises(ReplayError, match=r"config\.json"):
         replay(tmp_path)
+
+
+def test_replay_view_options_are_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["replay", str(tmp_path), "--rate", "5"]) == 2
+    assert "--rate and --no-wait go with --view" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path), "--view", "0", "--rate", "max"]) == 2  # refused before serving
+    err = capsys.readouterr().err
+    assert "config.json: missing" in err and "ws://" not in err
+    for bad in ("0", "-2", "fast", "inf"):
+        with pytest.raises(SystemExit):
+            main(["replay", str(tmp_path), "--view", "0", "--rate", bad])
+        assert "expected a speed factor > 0" in capsys.readouterr().err
