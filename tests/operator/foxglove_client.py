@@ -10,12 +10,14 @@ from __future__ import annotations
 import base64
 import json
 import struct
+import threading
 import time
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from typing import Any
 
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
@@ -145,3 +147,27 @@ class FoxgloveClient:
             cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(ch["schemaName"]))
             self._decoders[ch["schemaName"]] = cls
         return cls.FromString(msg.payload)
+
+
+class Pump:
+    """Reads a client's frames on a thread until stopped."""
+
+    def __init__(self, client: FoxgloveClient) -> None:
+        self.client = client
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="fg-test-client", daemon=True)
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self.client.pump(self._stop.is_set, 0.2)
+        except ConnectionClosed:  # the server went away first: nothing more to read
+            pass
+
+    def __enter__(self) -> Pump:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(5)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -14,9 +13,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from foxglove_client import FoxgloveClient
+from foxglove_client import FoxgloveClient, Pump
 from operator_helpers import CASE1, REPO, SHORT_RUN
-from websockets.exceptions import ConnectionClosed
 
 from ground_station.config import load_config
 from ground_station.liveview import (
@@ -80,30 +78,6 @@ def team(t: float, f2_status: str = "active", n_followers: int = 2) -> dict[str,
 def live() -> Iterator[LiveView]:
     with LiveView(port=0) as lv:
         yield lv
-
-
-class Pump:
-    """Reads a client's frames on a thread until stopped."""
-
-    def __init__(self, client: FoxgloveClient) -> None:
-        self.client = client
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="fg-test-client", daemon=True)
-
-    def _run(self) -> None:
-        try:
-            while not self._stop.is_set():
-                self.client.pump(self._stop.is_set, 0.2)
-        except ConnectionClosed:  # the server went away first: nothing more to read
-            pass
-
-    def __enter__(self) -> Pump:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(5)
 
 
 def _check_json_against(schema: dict[str, Any], msg: dict[str, Any]) -> None:

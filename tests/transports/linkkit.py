@@ -24,6 +24,7 @@ from ground_station.messages import (
     Command,
     FaultReport,
     Heartbeat,
+    LinkCommand,
     MotorPwmCommand,
     StopCommand,
     StopReason,
@@ -110,7 +111,7 @@ class Link:
     run_dir: Path
     medium: LoopbackMedium | None = None
     broker: SocketcandBroker | None = None
-    got_commands: list[Command] = field(default_factory=list)
+    got_commands: list[LinkCommand] = field(default_factory=list)
     got_reports: list[VehicleMessage] = field(default_factory=list)
 
     # ---------------------------------------------------------------- pumping
@@ -119,7 +120,7 @@ class Link:
         self.got_commands.extend(self.vehicle.receive())
         self.got_reports.extend(self.ground.poll())
 
-    def wait_commands(self, n: int, timeout: float = 3.0) -> list[Command]:
+    def wait_commands(self, n: int, timeout: float = 3.0) -> list[LinkCommand]:
         assert wait_until(lambda: len(self.got_commands) >= n, timeout, each=self.pump), (
             f"{self.name}: {len(self.got_commands)} of {n} commands arrived"
         )
@@ -321,7 +322,7 @@ def close(a: float, b: float, tol: float) -> bool:
     return math.isclose(a, b, rel_tol=0, abs_tol=tol)
 
 
-def same_command(sent: Command, got: Command) -> bool:
+def same_command(sent: Command, got: LinkCommand) -> bool:
     """Same meaning (tolerances: float32 and the protocols' fixed-point scales)."""
     if type(sent) is not type(got) or got.vehicle != sent.vehicle:
         return False

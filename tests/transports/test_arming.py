@@ -9,6 +9,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from linkkit import NETWORK, TRANSPORTS, VEHICLE, Link, open_link, wait_until
@@ -65,8 +66,8 @@ def _world(link: Link) -> SimWorld:
         VEHICLE, "uav" if uav else "ugv", 1, (0.0, 0.0, 0.0, 0.0),
         quad=QuadrotorParams() if uav else None, ugv=None if uav else UnicycleParams(),
     )  # fmt: skip
-    return SimWorld([spec], {VEHICLE: link.vehicle}, link.clock, MocapSimSpec(100.0, 0.0, 0.0, 0.0, 0.0),
-                    require_arm=True)  # type: ignore[dict-item]  # fmt: skip
+    ports: dict[str, Any] = {VEHICLE: link.vehicle}  # the world takes any VehiclePort
+    return SimWorld([spec], ports, link.clock, MocapSimSpec(100.0, 0.0, 0.0, 0.0, 0.0), require_arm=True)
 
 
 def _motion(link: Link) -> Command:
