@@ -104,7 +104,8 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "rate_hz": cfg.controller.rate_hz,
             "inner_rate_hz": cfg.inner_rate_hz,
             "ticks": len(run.tick_ms),
-            "tick_compute_ms": _percentiles(run.tick_ms),
+            "tick_compute_ms": _percentiles(run.tick_ms),  # tick start → last command out
+            "tick_total_ms": _percentiles(run.tick_total_ms),  # … → the tick's log records written too
             "tick_sync": "mocap" if run.mocap_sync else ("clock" if not run.lockstep else "lockstep"),
             "lateness_ms": _percentiles(run.lateness_ms) if run.lateness_ms else None,
             "e2e_latency_ms": _percentiles(run.e2e_ms) if run.e2e_ms else None,

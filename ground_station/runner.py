@@ -232,7 +232,13 @@ class ExperimentRunner:
         self.tracker = PoseTracker(body_ids, e.alpha, e.beta)
         self.series = Series()
         self.limits_seen = CommandLimits()
-        self.tick_ms: list[float] = []
+        self.tick_ms: list[float] = []  # tick start → its last command handed to the transports
+        self.tick_total_ms: list[float] = []  # the whole tick, the logging after the commands included
+        # Inside a tick, log records wait here until every command is out (then they are written):
+        # the commands never wait for the log. None outside a tick (records are written at once).
+        self._deferred: list[tuple[str, str, float, dict[str, Any]]] | None = None
+        self._pending_record: tuple[Any, ...] | None = None
+        self._commands_out: tuple[float, float] = (0.0, 0.0)  # (wall, clock) time the last command left
         self.lateness_ms: list[float] = []
         self.mocap_sync = (
             not self.lockstep and cfg.realtime.tick_sync == "mocap" and type(self.mocap).pushes_frames
@@ -323,18 +329,25 @@ class ExperimentRunner:
         if isinstance(cmd, MotorPwmCommand):
             self.limits_seen.pwm_min = min(self.limits_seen.pwm_min, *cmd.pwm)
             self.limits_seen.pwm_max = max(self.limits_seen.pwm_max, *cmd.pwm)
-            self.log.log(f"/command/{cmd.vehicle}", "gs.MotorPwm", t, {"t_s": t, "pwm": list(cmd.pwm)})
+            self._log(f"/command/{cmd.vehicle}", "gs.MotorPwm", t, {"t_s": t, "pwm": list(cmd.pwm)})
         elif isinstance(cmd, WheelSpeedCommand):
             m = max(abs(cmd.right_radps), abs(cmd.left_radps))
             self.limits_seen.wheel_abs_max[cmd.vehicle] = max(self.limits_seen.wheel_abs_max.get(cmd.vehicle, 0.0), m)
-            self.log.log(
+            self._log(
                 f"/command/{cmd.vehicle}",
                 "gs.WheelSpeed",
                 t,
                 {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps},
             )
         else:
-            self.log.log(f"/command/{cmd.vehicle}", "gs.Stop", t, {"t_s": t, "reason": cmd.reason})
+            self._log(f"/command/{cmd.vehicle}", "gs.Stop", t, {"t_s": t, "reason": cmd.reason})
+
+    def _log(self, topic: str, schema: str, t_s: float, payload: dict[str, Any]) -> None:
+        """Log a record now, or, inside a tick, once the tick's commands are out (see :meth:`_tick`)."""
+        if self._deferred is None:
+            self.log.log(topic, schema, t_s, payload)
+        else:
+            self._deferred.append((topic, schema, t_s, payload))
 
     def stop_all(self, reason: StopReason) -> None:
         """Send stop/land to every vehicle (each transport separately, so one failure cannot block the rest)."""
@@ -437,9 +450,9 @@ class ExperimentRunner:
                         name, now, float(out.wheels_radps[j, 0]), float(out.wheels_radps[j, 1]), self._next_seq()
                     )
                 )
-            self._record(now, lead, ref, pos, vel, slot_pos, out.wheels_radps)
+            self._pending_record = (now, lead, ref, pos, vel, slot_pos, out.wheels_radps)
         else:
-            self._record(now, lead, ref, pos, vel, np.zeros((0, 2)), np.zeros((0, 2)))
+            self._pending_record = (now, lead, ref, pos, vel, np.zeros((0, 2)), np.zeros((0, 2)))
         if now >= self.takeoff_done_t + 3.0 and self.leader_hold_xyz is None:
             self.alt_err_after_takeoff = max(self.alt_err_after_takeoff, abs(lead.pos_m[2] - ref.pos_m[2]))
         return ref
@@ -579,28 +592,43 @@ class ExperimentRunner:
 
         Inputs are logged so that :mod:`ground_station.replay` can feed the same tick the same data:
         ``/tick`` (k, t), ``/mocap`` (every frame consumed) and ``/reports/<vehicle>``.
+
+        The commands go first: the tick's log records (inputs, commands, the control tick's series and
+        figures) are written after the last command has been handed to the transports
+        (:attr:`_commands_out`), and also if the tick fails half-way.
         """
-        self.log.log("/tick", "gs.Tick", now, {"k": k, "t_s": now})
-        frame = self.mocap.latest()
-        if frame is not None:
-            if self.by_name:
-                frame = self._map_by_name(frame)
-            self.tracker.update(frame)
-            self.log.log("/mocap", "gs.MocapFrame", now, mocap_payload(frame))
-            if self.forward and k % self.multiple == 0 and not self.shadow:
-                self._forward_mocap(now, frame)
-        self._drain_reports(now)
-        if not self.tracker.all_seen():
-            # No pose yet for some vehicle: nothing may move (idle motors, wheels at zero).
-            self._hold_before_first_pose(now)
-        else:
-            if k % self.multiple == 0:
-                self.ref = self._outer_tick(now, k)
-            if not self.aborted:
-                pwm, self.uav_state = uavc.inner_step(
-                    self.uav_design, self.uav_state, self._leader_estimate(now), self.ref
-                )
-                self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
+        self._deferred = deferred = []
+        try:
+            deferred.append(("/tick", "gs.Tick", now, {"k": k, "t_s": now}))
+            frame = self.mocap.latest()
+            if frame is not None:
+                if self.by_name:
+                    frame = self._map_by_name(frame)
+                self.tracker.update(frame)
+                deferred.append(("/mocap", "gs.MocapFrame", now, mocap_payload(frame)))
+                if self.forward and k % self.multiple == 0 and not self.shadow:
+                    self._forward_mocap(now, frame)
+            self._drain_reports(now)
+            if not self.tracker.all_seen():
+                # No pose yet for some vehicle: nothing may move (idle motors, wheels at zero).
+                self._hold_before_first_pose(now)
+            else:
+                if k % self.multiple == 0:
+                    self.ref = self._outer_tick(now, k)
+                if not self.aborted:
+                    pwm, self.uav_state = uavc.inner_step(
+                        self.uav_design, self.uav_state, self._leader_estimate(now), self.ref
+                    )
+                    self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
+            self._commands_out = (self.wall.now(), self.clock.now())
+        finally:
+            self._deferred = None
+            log_ = self.log.log
+            for topic, schema, t_s, payload in deferred:
+                log_(topic, schema, t_s, payload)
+            rec, self._pending_record = self._pending_record, None
+            if rec is not None:
+                self._record(*rec)
         return frame
 
     def _preflight_enabled(self) -> bool:
@@ -736,7 +764,7 @@ class ExperimentRunner:
     def _drain_reports(self, now: float) -> None:
         for tr in self.transports.values():
             for msg in tr.poll():
-                self.log.log(f"/reports/{msg.vehicle}", "gs.Report", now, report_payload(msg))
+                self._log(f"/reports/{msg.vehicle}", "gs.Report", now, report_payload(msg))
                 if self.coord.on_message(msg, now) == "link_restored":
                     self.log.event(now, "link_restored", msg.vehicle, level=3)
 
@@ -808,10 +836,12 @@ class ExperimentRunner:
                     break
                 frame = self._tick(k, now)
                 self._tick_started = (k, None)
-                self.tick_ms.append((self.wall.now() - w0) * 1e3)
+                out_wall, out_clock = self._commands_out
+                self.tick_ms.append((out_wall - w0) * 1e3)
+                self.tick_total_ms.append((self.wall.now() - w0) * 1e3)
                 if frame is not None and not self.lockstep:
                     # end to end: the datagram's arrival (stamped by the driver) → this tick's commands sent
-                    self.e2e_ms.append((self.clock.now() - frame.t_s) * 1e3)
+                    self.e2e_ms.append((out_clock - frame.t_s) * 1e3)
                 if self.progress is not None and k % 50 == 0:
                     self.progress(now, cfg.duration_s)
         except PreflightRefused:

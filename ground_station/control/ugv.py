@@ -248,7 +248,8 @@ class FormationMpc:
 
         self._ncon_block = nc + np_
         self._a_block = sp.csc_matrix(np.vstack([np.eye(nc), self._count]))
-        self._neg_hinv: FloatArray = np.asarray(-np.linalg.inv(h), dtype=np.float64)  # U_free = q @ (−H⁻¹) (H symmetric)
+        # U_free = q @ (−H⁻¹) (H symmetric)
+        self._neg_hinv: FloatArray = np.asarray(-np.linalg.inv(h), dtype=np.float64)
         # q of both axes of a robot straight from its z0 (4,) and flattened reference (4·Np,):
         # q = z0 @ M + ref @ N, (2·Nc,) = [x block, y block]; the same numbers as the block layout below.
         phi_qg = phi.T @ (qbar @ gam)  # (2, Nc): rows for p0 and v0

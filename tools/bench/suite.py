@@ -371,6 +371,8 @@ class TickRow:
     control_rebuild: Stats
     all_rebuild: Stats
     target_ms: float | None
+    all_total: Stats | None = None
+    """Every tick, its log records (written after the commands) included (``tick_total_ms``)."""
 
     @property
     def ratio_p50(self) -> float:
@@ -391,16 +393,18 @@ class TickRow:
 TICK_TARGETS_MS = {2: 0.5, 6: 1.0, 100: 10.0}
 
 
-def _run_ticks(cfg: ExperimentConfig, rebuild: bool) -> tuple[list[float], list[float]]:
-    """Run ``cfg`` in lockstep and return (control-tick, all-tick) compute times [ms] (``ExperimentRunner.tick_ms``)."""
+def _run_ticks(cfg: ExperimentConfig, rebuild: bool) -> tuple[list[float], list[float], list[float]]:
+    """Run ``cfg`` in lockstep; (control-tick, all-tick) compute times [ms] (``ExperimentRunner.tick_ms``: tick
+    start → last command out) and every tick's total with its logging (``tick_total_ms``)."""
     with tempfile.TemporaryDirectory() as d:
         runner = ExperimentRunner(cfg, Path(d))
         if rebuild:
             runner.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(runner.followers)), rebuild_each_tick=True)
         runner.run()
         ticks = list(runner.tick_ms)
+        totals = list(runner.tick_total_ms)
         mult = runner.multiple
-    return [t for k, t in enumerate(ticks) if k % mult == 0], ticks
+    return [t for k, t in enumerate(ticks) if k % mult == 0], ticks, totals
 
 
 def bench_ticks(sizes: Sequence[int], duration_s: float) -> list[TickRow]:
@@ -408,9 +412,10 @@ def bench_ticks(sizes: Sequence[int], duration_s: float) -> list[TickRow]:
     rows = []
     for n in sizes:
         cfg = team_config(n, duration_s)
-        c, a = _run_ticks(cfg, rebuild=False)
-        cr, ar = _run_ticks(cfg, rebuild=True)
-        rows.append(TickRow(f"1+{n}", Stats.of(c), Stats.of(a), Stats.of(cr), Stats.of(ar), TICK_TARGETS_MS.get(n)))
+        c, a, tot = _run_ticks(cfg, rebuild=False)
+        cr, ar, _ = _run_ticks(cfg, rebuild=True)
+        target = TICK_TARGETS_MS.get(n)
+        rows.append(TickRow(f"1+{n}", Stats.of(c), Stats.of(a), Stats.of(cr), Stats.of(ar), target, Stats.of(tot)))
     return rows
 
 
