@@ -15,7 +15,7 @@ from linkkit import (
     TRANSPORTS,
     VEHICLE,
     Link,
-    build_link,
+    open_link,
     same_command,
     same_report,
     sample_commands,
@@ -38,12 +38,8 @@ PARAMS = [
 def link(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Link]:
     name, kind = request.param
     broker = request.getfixturevalue("broker") if name == "can-socketcand" else None
-    lk = build_link(name, kind, tmp_path, broker)
-    try:
-        lk.handshake()
+    with open_link(name, kind, tmp_path, broker) as lk:
         yield lk
-    finally:
-        lk.close()
 
 
 def test_every_command_round_trips_in_order(link: Link) -> None:
