@@ -67,7 +67,7 @@ def request(
             ack = tr.arm_ack
             if ack is not None:
                 state = "armed" if ack.armed else "disarmed"
-                out[name] = state if ack.accepted and ack.armed == armed else f"refused (still {state})"
+                out[name] = state if ack.armed == armed else f"refused (still {state})"
                 del pending[name]
         if not pending or clock.now() - t0 >= timeout_s:
             break

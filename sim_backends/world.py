@@ -221,8 +221,11 @@ class SimWorld:
 
     def _arm(self, s: SimVehicleSpec, ob: _Onboard, cmd: ArmCommand, now: float, port: LoopbackPort) -> None:
         """Arm or disarm on request and answer with an ArmAck. Refused: arming after a latched stop
-        (the run is over for this vehicle), disarming a UAV in the air (it must land first)."""
-        if cmd.armed:
+        (the run is over for this vehicle), disarming a UAV in the air (it must land first). A request
+        for the state the vehicle is already in is accepted (requests are repeated until answered)."""
+        if cmd.armed == ob.armed:
+            ok = True
+        elif cmd.armed:
             ok = not ob.latched
         else:
             ok = not (s.kind == "uav" and self.quad is not None and self.quad.state[self.uav_index[s.name], 2] > 0.05)

@@ -132,6 +132,9 @@ def test_an_estop_disarms_and_arming_after_a_latched_stop_is_refused(tmp_path: P
         assert _drive(lk, world, lambda: lk.ground.armed, send=False)
         lk.ground.send(StopCommand(VEHICLE, lk.clock.now(), "estop"))
         assert _drive(lk, world, lambda: not world.onboard[VEHICLE].armed, send=False)
+        lk.ground.arm(False)  # already disarmed by the e-stop: a repeated request is answered as such
+        assert _drive(lk, world, lambda: lk.ground.arm_ack is not None, send=False)
+        assert lk.ground.arm_ack is not None and lk.ground.arm_ack.accepted and not lk.ground.armed
         lk.ground.arm(True)
         assert _drive(lk, world, lambda: lk.ground.arm_ack is not None, send=False)
         ack = lk.ground.arm_ack
