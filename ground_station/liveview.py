@@ -581,11 +581,12 @@ class LiveView:
         for name, v in vehicles.items():
             p = v.pos_m
             tr = self._trails.get(name)
-            if tr is None:
+            if tr is None:  # a vehicle seen for the first time: its trail, and its plot channel advertised now
                 tr = self._trails[name] = _Trail(
                     p, deque(maxlen=self._trail_points), len(self._trails) % len(_TRAIL_PALETTE)
                 )
                 tr.points.append(Point3(x=p[0], y=p[1], z=p[2]))
+                self._plot_channel(name)
                 continue
             q = tr.last
             dx, dy, dz = p[0] - q[0], p[1] - q[1], p[2] - q[2]
@@ -823,6 +824,12 @@ class LiveView:
         self.stats.trails += 1
         return True
 
+    def _plot_channel(self, name: str) -> foxglove.Channel:
+        ch = self._plots.get(name)
+        if ch is None:
+            ch = self._plots[name] = foxglove.Channel(f"/plot/{name}", schema=PLOT_SCHEMA, context=self._ctx)
+        return ch
+
     def _publish_plots(
         self, t_s: float, vehicles: Mapping[str, VehicleView], slots: Mapping[str, tuple[float, float]]
     ) -> bool:
@@ -830,9 +837,7 @@ class LiveView:
         ns = _ns(t_s)
         published = False
         for name, v in vehicles.items():
-            ch = self._plots.get(name)
-            if ch is None:
-                ch = self._plots[name] = foxglove.Channel(f"/plot/{name}", schema=PLOT_SCHEMA, context=self._ctx)
+            ch = self._plots.get(name) or self._plot_channel(name)
             if not ch.has_sinks():
                 continue
             gam = [_finite(g) for g in v.gamma]

@@ -61,8 +61,7 @@ def hexagon_view(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Foxglo
         assert c.pump(lambda: len(c.subscriptions) >= 4, 5)
         time.sleep(0.3)  # the subscriptions reach the server
         with Pump(c):
-            rep = replay(run_dir, view=lv, rate=2.0)  # 1 s of wall time: plot channels are made on the first
-            # plot job (10 Hz wall clock); the client subscribes to them as they are advertised
+            rep = replay(run_dir, view=lv, rate=2.0)  # 1 s of wall time, ≈ 10 plot publications
             deadline = time.monotonic() + 5
             while len({m.topic for m in c.messages if m.topic.startswith("/plot/")}) < 7:
                 assert time.monotonic() < deadline, "not every vehicle's plot channel delivered"
