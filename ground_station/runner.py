@@ -250,6 +250,7 @@ class ExperimentRunner:
         self.takeoff_done_t = cfg.trajectory.takeoff_start_s + cfg.trajectory.takeoff_duration_s
         self.alt_err_after_takeoff = 0.0
         self.stop_sent: dict[str, StopReason] = {}
+        self._last_control_t: float | None = None  # real time: when the last control tick ran
 
     # ------------------------------------------------------------------ construction helpers
     def _build_world(self) -> SimWorld:
@@ -380,7 +381,14 @@ class ExperimentRunner:
 
         # --- supervisor, re-planner, impedance
         yaw, yaw_rate = lead.euler_rad[2], lead.euler_rate_radps[2]
-        decisions = self.coord.control_tick(now, self.outer_dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw))
+        # Real time: the mission (re-planner) and the impedance filter advance by the time that really
+        # passed since the last control tick, skipped ticks included, so that they stay on the clock the
+        # vehicles and the fleet's fault schedule run on; lockstep: exactly one control period.
+        dt = self.outer_dt
+        if not self.lockstep and self._last_control_t is not None:
+            dt = max(0.0, now - self._last_control_t)
+        self._last_control_t = now
+        decisions = self.coord.control_tick(now, dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw))
         for d in decisions:
             self._apply_decision(d, now)
         self.active = self.coord.active_mask()
@@ -784,11 +792,6 @@ class ExperimentRunner:
                 self._preflight()
             if not self.lockstep and not self.shadow:
                 arm_vehicles(self, armed=True)  # every vehicle acknowledges, or ArmRefused: nothing starts
-            if not self.lockstep and cfg.realtime.spawn_fleet:
-                late = self.clock.now()
-                if late > 0:
-                    self.log.event(late, "late_start", level=3, late_s=round(late, 3))
-                self.clock.sleep_until(0.0)
             if not self.lockstep and cfg.realtime.operator_channel:
                 from .control_channel import ControlServer
 
@@ -797,7 +800,15 @@ class ExperimentRunner:
                 self._loop_thread = threading.get_ident()
                 watcher = threading.Thread(target=self._watch_stalls, args=(self._stall_stop,), daemon=True)
                 watcher.start()
-            t_start = self.clock.now()
+            if not self.lockstep and cfg.realtime.spawn_fleet:
+                late = self.clock.now()
+                if late > 0:
+                    self.log.event(late, "late_start", level=3, late_s=round(late, 3))
+                self.clock.sleep_until(0.0)
+            # With a spawned fleet the tick grid starts at the shared t = 0 exactly (the fleet's fault
+            # schedule and FDD reports run on it), as in lockstep; measured before: 4–9 ms late.
+            t_start = 0.0 if not self.lockstep and cfg.realtime.spawn_fleet else self.clock.now()
+            self._last_control_t = t_start + self.inner_dt - self.outer_dt  # the first one is a full period
             self.coord.t_start_s = t_start
             self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)
             k = -1

@@ -102,6 +102,18 @@ class _Onboard:
     link_up: bool = True
 
 
+_TIME_EPS_S = 1e-9  # float tolerance of schedule comparisons (times are multiples of the physics step)
+
+
+def next_on_grid(now_s: float, period_s: float) -> float:
+    """The first multiple of ``period_s`` after ``now_s`` (t = 0 is the run's, shared with the ground
+    station in real time). Periodic on-board messages are scheduled on this grid rather than
+    ``now + period``: a period that is not a multiple of the step at which the world is advanced
+    would otherwise drift (10 Hz reports on a 5 ms tick came every 100 or 105 ms), and a real-time
+    fleet process would report in the phase of its launch instead of the run's."""
+    return (math.floor(now_s / period_s + 1e-6) + 1) * period_s
+
+
 _LATCHING = {"estop", "fault", "exit", "error", "link_loss"}
 log = logging.getLogger(__name__)
 
@@ -283,20 +295,20 @@ class SimWorld:
             port = self.ports.get(s.name)
             if port is None or not ob.link_up:
                 continue
-            if now >= ob.next_hb_t:
+            if now >= ob.next_hb_t - _TIME_EPS_S:
                 port.send(Heartbeat(s.name, now, ob.hb_seq))
                 ob.hb_seq += 1
-                ob.next_hb_t = now + 1.0 / self.fdd.heartbeat_rate_hz
-            if now - ob.gamma_change_t >= self.fdd.detection_delay_s:
+                ob.next_hb_t = next_on_grid(now, 1.0 / self.fdd.heartbeat_rate_hz)
+            if now - ob.gamma_change_t >= self.fdd.detection_delay_s - _TIME_EPS_S:
                 ob.gamma_reported = ob.gamma_true
-            if now >= ob.next_fault_t:
+            if now >= ob.next_fault_t - _TIME_EPS_S:
                 noisy = [
                     min(max(g + (self.rng.normal(0.0, self.fdd.noise_std) if g > 0 else 0.0), 0.0), 1.0)
                     for g in ob.gamma_reported
                 ]
                 port.send(FaultReport(s.name, now, tuple(noisy), ob.fault_seq))
                 ob.fault_seq += 1
-                ob.next_fault_t = now + 1.0 / self.fdd.report_rate_hz
+                ob.next_fault_t = next_on_grid(now, 1.0 / self.fdd.report_rate_hz)
 
     def inject_fault(self, vehicle: str, gamma: tuple[float, ...]) -> None:
         """Apply a loss of effectiveness now (operator fault injection in experiments)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -126,21 +127,38 @@ def test_hil_outcome_matches_lockstep(tmp_path: Path) -> None:
                  "--set", "outputs.figures=false"]) == 0  # fmt: skip
     ls = json.loads((tmp_path / "ls" / "summary.json").read_text())
     rt = json.loads((tmp_path / "rt" / "summary.json").read_text())
-    # The survivor's outcome matches to 5 cm / 5°. The removed robot's stopping point is not compared:
-    # it drives ~0.85 s on a 90 %-dead wheel before the stop arrives, and where a spinning robot halts
-    # depends on the exact tick at which the stop lands (measured: 0.18 m apart).
-    a, b = ls["formation"]["f1"], rt["formation"]["f1"]
-    assert abs(a["final_distance_m"] - b["final_distance_m"]) < 0.05, (a, b)
-    assert abs((a["final_angle_deg"] - b["final_angle_deg"] + 180) % 360 - 180) < 5.0, (a, b)
+    # Every follower's outcome matches to 5 cm / 5°: the survivor in its new slot, the removed robot where
+    # it stopped. Both runs report FDD estimates on the same 10 Hz grid of the shared t = 0, and the
+    # real-time mission follows the clock through overruns (measured under load: formation within 5 mm
+    # and 1.1°, f2's stopping point within 10–30 mm).
     for name in ("f1", "f2"):
+        a, b = ls["formation"][name], rt["formation"][name]
+        assert abs(a["final_distance_m"] - b["final_distance_m"]) < 0.05, (name, a, b)
+        assert abs((a["final_angle_deg"] - b["final_angle_deg"] + 180) % 360 - 180) < 5.0, (name, a, b)
         assert ls["vehicles"][name]["status"] == rt["vehicles"][name]["status"]
+    p, q = ls["vehicles"]["f2"]["final_pose"], rt["vehicles"]["f2"]["final_pose"]
+    assert math.hypot(p["x_m"] - q["x_m"], p["y_m"] - q["y_m"]) < 0.05, (p, q)
     # (a loaded machine can also produce hold/resume pairs from late mocap frames: not compared)
     (d_ls,) = [e for e in ls["events"] if e.get("decision") == "reassign"]
     (d_rt,) = [e for e in rt["events"] if e.get("decision") == "reassign"]
     assert d_rt["decision"] == d_ls["decision"] == "reassign"
-    assert abs(d_rt["t_s"] - d_ls["t_s"]) < 0.5
+    # The same FDD report confirms the fault (in the same control tick, ±½ tick of mocap sync), or the
+    # next one, 0.1 s later, when the arrival-stamped reports span a hair under the 0.3 s confirmation
+    # window; plus a stall (measured up to 70 ms on this machine under load).
+    assert -0.003 <= d_rt["t_s"] - d_ls["t_s"] < 0.2, (d_ls["t_s"], d_rt["t_s"])
+    # the loop's timing figures are there and plausible (ms)
+    loop = rt["loop"]
     for key in ("tick_compute_ms", "lateness_ms", "e2e_latency_ms"):
-        assert set(rt["loop"][key]) == {"p50", "p99", "max"}
+        assert set(loop[key]) == {"p50", "p99", "max"}, (key, loop[key])
+        assert 0.0 <= loop[key]["p50"] <= loop[key]["p99"] <= loop[key]["max"], (key, loop[key])
+    assert loop["lateness_ms"]["p50"] < 1.0, loop  # the loop wakes on time
+    # a NatNet frame's commands leave within a tick period (5 ms) of its arrival, typically one compute time
+    assert 0.0 < loop["e2e_latency_ms"]["p50"] < 5.0, loop
+    assert loop["tick_compute_ms"]["p50"] < 5.0, loop  # one tick fits its period
+    duration_ticks = 60 * loop["inner_rate_hz"]  # plus the landing
+    assert loop["ticks"] + loop["skipped_ticks"] >= duration_ticks, loop
+    assert loop["ticks"] > 0.9 * duration_ticks, loop  # overruns are the exception
+    assert len([e for e in rt["events"] if e["type"] == "overrun"]) == min(loop["overruns"], 50)  # the first 50 in full
 
 
 @pytest.mark.slow
