@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -42,6 +42,9 @@ class CoordinatorCounters:
 class TeamCoordinator:
     DEADLOCK_S = 0.5
     DEADLOCK_TURN_RAD = math.pi / 3  # turn the nominal input 60°, away from the nearest robot
+    ESCAPE_S = 2.0  # an escape lasts this long (a unicycle first turns in place, then drives around)
+    CLEARANCE_HORIZON_S = 20.0  # path time ahead over which new slots must stay clear of stopped robots
+    CLEARANCE_SAMPLE_S = 0.25
 
     def __init__(self, cfg: ExperimentConfig, follower_names: list[str], leader_name: str) -> None:
         self.cfg = cfg
@@ -58,32 +61,52 @@ class TeamCoordinator:
         initial = {
             n: Slot(cfg.formation.followers[n].distance_m, cfg.formation.followers[n].angle_deg) for n in self.followers
         }
-        self.state = supervisor.initial_state(self.settings, self.followers, self.shapes, initial)
-        self.cost: Any = f.assignment_cost
-        self.rp_settings = replanner.ReplannerSettings(mode=f.replanner.mode)
-        self.rp_state = replanner.ReplannerState()
         self.imp_settings: collision.ImpedanceSettings = settings_from_dict(
             collision.ImpedanceSettings,
             f.collision.impedance_settings,
             "ftcc.collision.impedance_settings",
             collision.ImpedanceSettings(),
         )
+        cbf_settings: collision.CbfSettings = settings_from_dict(
+            collision.CbfSettings, f.collision.cbf_settings, "ftcc.collision.cbf_settings", collision.CbfSettings()
+        )
+        if self.settings.obstacle_clearance_m is None:
+            self.settings = replace(self.settings, obstacle_clearance_m=self._slot_clearance_m(cbf_settings))
+        self.state = supervisor.initial_state(self.settings, self.followers, self.shapes, initial)
+        self.cost: Any = f.assignment_cost
+        lead = cfg.vehicle(leader_name)
+        self.trajectory = LeaderTrajectory(cfg.trajectory, (lead.initial_pose.x_m, lead.initial_pose.y_m))
+        self.rp_settings = replanner.ReplannerSettings(mode=f.replanner.mode)
+        self.rp_state = replanner.ReplannerState()
         self.imp_state = collision.ImpedanceState.zeros(len(self.followers))
         self.cbf: collision.CbfFilter | None = None
         if f.collision.cbf and self.followers:
-            cbf_settings: collision.CbfSettings = settings_from_dict(
-                collision.CbfSettings, f.collision.cbf_settings, "ftcc.collision.cbf_settings", collision.CbfSettings()
-            )
             self.cbf = collision.CbfFilter(len(self.followers), cbf_settings)
         self._stuck_ticks = np.zeros(len(self.followers), dtype=int)
-        self._was_stuck = np.zeros(len(self.followers), dtype=bool)
+        self._escape_ticks = np.zeros(len(self.followers), dtype=int)  # ticks left of the current escape
+        self._escape_sign = np.zeros(len(self.followers))  # side of the last escape (+1 CCW), 0 = none yet
+        self._escape_from = np.full(len(self.followers), -1)  # the robot it went around
+        self._leader_pose = (0.0, 0.0, 0.0)  # as of the last control tick
         self.deadlock_escapes = 0
         self.n_actuators = {v.name: v.n_actuators for v in cfg.vehicles if v.enabled}
+        self.actuator_gamma: dict[str, tuple[float, ...]] = {}  # latest valid per-actuator γ estimate
         self.last_rx: dict[str, float] = {}
         self.t_start_s = 0.0  # set by the runner when the loop starts
         self.paused = False  # operator pause: path time frozen
         self.queue: list[VehicleMessage] = []
         self.counters = CoordinatorCounters()
+
+    def _slot_clearance_m(self, cbf: collision.CbfSettings) -> float:
+        """How far a slot must be from a stopped robot for a survivor to sit on it (5 cm more than
+        needed): the safety distance; the CBF's plus its margin; the impedance scheme's radius (it
+        pushes the survivor off a slot closer than that)."""
+        c = self.cfg.ftcc.collision
+        need = 2 * max((v.limits.safety_radius_m for v in self.cfg.vehicles if v.kind == "ugv"), default=0.0)
+        if c.cbf:
+            need = max(need, cbf.safety_distance_m + cbf.margin_m)
+        if c.impedance:
+            need = max(need, self.imp_settings.radius_m)
+        return need + 0.05
 
     # ------------------------------------------------------------------ FDD listener
     def on_message(self, msg: VehicleMessage, now_s: float) -> str | None:
@@ -117,6 +140,7 @@ class TeamCoordinator:
     ) -> tuple[supervisor.Decision, ...]:
         """One supervisor/re-planner/impedance step; returns this tick's decisions."""
         decisions: tuple[supervisor.Decision, ...] = ()
+        self._leader_pose = leader_pose
         if self.enabled:
             screened = supervisor.screen_reports(
                 self.queue,
@@ -127,6 +151,8 @@ class TeamCoordinator:
             )
             self.queue = []
             self.counters.reports_valid += len(screened.valid)
+            for rep in screened.valid:
+                self.actuator_gamma[rep.vehicle] = rep.gamma
             for why, k in screened.rejected.items():
                 self.counters.rejected[why] = self.counters.rejected.get(why, 0) + k
             positions = {n: follower_xy[j] for j, n in enumerate(self.followers)}
@@ -142,6 +168,7 @@ class TeamCoordinator:
                 leader_pose,
                 self.shapes,
                 self.cost,
+                leader_path=lambda: self.leader_path_ahead(leader_pose[:2]),
             )
         # paused: the mission (path time) stands still; the team holds where the reference stopped
         if not self.paused:
@@ -178,6 +205,15 @@ class TeamCoordinator:
                 out[j] = (s.distance_m, math.radians(s.angle_deg))
         return out
 
+    def leader_path_ahead(self, leader_xy: tuple[float, float]) -> np.ndarray:
+        """(k, 2) the leader's ground positions over the next ``CLEARANCE_HORIZON_S`` of path time,
+        its planned path shifted to start where it is now."""
+        s0 = self.rp_state.s_path_s
+        ss = s0 + np.arange(0.0, self.CLEARANCE_HORIZON_S + 1e-9, self.CLEARANCE_SAMPLE_S)
+        path = np.array([self.trajectory.at(float(t)).pos_m[:2] for t in ss])
+        out: np.ndarray = path - path[0] + np.asarray(leader_xy, dtype=np.float64)
+        return out
+
     def mission_time(self) -> float:
         return self.rp_state.s_path_s
 
@@ -198,6 +234,29 @@ class TeamCoordinator:
             traj.yaw_rad,
         )
 
+    def wheel_effectiveness(self) -> np.ndarray:
+        """(n, 2) [right, left] effectiveness 1 − γ of each follower's wheels, for the wheel allocation.
+
+        From the latest valid FDD report of every follower not removed; a wheel whose γ is within the
+        healthy band (≤ ``nominal_gamma_max``, FDD noise) counts as 1, and no wheel counts as less than
+        1 − γ̂ (a wheel worse than that means removal). Dividing a wheel's command by it makes a
+        degraded robot move as commanded (within its wheel limit) instead of drifting: with one wheel
+        at 55 %, a turn in place on the nominal model also drives the robot forward, which no
+        avoidance filter working on the commanded motion can see.
+        """
+        out = np.ones((len(self.followers), 2))
+        if not self.enabled:
+            return out
+        s = self.settings
+        for j, name in enumerate(self.followers):
+            g = self.actuator_gamma.get(name)
+            if g is None or len(g) != 2 or self.status(name) == "removed":
+                continue
+            for w in range(2):
+                if g[w] > s.nominal_gamma_max:
+                    out[j, w] = max(1.0 - g[w], 1.0 - s.gamma_hat)
+        return out
+
     def follower_offsets(self) -> tuple[np.ndarray, np.ndarray]:
         """Impedance offsets of the followers' references: δ (n, 2) m and δ̇ (n, 2) m/s."""
         return self.imp_state.offset_m, self.imp_state.offset_rate_mps
@@ -206,32 +265,49 @@ class TeamCoordinator:
         """CBF safety filter on the MPC's accelerations (identity when the option is off).
 
         Deadlock escape: a robot that the filter has held (almost) still against its nominal
-        input for ``DEADLOCK_S`` gets its nominal input turned by ``DEADLOCK_TURN_RAD``, toward the
-        side away from its nearest neighbour, until it moves again. The filter still bounds every
-        output, so this never weakens the guarantee.
+        input for ``DEADLOCK_S`` gets its nominal input turned by ``DEADLOCK_TURN_RAD`` for
+        ``ESCAPE_S``, toward the side away from its nearest neighbour (the same side again for the
+        same neighbour). The filter still bounds every output, so this never weakens the guarantee.
         """
         if self.cbf is None:
             return u
         active = self.active_mask()
-        stuck = self._stuck_ticks >= self.DEADLOCK_S * self.cfg.controller.rate_hz
+        rate = self.cfg.controller.rate_hz
+        start = (self._stuck_ticks >= self.DEADLOCK_S * rate) & (self._escape_ticks == 0)
         u_nom = u.copy()
-        for i in np.flatnonzero(stuck):
-            # turn away from the nearest other robot: the side on which the turned input gains distance
+        lx, ly, yaw = self._leader_pose
+        slots = self.slots_array()
+        goals = np.array([lx, ly]) + slots[:, :1] * np.stack([np.cos(yaw + slots[:, 1]), np.sin(yaw + slots[:, 1])], 1)
+        reach = self.cbf.settings.safety_distance_m + self.cbf.settings.margin_m
+        for i in np.flatnonzero(start):
+            # go around the nearest other robot, on the side on which the turned input gains distance;
+            # the side is kept for the whole escape, and for the next one around the same robot (chosen
+            # afresh each tick, it chattered between the two sides when the input pointed straight at
+            # the robot, and the unicycle only turned in place)
             d = np.hypot(*(pos - pos[i]).T)
             d[i] = np.inf
             j = int(np.argmin(d))
-            away = (pos[i] - pos[j]) / max(float(d[j]), 1e-9)
-            perp = np.array([-u[i, 1], u[i, 0]])
-            turn = self.DEADLOCK_TURN_RAD if float(away @ perp) >= 0 else -self.DEADLOCK_TURN_RAD
+            if float(np.min(np.hypot(*(np.delete(pos, i, axis=0) - goals[i]).T))) < reach:
+                continue  # its slot is taken (a stopped robot sits there): wait, there is nowhere to go
+            if self._escape_from[i] != j or self._escape_sign[i] == 0.0:
+                away = (pos[i] - pos[j]) / max(float(d[j]), 1e-9)
+                perp = np.array([-u[i, 1], u[i, 0]])
+                self._escape_sign[i] = 1.0 if float(away @ perp) >= 0 else -1.0
+                self._escape_from[i] = j
+            self._escape_ticks[i] = round(self.ESCAPE_S * rate)
+            self.deadlock_escapes += 1
+        escaping = (self._escape_ticks > 0) & active
+        for i in np.flatnonzero(escaping):
+            turn = self._escape_sign[i] * self.DEADLOCK_TURN_RAD
             c, s_ = math.cos(turn), math.sin(turn)
             u_nom[i] = (c * u[i, 0] - s_ * u[i, 1], s_ * u[i, 0] + c * u[i, 1])
         out = self.cbf.filter(pos, vel, u_nom, active)
         speed = np.hypot(vel[:, 0], vel[:, 1])
         held = np.hypot(*(out - u).T) > 0.5 * np.maximum(np.hypot(u[:, 0], u[:, 1]), 1e-3)
-        blocked = active & (speed < 0.03) & held & (np.hypot(u[:, 0], u[:, 1]) > 0.05)
+        blocked = active & ~escaping & (speed < 0.03) & held & (np.hypot(u[:, 0], u[:, 1]) > 0.05)
         self._stuck_ticks = np.where(blocked, self._stuck_ticks + 1, np.where(speed > 0.06, 0, self._stuck_ticks))
-        self.deadlock_escapes += int(np.count_nonzero(stuck & ~self._was_stuck))
-        self._was_stuck = stuck
+        self._stuck_ticks[escaping] = 0
+        self._escape_ticks = np.maximum(self._escape_ticks - 1, 0)
         return out
 
     def summary_counters(self) -> dict[str, Any]:

@@ -448,6 +448,7 @@ class ExperimentRunner:
                 self.active,
                 self.fl_settings,
                 u_filter=lambda u: self.coord.filter_accelerations(pos, vel, u),
+                effectiveness=self.coord.wheel_effectiveness(),
             )
             self.fl_state = out.fl_state
             for j, name in enumerate(self.fnames):

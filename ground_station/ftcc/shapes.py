@@ -101,6 +101,26 @@ def min_slot_spacing_m(shape: Shape) -> float:
     return float(dist[iu].min())
 
 
+def rotated(shape: Shape, angle_deg: float) -> Shape:
+    """``shape`` turned by ``angle_deg`` about the leader (every slot's angle + ``angle_deg``)."""
+    return tuple(Slot(s.distance_m, s.angle_deg + angle_deg) for s in shape)
+
+
+def path_clearances_m(
+    shape: Shape, leader_path_xy_m: ArrayLike, leader_heading_rad: float, obstacles_xy_m: ArrayLike
+) -> FloatArray:
+    """(k,) for each point of ``leader_path_xy_m`` (k, 2) with the leader there, the smallest distance
+    (m) from any slot of ``shape`` to any obstacle of ``obstacles_xy_m`` (m, 2); ``inf`` without any."""
+    obs = np.asarray(obstacles_xy_m, dtype=np.float64).reshape(-1, 2)
+    path = np.asarray(leader_path_xy_m, dtype=np.float64).reshape(-1, 2)
+    if obs.shape[0] == 0 or not shape:
+        return np.full(path.shape[0], np.inf)
+    slots = path[:, None, :] + shape_offsets(shape, leader_heading_rad)[None, :, :]  # (k, n, 2)
+    diff = slots[:, :, None, :] - obs[None, None, :, :]
+    out: FloatArray = np.hypot(diff[..., 0], diff[..., 1]).min(axis=(1, 2))
+    return out
+
+
 def slot_positions(shape: Shape, leader_xy: ArrayLike, leader_heading_rad: float) -> FloatArray:
     """World positions of the slots, shape (n, 2), metres.
 

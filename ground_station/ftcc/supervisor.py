@@ -28,14 +28,19 @@ declared "degraded" if it gets there within ``confirm_s``.
 
 *Team*: severe faults, link and mocap losses of followers within one step give **one**
 ``reassign`` decision: the survivors take the library shape for their count, by optimal
-assignment. A degraded vehicle's γ feeds ``worst_gamma`` (for the re-planner) until it is
-removed. Losing the leader gives an ``abort`` decision (paper Assumption 3 excludes it).
+assignment. A stopped (removed) robot stays where it stopped, so the shape is turned about the
+leader by the smallest angle (steps of ``rotation_step_deg``) that keeps every slot at least
+``obstacle_clearance_m`` from every removed robot over the leader's path ahead (given by the
+caller); the library orientation when it is clear, the least blocked one when none is
+(:func:`clear_orientation`). A degraded
+vehicle's γ feeds ``worst_gamma`` (for the re-planner) until it is removed. Losing the leader
+gives an ``abort`` decision (paper Assumption 3 excludes it).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from numbers import Real
 from types import MappingProxyType
@@ -46,7 +51,7 @@ from numpy.typing import ArrayLike
 
 from ..messages import FaultReport
 from .assignment import DEFAULT_ASSIGNMENT_COST, AssignmentCost, assign_slots
-from .shapes import ShapeLibrary, Slot, slot_positions
+from .shapes import Shape, ShapeLibrary, Slot, path_clearances_m, rotated, slot_positions
 
 Health = Literal["nominal", "degraded", "removed"]
 Band = Literal["nominal", "degraded", "severe"]
@@ -171,7 +176,14 @@ class SupervisorSettings:
     for longer → removed (``link_loss``; 1 Hz heartbeats, 4–5 missed); ``mocap_hold_s``: rigid
     body untracked for longer → hold; ``mocap_timeout_s``: for longer → removed
     (``mocap_loss``); ``max_report_age_s``, ``future_tolerance_s``: for the listener (s);
-    ``leader``: name of the leader vehicle, whose loss aborts the mission (optional).
+    ``leader``: name of the leader vehicle, whose loss aborts the mission (optional);
+    ``obstacle_clearance_m``: at a re-assignment, distance every new slot must keep from every
+    removed robot along the leader's path ahead (m; 0 or None = keep the library orientation; the
+    coordinator replaces None by what its collision avoidance needs to let a robot sit there);
+    ``rotation_step_deg``: the angle step in which the shape may be turned to get it;
+    ``turn_cost_samples``: what one step of turn costs, in blocked samples of the leader's path
+    (the coordinator samples it every 0.25 s: 4 = one second of a blocked slot per 15°, about the
+    time a survivor needs to move the 0.2–0.26 m a 15° turn moves a slot).
     """
 
     gamma_hat: float = 0.7
@@ -185,6 +197,9 @@ class SupervisorSettings:
     max_report_age_s: float = 0.5
     future_tolerance_s: float = 0.05
     leader: str | None = None
+    obstacle_clearance_m: float | None = None
+    rotation_step_deg: float = 15.0
+    turn_cost_samples: float = 4.0
 
     def __post_init__(self) -> None:
         if not (0.0 < self.gamma_hat <= 1.0):
@@ -203,6 +218,13 @@ class SupervisorSettings:
             raise ValueError("mocap_hold_s must be < mocap_timeout_s")
         if not self.future_tolerance_s >= 0:
             raise ValueError("future_tolerance_s must be >= 0")
+        c = self.obstacle_clearance_m
+        if c is not None and not (math.isfinite(c) and c >= 0):
+            raise ValueError("obstacle_clearance_m must be finite and >= 0 (or None)")
+        if not (0 < self.rotation_step_deg <= 180):
+            raise ValueError("rotation_step_deg must be in (0, 180]")
+        if not (math.isfinite(self.turn_cost_samples) and self.turn_cost_samples >= 0):
+            raise ValueError("turn_cost_samples must be finite and >= 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -376,6 +398,41 @@ def _finite_xy(p: ArrayLike | None) -> np.ndarray | None:
     return a[:2] if a.shape[0] >= 2 and np.all(np.isfinite(a[:2])) else None
 
 
+def clear_orientation(
+    shape: Shape,
+    leader_path_xy_m: ArrayLike,
+    heading_rad: float,
+    obstacles_xy_m: ArrayLike,
+    clearance_m: float,
+    step_deg: float,
+    turn_cost_samples: float = 0.0,
+) -> Shape:
+    """``shape`` turned about the leader so that its slots stay ``clearance_m`` from every obstacle
+    while the leader runs along ``leader_path_xy_m`` (k, 2; now first).
+
+    Angles 0, ±step, ±2·step, … 180° are ranked by: a slot still inside the clearance at the end of
+    the path (it would stay blocked), then the number of path points at which a slot is inside it
+    (a pass-by the survivor must wait out) plus ``turn_cost_samples`` per step turned (turning moves
+    every survivor), then the smallest clearance (larger first); the smaller turn wins a tie, so
+    the library orientation is kept when it is clear.
+    """
+    best, best_key = shape, (True, math.inf, math.inf)
+    k_max = int(180.0 // step_deg)
+    for k in range(k_max + 1):
+        if best_key[0] is False and k * turn_cost_samples >= best_key[1]:
+            break  # no larger turn can do better
+        for sign in (1.0, -1.0) if 0 < k * step_deg < 180.0 else (1.0,):
+            cand = rotated(shape, sign * k * step_deg) if k else shape
+            c = path_clearances_m(cand, leader_path_xy_m, heading_rad, obstacles_xy_m)
+            blocked = c < clearance_m
+            key = (bool(blocked[-1]), int(np.count_nonzero(blocked)) + k * turn_cost_samples, -float(c.min()))
+            if key[1] == k * turn_cost_samples and key[0] is False:
+                key = (False, key[1], 0.0)  # clear: how clear does not matter
+            if key < best_key:
+                best, best_key = cand, key
+    return best
+
+
 def reassign(
     survivors: Sequence[str],
     old_slot_map: Mapping[str, Slot],
@@ -383,16 +440,28 @@ def reassign(
     leader_pose: tuple[float, float, float],
     shape_library: ShapeLibrary,
     cost: AssignmentCost = DEFAULT_ASSIGNMENT_COST,
+    obstacles_xy_m: ArrayLike | None = None,
+    leader_path_xy_m: ArrayLike | None = None,
+    clearance_m: float = 0.0,
+    rotation_step_deg: float = 15.0,
+    turn_cost_samples: float = 0.0,
 ) -> Mapping[str, Slot]:
     """New slot map: the library shape for ``len(survivors)``, optimally assigned.
 
     ``leader_pose`` = (x_m, y_m, heading_rad). A survivor without a finite position is taken to
-    be at its old slot (or at the leader if it had none).
+    be at its old slot (or at the leader if it had none). With ``obstacles_xy_m`` (m, 2) (stopped
+    robots), ``leader_path_xy_m`` (k, 2) (the leader's ground positions ahead, from now) and
+    ``clearance_m`` > 0, the shape is first turned by :func:`clear_orientation`.
     """
     if not survivors:
         return MappingProxyType({})
     shape = shape_library.shape(len(survivors))
     lx, ly, heading = leader_pose
+    if obstacles_xy_m is not None and clearance_m > 0:
+        path = np.array([[lx, ly]]) if leader_path_xy_m is None else leader_path_xy_m
+        shape = clear_orientation(
+            shape, path, heading, obstacles_xy_m, clearance_m, rotation_step_deg, turn_cost_samples
+        )
     goals = slot_positions(shape, (lx, ly), heading)
     starts = np.empty((len(survivors), 2))
     for k, name in enumerate(survivors):
@@ -416,6 +485,7 @@ def supervisor_step(
     leader_pose: tuple[float, float, float],
     shape_library: ShapeLibrary,
     cost: AssignmentCost = DEFAULT_ASSIGNMENT_COST,
+    leader_path: Callable[[], ArrayLike] | None = None,
 ) -> tuple[SupervisorState, tuple[Decision, ...]]:
     """One supervisor tick at clock time ``now_s`` (s).
 
@@ -424,9 +494,10 @@ def supervisor_step(
     seconds since its last report or heartbeat; ``mocap_ages_s``: seconds since its rigid body
     was last tracked (a vehicle missing from a mapping is not judged on it);
     ``positions_xy_m``: followers' positions (2,) in m, for the assignment; ``leader_pose``:
-    (x_m, y_m, heading_rad); ``cost``: assignment cost. Returns the new state and the decisions
-    of this tick (per-vehicle decisions by vehicle name, then ``abort``, then one ``reassign``).
-    Once aborted, a ``reassign`` only drops the removed followers from the slot map.
+    (x_m, y_m, heading_rad); ``cost``: assignment cost; ``leader_path``: called at a re-assignment
+    for the leader's ground positions ahead (k, 2), from now (default: where it is). Returns the
+    new state and the decisions of this tick (per-vehicle decisions by vehicle name, then
+    ``abort``, then one ``reassign``). Once aborted, a ``reassign`` only drops the removed followers from the slot map.
     """
     s = settings
     vehicles = dict(state.vehicles)
@@ -495,7 +566,21 @@ def supervisor_step(
     if lost:
         survivors = tuple(f for f in state.followers if vehicles[f].health != "removed")
         if not aborted:
-            slot_map = reassign(survivors, state.slot_map, positions_xy_m, leader_pose, shape_library, cost)
+            removed = [f for f in state.followers if vehicles[f].health == "removed"]
+            obstacles = [xy for f in removed if (xy := _finite_xy(positions_xy_m.get(f))) is not None]
+            slot_map = reassign(
+                survivors,
+                state.slot_map,
+                positions_xy_m,
+                leader_pose,
+                shape_library,
+                cost,
+                np.array(obstacles).reshape(-1, 2),
+                leader_path() if leader_path is not None and obstacles else None,
+                s.obstacle_clearance_m or 0.0,
+                s.rotation_step_deg,
+                s.turn_cost_samples,
+            )
         else:
             slot_map = MappingProxyType({k: v for k, v in state.slot_map.items() if k in survivors})
         causes = sorted({removed_now[n][0] for n in lost})

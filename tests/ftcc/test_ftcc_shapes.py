@@ -13,6 +13,8 @@ from ground_station.ftcc.shapes import (
     Slot,
     generic_shape,
     min_slot_spacing_m,
+    path_clearances_m,
+    rotated,
     slot_accelerations,
     slot_positions,
     slot_velocities,
@@ -110,3 +112,20 @@ def test_library_from_config_overrides_and_falls_back() -> None:
 def test_library_rejects_bad_config(config: dict) -> None:
     with pytest.raises(ValueError):
         ShapeLibrary.from_config(config)
+
+
+def test_rotated_and_path_clearances() -> None:
+    shape = DEFAULT_SHAPES[2]  # (0.75, 120°), (0.75, 240°)
+    assert rotated(shape, 30.0) == (Slot(0.75, 150.0), Slot(0.75, 270.0))
+    stopped = np.array([[0.0, -0.75]])  # at the 270° slot, leader at the origin heading +x
+    here = np.zeros((1, 2))
+    assert path_clearances_m(shape, here, 0.0, stopped) == pytest.approx([2 * 0.75 * math.sin(math.radians(15))])
+    assert path_clearances_m(rotated(shape, 30.0), here, 0.0, stopped) == pytest.approx([0.0], abs=1e-12)
+    # a robot stopped 0.2 m ahead of the 240° slot: clear now, but the leader flying 0.4 m along +x
+    # sweeps that slot past it, 0.10 m away
+    ahead = np.array([[-0.375 + 0.2, -0.75]])
+    path = np.stack([np.linspace(0.0, 0.4, 41), np.zeros(41)], axis=1)
+    c = path_clearances_m(shape, path, 0.0, ahead)
+    assert c.shape == (41,) and c[0] > 0.2
+    assert c.min() == pytest.approx(0.75 - 0.75 * math.sin(math.radians(60)))
+    assert np.all(path_clearances_m(shape, path, 0.0, np.zeros((0, 2))) == math.inf)

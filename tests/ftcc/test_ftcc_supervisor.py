@@ -25,7 +25,9 @@ from ground_station.ftcc.supervisor import (
     Decision,
     SupervisorSettings,
     SupervisorState,
+    clear_orientation,
     initial_state,
+    reassign,
     screen_reports,
     supervisor_step,
     validate_report,
@@ -329,3 +331,65 @@ def test_settings_validation() -> None:
         SupervisorSettings(confirm_s=-1.0)
     with pytest.raises(ValueError):
         initial_state(SupervisorSettings(leader="ugv1"), ["ugv1"], LIB)
+
+
+def slot_xy(slot: Slot) -> np.ndarray:
+    th = math.radians(slot.angle_deg)
+    return np.array([slot.distance_m * math.cos(th), slot.distance_m * math.sin(th)])
+
+
+def test_new_slots_are_turned_clear_of_the_stopped_robots() -> None:
+    s = SupervisorSettings(obstacle_clearance_m=0.6)
+    _, dec = run(6, step_fault({"ugv2": (10.0, 0.9), "ugv5": (10.0, 0.95)}), 12.0, settings=s)
+    (d,) = dec
+    assert set(d.slot_map) == {"ugv1", "ugv3", "ugv4", "ugv6"}
+    # the library square (45°, 135°, 225°, 315°) has slots 0.34 m from the stopped robots (at their
+    # hexagon slots, 60° and 240°, 1 m out); ±15° give 0.25 m and 0.51 m, +30° puts slots at 75° and
+    # 255° (0.27 m), −30° keeps 0.71 m
+    assert sorted(x.angle_deg for x in d.slot_map.values()) == [15.0, 105.0, 195.0, 285.0]
+    stopped = [slot_xy(LIB.shape(6)[1]), slot_xy(LIB.shape(6)[4])]
+    assert min(float(np.hypot(*(slot_xy(x) - o))) for x in d.slot_map.values() for o in stopped) >= 0.6
+    assert [v.distance_m for v in d.slot_map.values()] == [0.75] * 4
+
+
+def test_mocap_loss_survivor_slot_turned_clear() -> None:
+    def mocap_age(name: str, t: float) -> float:
+        return t - 5.0 if name == "ugv1" and 5.0 <= t < 8.0 else 0.0
+
+    s = SupervisorSettings(obstacle_clearance_m=0.6)
+    state, _ = run(2, step_fault({}), 9.0, settings=s, mocap_age_fn=mocap_age)
+    # the library's 90° slot is 0.39 m from where ugv1 stopped (its 120° slot): turned to the nearest
+    # 15° step that keeps 0.6 m (75° gives 0.57 m, 60° gives 0.75 m)
+    assert dict(state.slot_map) == {"ugv2": Slot(0.75, 60.0)}
+
+
+def test_reassignment_keeps_the_library_orientation_when_it_is_clear() -> None:
+    far = np.array([[-0.375, -0.65]])  # stopped at the old 240° slot: 1.3 m from the 90° slot
+    m = reassign(("ugv1",), {}, {"ugv1": np.array([-0.375, 0.65])}, LEADER_POSE, LIB, obstacles_xy_m=far,
+                 clearance_m=0.6)  # fmt: skip
+    assert dict(m) == {"ugv1": Slot(0.75, 90.0)}
+
+
+def test_no_clear_orientation_takes_the_least_blocked() -> None:
+    shape = LIB.shape(4)  # square at 45°, 135°, 225°, 315°, 0.75 m
+    stopped = np.array([[0.75 * math.cos(a), 0.75 * math.sin(a)] for a in np.radians([40, 130, 220, 310])])
+    here = np.zeros((1, 2))
+    # the best a square can do is midway between them (45° away: 0.57 m), short of 0.6 m
+    assert sorted(round(x.angle_deg) for x in clear_orientation(shape, here, 0.0, stopped, 0.6, 5.0)) == [
+        85,
+        175,
+        265,
+        355,
+    ]
+    # 0.5 m needs 38.9° from every stopped robot: the smallest turn is +35° (40° from them)
+    assert clear_orientation(shape, here, 0.0, stopped, 0.5, 5.0)[0].angle_deg == pytest.approx(80.0)
+
+
+def test_an_orientation_blocked_at_the_end_of_the_path_is_worse_than_a_pass_by() -> None:
+    shape = (Slot(0.75, 270.0),)
+    path = np.stack([np.linspace(0.0, 1.0, 11), np.zeros(11)], axis=1)  # leader flies 1 m along +x
+    # one stopped robot where the slot ends up, one it passes early on
+    stopped = np.array([[1.0, -0.75], [0.1, -0.75]])
+    got = clear_orientation(shape, path, 0.0, stopped, 0.5, 15.0)
+    c = np.hypot(*(path + slot_xy(got[0]) - stopped[0]).T)
+    assert c[-1] >= 0.5

@@ -138,3 +138,43 @@ def test_long_mocap_dropout_removes_the_vehicle(tmp_path: Path) -> None:
     assert runner.stop_sent["f2"] == "mocap_loss"
     assert_survivors_in_slots(summary)
     assert summary["min_ground_separation_m"] > safety_distance(runner)
+
+
+def run_campaign_scenario(
+    seed: int, option: str, duration_s: float, out: Path
+) -> tuple[dict[str, Any], ExperimentRunner]:
+    from ground_station.config import load_config_dict
+    from tools.campaign import OPTIONS, scenario
+
+    raw = scenario(seed, duration_s)
+    raw["ftcc"] = {"assignment_cost": "squared_distance", "collision": OPTIONS[option]}
+    runner = ExperimentRunner(load_config_dict(raw, f"campaign scenario {seed}"), out)
+    return runner.run(), runner
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("seed", "option"),
+    [
+        (1147, "both"),  # degraded f2 (γ 0.45, right wheel) reversed into the stopped f3: 0.393 m
+        (1090, "cbf"),  # degraded f2 (γ 0.39) crept into the stopped f3 while turning in place: 0.316 m
+    ],
+)
+def test_campaign_seeds_that_collided_keep_the_safety_distance(tmp_path: Path, seed: int, option: str) -> None:
+    # Before the degraded wheel's command was compensated by its known γ, the filter's model (the
+    # robot moves as commanded) was wrong for a degraded robot, and these runs collided.
+    summary, runner = run_campaign_scenario(seed, option, 30.0, tmp_path)
+    assert any(d["decision"] == "degrade" for d in decisions(summary))
+    assert summary["min_ground_separation_m"] >= safety_distance(runner)
+
+
+@pytest.mark.slow
+def test_campaign_seed_whose_new_slot_ran_over_the_stopped_robot(tmp_path: Path) -> None:
+    # Seed 1003: f3 stops at its 270° slot; the library's 2-robot shape put f2's new slot (240°) 0.11 m
+    # from it as the leader flew on, so f2 never got there. The shape is now turned clear of it.
+    summary, runner = run_campaign_scenario(1003, "cbf", 30.0, tmp_path)
+    (d,) = decisions(summary, "reassign")
+    assert d["removed"] == {"f3": "fault"}
+    assert sorted(s["angle_deg"] for s in d["slot_map"].values()) != [120.0, 240.0]
+    assert_survivors_in_slots(summary)
+    assert summary["min_ground_separation_m"] >= safety_distance(runner)
