@@ -1,0 +1,149 @@
+"""Where a lockstep run's time goes: CPU time per part of the loop, without a profiler's distortion.
+
+::
+
+    python -m tools.bench.breakdown                                   # paper Case 1 (60 s)
+    python -m tools.bench.breakdown config/experiments/hexagon_nominal.yaml
+    python -m tools.bench.breakdown --team 50 --duration 10           # a generated 1 + 50 team
+
+Each named part (the simulator's ``SimWorld.advance``, the runner's tick and control tick, the MPC, the
+coordinator, the log, …) is wrapped to add up its **thread CPU time** (``time.thread_time``, which other
+processes on a loaded machine do not inflate, unlike wall time) and its call count. Parts nest (the
+indentation shows the nesting), so a parent's time includes its children's. The wrappers cost ≈ 1 µs a
+call, a few per cent of the total; results and figures are not written (``outputs.figures/report=false``).
+The last line sets the total beside the budget of the issue's lockstep target (``--target-rtf``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Final, TextIO
+
+REPO: Final = Path(__file__).resolve().parents[2]
+DEFAULT_CONFIG: Final = REPO / "config" / "experiments" / "paper_case1_severe.yaml"
+
+
+def _parts() -> list[tuple[int, Any, str, str]]:
+    """(depth, owner, attribute, label) of every part timed, in display order."""
+    from drivers.loopback import LoopbackTransport
+    from ground_station import coordinator, estimation, results, runlog, runner
+    from ground_station.control import ugv
+    from sim_backends import world
+
+    R = runner.ExperimentRunner
+    return [
+        (0, results, "write_results", "results: summary, figures, report (after the loop; not in the total)"),
+        (0, world.SimWorld, "advance", "simulator: SimWorld.advance (physics, mocap, vehicle ends)"),
+        (1, world.SimWorld, "_sample_mocap", "simulated mocap frame"),
+        (1, world.SimWorld, "_receive", "vehicle ends read their commands"),
+        (0, R, "_tick", "ground station: ExperimentRunner._tick"),
+        (1, R, "_outer_tick", "control tick (50 Hz): supervisor … MPC, FL, wheel commands"),
+        (2, coordinator.TeamCoordinator, "control_tick", "coordinator: supervisor, re-planner, impedance"),
+        (2, coordinator.TeamCoordinator, "leader_reference", "leader reference (re-planned)"),
+        (2, runner.ugvc, "ugv_control_step", "followers: MPC + CBF filter + FL + wheels"),
+        (3, ugv.FormationMpc, "solve", "MPC solve (exact shortcut or OSQP)"),
+        (2, runner.uavc, "outer_step", "leader outer loop (LQR x/y)"),
+        (1, runner.uavc, "inner_step", "leader inner loop (SMC)"),
+        (1, estimation.PoseTracker, "update", "pose tracker"),
+        (1, R, "_drain_reports", "reports from the links"),
+        (1, LoopbackTransport, "send", "commands encoded and sent"),
+        (1, R, "_record", "series for results and figures, after the commands"),
+        (1, runlog.RunLog, "log", "log records (JSON + MCAP), every one"),
+        (1, runlog.RunLog, "pose", "log: foxglove poses"),
+    ]
+
+
+def measure(cfg: Any) -> tuple[float, float, list[tuple[int, str, float, int]]]:
+    """Run ``cfg``; (simulated s, total CPU s of the loop, [(depth, label, CPU s, calls)])."""
+    from ground_station.runner import ExperimentRunner
+
+    acc: dict[str, float] = collections.defaultdict(float)
+    cnt: collections.Counter[str] = collections.Counter()
+    restore: list[tuple[Any, str, Any]] = []
+
+    def wrap(owner: Any, name: str, label: str) -> None:
+        f: Callable[..., Any] = getattr(owner, name)
+        tt = time.thread_time
+
+        def timed(*a: Any, **k: Any) -> Any:
+            t0 = tt()
+            try:
+                return f(*a, **k)
+            finally:
+                acc[label] += tt() - t0
+                cnt[label] += 1
+
+        restore.append((owner, name, owner.__dict__.get(name)))  # None: inherited, deleted afterwards
+        setattr(owner, name, timed)
+
+    parts = _parts()
+    for _, owner, name, label in parts:
+        wrap(owner, name, label)
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            runner = ExperimentRunner(cfg, Path(d))
+            t0 = time.thread_time()
+            runner.run()
+            total = time.thread_time() - t0 - acc[parts[0][3]]
+    finally:
+        for owner, name, f in reversed(restore):
+            if f is None:
+                delattr(owner, name)
+            else:
+                setattr(owner, name, f)
+    rows = [(depth, label, acc[label], cnt[label]) for depth, _, _, label in parts[1:]]
+    return float(cfg.duration_s), total, rows
+
+
+def render(sim_s: float, total: float, rows: list[tuple[int, str, float, int]], label: str, target: float) -> str:
+    out = [f"### Where the time goes: {label}", ""]
+    out.append("| part | CPU [s] | share | calls | per call [µs] |")
+    out.append("|---|---:|---:|---:|---:|")
+    for depth, name, t, n in rows:
+        indent = "&nbsp;&nbsp;" * depth
+        per = f"{t / n * 1e6:.1f}" if n else "–"
+        out.append(f"| {indent}{name} | {t:.3f} | {t / total * 100:.0f} % | {n} | {per} |")
+    out.append("")
+    budget = sim_s / target
+    out.append(
+        f"Loop total {total:.3f} s CPU for {sim_s:g} s simulated (real-time factor {sim_s / total:.1f}× on CPU time, "
+        f"results and figures excluded); the {target:g}× target leaves {budget:.3f} s, "
+        f"i.e. {budget / total * 100:.0f} % of today's total."
+    )
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
+    out = stdout if stdout is not None else sys.stdout
+    p = argparse.ArgumentParser(prog="python -m tools.bench.breakdown", description=__doc__.split("\n", 1)[0])
+    p.add_argument("config", nargs="?", type=Path, default=DEFAULT_CONFIG)
+    p.add_argument("--team", type=int, default=0, help="a generated 1 + N team instead of a config file")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the config's)")
+    p.add_argument("--target-rtf", type=float, default=50.0)
+    args = p.parse_args(argv)
+    from ground_station.config import load_config
+
+    sets = ["outputs.figures=false", "outputs.report=false"]
+    if args.team:
+        from .teams import team_config
+
+        cfg = team_config(args.team, args.duration or 20.0)
+        label = f"1 + {args.team} (generated, {cfg.duration_s:g} s)"
+    else:
+        if args.duration is not None:
+            sets.append(f"duration_s={args.duration}")
+        cfg = load_config(args.config, sets)
+        label = f"{cfg.experiment} ({cfg.duration_s:g} s)"
+    sim_s, total, rows = measure(cfg)
+    print(render(sim_s, total, rows, label, args.target_rtf), file=out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
