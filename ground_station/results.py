@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -13,7 +14,7 @@ if TYPE_CHECKING:
     from .runner import ExperimentRunner
 
 
-def _percentiles(values: list[float]) -> dict[str, float]:
+def _percentiles(values: Sequence[float]) -> dict[str, float]:
     if not values:
         return {"p50": 0.0, "p99": 0.0, "max": 0.0}
     a = np.asarray(values)
@@ -165,7 +166,7 @@ def _annotated_events(run: ExperimentRunner) -> list[dict[str, Any]]:
 
 
 def _recovery_time(
-    t: np.ndarray, slot_err: dict[str, list[float]], names: list[str], t0: float, t_end: float
+    t: np.ndarray, slot_err: Mapping[str, Any], names: list[str], t0: float, t_end: float
 ) -> float | None:
     """Seconds from ``t0`` until every named follower is within 3 cm of its slot and stays there
     until ``t_end`` (the next decision, or the end of the run); None if that never happens."""

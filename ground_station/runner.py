@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from array import array
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -56,6 +57,7 @@ from .messages import (
     WheelSpeedCommand,
 )
 from .runlog import RunLog
+from .series import Column, SpillStore
 from .trajectory import LeaderTrajectory
 
 log = logging.getLogger(__name__)
@@ -69,20 +71,35 @@ def wrap_deg(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
 
 
-@dataclass
 class Series:
-    """Time series recorded at the control rate for the summary and the figures."""
+    """Time series recorded at the control rate for the summary and the figures.
 
-    t: list[float] = field(default_factory=list)
-    pos: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
-    speed: dict[str, list[float]] = field(default_factory=dict)
-    ref: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
-    form_dist: dict[str, list[float]] = field(default_factory=dict)
-    form_angle: dict[str, list[float]] = field(default_factory=dict)
-    slot_err: dict[str, list[float]] = field(default_factory=dict)
-    pwm: list[tuple[float, float, float, float]] = field(default_factory=list)
-    wheels: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
-    min_sep: list[float] = field(default_factory=list)
+    Columns of :mod:`ground_station.series`: bounded memory (older rows spilled to ``series.f64`` in the
+    run directory); read them (``np.asarray``) after :meth:`finish`.
+    """
+
+    def __init__(self, run_dir: Path) -> None:
+        self.store = SpillStore(run_dir / "series.f64")
+        self.t = self.store.column()
+        self.pwm = self.store.column(4)
+        self.min_sep = self.store.column()
+        self.pos: dict[str, Column] = {}  # (x, y, z) m
+        self.speed: dict[str, Column] = {}  # ground speed m/s
+        self.ref: dict[str, Column] = {}  # (x, y, z) m: leader reference, followers' slots
+        self.form_dist: dict[str, Column] = {}
+        self.form_angle: dict[str, Column] = {}
+        self.slot_err: dict[str, Column] = {}
+        self.wheels: dict[str, Column] = {}  # (right, left) rad/s
+
+    def of(self, table: dict[str, Column], name: str, width: int = 1) -> Column:
+        col = table.get(name)
+        if col is None:
+            col = table[name] = self.store.column(width)
+        return col
+
+    def finish(self) -> None:
+        """Stop recording; every column can be read whole from now on."""
+        self.store.finish()
 
 
 @dataclass
@@ -230,20 +247,21 @@ class ExperimentRunner:
         self.body_of = {v.name: v.rigid_body_id for v in cfg.vehicles if v.enabled}
         e = cfg.controller.estimator
         self.tracker = PoseTracker(body_ids, e.alpha, e.beta)
-        self.series = Series()
+        self.series = Series(run_dir)
         self.limits_seen = CommandLimits()
-        self.tick_ms: list[float] = []  # tick start → its last command handed to the transports
-        self.tick_total_ms: list[float] = []  # the whole tick, the logging after the commands included
+        # per-tick figures as float32 arrays (4 bytes a tick: a long real-time run must not grow by lists)
+        self.tick_ms = array("f")  # tick start → its last command handed to the transports
+        self.tick_total_ms = array("f")  # the whole tick, the logging after the commands included
         # Inside a tick, log records wait here until every command is out (then they are written):
         # the commands never wait for the log. None outside a tick (records are written at once).
         self._deferred: list[tuple[str, str, float, dict[str, Any]]] | None = None
         self._pending_record: tuple[Any, ...] | None = None
         self._commands_out: tuple[float, float] = (0.0, 0.0)  # (wall, clock) time the last command left
-        self.lateness_ms: list[float] = []
+        self.lateness_ms = array("f")
         self.mocap_sync = (
             not self.lockstep and cfg.realtime.tick_sync == "mocap" and type(self.mocap).pushes_frames
         )
-        self.e2e_ms: list[float] = []
+        self.e2e_ms = array("f")
         self.overruns = 0
         self.skipped_ticks = 0
         self.seq = 0
@@ -543,9 +561,10 @@ class ExperimentRunner:
     ) -> None:
         s = self.series
         s.t.append(now)
-        s.pos.setdefault(self.leader_name, []).append(lead.pos_m)
-        s.speed.setdefault(self.leader_name, []).append(math.hypot(lead.vel_mps[0], lead.vel_mps[1]))
-        s.ref.setdefault(self.leader_name, []).append(ref.pos_m)
+        lname = self.leader_name
+        s.of(s.pos, lname, 3).append(lead.pos_m)
+        s.of(s.speed, lname).append(math.hypot(lead.vel_mps[0], lead.vel_mps[1]))
+        s.of(s.ref, lname, 3).append(ref.pos_m)
         s.pwm.append(self.uav_state.pwm)
         yaw = lead.euler_rad[2]
         est_payload: dict[str, Any] = {
@@ -559,17 +578,17 @@ class ExperimentRunner:
         )
         for j, name in enumerate(self.fnames):
             p = (float(pos[j, 0]), float(pos[j, 1]), 0.0)
-            s.pos.setdefault(name, []).append(p)
-            s.speed.setdefault(name, []).append(float(np.hypot(vel[j, 0], vel[j, 1])))
+            s.of(s.pos, name, 3).append(p)
+            s.of(s.speed, name).append(float(np.hypot(vel[j, 0], vel[j, 1])))
             dx, dy = pos[j, 0] - lead.pos_m[0], pos[j, 1] - lead.pos_m[1]
             dist = math.hypot(dx, dy)
             ang = wrap_deg(math.degrees(math.atan2(dy, dx) - yaw)) % 360.0
             err = float(np.hypot(*(pos[j] - slot_pos[j])))
-            s.form_dist.setdefault(name, []).append(dist)
-            s.form_angle.setdefault(name, []).append(ang)
-            s.slot_err.setdefault(name, []).append(err)
-            s.wheels.setdefault(name, []).append((float(wheels[j, 0]), float(wheels[j, 1])))
-            s.ref.setdefault(name, []).append((float(slot_pos[j, 0]), float(slot_pos[j, 1]), 0.0))
+            s.of(s.form_dist, name).append(dist)
+            s.of(s.form_angle, name).append(ang)
+            s.of(s.slot_err, name).append(err)
+            s.of(s.wheels, name, 2).append((float(wheels[j, 0]), float(wheels[j, 1])))
+            s.of(s.ref, name, 3).append((float(slot_pos[j, 0]), float(slot_pos[j, 1]), 0.0))
             est_payload[name] = {"pos_m": p, "vel_mps": (float(vel[j, 0]), float(vel[j, 1]), 0.0)}
             self.log.log(
                 f"/formation/{name}",
@@ -888,7 +907,11 @@ class ExperimentRunner:
             self.wall_time_s = self.wall.now() - wall0
             from .results import write_results
 
-            summary = write_results(self)
+            self.series.finish()
+            try:
+                summary = write_results(self)
+            finally:
+                self.series.store.remove()
             self.log.close()
         return summary
 

@@ -1,0 +1,134 @@
+"""Time series of a run with bounded memory: recent rows in memory, older ones spilled to a file.
+
+A run records, at the control rate, a few dozen series (positions, speeds, formation errors, commands) for
+its summary and figures. Kept as Python lists they grew by ≈ 9 MiB a minute for 1 + 6 vehicles, without
+bound. A :class:`Column` keeps at most :data:`BLOCK_ROWS` rows as a Python list (appending stays a list
+append, ≈ 50 ns) and hands every full block, as float64 bytes, to the :class:`SpillStore`, whose file is
+written by a background thread (:class:`drivers.background_io.BackgroundWriter`: no disk I/O in the tick).
+Reading a column (``np.asarray(col)``, iteration, ``len``, ``col[-1]``) works during the run (``[-1]`` and
+``len``) and after :meth:`SpillStore.finish` (the whole series, spilled blocks and the rest).
+
+File format (``<run_dir>/series.f64``, removed by :meth:`SpillStore.remove` once the results are written):
+records ``u32 column id | u32 rows | u32 width`` followed by ``rows × width`` little-endian float64.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from drivers.background_io import BackgroundWriter
+
+BLOCK_ROWS = 512
+"""Rows a column keeps in memory before it spills them (≈ 10 s at 50 Hz)."""
+_HEADER = struct.Struct("<III")
+
+
+class SpillStore:
+    """The spill file shared by a run's columns."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._writer: BackgroundWriter | None = BackgroundWriter(path, "wb")
+        self._next_id = 0
+        self._blocks: dict[int, list[npt.NDArray[np.float64]]] | None = None
+        self.spilled_rows = 0
+
+    def column(self, width: int = 1) -> Column:
+        self._next_id += 1
+        return Column(self, self._next_id, width)
+
+    def spill(self, cid: int, rows: Sequence[Any], width: int) -> None:
+        if self._writer is None:
+            raise RuntimeError(f"{self.path}: spill after finish()")
+        data = np.asarray(rows, dtype="<f8").reshape(len(rows), width)
+        self._writer.write(_HEADER.pack(cid, data.shape[0], width) + data.tobytes())
+        self.spilled_rows += data.shape[0]
+
+    def finish(self) -> None:
+        """Write everything spilled so far (waits for the writer thread); reading is possible after this."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def blocks(self, cid: int) -> list[npt.NDArray[np.float64]]:
+        """The spilled blocks of column ``cid``, in order (the file is read once, after :meth:`finish`)."""
+        if self._blocks is None:
+            if self._writer is not None:
+                raise RuntimeError(f"{self.path}: spilled rows are read after finish() (the run is still recording)")
+            blocks: dict[int, list[npt.NDArray[np.float64]]] = {}
+            raw = self.path.read_bytes() if self.path.exists() else b""
+            pos = 0
+            while pos < len(raw):
+                c, n, w = _HEADER.unpack_from(raw, pos)
+                pos += _HEADER.size
+                nbytes = 8 * n * w
+                blocks.setdefault(c, []).append(np.frombuffer(raw, "<f8", n * w, pos).reshape(n, w))
+                pos += nbytes
+            self._blocks = blocks
+        return self._blocks.get(cid, [])
+
+    def remove(self) -> None:
+        """Delete the spill file (the blocks already read stay readable)."""
+        self.finish()
+        self.path.unlink(missing_ok=True)
+
+
+class Column:
+    """One series: rows of ``width`` floats (width 1: scalars) appended at the control rate."""
+
+    def __init__(self, store: SpillStore, cid: int, width: int) -> None:
+        self._store = store
+        self._cid = cid
+        self.width = width
+        self._rows: list[Any] = []
+        self._spilled = 0
+        self._last: Any = None
+        self._full: npt.NDArray[np.float64] | None = None
+
+    def append(self, row: Any) -> None:
+        rows = self._rows
+        rows.append(row)
+        if len(rows) >= BLOCK_ROWS:
+            self._store.spill(self._cid, rows, self.width)
+            self._spilled += len(rows)
+            self._last = rows[-1]
+            self._rows = []
+            self._full = None
+
+    def __len__(self) -> int:
+        return self._spilled + len(self._rows)
+
+    def __bool__(self) -> bool:
+        return len(self) > 0
+
+    def __getitem__(self, i: int) -> Any:
+        if i == -1:
+            if self._rows:
+                return self._rows[-1]
+            if self._last is not None:
+                return self._last
+            raise IndexError("empty series")
+        return self.array()[i]
+
+    def array(self) -> npt.NDArray[np.float64]:
+        """The whole series: ``(n,)`` for width 1, else ``(n, width)`` (spilled blocks read after finish)."""
+        if self._full is None or len(self._full) != len(self):
+            parts = list(self._store.blocks(self._cid)) if self._spilled else []
+            if self._rows:
+                parts.append(np.asarray(self._rows, dtype=np.float64).reshape(len(self._rows), self.width))
+            full = np.concatenate(parts) if parts else np.zeros((0, self.width))
+            self._full = full[:, 0] if self.width == 1 else full
+        return self._full
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> npt.NDArray[Any]:
+        a = self.array()
+        return a.astype(dtype) if dtype is not None else a
+
+    def __iter__(self) -> Iterator[Any]:
+        return iter(self.array())

@@ -1,0 +1,48 @@
+"""Run time series with bounded memory (ground_station.series): spilled rows come back intact and in order."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ground_station import series
+
+
+def test_columns_spill_full_blocks_and_read_back_every_row_in_order(tmp_path: Path) -> None:
+    store = series.SpillStore(tmp_path / "series.f64")
+    pos, speed = store.column(3), store.column()
+    n = 3 * series.BLOCK_ROWS + 7
+    for i in range(n):
+        pos.append((float(i), 2.0 * i, -1.0))
+        speed.append(0.5 * i)
+        assert pos[-1] == (float(i), 2.0 * i, -1.0) and len(speed) == i + 1  # live reads during the run
+    assert store.spilled_rows == 2 * 3 * series.BLOCK_ROWS  # both columns, three full blocks each
+    assert len(pos._rows) == 7  # only the last partial block is kept in memory
+    with pytest.raises(RuntimeError, match="after finish"):
+        pos.array()  # spilled rows cannot be read while the run is still recording
+    store.finish()
+    a, s = np.asarray(pos), np.asarray(speed)
+    assert a.shape == (n, 3) and s.shape == (n,)
+    np.testing.assert_array_equal(a[:, 0], np.arange(n))
+    np.testing.assert_array_equal(a[:, 1], 2.0 * np.arange(n))
+    np.testing.assert_array_equal(s, 0.5 * np.arange(n))
+    assert min(speed) == 0.0 and bool(speed) and not bool(store.column())
+    store.remove()
+    assert not (tmp_path / "series.f64").exists()
+    np.testing.assert_array_equal(np.asarray(speed), 0.5 * np.arange(n))  # already read: still there
+
+
+def test_a_run_removes_its_spill_file_and_reports_from_the_spilled_series(tmp_path: Path) -> None:
+    from tools.bench.teams import team_config
+
+    from ground_station.runner import ExperimentRunner
+
+    runner = ExperimentRunner(team_config(2, 12.0, mcap=False), tmp_path)  # 600 control ticks > one block
+    summary = runner.run()
+    assert runner.series.store.spilled_rows > 0 and not (tmp_path / "series.f64").exists()
+    assert len(runner.series.t) == len(np.asarray(runner.series.form_dist["f1"])) > series.BLOCK_ROWS
+    assert summary["formation"]["f1"]["final_distance_m"] == pytest.approx(
+        float(np.asarray(runner.series.form_dist["f1"])[-1]), abs=1e-3
+    )
