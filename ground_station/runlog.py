@@ -28,7 +28,8 @@ import json
 import math
 import struct
 import zlib
-from collections.abc import Callable
+from array import array
+from collections.abc import Callable, Iterator
 from json.encoder import c_make_encoder, encode_basestring_ascii  # type: ignore[attr-defined]
 from pathlib import Path
 from typing import IO, Any
@@ -153,7 +154,10 @@ class McapWriter:
         self._chunk_end_ns = 0
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._chunk_indexes: list[ChunkIndex] = []
+        # chunk indexes for the summary, packed (a long run writes thousands of chunks): per chunk
+        # start, end, chunk offset, chunk length, index length, data size, n, then n × (channel, offset)
+        self._chunk_index = array("Q")
+        self._chunk_count = 0
         self._counts: dict[int, int] = {}
         self.message_count = 0
         self._start_ns = 0
@@ -237,19 +241,11 @@ class McapWriter:
         blob = b"".join(parts)
         self._write(blob)
         self._stream.flush()
-        self._chunk_indexes.append(
-            ChunkIndex(
-                message_start_time=start,
-                message_end_time=end,
-                chunk_start_offset=chunk_offset,
-                chunk_length=len(chunk),
-                message_index_offsets=offsets,
-                message_index_length=len(blob) - len(chunk),
-                compression="",
-                compressed_size=len(data),
-                uncompressed_size=len(data),
-            )
-        )
+        packed = self._chunk_index
+        packed.extend((start, end, chunk_offset, len(chunk), len(blob) - len(chunk), len(data), len(offsets)))
+        for channel_id, offset in offsets.items():
+            packed.extend((channel_id, offset))
+        self._chunk_count += 1
         if self.message_count == 0:
             self._start_ns, self._end_ns = start, end
         else:
@@ -258,6 +254,24 @@ class McapWriter:
         self._buf = bytearray()
         self._index = {}
         self._chunk_messages = 0
+
+    def _chunk_index_records(self) -> Iterator[ChunkIndex]:
+        packed, i = self._chunk_index, 0
+        while i < len(packed):
+            start, end, offset, length, index_length, size, n = packed[i : i + 7]
+            pairs = packed[i + 7 : i + 7 + 2 * n]
+            yield ChunkIndex(
+                message_start_time=start,
+                message_end_time=end,
+                chunk_start_offset=offset,
+                chunk_length=length,
+                message_index_offsets=dict(zip(pairs[0::2], pairs[1::2], strict=True)),
+                message_index_length=index_length,
+                compression="",
+                compressed_size=size,
+                uncompressed_size=size,
+            )
+            i += 7 + 2 * n
 
     def finish(self) -> None:
         """Complete the last chunk, then write the data end, the summary, the footer and the closing magic."""
@@ -289,7 +303,7 @@ class McapWriter:
             attachment_count=0,
             channel_count=len(self._channels),
             channel_message_counts={k: v for k, v in self._counts.items() if v},
-            chunk_count=len(self._chunk_indexes),
+            chunk_count=self._chunk_count,
             message_count=self.message_count,
             metadata_count=0,
             message_start_time=self._start_ns,
@@ -297,7 +311,7 @@ class McapWriter:
             schema_count=len(self._schemas),
         )
         group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, list(self._chunk_indexes))
+        group(Opcode.CHUNK_INDEX, list(self._chunk_index_records()))
         group(Opcode.ATTACHMENT_INDEX, [])
         group(Opcode.METADATA_INDEX, [])
         summary_offset_start = summary_start + sb.count

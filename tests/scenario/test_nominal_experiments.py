@@ -56,6 +56,10 @@ def test_paper_nominal_converges(tmp_path: Path) -> None:
         reader = make_reader(fh)
         topics = {ch.topic for ch in reader.get_summary().channels.values()}  # type: ignore[union-attr]
         schemas = {s.name for s in reader.get_summary().schemas.values()}  # type: ignore[union-attr]
+        stats = reader.get_summary().statistics  # type: ignore[union-attr]
+        # the summary's chunk indexes (packed while recording) locate every message of the file
+        indexed = sum(1 for _ in reader.iter_messages(log_time_order=True))
+    assert stats is not None and indexed == stats.message_count > 10_000
     assert {"/mocap", "/estimate", "/command/leader", "/command/f1", "/reference/f2", "/events"} <= topics
     assert {"foxglove.PoseInFrame", "foxglove.Log"} <= schemas
     # the formation angle of follower 1 starts near the paper's 140° (135° from the initial poses)
