@@ -68,8 +68,14 @@ class RunResult:
         x = v.get(which)
         return None if x is None else float(x)
 
+    def in_run(self) -> list[tuple[float, float]]:
+        """RSS samples taken while the experiment runs: the loop starts after the fleet's start delay and
+        lasts ``duration_s``, so samples up to ``duration_s`` after launch are inside it (the landing and
+        the results afterwards, which read the run's series back, are left out)."""
+        return [(t, m) for t, m in self.rss_mib if t <= self.duration_s]
+
     def growth_mib_per_min(self, skip_s: float = 60.0) -> float | None:
-        pts = [(t, m) for t, m in self.rss_mib if t >= skip_s]
+        pts = [(t, m) for t, m in self.in_run() if t >= skip_s]
         if len(pts) < 10:
             return None
         ts, ms = [p[0] / 60.0 for p in pts], [p[1] for p in pts]
@@ -113,6 +119,7 @@ def run_once(label: str, duration_s: float, overrides: list[str], config: Path, 
     wall = time.monotonic() - t0
     summary_path = out / "summary.json"
     loop = json.loads(summary_path.read_text()).get("loop", {}) if summary_path.exists() else {}
+    out.with_suffix(".rss.json").write_text(json.dumps({"t_s": [t for t, _ in rss], "rss_mib": [m for _, m in rss]}))
     return RunResult(label, duration_s, proc.returncode, loop, rss, peak, wall)
 
 
@@ -165,11 +172,14 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
     w(f"Targets: lateness p99 ≤ {LATENESS_P99_MS} ms, no overruns, e2e p99 ≤ {E2E_P99_MS} ms.")
     if memory is not None:
         g = memory.growth_mib_per_min()
-        first = memory.rss_mib[min(len(memory.rss_mib) - 1, 60)][1] if memory.rss_mib else None
-        last = memory.rss_mib[-1][1] if memory.rss_mib else None
+        inside = memory.in_run()
+        first = next((m for t, m in inside if t >= 60.0), None)
+        last = inside[-1][1] if inside else None
+        end = memory.rss_mib[-1][1] if memory.rss_mib else None
         w("")
         w(f"Memory over a {memory.duration_s:g} s run (tick sync mocap, returncode {memory.returncode}): "
-          f"RSS {_f(first, 1)} MiB after 1 min, {_f(last, 1)} MiB at the end, peak {_f(memory.peak_mib, 1)} MiB, "
+          f"RSS {_f(first, 1)} MiB after 1 min, {_f(last, 1)} MiB at {memory.duration_s:g} s (still running), "
+          f"{_f(end, 1)} MiB at the last sample (results being written), peak {_f(memory.peak_mib, 1)} MiB, "
           f"growth after the first minute {_f(g, 3)} MiB/min "
           f"({'flat' if g is not None and abs(g) < 0.5 else 'not flat'}: < 0.5 MiB/min counts as flat); "
           f"{memory.loop.get('overruns', '–')} overruns, lateness p99 {_f(memory.pct('lateness_ms', 'p99'))} ms, "
