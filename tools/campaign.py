@@ -1,13 +1,16 @@
 """Monte-Carlo fault campaign: many random fault scenarios in lockstep, in parallel on all cores.
 
 Each scenario draws a team size (1 leader + 2..6 followers, in the library shape for that count),
-one or two faulty robots, fault times and severities (γ ≥ γ̂ severe, or degraded), and runs a short
-experiment. The report gives, per avoidance option, the fraction of runs with a collision (two ground
-robots closer than the sum of their safety radii), the fraction whose survivors reached the new
-formation (every survivor within 3 cm of its slot at the end), and the distribution of recovery
-times (decision → all survivors within 3 cm and staying there).
+a start near the slots (drawn again while two robots start inside their safety distance: the config
+check refuses such a start), one or two faulty robots, fault times and severities (γ ≥ γ̂ severe, or
+degraded), and runs the experiment. The report gives, per avoidance option, the fraction of runs
+with a collision (two ground robots closer than the sum of their safety radii at a control tick),
+the fraction whose survivors reached the new formation (every survivor within 3 cm of its slot over
+the last 5 s), and the distribution of recovery times (decision → all survivors within 3 cm and
+staying there).
 
-    python -m tools.campaign --scenarios 200 --workers 2 --options impedance,cbf,both --out docs/campaign.json
+    python -m tools.campaign --scenarios 200 --options impedance,cbf,both --workers 2 --duration 45 \
+        --out docs/campaign-results.json --markdown docs/campaign.md
 """
 
 from __future__ import annotations
