@@ -47,6 +47,7 @@ CONFIG: Final = REPO / "config" / "experiments" / "hexagon_hil.yaml"
 DOC: Final = REPO / "docs" / "benchmarks.md"
 BEGIN_MARK: Final = "<!-- realtime-bench:begin (python -m tools.bench.realtime_bench --write) -->"
 END_MARK: Final = "<!-- realtime-bench:end -->"
+MEMORY_LEAD: Final = "Memory over a"
 LATENESS_P99_MS: Final = 0.3
 E2E_P99_MS: Final = 2.0
 
@@ -177,7 +178,7 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
         last = inside[-1][1] if inside else None
         end = memory.rss_mib[-1][1] if memory.rss_mib else None
         w("")
-        w(f"Memory over a {memory.duration_s:g} s run (tick sync mocap, returncode {memory.returncode}): "
+        w(f"{MEMORY_LEAD} {memory.duration_s:g} s run (tick sync mocap, returncode {memory.returncode}): "
           f"RSS {_f(first, 1)} MiB after 1 min, {_f(last, 1)} MiB at {memory.duration_s:g} s (still running), "
           f"{_f(end, 1)} MiB at the last sample (results being written), peak {_f(memory.peak_mib, 1)} MiB, "
           f"growth after the first minute {_f(g, 3)} MiB/min "
@@ -188,8 +189,14 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
 
 
 def write_section(doc: Path, text: str) -> None:
-    """Replace the marked section of ``doc`` (append it if there is none)."""
+    """Replace the marked section of ``doc`` (append it if there is none). A run without the memory
+    measurement keeps the memory paragraph of the section it replaces (it says when it was measured)."""
     old = doc.read_text() if doc.exists() else ""
+    if MEMORY_LEAD not in text and BEGIN_MARK in old and END_MARK in old:
+        previous = old.split(BEGIN_MARK, 1)[1].split(END_MARK, 1)[0]
+        kept = [p for p in previous.split("\n\n") if p.strip().startswith(MEMORY_LEAD)]
+        if kept:
+            text = text + "\n\n" + kept[0].strip() + " (kept from the earlier run of " + _when(previous) + ")"
     block = f"{BEGIN_MARK}\n{text}\n{END_MARK}"
     if BEGIN_MARK in old and END_MARK in old:
         head, rest = old.split(BEGIN_MARK, 1)
@@ -198,6 +205,13 @@ def write_section(doc: Path, text: str) -> None:
     else:
         new = old.rstrip() + "\n\n" + block + "\n"
     doc.write_text(new)
+
+
+def _when(section: str) -> str:
+    for line in section.splitlines():
+        if line.startswith("Measured "):
+            return line.split(" with ", 1)[0].removeprefix("Measured ")
+    return "an earlier run"
 
 
 def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
