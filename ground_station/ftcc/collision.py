@@ -21,6 +21,8 @@ Two independent tools:
 
       h_ij = √(2 a_ij (‖Δp‖ − D_s)) + Δpᵀ Δv / ‖Δp‖,   a_ij = α_i + α_j
 
+  (the square root continued by its tangent just above and below ``D_s``, see ``inside_slope_per_s``)
+
   where α is the braking acceleration a controlled robot can always spend on one pair (α = 0 for a
   robot the filter does not control, e.g. a stopped faulty one). h ≥ 0 means the pair can still
   stop before the distance ``D_s`` by braking along the line joining them; the constraint keeps it
@@ -215,7 +217,12 @@ class CbfSettings:
     sampled-data implementation; ``accel_max_mps2``: input box per axis; ``braking_accel_mps2``
     (α ≤ accel_max): deceleration the barrier assumes each controlled robot can spend on a pair;
     ``kappa_per_s``: class-K gain (ḣ ≥ −κ h); ``activation_distance_m``: pairs farther apart are
-    not constrained; ``brake_time_s``: time constant of the fallback brake (u = −v/τ, saturated).
+    not constrained; ``brake_time_s``: time constant of the fallback brake (u = −v/τ, saturated);
+    ``inside_slope_per_s``: K, the barrier's √(2a·gap) is continued below the gap a/(2K²) by its
+    tangent (slope K), so it stays smooth at and inside the margin and pushes a pair that got
+    inside it back out. (Clipped at zero instead, its derivative term a·ḋ/√(2a·gap) flipped with
+    the sign of the measured approach speed, and the filter banged between pushing away and
+    letting go: a unicycle held there turned in place back and forth and crept closer.)
 
     Defaults: α = accel_max / 2 leaves authority for several simultaneous constraints; with
     κ = 1/s and a 5 cm margin a 6-robot antipodal swap at 50 Hz never got closer than 0.43 m
@@ -230,6 +237,7 @@ class CbfSettings:
     kappa_per_s: float = 1.0
     activation_distance_m: float = 3.0
     brake_time_s: float = 0.2
+    inside_slope_per_s: float = 5.0
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 4000
@@ -242,6 +250,7 @@ class CbfSettings:
             "kappa_per_s",
             "activation_distance_m",
             "brake_time_s",
+            "inside_slope_per_s",
             "eps_abs",
             "eps_rel",
         ):
@@ -325,12 +334,17 @@ class CbfFilter:
         a = ai + aj
         used = valid[pi] & valid[pj] & (a > 0) & (d <= s.activation_distance_m)
         d_safe = s.safety_distance_m + s.margin_m
-        gap = np.maximum(d - d_safe, 1e-9)
+        aa = np.where(used, a, 1.0)
+        k_in = s.inside_slope_per_s
+        g0 = aa / (2.0 * k_in**2)  # below this gap the √ is replaced by its tangent (slope k_in)
+        gap = d - d_safe
+        root = np.sqrt(2.0 * aa * np.maximum(gap, g0))
+        phi = np.where(gap >= g0, root, aa / k_in + k_in * (gap - g0))
+        slope = np.where(gap >= g0, aa / root, k_in)
         ddot = np.einsum("ij,ij->i", nrm, dv)
-        root = np.sqrt(2.0 * np.where(used, a, 1.0) * gap)
-        h = root + ddot
+        h = phi + ddot
         tangential_sq = np.maximum(np.einsum("ij,ij->i", dv, dv) - ddot**2, 0.0)
-        b = s.kappa_per_s * h + np.where(used, a, 1.0) * ddot / root + tangential_sq / np.where(tiny, 1.0, d)
+        b = s.kappa_per_s * h + slope * ddot + tangential_sq / np.where(tiny, 1.0, d)
         b = np.maximum(b, -a)  # −a is the least −nᵀΔu can be: never ask for more than braking
         ci = np.where((used & active[pi])[:, None], -nrm, 0.0)
         cj = np.where((used & active[pj])[:, None], nrm, 0.0)

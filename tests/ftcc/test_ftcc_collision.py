@@ -199,3 +199,30 @@ def test_cbf_validation() -> None:
         CbfFilter(0)
     with pytest.raises(ValueError):
         CbfFilter(2).filter(np.zeros((3, 2)), np.zeros((2, 2)), np.zeros((2, 2)))
+
+
+def test_barrier_is_smooth_at_the_margin_and_pushes_back_from_inside() -> None:
+    s = CbfSettings()
+    cbf = CbfFilter(2, s)
+    active = np.array([True, False])
+    d_safe = s.safety_distance_m + s.margin_m
+    # b (the bound on the pair row) is continuous through the margin, for an approaching pair
+    gaps = np.array([-0.02, -1e-3, 0.0, 1e-3, 0.004, 0.005, 0.006, 0.02])
+    bs = [float(cbf.constraints(np.array([[0.0, 0.0], [d_safe + g, 0.0]]), np.array([[0.01, 0], [0, 0]]),
+                                active)[2][0]) for g in gaps]  # fmt: skip
+    assert np.all(np.abs(np.diff(bs)) < 0.1), bs
+    # a robot 3 cm inside the margin of a stopped one, pushed toward it, with ±5 mm/s of velocity noise
+    # (seed 1045: clipped at zero, the barrier flipped between "push away" and "free" with that noise)
+    rng = np.random.default_rng(3)
+    p = np.array([[0.0, 0.0], [d_safe - 0.03, 0.0]])
+    v = np.zeros((2, 2))
+    seen = []
+    for _ in range(int(5.0 / DT_S)):
+        u = cbf.filter(p, v + rng.normal(0, 0.005, (2, 2)), np.array([[0.5, 0.1], [0.0, 0.0]]), active)
+        seen.append((float(np.linalg.norm(p[0] - p[1])), float(u[0, 0])))
+        p, v = p + v * DT_S + 0.5 * u * DT_S**2, v + u * DT_S
+        v[1] = 0.0
+    assert min(d for d, _ in seen) >= d_safe - 0.03 - 1e-6  # no closer than it started
+    flips = sum(1 for (_, a), (_, b) in itertools.pairwise(seen) if a * b < 0 and abs(a - b) > 0.3)
+    assert flips <= 4  # no banging between "push away" and "free"
+    assert seen[-1][0] >= d_safe - 0.005  # back out to the margin
