@@ -35,9 +35,8 @@ def test_columns_spill_full_blocks_and_read_back_every_row_in_order(tmp_path: Pa
 
 
 def test_a_run_removes_its_spill_file_and_reports_from_the_spilled_series(tmp_path: Path) -> None:
-    from tools.bench.teams import team_config
-
     from ground_station.runner import ExperimentRunner
+    from tools.bench.teams import team_config
 
     runner = ExperimentRunner(team_config(2, 12.0, mcap=False), tmp_path)  # 600 control ticks > one block
     summary = runner.run()
