@@ -83,3 +83,5 @@ outputs:
 ftcc:
   assignment_cost: distance     # the paper's Hungarian cost (the default elsewhere is squared_distance)
   replanner: {mode: paper}
+  # the paper's shape as it is (beyond the paper, the new shape is turned clear of stopped robots)
+  supervisor: {obstacle_clearance_m: 0.0}
