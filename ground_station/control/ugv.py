@@ -252,8 +252,8 @@ class FormationMpc:
         self._neg_hinv: FloatArray = np.asarray(-np.linalg.inv(h), dtype=np.float64)
         # q of both axes of a robot straight from its z0 (4,) and flattened reference (4·Np,):
         # q = z0 @ M + ref @ N, (2·Nc,) = [x block, y block]; the same numbers as the block layout below.
-        phi_qg = phi.T @ (qbar @ gam)  # (2, Nc): rows for p0 and v0
-        qg = qbar @ gam  # (2Np, Nc): rows p1, v1, p2, v2, …
+        qg = self._qbar_gam  # (2Np, Nc): rows p1, v1, p2, v2, …
+        phi_qg = phi.T @ qg  # (2, Nc): rows for p0 and v0
         m_map = np.zeros((4, 2 * nc))
         n_map = np.zeros((4 * np_, 2 * nc))
         for axis in range(2):
@@ -470,18 +470,10 @@ class FormationMpc:
             good = finite[robots]  # blocks of non-finite robots: at rest on their reference, U* = 0
             zk = np.where(good[:, None], z[robots], 0.0)
             rk = np.where(good[:, None, None], ref[robots], 0.0)
-            # Blocks b = 2·j + axis: s0 (2k, 2) = [p, v], S_ref (2k, 2Np) = [p1, v1, p2, v2, …].
-            s0_3 = np.empty((k, 2, 2))
-            s0_3[:, 0] = zk[:, [0, 2]]
-            s0_3[:, 1] = zk[:, [1, 3]]
-            s0 = s0_3.reshape(2 * k, 2)
-            sref_4 = np.empty((k, 2, np_, 2))
-            sref_4[:, 0] = rk[:, :, [0, 2]]
-            sref_4[:, 1] = rk[:, :, [1, 3]]
-            sref = sref_4.reshape(2 * k, 2 * np_)
+            # Blocks b = 2·j + axis; q from the same two maps as the unconstrained shortcut.
             with np.errstate(over="ignore", invalid="ignore"):
-                q_blocks = (s0 @ self._phi.T - sref) @ self._qbar_gam  # (2k, Nc)
-                lo, hi = self._bounds(s0[:, 1])
+                q_blocks = (zk @ self._q_from_z + rk.reshape(k, -1) @ self._q_from_ref).reshape(2 * k, nc)
+                lo, hi = self._bounds(zk[:, 2:4].reshape(2 * k))
             # belt and braces: anything that still overflowed is handled like a non-finite estimate
             lo2, hi2 = lo.reshape(k, -1), hi.reshape(k, -1)
             over = ~(
