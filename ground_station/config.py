@@ -273,8 +273,15 @@ class SimulationConfig(_Frozen):
 
 
 class CollisionConfig(_Frozen):
-    impedance: bool = True
-    cbf: bool = False
+    """Collision avoidance between ground robots (:mod:`ground_station.ftcc.collision`).
+
+    Default: the CBF safety filter alone (``cbf: true, impedance: false``), the option with no
+    collision and the most reached formations in the fault campaign (``docs/campaign.md``); the
+    paper's impedance scheme (§3.2) guarantees nothing and is kept, explicitly, by the paper configs.
+    """
+
+    impedance: bool = False
+    cbf: bool = True
     impedance_settings: dict[str, Any] = Field(default_factory=dict)
     cbf_settings: dict[str, Any] = Field(default_factory=dict)
 

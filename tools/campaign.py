@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+# avoidance option -> ftcc.collision (the run sets both keys, so the config defaults do not matter)
 OPTIONS = {
     "none": {"impedance": False, "cbf": False},
     "impedance": {"impedance": True, "cbf": False},
@@ -223,7 +224,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.campaign", description=__doc__)
     p.add_argument("--scenarios", type=int, default=200)
     p.add_argument("--first-seed", type=int, default=1000)
-    p.add_argument("--options", default="impedance,cbf,both", help="comma list of " + ",".join(OPTIONS))
+    p.add_argument(
+        "--options",
+        default="impedance,cbf,both",
+        help="comma list of "
+        + ",".join(OPTIONS)
+        + " (ftcc.collision: impedance = the paper's scheme alone, as the paper configs set it; cbf = the CBF"
+        " safety filter alone, the ground station's default; both; none)",
+    )
     p.add_argument("--workers", type=int, default=mp.cpu_count())
     p.add_argument("--duration", type=float, default=45.0, help="seconds per run (faults at 12–22 s)")
     p.add_argument("--out", type=Path, help="write the full results and the report as JSON")

@@ -76,3 +76,4 @@ ftcc:
   replanner: {mode: paper}
   # the paper's shape as it is (beyond the paper, the new shape is turned clear of stopped robots)
   supervisor: {obstacle_clearance_m: 0.0}
+  collision: {impedance: true, cbf: false}   # the paper's impedance scheme (§3.2) alone; the default elsewhere is the CBF filter

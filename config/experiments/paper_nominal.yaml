@@ -66,3 +66,6 @@ mocap:
 
 outputs:
   dir: runs
+
+ftcc:
+  collision: {impedance: true, cbf: false}   # the paper's impedance scheme (§3.2) alone; the default elsewhere is the CBF filter

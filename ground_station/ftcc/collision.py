@@ -1,6 +1,7 @@
 """Collision avoidance between ground robots (paper §3.2, and a guaranteed alternative).
 
-Two independent tools:
+Two independent tools (``ftcc.collision``: the CBF filter alone by default, the impedance scheme
+alone in the paper configs, both in the hexagon fault configs):
 
 * **Impedance offsets** (the paper's scheme, [11]): every other ground robot closer than
   ``radius_m`` — moving or stopped — pushes follower i with a virtual repulsive force; the force
