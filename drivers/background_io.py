@@ -121,28 +121,53 @@ def release_shared(path: Path) -> None:
 
 
 class BackgroundSaver:
-    """Runs ``save(value)`` in a thread, at most one at a time; a newer value replaces a waiting one."""
+    """Runs ``save(value)`` in a worker thread, at most one at a time; a newer value replaces a waiting one.
+
+    The worker is started here, once: a real-time loop that submits must never start a thread (the
+    start waits for the new thread to run, which a loaded machine can delay by tens of ms).
+    """
 
     def __init__(self, save: Callable[[int], None]) -> None:
         self._save = save
-        self._lock = threading.Lock()
+        self._cond = threading.Condition()
         self._busy = False
+        self._current: int | None = None
         self._next: int | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="saver", daemon=True)
+        self._thread.start()
 
     def submit(self, value: int) -> None:
-        with self._lock:
-            if self._busy:
+        with self._cond:
+            closed = self._closed
+            if not closed and self._busy:
                 self._next = value
-                return
-            self._busy = True
-        threading.Thread(target=self._run, args=(value,), daemon=True).start()
+            elif not closed:
+                self._busy, self._current = True, value
+                self._cond.notify()
+        if closed:
+            with contextlib.suppress(Exception):
+                self._save(value)  # after close (a reopened link): in the caller's thread
 
-    def _run(self, value: int) -> None:
-        nxt: int | None = value
-        while nxt is not None:
-            with contextlib.suppress(Exception):  # a failed save must not stop later ones (the store logs it)
-                self._save(nxt)
-            with self._lock:
-                nxt, self._next = self._next, None
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Finish the save in progress and the one waiting, then stop the worker."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while self._current is None and not self._closed:
+                    self._cond.wait()
+                nxt, self._current = self._current, None
                 if nxt is None:
-                    self._busy = False
+                    return  # closed, nothing left
+            while nxt is not None:
+                with contextlib.suppress(Exception):  # a failed save must not stop later ones (the store logs it)
+                    self._save(nxt)
+                with self._cond:
+                    nxt, self._next = self._next, None
+                    if nxt is None:
+                        self._busy = False

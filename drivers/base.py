@@ -187,6 +187,11 @@ class MocapSource(_Lifetime, ABC):
         """
         return None
 
+    def receive_thread_ids(self) -> list[int]:
+        """Native ids (``threading.get_native_id()``) of the threads that receive this source's frames,
+        so that a real-time run can schedule them with its loop (``ground_station.rt_priority``)."""
+        return []
+
 
 class Transport(_Lifetime, ABC):
     """A command link to one vehicle. Implement :meth:`_send` and :meth:`_poll`.

@@ -235,6 +235,7 @@ class MavlinkTransport(Transport):
 
     def _close(self) -> None:
         try:
+            self._saver.close()  # a save in progress ends before the last one below
             if self.signed:
                 self._store.save(self.codec.signing_timestamp)
         finally:

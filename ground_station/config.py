@@ -313,6 +313,26 @@ class PreflightConfig(_Frozen):
     max_age_s: PosF = 0.2
 
 
+class SchedulingConfig(_Frozen):
+    """Real-time runs: the OS scheduling of the loop thread and the mocap receive thread
+    (``ground_station.rt_priority``). ``fifo`` (the default, as ros2_control) runs them before every
+    normal process; without the permission the run goes on under the normal policy, with a warning."""
+
+    policy: Literal["fifo", "rr", "other"] = "fifo"
+    priority: Annotated[int, Field(ge=1, le=99)] = 50
+    other_threads: bool = True
+    """The process's other threads (links, log writers) under the same policy one priority lower:
+    they take the interpreter lock too, and one put aside by the scheduler while holding it would
+    keep the loop waiting (``ground_station.rt_priority.apply_scheduling``)."""
+    fleet_priority: Annotated[int, Field(ge=1, le=99)] | None = 40
+    """Loopback testbed: the spawned fleet's processes (they stand for the vehicles and Motive, which
+    have CPUs of their own) under ``policy`` at this priority, below the ground station's; None:
+    normal policy (measured: starved by other load, their mocap stream lagged and the run failed)."""
+    switch_interval_ms: PosF | None = 0.5
+    """CPython's thread switch interval for the run (None: the interpreter's 5 ms): the longest a
+    woken real-time thread waits for the interpreter lock held by another thread of the process."""
+
+
 class RealtimeConfig(_Frozen):
     """Real-time runs. With ``spawn_fleet`` the simulated fleet runs as a child process behind the
     real transports and serves NatNet on 127.0.0.1 (``natnet_port``); without it (the lab) the
@@ -331,6 +351,11 @@ class RealtimeConfig(_Frozen):
     time on the fixed grid; without a frame, at the end of that window), so a frame's commands leave
     within one compute time of its arrival. ``clock``: ticks on the fixed grid, whatever the frames do.
     Sources that do not push frames (sim, replay) always tick on the clock."""
+    scheduling: SchedulingConfig = SchedulingConfig()
+    gc_freeze: bool = True
+    """Move every object alive when the loop starts out of the garbage collector's reach
+    (``gc.freeze()``), so that its collections during the run walk only the run's own objects
+    (``ground_station.gc_pauses``; the pauses are in ``summary.json`` ``loop.gc``)."""
     preflight: PreflightConfig = PreflightConfig()
     shadow: bool = False
     """Compute and log every command from the live mocap, send none (the safe first step with new code)."""

@@ -320,5 +320,6 @@ class TeamCoordinator:
         }
         if self.cbf is not None:
             out["cbf_fallbacks"] = self.cbf.fallback_count
+            out["cbf_exact"] = self.cbf.exact_count  # filter calls that needed no QP solve
             out["deadlock_escapes"] = self.deadlock_escapes
         return out

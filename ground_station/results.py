@@ -113,6 +113,8 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "overruns": run.overruns,
             "skipped_ticks": run.skipped_ticks,
             "stalls": run.stalls,
+            "scheduling": run.scheduling.as_dict() if run.scheduling is not None else None,
+            "gc": run.gc_watch.summary() if run.gc_watch is not None else None,
         },
         "links": {name: tr.stats.as_dict() for name, tr in run.transports.items()},
         "mocap": run.mocap.stats.as_dict(),

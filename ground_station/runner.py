@@ -45,6 +45,7 @@ from .control import uav as uavc
 from .control import ugv as ugvc
 from .coordinator import TeamCoordinator
 from .estimation import PoseTracker
+from .gc_pauses import GcWatch
 from .messages import (
     Command,
     FaultReport,
@@ -56,6 +57,7 @@ from .messages import (
     VehicleMessage,
     WheelSpeedCommand,
 )
+from .rt_priority import SchedulingOutcome, apply_scheduling, process_thread_ids, restore_scheduling
 from .runlog import RunLog
 from .series import Column, SpillStore
 from .trajectory import LeaderTrajectory
@@ -180,6 +182,8 @@ class ExperimentRunner:
         self._loop_thread: int | None = None
         self._stall_stop = threading.Event()
         self.stalls: list[dict[str, Any]] = []
+        self.scheduling: SchedulingOutcome | None = None  # real time: what rt_priority did
+        self.gc_watch: GcWatch | None = None  # real time: garbage-collector pauses
         self.last_command: dict[str, str] = {}
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -763,6 +767,22 @@ class ExperimentRunner:
         self.clock.sleep_until(closes)
         return closes
 
+    def _schedule_realtime(self) -> None:
+        """Real time: the loop thread (this one) and the mocap receive thread under the configured
+        policy (``realtime.scheduling``, default SCHED_FIFO 50), the process's other threads (links,
+        log writers: they take the interpreter lock too) one level lower; a refusal is reported, not
+        fatal."""
+        sc = self.cfg.realtime.scheduling
+        threads = [threading.get_native_id(), *self.mocap.receive_thread_ids()]
+        others = process_thread_ids() if sc.other_threads else []
+        out = apply_scheduling(threads, sc.policy, sc.priority, sc.switch_interval_ms, others=others)
+        self.scheduling = out
+        if out.applied:
+            self.log.event(self.clock.now(), "realtime_scheduling", **out.as_dict())
+        else:
+            log.warning("real-time scheduling %s %d not applied: %s", sc.policy, sc.priority, out.reason)
+            self.log.event(self.clock.now(), "realtime_scheduling_refused", level=3, **out.as_dict())
+
     def _watch_stalls(self, stop: Any) -> None:
         """Real time: if one tick runs longer than 0.5 s, record where the loop thread is stuck."""
         import traceback
@@ -774,8 +794,13 @@ class ExperimentRunner:
             if started is not None and k != reported and self.wall.now() - started > 0.5:
                 frame = sys._current_frames().get(main_id or 0)
                 stack = "".join(traceback.format_stack(frame)) if frame is not None else "?"
+                # what the process's other threads were doing (one holding the interpreter lock?)
+                names = {t.ident: t.name for t in threading.enumerate()}
+                for tid, fr in sys._current_frames().items():
+                    if tid not in (main_id, threading.get_ident()):
+                        stack += f"\n== thread {names.get(tid, tid)}:\n" + "".join(traceback.format_stack(fr, limit=2))
                 log.error("tick %d stalled for > 0.5 s at:\n%s", k, stack)
-                self.stalls.append({"tick": k, "stack": stack[-2000:]})
+                self.stalls.append({"tick": k, "stack": stack[-6000:]})
                 reported = k
 
     def _overrun(self, deadline: float, late_s: float, skipped: int) -> None:
@@ -820,6 +845,9 @@ class ExperimentRunner:
                 self._loop_thread = threading.get_ident()
                 watcher = threading.Thread(target=self._watch_stalls, args=(self._stall_stop,), daemon=True)
                 watcher.start()
+                self._schedule_realtime()
+                self.gc_watch = GcWatch()
+                self.gc_watch.start(freeze=cfg.realtime.gc_freeze)
             if not self.lockstep and cfg.realtime.spawn_fleet:
                 late = self.clock.now()
                 if late > 0:
@@ -897,6 +925,10 @@ class ExperimentRunner:
                 arm_vehicles(self, armed=False)  # after the landing and the stops
             for tr in self.transports.values():
                 tr.close()
+            if self.scheduling is not None:
+                restore_scheduling(self.scheduling)
+            if self.gc_watch is not None:
+                self.gc_watch.stop()
             self._stall_stop.set()
             self.mocap.close()
             self._stop_fleet()

@@ -34,6 +34,7 @@ from typing import Any
 from drivers.url import DriverUrl
 from ground_station.clock import MonotonicClock, SimClock
 from ground_station.config import ExperimentConfig, UavVehicleConfig, load_config
+from ground_station.rt_priority import apply_scheduling, process_thread_ids
 
 from .vehicle_links import VehiclePort, make_vehicle_port
 from .world import FddSimSpec, MocapSimSpec, ScheduledFault, SimVehicleSpec, SimWorld
@@ -214,6 +215,7 @@ class FleetProcess:
     def run(self, duration_s: float, ready: Any = None) -> None:
         if self.emulator is not None:
             self.emulator.start()
+        self._schedule()
         # Serve the initial poses before the ground station starts listening.
         self.world.advance(1)
         self._publish()
@@ -229,6 +231,17 @@ class FleetProcess:
                 continue
             self.world.advance(min(n, chunk))
             self._publish()
+
+    def _schedule(self) -> None:
+        """Every thread of this process under ``realtime.scheduling.policy`` at ``fleet_priority`` (below
+        the ground station's loop), so that other load on the machine cannot starve the simulated
+        vehicles and their mocap stream; a refusal is logged and the fleet runs on."""
+        sc = self.cfg.realtime.scheduling
+        if sc.fleet_priority is None or sc.policy == "other":
+            return
+        out = apply_scheduling(process_thread_ids(), sc.policy, sc.fleet_priority, None)
+        if not out.applied:
+            log.warning("fleet: real-time scheduling not applied: %s", out.reason)
 
     def stop(self) -> None:
         self._stop.set()

@@ -384,6 +384,10 @@ class NatNetSource(MocapSource):
         self.model_requests += 1
         self._model_requested_at = now
 
+    def receive_thread_ids(self) -> list[int]:
+        t = self._thread
+        return [t.native_id] if t is not None and t.is_alive() and t.native_id is not None else []
+
     def _run(self) -> None:
         cfg = self.config
         clock = self.ctx.clock

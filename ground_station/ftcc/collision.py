@@ -271,6 +271,8 @@ class CbfFilter:
 
     The QP (2n variables, n(n−1)/2 pair rows + 2n box rows) is set up once; each call updates
     the vectors and matrix values and warm-starts OSQP. Not thread-safe (it owns the solver).
+    When the nominal input, clipped to the box, already satisfies every pair row, that is the QP's
+    optimum and is returned without calling OSQP (``exact_count``; most calls, robots far apart).
     ``last_status`` is OSQP's status of the last solve, ``fallback_count`` the number of calls
     that had to brake because the QP was not solved.
     """
@@ -280,6 +282,7 @@ class CbfFilter:
         self.settings = settings if settings is not None else CbfSettings()
         self.last_status = "unsolved"
         self.fallback_count = 0
+        self.exact_count = 0  # calls answered without OSQP (no pair row binds the nominal input)
         n = self.n_robots
         if n < 1:
             raise ValueError("n_robots must be >= 1")
@@ -386,6 +389,14 @@ class CbfFilter:
         u_nom_act = np.clip(np.nan_to_num(u_nom), -s.accel_max_mps2, s.accel_max_mps2)
 
         ci, cj, b, _ = self.constraints(p, v, act)
+        u0 = np.where(act[:, None], u_nom_act, 0.0)
+        pair_lhs = np.einsum("ij,ij->i", ci, u0[self._pi]) + np.einsum("ij,ij->i", cj, u0[self._pj])
+        if bool(np.all(pair_lhs <= b)):
+            # The box projection of the nominal input meets every pair row: it minimises ½‖u − u_nom‖²
+            # over the box, so over the smaller feasible set too — the QP's exact optimum, no OSQP call.
+            self.last_status = "solved"
+            self.exact_count += 1
+            return np.where(act[:, None], u0, np.nan_to_num(u_nom, nan=0.0, posinf=0.0, neginf=0.0))
         n_pairs = b.shape[0]
         vals = np.concatenate([np.concatenate([ci, cj], axis=1).reshape(-1), np.ones(2 * n)])
         box = np.where(np.repeat(act, 2), s.accel_max_mps2, 0.0)

@@ -16,24 +16,31 @@ from tools.bench import realtime_bench as rb
 
 @pytest.mark.slow
 @pytest.mark.network
-def test_quick_run_reports_both_tick_syncs_and_updates_only_the_marked_section(tmp_path: Path) -> None:
+def test_quick_run_reports_every_mode_and_updates_only_the_marked_section(tmp_path: Path) -> None:
     doc = tmp_path / "benchmarks.md"
     doc.write_text(f"# Benchmarks\n\nbefore\n\n{rb.BEGIN_MARK}\nold numbers\n{rb.END_MARK}\n\nafter\n")
     out = io.StringIO()
     assert rb.main(["--quick", "--write", "--doc", str(doc), "--keep", str(tmp_path / "runs")], out) == 0
     printed = out.getvalue()
-    assert "| mocap | 2 |" in printed and "| clock | 2 |" in printed, printed
+    for label in ("mocap, FIFO", "mocap, normal", "clock, FIFO"):
+        assert f"| {label} | 2 |" in printed, printed
     text = doc.read_text()
     assert text.startswith("# Benchmarks\n\nbefore\n") and text.endswith("\nafter\n")
     assert "old numbers" not in text and text.count(rb.BEGIN_MARK) == 1
-    for sync in ("mocap", "clock"):
-        import json
+    import json
 
-        loop = json.loads((tmp_path / "runs" / sync / "summary.json").read_text())["loop"]
+    modes = (("mocap-FIFO", "mocap", "fifo"), ("mocap-normal", "mocap", "other"), ("clock-FIFO", "clock", "fifo"))
+    for slug, sync, policy in modes:
+        loop = json.loads((tmp_path / "runs" / slug / "summary.json").read_text())["loop"]
         assert loop["tick_sync"] == sync
+        assert loop["scheduling"]["policy"] == policy, loop["scheduling"]
         for key in ("lateness_ms", "e2e_latency_ms", "tick_compute_ms"):
-            assert set(loop[key]) == {"p50", "p99", "max"}, (sync, key, loop[key])
+            assert set(loop[key]) == {"p50", "p99", "max"}, (slug, key, loop[key])
         assert loop["e2e_latency_ms"]["p50"] > 0.0
+    # the normal-policy run keeps the interpreter's switch interval (5 ms), the FIFO runs shorten it
+    normal = json.loads((tmp_path / "runs" / "mocap-normal" / "summary.json").read_text())["loop"]["scheduling"]
+    fifo = json.loads((tmp_path / "runs" / "mocap-FIFO" / "summary.json").read_text())["loop"]["scheduling"]
+    assert normal["switch_interval_ms"] == 5.0 and fifo["switch_interval_ms"] == 0.5
 
 
 def test_memory_growth_is_the_least_squares_slope_after_the_first_minute() -> None:

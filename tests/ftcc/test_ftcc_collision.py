@@ -172,8 +172,26 @@ def test_cbf_is_passive_when_far() -> None:
     p = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]])
     u_nom = np.array([[0.1, -0.2], [0.0, 0.3], [-0.4, 0.1]])
     u = cbf.filter(p, np.zeros((3, 2)), u_nom)
-    assert np.allclose(u, u_nom, atol=1e-4)
-    assert cbf.last_status == "solved"
+    assert np.array_equal(u, u_nom)  # exactly: no pair row binds, so no QP solve is needed
+    assert cbf.last_status == "solved" and cbf.exact_count == 1
+
+
+def test_cbf_shortcut_only_when_no_pair_row_binds() -> None:
+    """The nominal input clipped to the box is returned as it is only when it meets every pair row;
+    otherwise OSQP runs and the result differs from the nominal input where a row binds."""
+    cbf = CbfFilter(2)
+    p = np.array([[0.0, 0.0], [0.5, 0.0]])  # 0.5 m apart: inside the barrier's reach
+    v = np.array([[0.3, 0.0], [-0.3, 0.0]])  # closing at 0.6 m/s
+    u_nom = np.array([[0.9, 0.0], [-0.2, 0.1]])  # robot 0 beyond the 0.5 m/s² box, both closing
+    u = cbf.filter(p, v, u_nom)
+    assert cbf.exact_count == 0  # the closing pair binds: solved by OSQP
+    ci, cj, b, _ = cbf.constraints(p, v, np.ones(2, bool))
+    assert float(ci[0] @ u[0] + cj[0] @ u[1]) <= b[0] + 1e-5
+    assert u[0, 0] < u_nom[0, 0] and u[1, 0] > u_nom[1, 0]  # both pushed apart
+    far = np.array([[0.0, 0.0], [2.5, 0.0]])
+    u = cbf.filter(far, np.zeros((2, 2)), u_nom)
+    assert cbf.exact_count == 1
+    assert np.array_equal(u, np.clip(u_nom, -0.5, 0.5))  # the box projection, exactly
 
 
 def test_cbf_never_nan_and_brakes_when_infeasible() -> None:

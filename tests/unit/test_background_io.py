@@ -63,3 +63,24 @@ def test_saver_keeps_only_the_latest_pending_value() -> None:
     while len(saved) < 2 and time.monotonic() < deadline:
         time.sleep(0.01)
     assert saved == [0, 4]
+
+
+def test_saver_uses_one_worker_thread_and_close_finishes_the_pending_saves() -> None:
+    saved: list[int] = []
+    gate = threading.Event()
+
+    def save(v: int) -> None:
+        gate.wait(2.0)
+        saved.append(v)
+
+    s = BackgroundSaver(save)
+    before = threading.active_count()
+    s.submit(1)
+    s.submit(2)
+    s.submit(3)
+    assert threading.active_count() == before  # submitting never starts a thread
+    threading.Timer(0.1, gate.set).start()
+    s.close()
+    assert saved == [1, 3]
+    s.submit(7)  # after close: saved at once, in the caller's thread
+    assert saved == [1, 3, 7]

@@ -12,9 +12,11 @@ followers at 200 Hz; the leader on signed MAVLink, f1–f3 on CAN through the so
 Zenoh, mocap as NatNet datagrams from the emulator; the fleet in three child processes), exactly as an
 operator starts it, once per tick synchronisation side by side in the same invocation:
 
-* ``tick_sync=mocap`` (the default): each tick runs on the arrival of its mocap frame;
-* ``tick_sync=clock``: ticks on the fixed 200 Hz grid, the frame waits for the next tick (the obvious
-  alternative, and what the program did before).
+* ``mocap, FIFO`` (the defaults): each tick runs on the arrival of its mocap frame, the loop and
+  NatNet receive threads under ``SCHED_FIFO`` 50 (``realtime.scheduling``);
+* ``mocap, normal``: the same under the normal time-sharing policy and CPython's 5 ms switch
+  interval (the obvious alternative, and what the program did before);
+* ``clock, FIFO``: ticks on the fixed 200 Hz grid, the frame waits for the next tick.
 
 From each run's ``summary.json`` (``loop``): tick lateness (tick start − the time it was due), compute
 time, end-to-end latency (a NatNet datagram's arrival, stamped by the receive thread → the tick's last
@@ -143,9 +145,9 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
     w("the fleet in three child processes on the same 2 cores. *Lateness*: tick start − the time the tick was due;")
     w("*e2e*: a NatNet datagram's arrival (receive thread) → the tick's commands handed to the transports.")
     w("")
-    w("| tick sync | duration [s] | lateness p50 / p99 / max [ms] | compute p50 / p99 [ms] "
-      "| e2e p50 / p99 / max [ms] | overruns | peak RSS [MiB] | status |")  # fmt: skip
-    w("|---|---:|---:|---:|---:|---:|---:|---|")
+    w("| tick sync, scheduling | duration [s] | lateness p50 / p99 / max [ms] | compute p50 / p99 [ms] "
+      "| e2e p50 / p99 / max [ms] | overruns | peak RSS [MiB] | scheduling applied | status |")  # fmt: skip
+    w("|---|---:|---:|---:|---:|---:|---:|---|---|")
     for r in runs:
         late99, e2e99 = r.pct("lateness_ms", "p99"), r.pct("e2e_latency_ms", "p99")
         overruns = int(r.loop.get("overruns", -1)) if r.loop else -1
@@ -162,13 +164,20 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
           f"| {_f(r.pct('lateness_ms', 'p50'))} / {_f(late99)} / {_f(r.pct('lateness_ms', 'max'))} "
           f"| {_f(r.pct('tick_compute_ms', 'p50'))} / {_f(r.pct('tick_compute_ms', 'p99'))} "
           f"| {_f(r.pct('e2e_latency_ms', 'p50'))} / {_f(e2e99)} / {_f(r.pct('e2e_latency_ms', 'max'))} "
-          f"| {overruns} | {_f(r.peak_mib, 1)} | {status} |")  # fmt: skip
-    if len(runs) == 2:
-        a, b = (r.pct("e2e_latency_ms", "p50") for r in runs)
-        c, d = (r.pct("e2e_latency_ms", "p99") for r in runs)
-        if a and b and c and d:
-            w("")
-            w(f"End-to-end latency, clock-synchronised ÷ mocap-synchronised: p50 {b / a:.2f}×, p99 {d / c:.2f}×.")
+          f"| {overruns} | {_f(r.peak_mib, 1)} | {_scheduling(r.loop)} | {status} |")  # fmt: skip
+    base = runs[0] if runs else None
+    ratios = []
+    for r in runs[1:]:
+        parts = []
+        for key, name in (("lateness_ms", "lateness"), ("e2e_latency_ms", "e2e")):
+            a, b = base.pct(key, "p99") if base else None, r.pct(key, "p99")
+            if a and b:
+                parts.append(f"{name} p99 {b / a:.2f}×")
+        if parts:
+            ratios.append(f"*{r.label}* ÷ *{base.label if base else ''}*: " + ", ".join(parts))
+    if ratios:
+        w("")
+        w("Side by side (same invocation): " + "; ".join(ratios) + ".")
     w("")
     w(f"Targets: lateness p99 ≤ {LATENESS_P99_MS} ms, no overruns, e2e p99 ≤ {E2E_P99_MS} ms.")
     if memory is not None:
@@ -178,7 +187,7 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
         last = inside[-1][1] if inside else None
         end = memory.rss_mib[-1][1] if memory.rss_mib else None
         w("")
-        w(f"{MEMORY_LEAD} {memory.duration_s:g} s run (tick sync mocap, returncode {memory.returncode}): "
+        w(f"{MEMORY_LEAD} {memory.duration_s:g} s run ({memory.label}, returncode {memory.returncode}): "
           f"RSS {_f(first, 1)} MiB after 1 min, {_f(last, 1)} MiB at {memory.duration_s:g} s (still running), "
           f"{_f(end, 1)} MiB at the last sample (results being written), peak {_f(memory.peak_mib, 1)} MiB, "
           f"growth after the first minute {_f(g, 3)} MiB/min "
@@ -186,6 +195,23 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
           f"{memory.loop.get('overruns', '–')} overruns, lateness p99 {_f(memory.pct('lateness_ms', 'p99'))} ms, "
           f"e2e p99 {_f(memory.pct('e2e_latency_ms', 'p99'))} ms.")  # fmt: skip
     return "\n".join(out)
+
+
+def _scheduling(loop: dict[str, Any]) -> str:
+    sc = loop.get("scheduling") or {}
+    if not sc:
+        return "–"
+    what = "normal policy" if sc.get("policy") == "other" else f"{str(sc.get('policy')).upper()} {sc.get('priority')}"
+    ok = "yes" if sc.get("applied") else f"no ({sc.get('reason', '?')})"
+    return f"{what}, switch {sc.get('switch_interval_ms')} ms: {ok}"
+
+
+MODES: Final[tuple[tuple[str, tuple[str, ...]], ...]] = (
+    ("mocap, FIFO", ("realtime.tick_sync=mocap", "realtime.scheduling.policy=fifo")),
+    ("mocap, normal", ("realtime.tick_sync=mocap", "realtime.scheduling.policy=other",
+                       "realtime.scheduling.switch_interval_ms=null")),
+    ("clock, FIFO", ("realtime.tick_sync=clock", "realtime.scheduling.policy=fifo")),
+)  # fmt: skip
 
 
 def write_section(doc: Path, text: str) -> None:
@@ -233,13 +259,14 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
         base = args.keep if args.keep is not None else Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
         runs = []
-        for sync in ("mocap", "clock"):
-            print(f"real-time run, tick_sync={sync}, {duration:g} s …", file=out, flush=True)
-            runs.append(run_once(sync, duration, [f"realtime.tick_sync={sync}", *extra], args.config, base / sync))
+        for label, overrides in MODES:
+            print(f"real-time run, {label}, {duration:g} s …", file=out, flush=True)
+            slug = label.replace(", ", "-")
+            runs.append(run_once(label, duration, [*overrides, *extra], args.config, base / slug))
         memory = None
         if memory_s > 0:
             print(f"memory run, {memory_s:g} s …", file=out, flush=True)
-            memory = run_once("mocap", memory_s, ["realtime.tick_sync=mocap"], args.config, base / "memory")
+            memory = run_once(MODES[0][0], memory_s, list(MODES[0][1]), args.config, base / "memory")
     text = render(runs, memory, command, bool(args.quick))
     print(text, file=out)
     if args.write:
