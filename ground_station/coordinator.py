@@ -43,6 +43,11 @@ class TeamCoordinator:
     DEADLOCK_S = 0.5
     DEADLOCK_TURN_RAD = math.pi / 3  # turn the nominal input 60°, away from the nearest robot
     ESCAPE_S = 2.0  # an escape lasts this long (a unicycle first turns in place, then drives around)
+    DETOUR_MAX_S = 15.0  # a detour around stopped robots ends when the way to the slot is clear, or after this
+    DETOUR_SPEED_MPS = 0.25  # speed of a detour (tracked with time constant DETOUR_TAU_S)
+    DETOUR_TAU_S = 0.5
+    DETOUR_AIM_SLACK_M = 0.1  # a detour aims past the stopped robots' barriers by this much
+    DETOUR_CLEAR_SLACK_M = 0.05  # the way to the slot counts as clear this far outside their barriers
     CLEARANCE_HORIZON_S = 20.0  # path time ahead over which new slots must stay clear of stopped robots
     CLEARANCE_SAMPLE_S = 0.25
 
@@ -86,6 +91,8 @@ class TeamCoordinator:
         self._escape_ticks = np.zeros(len(self.followers), dtype=int)  # ticks left of the current escape
         self._escape_sign = np.zeros(len(self.followers))  # side of the last escape (+1 CCW), 0 = none yet
         self._escape_from = np.full(len(self.followers), -1)  # the robot it went around
+        self._detour = np.zeros(len(self.followers), dtype=bool)  # the escape is a detour around stopped robots
+        self._detour_held = np.zeros(len(self.followers), dtype=int)  # ticks a detour has been held still
         self._leader_pose = (0.0, 0.0, 0.0)  # as of the last control tick
         self.deadlock_escapes = 0
         self.n_actuators = {v.name: v.n_actuators for v in cfg.vehicles if v.enabled}
@@ -264,10 +271,23 @@ class TeamCoordinator:
     def filter_accelerations(self, pos: np.ndarray, vel: np.ndarray, u: np.ndarray) -> np.ndarray:
         """CBF safety filter on the MPC's accelerations (identity when the option is off).
 
-        Deadlock escape: a robot that the filter has held (almost) still against its nominal
-        input for ``DEADLOCK_S`` gets its nominal input turned by ``DEADLOCK_TURN_RAD`` for
-        ``ESCAPE_S``, toward the side away from its nearest neighbour (the same side again for the
-        same neighbour). The filter still bounds every output, so this never weakens the guarantee.
+        Deadlock escape: a robot that the filter has held (almost) still against its nominal input
+        for ``DEADLOCK_S`` escapes, unless its slot itself is taken by a stopped robot (it waits).
+
+        * Blocked by a robot that is stopped (removed, on hold): a *detour*. The stopped robots whose
+          barriers overlap or leave a gap too narrow to pass (``DETOUR_AIM_SLACK_M`` on each side)
+          form one obstacle; the robot goes around it on the side that needs the smaller turn from
+          the direction of its slot (the same side again for the same obstacle), at
+          ``DETOUR_SPEED_MPS`` along the obstacle's edge as seen from where it is, until the straight
+          way to the slot is clear (or ``DETOUR_MAX_S``, or it is held still again for ``DEADLOCK_S``).
+          A fixed turn of the input for a fixed time (the escape below) did not get around: a robot
+          behind a stopped one turned off for 2 s and drove back into it, and one facing two stopped
+          robots with a gap too narrow between them went back and forth between the two for the rest
+          of the run (campaign seeds 1002 and 1055, cbf).
+        * Blocked by a moving robot: its nominal input is turned by ``DEADLOCK_TURN_RAD`` for
+          ``ESCAPE_S``, toward the side away from it (the same side again for the same robot).
+
+        The filter still bounds every output, so this never weakens the guarantee.
         """
         if self.cbf is None:
             return u
@@ -279,36 +299,144 @@ class TeamCoordinator:
         slots = self.slots_array()
         goals = np.array([lx, ly]) + slots[:, :1] * np.stack([np.cos(yaw + slots[:, 1]), np.sin(yaw + slots[:, 1])], 1)
         reach = self.cbf.settings.safety_distance_m + self.cbf.settings.margin_m
-        for i in np.flatnonzero(start):
-            # go around the nearest other robot, on the side on which the turned input gains distance;
-            # the side is kept for the whole escape, and for the next one around the same robot (chosen
-            # afresh each tick, it chattered between the two sides when the input pointed straight at
-            # the robot, and the unicycle only turned in place)
+        known = np.all(np.isfinite(pos), axis=1)
+        stopped = ~active & known
+
+        def others(i: int) -> np.ndarray:
+            m = known.copy()
+            m[i] = False
+            return m
+
+        for i in map(int, np.flatnonzero(start)):
             d = np.hypot(*(pos - pos[i]).T)
             d[i] = np.inf
             j = int(np.argmin(d))
-            if float(np.min(np.hypot(*(np.delete(pos, i, axis=0) - goals[i]).T))) < reach:
-                continue  # its slot is taken (a stopped robot sits there): wait, there is nowhere to go
-            if self._escape_from[i] != j or self._escape_sign[i] == 0.0:
-                away = (pos[i] - pos[j]) / max(float(d[j]), 1e-9)
-                perp = np.array([-u[i, 1], u[i, 0]])
-                self._escape_sign[i] = 1.0 if float(away @ perp) >= 0 else -1.0
-                self._escape_from[i] = j
-            self._escape_ticks[i] = round(self.ESCAPE_S * rate)
+            if self._slot_taken(i, pos, goals, reach):
+                continue  # a stopped robot sits on its slot: wait, there is nowhere to go
+            if stopped[j]:
+                members = self._obstacle_of(j, pos, others(i), reach)
+                key = int(members.min())
+                if self._escape_from[i] != key or self._escape_sign[i] == 0.0:
+                    lo, hi = self._shadow(i, pos, goals[i], members, reach + self.DETOUR_AIM_SLACK_M)
+                    self._escape_sign[i] = 1.0 if hi <= -lo else -1.0  # the smaller turn
+                    self._escape_from[i] = key
+                self._detour[i] = True
+                self._detour_held[i] = 0
+                self._escape_ticks[i] = round(self.DETOUR_MAX_S * rate)
+            else:
+                # go around it on the side on which the turned input gains distance; the side is kept for
+                # the whole escape, and for the next one around the same robot (chosen afresh each tick, it
+                # chattered between the two sides when the input pointed straight at the robot, and the
+                # unicycle only turned in place)
+                if self._escape_from[i] != j or self._escape_sign[i] == 0.0:
+                    away = (pos[i] - pos[j]) / max(float(d[j]), 1e-9)
+                    perp = np.array([-u[i, 1], u[i, 0]])
+                    self._escape_sign[i] = 1.0 if float(away @ perp) >= 0 else -1.0
+                    self._escape_from[i] = j
+                self._detour[i] = False
+                self._escape_ticks[i] = round(self.ESCAPE_S * rate)
             self.deadlock_escapes += 1
+        for i in map(int, np.flatnonzero((self._escape_ticks > 0) & active & self._detour)):
+            # a detour ends when the way is clear or the slot is taken (then it waits)
+            clear_r = reach + self.DETOUR_CLEAR_SLACK_M
+            if self._slot_taken(i, pos, goals, reach) or self._way_clear(i, pos, goals[i], stopped, clear_r):
+                self._escape_ticks[i] = 0
         escaping = (self._escape_ticks > 0) & active
-        for i in np.flatnonzero(escaping):
-            turn = self._escape_sign[i] * self.DEADLOCK_TURN_RAD
-            c, s_ = math.cos(turn), math.sin(turn)
-            u_nom[i] = (c * u[i, 0] - s_ * u[i, 1], s_ * u[i, 0] + c * u[i, 1])
+        for i in map(int, np.flatnonzero(escaping)):
+            if self._detour[i]:
+                members = self._obstacle_of(int(self._escape_from[i]), pos, others(i), reach)
+                lo, hi = self._shadow(i, pos, goals[i], members, reach + self.DETOUR_AIM_SLACK_M)
+                g = goals[i] - pos[i]
+                aim = math.atan2(g[1], g[0]) + (hi if self._escape_sign[i] > 0 else lo)
+                v_des = self.DETOUR_SPEED_MPS * np.array([math.cos(aim), math.sin(aim)])
+                u_nom[i] = (v_des - vel[i]) / self.DETOUR_TAU_S
+            else:
+                turn = self._escape_sign[i] * self.DEADLOCK_TURN_RAD
+                c, s_ = math.cos(turn), math.sin(turn)
+                u_nom[i] = (c * u[i, 0] - s_ * u[i, 1], s_ * u[i, 0] + c * u[i, 1])
         out = self.cbf.filter(pos, vel, u_nom, active)
         speed = np.hypot(vel[:, 0], vel[:, 1])
         held = np.hypot(*(out - u).T) > 0.5 * np.maximum(np.hypot(u[:, 0], u[:, 1]), 1e-3)
         blocked = active & ~escaping & (speed < 0.03) & held & (np.hypot(u[:, 0], u[:, 1]) > 0.05)
         self._stuck_ticks = np.where(blocked, self._stuck_ticks + 1, np.where(speed > 0.06, 0, self._stuck_ticks))
         self._stuck_ticks[escaping] = 0
+        # a detour held still again (by a moving robot, or in a corner) ends, and the next one around the
+        # same obstacle takes the other side
+        detour_held = escaping & self._detour & (speed < 0.03) & (np.hypot(*(out - u_nom).T) > 0.05)
+        self._detour_held = np.where(detour_held, self._detour_held + 1, 0)
+        given_up = self._detour_held >= self.DEADLOCK_S * rate
+        self._escape_ticks[given_up] = 0
+        self._escape_sign[given_up] *= -1.0
+        self._detour_held[given_up] = 0
         self._escape_ticks = np.maximum(self._escape_ticks - 1, 0)
         return out
+
+    @staticmethod
+    def _slot_taken(i: int, pos: np.ndarray, goals: np.ndarray, reach: float) -> bool:
+        """Another robot is within ``reach`` of robot i's slot."""
+        return bool(np.min(np.hypot(*(np.delete(pos, i, axis=0) - goals[i]).T), initial=np.inf) < reach)
+
+    def _obstacle_of(self, j: int, pos: np.ndarray, candidates: np.ndarray, reach: float) -> np.ndarray:
+        """Indices of the robots (of the mask ``candidates``) joined to robot j: a chain of them, each
+        closer to the next than a robot can pass between (its barrier on both sides plus the detour's
+        slack)."""
+        gap = 2 * (reach + self.DETOUR_AIM_SLACK_M)
+        members, frontier = {j}, [j]
+        idx = np.flatnonzero(candidates)
+        while frontier:
+            k = frontier.pop()
+            near = idx[np.hypot(*(pos[idx] - pos[k]).T) < gap]
+            for m in near:
+                if int(m) not in members:
+                    members.add(int(m))
+                    frontier.append(int(m))
+        return np.array(sorted(members), dtype=int)
+
+    @staticmethod
+    def _shadow(i: int, pos: np.ndarray, goal: np.ndarray, members: np.ndarray, radius: float) -> tuple[float, float]:
+        """The obstacle ``members`` (discs of ``radius``) as seen from robot i, in angles from the direction
+        of its slot (rad): the interval around 0 covered by the discs in the way (those overlapping one
+        another from the one on the straight line; nearer than the slot). (0, 0) when none is in the way.
+        A disc is never taken larger than its distance to the slot (the slot itself stays in view)."""
+        g = goal - pos[i]
+        dist_goal = float(np.hypot(*g))
+        heading = math.atan2(g[1], g[0])
+        spans = []
+        for k in members:
+            b = pos[k] - pos[i]
+            dk = float(np.hypot(*b))
+            r = min(radius, float(np.hypot(*(pos[k] - goal))) - 1e-3)
+            if r <= 0 or dk - r >= dist_goal:
+                continue  # beyond the slot: not in the way
+            beta = math.remainder(math.atan2(b[1], b[0]) - heading, math.tau)
+            alpha = math.asin(min(1.0, r / max(dk, 1e-9)))
+            spans.append((beta - alpha, beta + alpha))
+        lo = hi = 0.0
+        grown = True
+        while grown:  # the union of the spans connected to the direction of the slot
+            grown = False
+            for a, b in spans:
+                if a <= hi and b >= lo and (a < lo or b > hi):
+                    lo, hi, grown = min(lo, a), max(hi, b), True
+        if not any(a <= 0.0 <= b for a, b in spans):
+            return 0.0, 0.0
+        return max(lo, -math.pi), min(hi, math.pi)
+
+    @staticmethod
+    def _way_clear(i: int, pos: np.ndarray, goal: np.ndarray, stopped: np.ndarray, radius: float) -> bool:
+        """The straight way from robot i to its slot keeps ``radius`` from every stopped robot (less for a
+        stopped robot nearer the slot than that: the slot is then as close as it gets)."""
+        p, g = pos[i], goal
+        seg = g - p
+        L2 = float(seg @ seg)
+        for k in np.flatnonzero(stopped):
+            if k == i:
+                continue
+            t = 0.0 if L2 < 1e-12 else min(1.0, max(0.0, float((pos[k] - p) @ seg) / L2))
+            closest = float(np.hypot(*(p + t * seg - pos[k])))
+            if closest < min(radius, float(np.hypot(*(g - pos[k]))) - 1e-3):
+                return False
+        return True
 
     def summary_counters(self) -> dict[str, Any]:
         c = self.counters

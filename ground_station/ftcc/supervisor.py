@@ -29,10 +29,10 @@ declared "degraded" if it gets there within ``confirm_s``.
 *Team*: severe faults, link and mocap losses of followers within one step give **one**
 ``reassign`` decision: the survivors take the library shape for their count, by optimal
 assignment. A stopped (removed) robot stays where it stopped, so the shape is turned about the
-leader by the smallest angle (steps of ``rotation_step_deg``) that keeps every slot at least
-``obstacle_clearance_m`` from every removed robot over the leader's path ahead (given by the
-caller); the library orientation when it is clear, the least blocked one when none is
-(:func:`clear_orientation`). A degraded
+leader by the smallest angle (steps of ``rotation_step_deg``; 1° steps when none of those is clear
+at the end of the path) that keeps every slot at least ``obstacle_clearance_m`` from every removed
+robot over the leader's path ahead (given by the caller); the library orientation when it is
+clear, the least blocked one when none is (:func:`clear_orientation`). A degraded
 vehicle's γ feeds ``worst_gamma`` (for the re-planner) until it is removed. Losing the leader
 gives an ``abort`` decision (paper Assumption 3 excludes it).
 """
@@ -180,7 +180,8 @@ class SupervisorSettings:
     ``obstacle_clearance_m``: at a re-assignment, distance every new slot must keep from every
     removed robot along the leader's path ahead (m; 0 or None = keep the library orientation; the
     coordinator replaces None by what its collision avoidance needs to let a robot sit there);
-    ``rotation_step_deg``: the angle step in which the shape may be turned to get it;
+    ``rotation_step_deg``: the angle step in which the shape may be turned to get it (1° steps are
+    tried too when no step leaves the slots clear at the end of the path);
     ``turn_cost_samples``: what one step of turn costs, in blocked samples of the leader's path
     (the coordinator samples it every 0.25 s: 4 = one second of a blocked slot per 15°, about the
     time a survivor needs to move the 0.2–0.26 m a 15° turn moves a slot).
@@ -406,31 +407,64 @@ def clear_orientation(
     clearance_m: float,
     step_deg: float,
     turn_cost_samples: float = 0.0,
+    fine_step_deg: float = 1.0,
 ) -> Shape:
     """``shape`` turned about the leader so that its slots stay ``clearance_m`` from every obstacle
     while the leader runs along ``leader_path_xy_m`` (k, 2; now first).
 
     Angles 0, ±step, ±2·step, … 180° are ranked by: a slot still inside the clearance at the end of
     the path (it would stay blocked), then the number of path points at which a slot is inside it
-    (a pass-by the survivor must wait out) plus ``turn_cost_samples`` per step turned (turning moves
-    every survivor), then the smallest clearance (larger first); the smaller turn wins a tie, so
-    the library orientation is kept when it is clear.
+    (a pass-by the survivor must wait out) plus ``turn_cost_samples`` per ``step_deg`` turned
+    (turning moves every survivor), then the smallest clearance (larger first); the smaller turn
+    wins a tie, so the library orientation is kept when it is clear.
+
+    When every one of those angles leaves a slot blocked at the end of the path, the angles in
+    between (every ``fine_step_deg``) are tried too, and the best of them that is clear at the end
+    is taken: a gap between stopped robots may be narrower than ``step_deg`` (campaign seed 1043:
+    the only orientations of a square clear of one stopped robot at the end lay 1–13° from the
+    library's, the 15° steps missed them and the one taken left a slot 0.30 m from the robot, which
+    the survivor could never reach).
     """
-    best, best_key = shape, (True, math.inf, math.inf)
-    k_max = int(180.0 // step_deg)
-    for k in range(k_max + 1):
-        if best_key[0] is False and k * turn_cost_samples >= best_key[1]:
-            break  # no larger turn can do better
-        for sign in (1.0, -1.0) if 0 < k * step_deg < 180.0 else (1.0,):
-            cand = rotated(shape, sign * k * step_deg) if k else shape
-            c = path_clearances_m(cand, leader_path_xy_m, heading_rad, obstacles_xy_m)
-            blocked = c < clearance_m
-            key = (bool(blocked[-1]), int(np.count_nonzero(blocked)) + k * turn_cost_samples, -float(c.min()))
-            if key[1] == k * turn_cost_samples and key[0] is False:
-                key = (False, key[1], 0.0)  # clear: how clear does not matter
-            if key < best_key:
-                best, best_key = cand, key
-    return best
+
+    def key(angle: float) -> tuple[bool, float, float]:
+        cand = rotated(shape, angle) if angle else shape
+        c = path_clearances_m(cand, leader_path_xy_m, heading_rad, obstacles_xy_m)
+        blocked = c < clearance_m
+        turn = abs(angle) / step_deg * turn_cost_samples
+        if not blocked.any():
+            return (False, turn, 0.0)  # clear: how clear does not matter
+        return (bool(blocked[-1]), int(np.count_nonzero(blocked)) + turn, -float(c.min()))
+
+    def search(angles: Iterable[float], best: float | None, best_key: tuple[bool, float, float]) -> float | None:
+        for a in angles:  # in order of |angle|
+            turn = abs(a) / step_deg * turn_cost_samples
+            if best_key[0] is False and turn >= best_key[1]:
+                break  # no larger turn can do better
+            k = key(a)
+            if k < best_key:
+                best, best_key = a, k
+        return best
+
+    def turns(step: float) -> list[float]:
+        out = [0.0]
+        for m in range(1, int(180.0 // step + 1e-9) + 1):
+            a = m * step
+            out += [a, -a] if a < 180.0 - 1e-9 else [a]
+        return out
+
+    inf_key = (True, math.inf, math.inf)
+    coarse = search(turns(step_deg), None, inf_key)
+    assert coarse is not None
+    best_key = key(coarse)
+    if best_key[0] and fine_step_deg < step_deg:
+        fine = search(
+            [a for a in turns(fine_step_deg) if abs(a / step_deg - round(a / step_deg)) > 1e-6],
+            None,
+            (False, math.inf, math.inf),  # only a turn clear at the end beats the coarse one
+        )
+        if fine is not None:
+            return rotated(shape, fine)
+    return rotated(shape, coarse) if coarse else shape
 
 
 def reassign(

@@ -385,6 +385,20 @@ def test_no_clear_orientation_takes_the_least_blocked() -> None:
     assert clear_orientation(shape, here, 0.0, stopped, 0.5, 5.0)[0].angle_deg == pytest.approx(80.0)
 
 
+def test_a_clear_orientation_between_the_steps_is_found() -> None:
+    # one stopped robot 0.75 m out at 97.5°: a square's slots must keep 38.9° from it for 0.5 m; every
+    # 15° step leaves one 37.5° or less from it (campaign seed 1043: the survivor could never reach the
+    # slot it got), the turns of +2° … +13° are clear: the smallest is taken
+    shape = LIB.shape(4)
+    stopped = np.array([[0.75 * math.cos(math.radians(97.5)), 0.75 * math.sin(math.radians(97.5))]])
+    here = np.zeros((1, 2))
+    got = clear_orientation(shape, here, 0.0, stopped, 0.5, 15.0)
+    assert sorted(round(x.angle_deg) for x in got) == [47, 137, 227, 317]
+    assert min(float(np.hypot(*(slot_xy(x) - stopped[0]))) for x in got) >= 0.5
+    # without a clear one in between either, the least blocked step is kept
+    assert clear_orientation(shape, here, 0.0, stopped, 0.7, 15.0)[0].angle_deg % 15 == 0
+
+
 def test_an_orientation_blocked_at_the_end_of_the_path_is_worse_than_a_pass_by() -> None:
     shape = (Slot(0.75, 270.0),)
     path = np.stack([np.linspace(0.0, 1.0, 11), np.zeros(11)], axis=1)  # leader flies 1 m along +x

@@ -116,17 +116,20 @@ def test_lost_heartbeat_removes_the_vehicle(tmp_path: Path) -> None:
     assert world.onboard["f2"].stopped
     assert abs(world.ground.v_mps[world.ugv_index["f2"]]) < 1e-9
     assert_survivors_in_slots(summary)
+    assert runner.cfg.ftcc.collision.cbf  # the default avoidance: it keeps the safety distance
+    assert summary["min_ground_separation_m"] > safety_distance(runner)
 
 
 @pytest.mark.slow
 def test_short_mocap_dropout_holds_then_resumes(tmp_path: Path) -> None:
-    summary, _ = run("paper_mocap_dropout_short.yaml", tmp_path)
+    summary, runner = run("paper_mocap_dropout_short.yaml", tmp_path)
     kinds = [(d["decision"], d["vehicle"]) for d in decisions(summary)]
     assert kinds == [("hold", "f1"), ("resume", "f1")]
     hold, resume = decisions(summary)
     assert 25.0 < hold["t_s"] < 25.3 < resume["t_s"] < 25.6
     assert all(v["status"] == "active" for v in summary["vehicles"].values())
     assert_survivors_in_slots(summary)
+    assert summary["min_ground_separation_m"] > safety_distance(runner)
 
 
 @pytest.mark.slow
@@ -177,4 +180,24 @@ def test_campaign_seed_whose_new_slot_ran_over_the_stopped_robot(tmp_path: Path)
     assert d["removed"] == {"f3": "fault"}
     assert sorted(s["angle_deg"] for s in d["slot_map"].values()) != [120.0, 240.0]
     assert_survivors_in_slots(summary)
+    assert summary["min_ground_separation_m"] >= safety_distance(runner)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "seed",
+    [
+        1002,  # f2 waited behind the stopped f1 while its slot passed through f1; the 2 s escape turn left it there
+        1043,  # the clearance turn's 15° steps missed every orientation clear at the end: a slot 0.30 m from f5
+        1055,  # two stopped robots 0.82 m apart between f2 and its slot: the escape turn went between the two
+    ],
+)
+def test_campaign_seeds_that_did_not_reach_the_new_formation(tmp_path: Path, seed: int) -> None:
+    # The cbf option's three unreached runs of the 200-scenario campaign (45 s); the campaign's criterion:
+    # every survivor within 3 cm of its slot over the last 5 s.
+    summary, runner = run_campaign_scenario(seed, "cbf", 45.0, tmp_path)
+    assert decisions(summary, "reassign")
+    for name, f in summary["formation"].items():
+        if f.get("status") != "removed":
+            assert f["max_error_m_last_window"] < 0.03, (name, f)
     assert summary["min_ground_separation_m"] >= safety_distance(runner)
