@@ -180,10 +180,8 @@ class TeamCoordinator:
         # paused: the mission (path time) stands still; the team holds where the reference stopped
         if not self.paused:
             self.rp_state = replanner.step(self.rp_state, self.state.worst_gamma, dt_s, self.rp_settings)
-        if self.followers:
-            imp_active = (
-                self.active_mask() if self.cfg.ftcc.collision.impedance else np.zeros(len(self.followers), bool)
-            )
+        if self.followers and self.cfg.ftcc.collision.impedance:  # off: the offsets stay zero, nothing to step
+            imp_active = self.active_mask()
             self.imp_state = collision.impedance_step(self.imp_state, follower_xy, imp_active, dt_s, self.imp_settings)
         return decisions
 

@@ -113,6 +113,7 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "overruns": run.overruns,
             "skipped_ticks": run.skipped_ticks,
             "stalls": run.stalls,
+            "slowest_ticks": run.slowest_ticks(),
             "scheduling": run.scheduling.as_dict() if run.scheduling is not None else None,
             "gc": run.gc_watch.summary() if run.gc_watch is not None else None,
         },

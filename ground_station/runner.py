@@ -15,6 +15,7 @@ error and on interrupt every vehicle gets a :class:`~ground_station.messages.Sto
 
 from __future__ import annotations
 
+import heapq
 import logging
 import math
 import signal
@@ -256,6 +257,9 @@ class ExperimentRunner:
         # per-tick figures as float32 arrays (4 bytes a tick: a long real-time run must not grow by lists)
         self.tick_ms = array("f")  # tick start → its last command handed to the transports
         self.tick_total_ms = array("f")  # the whole tick, the logging after the commands included
+        # the 10 longest ticks (total ms, CPU ms of the loop thread, k, t): CPU ≪ wall means the thread
+        # waited (preempted, the interpreter lock, I/O), CPU ≈ wall that the tick had that much work
+        self._slowest: list[tuple[float, float, int, float]] = [(-1.0, 0.0, -1, 0.0)] * 10
         # Inside a tick, log records wait here until every command is out (then they are written):
         # the commands never wait for the log. None outside a tick (records are written at once).
         self._deferred: list[tuple[str, str, float, dict[str, Any]]] | None = None
@@ -803,6 +807,14 @@ class ExperimentRunner:
                 self.stalls.append({"tick": k, "stack": stack[-6000:]})
                 reported = k
 
+    def slowest_ticks(self) -> list[dict[str, Any]]:
+        """The longest ticks of the run, longest first: wall and loop-thread CPU time, control tick or not."""
+        return [
+            {"k": k, "t_s": round(t, 4), "ms": round(ms, 3), "cpu_ms": round(cpu, 3), "control": k % self.multiple == 0}
+            for ms, cpu, k, t in sorted(self._slowest, reverse=True)
+            if k >= 0
+        ]
+
     def _overrun(self, deadline: float, late_s: float, skipped: int) -> None:
         self.overruns += 1
         self.skipped_ticks += skipped
@@ -889,6 +901,7 @@ class ExperimentRunner:
                         self._overrun(deadline, late_s, 0)
                 now = self.clock.now()
                 w0 = self.wall.now()
+                cpu0 = time.thread_time()
                 self._tick_started = (k, w0)
                 self._operator(now)
                 if self.aborted:
@@ -896,8 +909,12 @@ class ExperimentRunner:
                 frame = self._tick(k, now)
                 self._tick_started = (k, None)
                 out_wall, out_clock = self._commands_out
+                total_ms = (self.wall.now() - w0) * 1e3
                 self.tick_ms.append((out_wall - w0) * 1e3)
-                self.tick_total_ms.append((self.wall.now() - w0) * 1e3)
+                self.tick_total_ms.append(total_ms)
+                if total_ms > self._slowest[0][0]:
+                    cpu_ms = (time.thread_time() - cpu0) * 1e3
+                    heapq.heapreplace(self._slowest, (total_ms, cpu_ms, k, now))
                 if frame is not None and not self.lockstep:
                     # end to end: the datagram's arrival (stamped by the driver) → this tick's commands sent
                     self.e2e_ms.append((out_clock - frame.t_s) * 1e3)

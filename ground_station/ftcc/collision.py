@@ -189,7 +189,10 @@ def impedance_step(
         raise ValueError(f"dt_s must be finite and >= 0, got {dt_s!r}")
     act = _mask(active, state.n) & np.all(np.isfinite(p), axis=1)
     f = repulsive_forces(p, settings)
-    ad, bd = _zoh(settings.mass_kg, settings.damping_nspm, settings.stiffness_npm, float(dt_s))
+    # dt to 0.1 ms for the cached discretisation: a real-time run's steps (its real elapsed times)
+    # all differ, and each new value cost a matrix exponential in the tick (≈ 0.1 ms). The virtual
+    # offset then integrates a step up to 50 µs off (none at 50 Hz, whose 20 ms is a whole multiple).
+    ad, bd = _zoh(settings.mass_kg, settings.damping_nspm, settings.stiffness_npm, round(float(dt_s), 4))
     d0, r0 = state.offset_m, state.offset_rate_mps
     d1 = ad[0, 0] * d0 + ad[0, 1] * r0 + bd[0] * f
     r1 = ad[1, 0] * d0 + ad[1, 1] * r0 + bd[1] * f

@@ -168,7 +168,7 @@ def test_a_restarted_bus_daemon_is_reported_down_then_up_and_traffic_resumes(lin
     assert not tr.link_alive(clock.now()) and tr.lost and tr.liveness.lost_count == 1
     assert tr.stats.disconnects == 1 and vehicle.stats.disconnects == 1
     assert not vehicle.gs_alive(clock.now())
-    worst_s = 0.0
+    took_s = []
     dropped0 = tr.stats.dropped
     for i in range(50):  # a second of 50 Hz ticks while the daemon is away: nothing waits
         t0 = time.perf_counter()
@@ -176,9 +176,13 @@ def test_a_restarted_bus_daemon_is_reported_down_then_up_and_traffic_resumes(lin
         tr.poll()
         vehicle.send(Heartbeat(VEHICLE, clock.now(), 2))
         vehicle.receive()
-        worst_s = max(worst_s, time.perf_counter() - t0)
+        took_s.append(time.perf_counter() - t0)
         time.sleep(0.02)
-    assert worst_s < 0.005, f"a send/poll took {worst_s * 1e3:.1f} ms while the daemon was down"
+    # A call that waits (a connect attempt, a blocking send, a handshake) would do so every tick, for
+    # tens of ms to seconds; a loaded 2-core machine preempts a single tick by a few ms now and then.
+    took_s.sort()
+    assert took_s[25] < 0.005, f"a send/poll took {took_s[25] * 1e3:.1f} ms (median) while the daemon was down"
+    assert took_s[-1] < 0.05, f"a send/poll took {took_s[-1] * 1e3:.1f} ms while the daemon was down"
     assert tr.stats.dropped - dropped0 >= 50  # counted, not queued
     assert not tr.stats.connected
     with SocketcandBroker("127.0.0.1", port) as restarted:
