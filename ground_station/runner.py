@@ -180,6 +180,7 @@ class ExperimentRunner:
         self._ids_by_name = set(self.by_name.values())
         self.show_status = False  # keep last_command for the operator's status table
         self._tick_started: tuple[int, float | None] = (-1, None)
+        self._last_tick_start = -math.inf  # clock time the previous tick started (mocap-synchronised ticks)
         self._loop_thread: int | None = None
         self._stall_stop = threading.Event()
         self.stalls: list[dict[str, Any]] = []
@@ -752,15 +753,21 @@ class ExperimentRunner:
         """Real time: wait until tick time; return the time the tick was due (lateness is measured from it).
 
         Clock sync: the tick is due at ``deadline``. Mocap sync (``realtime.tick_sync: mocap`` and a
-        source that pushes frames): the tick is due when the frame for it arrives, i.e. the first frame
-        from ½ period before ``deadline``; without one by ½ period after, it is due then and runs on
-        the last data (the estimator's hold rules apply). So lateness is the wake-up delay either way.
+        source that pushes frames): the tick is due when a frame not yet used arrives, from ½ period
+        after the previous tick started (never two ticks closer than that) and at most one period
+        before ``deadline`` (so the loop never runs ahead of the grid by more than a period); without
+        one by ½ period after ``deadline``, it is due then and runs on the last data (the estimator's
+        hold rules apply). So lateness is the wake-up delay either way.
+
+        (The window used to open at ½ period before ``deadline``: a frame that arrived while the
+        previous tick was still running then waited for it, up to ½ period, and every tick after
+        started at its window's opening on a frame that old — measured: 5–10 % of the ticks, 2.4 ms.)
         """
         if not self.mocap_sync:
             self.clock.sleep_until(deadline)
             return deadline
         half = 0.5 * self.inner_dt
-        opens, closes = deadline - half, deadline + half
+        opens, closes = max(deadline - self.inner_dt, self._last_tick_start + half), deadline + half
         self.clock.sleep_until(opens)
         now = self.clock.now()
         if now >= closes:
@@ -903,6 +910,7 @@ class ExperimentRunner:
                 w0 = self.wall.now()
                 cpu0 = time.thread_time()
                 self._tick_started = (k, w0)
+                self._last_tick_start = now
                 self._operator(now)
                 if self.aborted:
                     break

@@ -25,7 +25,11 @@ import numpy.typing as npt
 from drivers.background_io import BackgroundWriter
 
 BLOCK_ROWS = 512
-"""Rows a column keeps in memory before it spills them (≈ 10 s at 50 Hz)."""
+"""Rows a column keeps in memory before it spills them (≈ 10 s at 50 Hz), plus its stagger (below)."""
+_STAGGER = 61
+"""Each column spills after ``BLOCK_ROWS + (id · _STAGGER) mod BLOCK_ROWS`` rows, so that a run's dozens
+of columns, which grow in step, spill in different ticks (all in one tick took ≈ 10 ms of a real-time
+tick every 512 control ticks: the run's remaining overruns)."""
 _HEADER = struct.Struct("<III")
 
 
@@ -90,11 +94,12 @@ class Column:
         self._spilled = 0
         self._last: Any = None
         self._full: npt.NDArray[np.float64] | None = None
+        self._block_rows = BLOCK_ROWS + (cid * _STAGGER) % BLOCK_ROWS
 
     def append(self, row: Any) -> None:
         rows = self._rows
         rows.append(row)
-        if len(rows) >= BLOCK_ROWS:
+        if len(rows) >= self._block_rows:
             self._store.spill(self._cid, rows, self.width)
             self._spilled += len(rows)
             self._last = rows[-1]

@@ -13,13 +13,15 @@ from ground_station import series
 def test_columns_spill_full_blocks_and_read_back_every_row_in_order(tmp_path: Path) -> None:
     store = series.SpillStore(tmp_path / "series.f64")
     pos, speed = store.column(3), store.column()
-    n = 3 * series.BLOCK_ROWS + 7
+    bp, bs = pos._block_rows, speed._block_rows
+    assert bp != bs and all(series.BLOCK_ROWS <= b < 2 * series.BLOCK_ROWS for b in (bp, bs))  # staggered
+    n = 3 * max(bp, bs) + 7
     for i in range(n):
         pos.append((float(i), 2.0 * i, -1.0))
         speed.append(0.5 * i)
         assert pos[-1] == (float(i), 2.0 * i, -1.0) and len(speed) == i + 1  # live reads during the run
-    assert store.spilled_rows == 2 * 3 * series.BLOCK_ROWS  # both columns, three full blocks each
-    assert len(pos._rows) == 7  # only the last partial block is kept in memory
+    assert store.spilled_rows == (n // bp) * bp + (n // bs) * bs  # full blocks of each column
+    assert len(pos._rows) == n % bp and len(speed._rows) == n % bs  # only the last partial block in memory
     with pytest.raises(RuntimeError, match="after finish"):
         pos.array()  # spilled rows cannot be read while the run is still recording
     store.finish()
@@ -45,3 +47,16 @@ def test_a_run_removes_its_spill_file_and_reports_from_the_spilled_series(tmp_pa
     assert summary["formation"]["f1"]["final_distance_m"] == pytest.approx(
         float(np.asarray(runner.series.form_dist["f1"])[-1]), abs=1e-3
     )
+
+
+def test_columns_growing_in_step_spill_in_different_ticks(tmp_path: Path) -> None:
+    store = series.SpillStore(tmp_path / "series.f64")
+    cols = [store.column() for _ in range(60)]  # a 1 + 6 run has about this many
+    spills_per_row = []
+    for i in range(4 * series.BLOCK_ROWS):
+        before = store.spilled_rows
+        for c in cols:
+            c.append(float(i))
+        spills_per_row.append((store.spilled_rows - before) // series.BLOCK_ROWS)
+    assert max(spills_per_row) <= 2  # never all 60 in one tick (measured before: ≈ 10 ms for that tick)
+    store.remove()

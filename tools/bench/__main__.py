@@ -213,7 +213,13 @@ def render(r: Results) -> str:
     w("  (the *with logging* column) includes them.")
     w("- Bounded memory: the run's series live in columns that spill full blocks to a file")
     w("  (`ground_station.series`), per-tick figures are float32 arrays, MCAP chunk indexes are packed.")
-    w("- Real time: each tick runs on the arrival of its NatNet frame (`realtime.tick_sync: mocap`).")
+    w("- CBF safety filter (the default collision avoidance): when the nominal accelerations, clipped to the")
+    w("  box, meet every pair row they are the QP's optimum and are returned without calling OSQP; the")
+    w("  impedance step is skipped when that scheme is off, and its discretisation is cached.")
+    w("- Real time: each tick runs on the arrival of its NatNet frame (`realtime.tick_sync: mocap`), the loop")
+    w("  and receive threads under `SCHED_FIFO` with the process's other threads one level below (the")
+    w("  interpreter lock), the simulated fleet below them (`realtime.scheduling`), `gc.freeze()` at the")
+    w("  start; the run's series columns spill in different ticks; no thread is started inside the loop.")
     w("- Where the rest goes: `python -m tools.bench.breakdown` (thread CPU time per part; below).")
     w("- The real-time loop (issue 6 item 4: lateness, end-to-end latency, memory) is measured by")
     w("  `python -m tools.bench.realtime_bench --write` (its section below is kept when this report is rewritten).")
@@ -231,14 +237,21 @@ def render(r: Results) -> str:
     return "\n".join(out)
 
 
-def _kept_realtime_section(doc: Path) -> str:
-    """The real-time loop section (written by ``tools.bench.realtime_bench``) of the old report, kept as is."""
+NOTES_BEGIN = "<!-- notes:begin (written by hand, kept when this report is regenerated) -->"
+NOTES_END = "<!-- notes:end -->"
+
+
+def _kept_sections(doc: Path) -> str:
+    """The sections of the old report that this command does not write, kept as they are: the hand-written
+    notes (analysis, targets) and the real-time loop section (written by ``tools.bench.realtime_bench``)."""
     from .realtime_bench import BEGIN_MARK, END_MARK
 
     old = doc.read_text() if doc.exists() else ""
-    if BEGIN_MARK not in old or END_MARK not in old:
-        return ""
-    return "\n" + BEGIN_MARK + old.split(BEGIN_MARK, 1)[1].split(END_MARK, 1)[0] + END_MARK + "\n"
+    kept = ""
+    for begin, end in ((NOTES_BEGIN, NOTES_END), (BEGIN_MARK, END_MARK)):
+        if begin in old and end in old:
+            kept += "\n" + begin + old.split(begin, 1)[1].split(end, 1)[0] + end + "\n"
+    return kept
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -272,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = args.doc if args.doc is not None else (None if quick else DOC)
     if doc is not None and not args.no_doc:
         doc.parent.mkdir(parents=True, exist_ok=True)
-        doc.write_text(text + "\n" + _kept_realtime_section(doc))
+        doc.write_text(text + "\n" + _kept_sections(doc))
         print(f"\nwritten to {doc}")
     return 0
 
