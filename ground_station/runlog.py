@@ -29,7 +29,7 @@ import math
 import struct
 import zlib
 from array import array
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from json.encoder import c_make_encoder, encode_basestring_ascii  # type: ignore[attr-defined]
 from pathlib import Path
 from typing import IO, Any
@@ -403,6 +403,13 @@ class RunLog:
         ch = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         self._channels[topic] = ch
         return ch
+
+    def declare(self, channels: Iterable[tuple[str, str]]) -> None:
+        """Register (topic, schema) channels now, before the loop: a channel's first message otherwise
+        registers it (and its schema) inside a tick, ≈ 1 ms each on this machine."""
+        if self._writer is not None:
+            for topic, schema in channels:
+                self._channel(topic, schema)
 
     def log(self, topic: str, schema: str, t_s: float, payload: dict[str, Any]) -> None:
         """Log ``payload`` (JSON-able) on ``topic`` with schema ``schema`` (a key of :data:`SCHEMAS`) at ``t_s`` [s]."""

@@ -370,6 +370,18 @@ class ExperimentRunner:
         else:
             self._log(f"/command/{cmd.vehicle}", "gs.Stop", t, {"t_s": t, "reason": cmd.reason})
 
+    def _log_channels(self) -> list[tuple[str, str]]:
+        """The (topic, schema) of every record a tick writes, registered before the first tick."""
+        lead, fol = self.leader_name, self.fnames
+        out = [("/tick", "gs.Tick"), ("/mocap", "gs.MocapFrame"), ("/estimate", "gs.Estimates")]
+        out += [(f"/command/{lead}", "gs.MotorPwm"), (f"/reference/{lead}", "gs.Reference")]
+        for name in fol:
+            out += [(f"/command/{name}", "gs.WheelSpeed"), (f"/reference/{name}", "gs.Reference")]
+            out += [(f"/formation/{name}", "gs.Formation")]
+        out += [(f"/reports/{name}", "gs.Report") for name in self.transports]
+        out += [(f"/pose/{name}", "foxglove.PoseInFrame") for name in self.body_of]
+        return out
+
     def _log(self, topic: str, schema: str, t_s: float, payload: dict[str, Any]) -> None:
         """Log a record now, or, inside a tick, once the tick's commands are out (see :meth:`_tick`)."""
         if self._deferred is None:
@@ -877,6 +889,7 @@ class ExperimentRunner:
             t_start = 0.0 if not self.lockstep and cfg.realtime.spawn_fleet else self.clock.now()
             self._last_control_t = t_start + self.inner_dt - self.outer_dt  # the first one is a full period
             self.coord.t_start_s = t_start
+            self.log.declare(self._log_channels())
             self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)
             k = -1
             # Real time: after the experiment the leader lands (descent at 0.3 m/s), then everything is
