@@ -48,6 +48,7 @@ class TeamCoordinator:
     DETOUR_TAU_S = 0.5
     DETOUR_AIM_SLACK_M = 0.1  # a detour aims past the stopped robots' barriers by this much
     DETOUR_CLEAR_SLACK_M = 0.05  # the way to the slot counts as clear this far outside their barriers
+    EXIT_REACHED_M = 0.1  # a detour to where a slot comes out past stopped robots ends this close to it
     CLEARANCE_HORIZON_S = 20.0  # path time ahead over which new slots must stay clear of stopped robots
     CLEARANCE_SAMPLE_S = 0.25
 
@@ -93,6 +94,9 @@ class TeamCoordinator:
         self._escape_from = np.full(len(self.followers), -1)  # the robot it went around
         self._detour = np.zeros(len(self.followers), dtype=bool)  # the escape is a detour around stopped robots
         self._detour_held = np.zeros(len(self.followers), dtype=int)  # ticks a detour has been held still
+        # per follower: the slot (distance, angle) for which the point where it comes out past the stopped
+        # robots was computed, and that point (None: not within the horizon)
+        self._exits: dict[int, tuple[tuple[float, float], np.ndarray | None]] = {}
         self._leader_pose = (0.0, 0.0, 0.0)  # as of the last control tick
         self.deadlock_escapes = 0
         self.n_actuators = {v.name: v.n_actuators for v in cfg.vehicles if v.enabled}
@@ -270,18 +274,23 @@ class TeamCoordinator:
         """CBF safety filter on the MPC's accelerations (identity when the option is off).
 
         Deadlock escape: a robot that the filter has held (almost) still against its nominal input
-        for ``DEADLOCK_S`` escapes, unless its slot itself is taken by a stopped robot (it waits).
+        for ``DEADLOCK_S`` escapes. Its target is its slot; while a stopped robot (removed, on hold)
+        sits on the slot, the point where the slot comes out past the stopped robots as the leader
+        flies on (its planned path over ``CLEARANCE_HORIZON_S``), and it waits there (or where it is,
+        when the slot does not come out within the horizon, or a moving robot sits on it).
 
-        * Blocked by a robot that is stopped (removed, on hold): a *detour*. The stopped robots whose
-          barriers overlap or leave a gap too narrow to pass (``DETOUR_AIM_SLACK_M`` on each side)
-          form one obstacle; the robot goes around it on the side that needs the smaller turn from
-          the direction of its slot (the same side again for the same obstacle), at
-          ``DETOUR_SPEED_MPS`` along the obstacle's edge as seen from where it is, until the straight
-          way to the slot is clear (or ``DETOUR_MAX_S``, or it is held still again for ``DEADLOCK_S``).
+        * Blocked by a stopped robot: a *detour*. The robots whose barriers overlap or leave a gap
+          too narrow to pass (``DETOUR_AIM_SLACK_M`` on each side) form one obstacle with it; the
+          robot goes around it on the side that needs the smaller turn from the direction of its
+          target (the same side again for the same obstacle; the other side after a detour was held
+          still for ``DEADLOCK_S``), at ``DETOUR_SPEED_MPS`` along the obstacle's edge as seen from
+          where it is, until the straight way to its slot is clear of the stopped robots, it is
+          within ``EXIT_REACHED_M`` of the point where its slot comes out, or ``DETOUR_MAX_S``.
           A fixed turn of the input for a fixed time (the escape below) did not get around: a robot
-          behind a stopped one turned off for 2 s and drove back into it, and one facing two stopped
+          behind a stopped one turned off for 2 s and drove back into it, one facing two stopped
           robots with a gap too narrow between them went back and forth between the two for the rest
-          of the run (campaign seeds 1002 and 1055, cbf).
+          of the run, and a robot whose slot passed through a stopped one waited behind it for 17 s
+          and then had to go around it (campaign seeds 1002, 1055 and 1026, cbf).
         * Blocked by a moving robot: its nominal input is turned by ``DEADLOCK_TURN_RAD`` for
           ``ESCAPE_S``, toward the side away from it (the same side again for the same robot).
 
@@ -297,6 +306,7 @@ class TeamCoordinator:
         slots = self.slots_array()
         goals = np.array([lx, ly]) + slots[:, :1] * np.stack([np.cos(yaw + slots[:, 1]), np.sin(yaw + slots[:, 1])], 1)
         reach = self.cbf.settings.safety_distance_m + self.cbf.settings.margin_m
+        clear_r = reach + self.DETOUR_CLEAR_SLACK_M
         known = np.all(np.isfinite(pos), axis=1)
         stopped = ~active & known
 
@@ -305,17 +315,35 @@ class TeamCoordinator:
             m[i] = False
             return m
 
+        def target(i: int) -> np.ndarray | None:
+            """Where robot i heads for: its slot, the point where the slot comes out past the stopped
+            robots sitting on it, or None: wait where it is."""
+            if not self._slot_taken(i, pos, goals, reach):
+                return np.asarray(goals[i])
+            sitting = stopped & (np.hypot(*(pos - goals[i]).T) < reach)
+            sitting[i] = False
+            if not sitting.any():
+                return None  # a moving robot is on it: it will leave
+            key = (float(slots[i, 0]), float(slots[i, 1]))
+            if i not in self._exits or self._exits[i][0] != key:
+                self._exits[i] = (key, self._slot_exit(slots[i], pos[others(i) & stopped], clear_r))
+            exit_xy = self._exits[i][1]
+            if exit_xy is None or float(np.hypot(*(exit_xy - pos[i]))) < self.EXIT_REACHED_M:
+                return None
+            return exit_xy
+
         for i in map(int, np.flatnonzero(start)):
             d = np.hypot(*(pos - pos[i]).T)
             d[i] = np.inf
             j = int(np.argmin(d))
-            if self._slot_taken(i, pos, goals, reach):
-                continue  # a stopped robot sits on its slot: wait, there is nowhere to go
+            tgt = target(i)
+            if tgt is None or float(np.hypot(*(tgt - pos[i]))) < self.EXIT_REACHED_M:
+                continue  # wait: its slot is taken, or it is (almost) where it is going
             if stopped[j]:
                 members = self._obstacle_of(j, pos, others(i), reach)
                 key = int(members.min())
                 if self._escape_from[i] != key or self._escape_sign[i] == 0.0:
-                    lo, hi = self._shadow(i, pos, goals[i], members, reach + self.DETOUR_AIM_SLACK_M)
+                    lo, hi = self._shadow(i, pos, tgt, members, reach + self.DETOUR_AIM_SLACK_M)
                     self._escape_sign[i] = 1.0 if hi <= -lo else -1.0  # the smaller turn
                     self._escape_from[i] = key
                 self._detour[i] = True
@@ -334,19 +362,26 @@ class TeamCoordinator:
                 self._detour[i] = False
                 self._escape_ticks[i] = round(self.ESCAPE_S * rate)
             self.deadlock_escapes += 1
+        targets: dict[int, np.ndarray] = {}
         for i in map(int, np.flatnonzero((self._escape_ticks > 0) & active & self._detour)):
-            # a detour ends when the way is clear or the slot is taken (then it waits)
-            clear_r = reach + self.DETOUR_CLEAR_SLACK_M
-            if self._slot_taken(i, pos, goals, reach) or self._way_clear(i, pos, goals[i], stopped, clear_r):
+            # a detour ends when the way to the slot is clear, at the point where the slot comes out, or
+            # when there is nothing to go for (it waits)
+            tgt = target(i)
+            at_slot = tgt is not None and not self._slot_taken(i, pos, goals, reach)  # heading for the slot itself
+            if tgt is None or (at_slot and self._way_clear(i, pos, goals[i], stopped, clear_r)):
                 self._escape_ticks[i] = 0
+            else:
+                targets[i] = tgt
         escaping = (self._escape_ticks > 0) & active
         for i in map(int, np.flatnonzero(escaping)):
             if self._detour[i]:
+                tgt = targets[i]
                 members = self._obstacle_of(int(self._escape_from[i]), pos, others(i), reach)
-                lo, hi = self._shadow(i, pos, goals[i], members, reach + self.DETOUR_AIM_SLACK_M)
-                g = goals[i] - pos[i]
+                lo, hi = self._shadow(i, pos, tgt, members, reach + self.DETOUR_AIM_SLACK_M)
+                g = tgt - pos[i]
                 aim = math.atan2(g[1], g[0]) + (hi if self._escape_sign[i] > 0 else lo)
-                v_des = self.DETOUR_SPEED_MPS * np.array([math.cos(aim), math.sin(aim)])
+                speed_i = min(self.DETOUR_SPEED_MPS, 0.5 * float(np.hypot(*g)))  # slows down at a target point
+                v_des = speed_i * np.array([math.cos(aim), math.sin(aim)])
                 u_nom[i] = (v_des - vel[i]) / self.DETOUR_TAU_S
             else:
                 turn = self._escape_sign[i] * self.DEADLOCK_TURN_RAD
@@ -368,6 +403,20 @@ class TeamCoordinator:
         self._detour_held[given_up] = 0
         self._escape_ticks = np.maximum(self._escape_ticks - 1, 0)
         return out
+
+    def _slot_exit(self, slot: np.ndarray, stopped_xy: np.ndarray, clear_m: float) -> np.ndarray | None:
+        """Where the slot (distance_m, angle_rad) first comes out ``clear_m`` from every stopped robot
+        (m, 2) as the leader flies on along its planned path (``leader_path_ahead``, leader's heading
+        kept); None when it does not within the horizon."""
+        lx, ly, yaw = self._leader_pose
+        path = self.leader_path_ahead((lx, ly))
+        off = float(slot[0]) * np.array([math.cos(yaw + float(slot[1])), math.sin(yaw + float(slot[1]))])
+        ahead = path + off
+        if stopped_xy.shape[0] == 0:
+            return np.asarray(ahead[0])
+        dmin = np.hypot(*(ahead[:, None, :] - stopped_xy[None, :, :]).transpose(2, 0, 1)).min(axis=1)
+        ok = np.flatnonzero(dmin >= clear_m)
+        return np.asarray(ahead[ok[0]]) if ok.size else None
 
     @staticmethod
     def _slot_taken(i: int, pos: np.ndarray, goals: np.ndarray, reach: float) -> bool:
@@ -423,7 +472,8 @@ class TeamCoordinator:
     @staticmethod
     def _way_clear(i: int, pos: np.ndarray, goal: np.ndarray, stopped: np.ndarray, radius: float) -> bool:
         """The straight way from robot i to its slot keeps ``radius`` from every stopped robot (less for a
-        stopped robot nearer the slot than that: the slot is then as close as it gets)."""
+        stopped robot nearer the slot, or the robot, than that: the way is blocked only if it gets
+        closer to it than both its ends)."""
         p, g = pos[i], goal
         seg = g - p
         L2 = float(seg @ seg)
@@ -432,7 +482,8 @@ class TeamCoordinator:
                 continue
             t = 0.0 if L2 < 1e-12 else min(1.0, max(0.0, float((pos[k] - p) @ seg) / L2))
             closest = float(np.hypot(*(p + t * seg - pos[k])))
-            if closest < min(radius, float(np.hypot(*(g - pos[k]))) - 1e-3):
+            ends = min(float(np.hypot(*(g - pos[k]))), float(np.hypot(*(p - pos[k]))))
+            if closest < min(radius, ends) - 1e-3:
                 return False
         return True
 

@@ -190,11 +190,13 @@ def test_campaign_seed_whose_new_slot_ran_over_the_stopped_robot(tmp_path: Path)
         1002,  # f2 waited behind the stopped f1 while its slot passed through f1; the 2 s escape turn left it there
         1043,  # the clearance turn's 15° steps missed every orientation clear at the end: a slot 0.30 m from f5
         1055,  # two stopped robots 0.82 m apart between f2 and its slot: the escape turn went between the two
+        1026,  # f2 waited 17 s behind the stopped f1 while its slot passed through it, went around it too late
     ],
 )
 def test_campaign_seeds_that_did_not_reach_the_new_formation(tmp_path: Path, seed: int) -> None:
-    # The cbf option's three unreached runs of the 200-scenario campaign (45 s); the campaign's criterion:
-    # every survivor within 3 cm of its slot over the last 5 s.
+    # The cbf option's unreached runs of the 200-scenario campaign (45 s): 1002, 1043, 1055 at e4b1df8/aecb5cc,
+    # 1026 with the first detour (9c09ffc). The campaign's criterion: every survivor within 3 cm of its slot
+    # over the last 5 s.
     summary, runner = run_campaign_scenario(seed, "cbf", 45.0, tmp_path)
     assert decisions(summary, "reassign")
     for name, f in summary["formation"].items():
