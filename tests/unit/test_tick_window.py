@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from types import SimpleNamespace
 
 import pytest
@@ -73,7 +74,7 @@ def test_a_frame_that_came_before_its_window_is_used_at_once_and_no_cascade_foll
     waits = [start - max(a for a in arrivals if a <= start) for _, start in ticks]
     assert max(waits) < 0.0006, waits  # at most the long tick's overhang, never half a period
     starts = [s for _, s in ticks]
-    assert min(b - a for a, b in zip(starts, starts[1:], strict=False)) >= 0.5 * DT - 1e-12  # never closer
+    assert min(b - a for a, b in itertools.pairwise(starts)) >= 0.5 * DT - 1e-12  # never closer
 
 
 def test_without_frames_the_tick_runs_half_a_period_after_its_deadline() -> None:
@@ -86,5 +87,5 @@ def test_faster_frames_do_not_make_faster_ticks() -> None:
     arrivals = [k * (1 / 360) for k in range(1, 400)]  # 360 Hz mocap, 200 Hz loop
     ticks = _loop(arrivals, [0.0003], 150)
     starts = [s for _, s in ticks]
-    assert min(b - a for a, b in zip(starts, starts[1:], strict=False)) >= 0.5 * DT - 1e-12
+    assert min(b - a for a, b in itertools.pairwise(starts)) >= 0.5 * DT - 1e-12
     assert starts[-1] >= 149 * DT  # never ahead of the grid by more than a period
