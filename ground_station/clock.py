@@ -50,6 +50,20 @@ class SimClock:
             )
 
 
+class ManualClock:
+    """Time set by hand (``t``): the replay sets it to each recorded tick's time; tests drive it.
+    ``sleep_until`` moves it forward at once."""
+
+    def __init__(self, t_s: float = 0.0) -> None:
+        self.t = t_s
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t_s: float) -> None:
+        self.t = max(self.t, t_s)
+
+
 class MonotonicClock:
     """``time.monotonic_ns`` relative to ``epoch_ns`` (default: construction). ``spin_s`` is the busy-wait margin.
 

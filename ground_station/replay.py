@@ -33,7 +33,7 @@ from mcap.reader import make_reader
 from drivers.base import DriverContext, MocapSource, Transport
 from drivers.url import DriverUrl
 
-from .clock import MonotonicClock
+from .clock import ManualClock, MonotonicClock
 from .config import load_config_dict
 from .messages import (
     ArmCommand,
@@ -55,19 +55,6 @@ class ReplayError(ValueError):
     """The run directory cannot be replayed (missing or unreadable files); the text says which."""
 
 
-class _Clock:
-    """The replay's clock: set to each recorded tick's time."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now(self) -> float:
-        return self.t
-
-    def sleep_until(self, t_s: float) -> None:
-        self.t = max(self.t, t_s)
-
-
 def _ns(t: float) -> int:
     return round(t * 1e9)
 
@@ -75,7 +62,7 @@ def _ns(t: float) -> int:
 class _RecordedMocap(MocapSource):
     scheme = "recorded"
 
-    def __init__(self, clock: _Clock, frames: dict[int, MocapFrame]) -> None:
+    def __init__(self, clock: ManualClock, frames: dict[int, MocapFrame]) -> None:
         super().__init__(DriverUrl.parse("recorded://"), DriverContext(clock))
         self.frames = frames
         self.clock = clock
@@ -87,7 +74,7 @@ class _RecordedMocap(MocapSource):
 class _RecordedTransport(Transport):
     scheme = "recorded"
 
-    def __init__(self, vehicle: str, clock: _Clock, reports: dict[int, list[VehicleMessage]]) -> None:
+    def __init__(self, vehicle: str, clock: ManualClock, reports: dict[int, list[VehicleMessage]]) -> None:
         super().__init__(DriverUrl.parse("recorded://" + vehicle), vehicle, DriverContext(clock))
         self.reports = reports
         self.clock = clock
@@ -253,7 +240,7 @@ def replay(
     cfg = load_config_dict(raw, "config.json", overrides or [])
     from .runner import ExperimentRunner
 
-    clock = _Clock()
+    clock = ManualClock()  # set to each recorded tick's time
     mocap = _RecordedMocap(clock, rec.frames)
     transports = {
         v.name: _RecordedTransport(v.name, clock, dict(rec.reports.get(v.name, {}))) for v in cfg.vehicles if v.enabled

@@ -47,7 +47,8 @@ def test_a_slow_disk_does_not_block_the_writer(tmp_path: Path) -> None:
     assert (tmp_path / "slow.bin").stat().st_size == 100_000
 
 
-def test_saver_keeps_only_the_latest_pending_value() -> None:
+def _gated_saver() -> tuple[BackgroundSaver, list[int], threading.Event]:
+    """A saver whose saves wait for the gate (up to 2 s); the values saved, in order."""
     saved: list[int] = []
     gate = threading.Event()
 
@@ -55,7 +56,11 @@ def test_saver_keeps_only_the_latest_pending_value() -> None:
         gate.wait(2.0)
         saved.append(v)
 
-    s = BackgroundSaver(save)
+    return BackgroundSaver(save), saved, gate
+
+
+def test_saver_keeps_only_the_latest_pending_value() -> None:
+    s, saved, gate = _gated_saver()
     for v in range(5):
         s.submit(v)
     gate.set()
@@ -66,14 +71,7 @@ def test_saver_keeps_only_the_latest_pending_value() -> None:
 
 
 def test_saver_uses_one_worker_thread_and_close_finishes_the_pending_saves() -> None:
-    saved: list[int] = []
-    gate = threading.Event()
-
-    def save(v: int) -> None:
-        gate.wait(2.0)
-        saved.append(v)
-
-    s = BackgroundSaver(save)
+    s, saved, gate = _gated_saver()
     before = threading.active_count()
     s.submit(1)
     s.submit(2)

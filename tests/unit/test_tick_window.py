@@ -7,26 +7,16 @@ from types import SimpleNamespace
 
 import pytest
 
+from ground_station.clock import ManualClock
 from ground_station.runner import ExperimentRunner
 
 DT = 0.005  # 200 Hz
 
 
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now(self) -> float:
-        return self.t
-
-    def sleep_until(self, t: float) -> None:
-        self.t = max(self.t, t)
-
-
 class FakeSource:
     """Frames arriving at given times; wait_frame returns the arrival of the oldest one not yet used."""
 
-    def __init__(self, clock: FakeClock, arrivals: list[float]) -> None:
+    def __init__(self, clock: ManualClock, arrivals: list[float]) -> None:
         self.clock, self.pending = clock, sorted(arrivals)
 
     def wait_frame(self, timeout_s: float) -> float | None:
@@ -43,7 +33,7 @@ class FakeSource:
 
 def _loop(arrivals: list[float], busy_s: list[float], n: int) -> list[tuple[float, float]]:
     """Run n ticks (each busy for busy_s[k]); (due, start) of each."""
-    clock = FakeClock()
+    clock = ManualClock()
     fake = SimpleNamespace(
         mocap_sync=True, inner_dt=DT, _last_tick_start=float("-inf"), clock=clock, mocap=FakeSource(clock, arrivals)
     )
