@@ -79,12 +79,10 @@ def test_priority_outside_the_policys_range_is_refused(parked_thread: int) -> No
 def test_policy_other_leaves_threads_alone_and_ended_threads_are_skipped(parked_thread: int) -> None:
     out = rt.apply_scheduling([parked_thread], "other", 50, None)
     assert out.applied and out.threads == 0 and out.priority == 0
-    ended = threading.Thread(target=lambda: None)
-    ended.start()
-    ended.join()
-    assert ended.native_id is not None
+    with open("/proc/sys/kernel/pid_max") as fh:
+        gone = int(fh.read())  # no thread has this id (ids are below pid_max): like one that has ended
     if _can_fifo(parked_thread):
-        out = rt.apply_scheduling([ended.native_id, parked_thread], "fifo", 5, None)
+        out = rt.apply_scheduling([gone, parked_thread], "fifo", 5, None)
         try:
             assert out.applied and out.threads == 1
         finally:
