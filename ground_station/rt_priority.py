@@ -3,7 +3,8 @@
 A real-time run shares its machine with other programs (on the loopback testbed, with the simulated
 fleet's own processes). Under the default time-sharing policy the loop thread waits its turn behind
 them when its mocap frame arrives; under ``SCHED_FIFO`` it runs as soon as it is runnable. The
-policy is set per thread on the loop thread and on the mocap receive thread(s) only, with
+policy is set per thread: the loop thread and the mocap receive thread(s) at the configured priority,
+the process's other threads one level lower (see :func:`apply_scheduling`), with
 ``SCHED_RESET_ON_FORK`` so that child processes (the spawned fleet, helpers) start with the normal
 policy. This is what ros2_control's controller manager does (``SCHED_FIFO`` priority 50, a warning
 when the process may not), and what ``chrt -f 50`` would do for the whole process.

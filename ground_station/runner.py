@@ -773,7 +773,7 @@ class ExperimentRunner:
 
         (The window used to open at ½ period before ``deadline``: a frame that arrived while the
         previous tick was still running then waited for it, up to ½ period, and every tick after
-        started at its window's opening on a frame that old — measured: 5–10 % of the ticks, 2.4 ms.)
+        started at its window's opening on a frame that old — measured: 28 % of the ticks, 2.4 ms.)
         """
         if not self.mocap_sync:
             self.clock.sleep_until(deadline)

@@ -165,16 +165,15 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
           f"| {_f(r.pct('tick_compute_ms', 'p50'))} / {_f(r.pct('tick_compute_ms', 'p99'))} "
           f"| {_f(r.pct('e2e_latency_ms', 'p50'))} / {_f(e2e99)} / {_f(r.pct('e2e_latency_ms', 'max'))} "
           f"| {overruns} | {_f(r.peak_mib, 1)} | {_scheduling(r.loop)} | {status} |")  # fmt: skip
-    base = runs[0] if runs else None
     ratios = []
     for r in runs[1:]:
         parts = []
         for key, name in (("lateness_ms", "lateness"), ("e2e_latency_ms", "e2e")):
-            a, b = base.pct(key, "p99") if base else None, r.pct(key, "p99")
+            a, b = runs[0].pct(key, "p99"), r.pct(key, "p99")
             if a and b:
                 parts.append(f"{name} p99 {b / a:.2f}×")
         if parts:
-            ratios.append(f"*{r.label}* ÷ *{base.label if base else ''}*: " + ", ".join(parts))
+            ratios.append(f"*{r.label}* ÷ *{runs[0].label}*: " + ", ".join(parts))
     if ratios:
         w("")
         w("Side by side (same invocation): " + "; ".join(ratios) + ".")
