@@ -21,6 +21,7 @@ Units are SI (m, s, rad) and given in the names.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -31,6 +32,7 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
+from ground_station.control import dense_qp, mpc_kernel
 from ground_station.params import UnicycleParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -66,6 +68,9 @@ _USABLE = {
 
 # =========================================================================== MPC
 
+SOLVERS = ("active_set", "osqp")
+_SOLVED_VAL = int(osqp.SolverStatus.OSQP_SOLVED)
+
 
 @dataclass(frozen=True, slots=True)
 class MpcSettings:
@@ -85,7 +90,12 @@ class MpcSettings:
       purpose: OSQP's relative criterion scales with ‖q‖, which grows with the tracking error, and
       eps_rel = 1e-4 let u drift up to 2e-2 m/s² from the optimum in saturated transients; with the
       defaults the returned u was within 1e-3 m/s² of a 1e-9-tolerance solve in those tests.
-    - ``exact_if_inactive``: before calling OSQP, compute the unconstrained minimiser U = −H⁻¹q of
+    - ``solver``: ``"active_set"`` (default) solves every block exactly with the compiled dual
+      active-set method of :mod:`ground_station.control.dense_qp` (the blocks are independent and
+      share H and the constraint matrix); ``"osqp"`` solves the batched problem with OSQP (ADMM,
+      to the tolerances below), warm-started. ``active_set_max_iter`` caps one block's iterations
+      (a block needs about one per active constraint; a block that hits it brakes).
+    - ``exact_if_inactive`` (``"osqp"`` only): before calling OSQP, compute the unconstrained minimiser U = −H⁻¹q of
       every block (a few matrix products); if it satisfies every constraint of every block it *is*
       the QP's optimum (strictly convex QP), so it is returned exactly and OSQP is not called.
       OSQP runs, warm-started, whenever a constraint would bind (or an active robot's data is not
@@ -109,6 +119,8 @@ class MpcSettings:
     time_limit_s: float = 0.0
     adaptive_rho: bool = True
     exact_if_inactive: bool = True
+    solver: str = "active_set"
+    active_set_max_iter: int = 100
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:
@@ -116,7 +128,9 @@ class MpcSettings:
 
         if not (math.isfinite(self.dt_s) and self.dt_s > 0.0):
             raise bad("dt_s", "must be finite and > 0")
-        for name in ("horizon", "control_horizon", "max_iter"):
+        if self.solver not in SOLVERS:
+            raise bad("solver", f"must be one of {', '.join(SOLVERS)}")
+        for name in ("horizon", "control_horizon", "max_iter", "active_set_max_iter"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise bad(name, "must be an int >= 1")
@@ -244,10 +258,14 @@ class FormationMpc:
         self._hess: FloatArray = h
         # Velocity rows in units of "summed inputs" (integers) for conditioning: v_i − v0 = dt · C U.
         self._count: FloatArray = hold.cumsum(axis=0)  # (Np, Nc)
-        self._steps: FloatArray = np.arange(1, np_ + 1, dtype=np.float64)  # i = 1..Np
 
-        self._ncon_block = nc + np_
-        self._a_block = sp.csc_matrix(np.vstack([np.eye(nc), self._count]))
+        self._ncon_block = nc + np_  # Nc input rows, Np velocity rows
+        a_dense = np.ascontiguousarray(np.vstack([np.eye(nc), self._count]))
+        self._a_block = sp.csc_matrix(a_dense)
+        self._a_dense: FloatArray = a_dense
+        self._hinv: FloatArray = np.ascontiguousarray(np.linalg.inv(h))
+        self._hinv = 0.5 * (self._hinv + self._hinv.T)
+        self._ga, self._aga = dense_qp.products(self._hinv, a_dense)
         # U_free = q @ (−H⁻¹) (H symmetric)
         self._neg_hinv: FloatArray = np.asarray(-np.linalg.inv(h), dtype=np.float64)
         # q of both axes of a robot straight from its z0 (4,) and flattened reference (4·Np,):
@@ -287,10 +305,14 @@ class FormationMpc:
         self._solver: osqp.OSQP | None = None
         self._robots: IntArray = np.arange(n_max)  # robots in the current OSQP problem
         self._all_robots: IntArray = np.arange(n_max)
-        if not rebuild_each_tick:
+        self._use_active_set = s.solver == "active_set" and not rebuild_each_tick
+        self.setups: int = 0
+        if self._use_active_set:  # compile (or load from numba's cache) now, never inside the loop
+            self._solve_active_set(np.zeros((1, 4)), np.zeros((1, np_, 4)), np.ones(1, dtype=bool))
+        elif not rebuild_each_tick:
             l0, u0 = self._bounds(np.zeros(2 * n_max))
             self._solver = self._new_solver(n_max, np.zeros(2 * n_max * nc), l0, u0)
-        self.setups: int = 0 if rebuild_each_tick else 1
+            self.setups = 1
         self.last_inputs: FloatArray = np.zeros((n_max, nc, 2))
         self.last_info: MpcSolveInfo = MpcSolveInfo("not solved", 0, True, 0, 0.0, np.zeros(n_max, bool))
 
@@ -305,6 +327,43 @@ class FormationMpc:
         return self._robots.copy()
 
     # ------------------------------------------------------------------ internals
+
+    def _solve_active_set(self, z: FloatArray, ref: FloatArray, act: BoolArray) -> FloatArray:
+        """:meth:`solve` with the exact active-set method: one compiled call for the whole team."""
+        s = self.settings
+        m = z.shape[0]
+        zc = np.ascontiguousarray(z)
+        ref_flat = np.ascontiguousarray(ref.reshape(m, -1))
+        u_seq = np.empty((self.n_max, s.control_horizon, 2))
+        braking = np.empty(m, dtype=bool)
+        status = np.empty(m, dtype=np.int64)
+        iters = np.empty(m, dtype=np.int64)
+        t0 = time.perf_counter()
+        mpc_kernel.formation_tick(
+            zc, ref_flat, np.ascontiguousarray(act), self._q_from_z, self._q_from_ref, self._hinv, self._a_dense,
+            self._ga, self._aga, s.u_max_mps2, s.v_max_mps, s.dt_s, _SANE_LIMIT, s.active_set_max_iter,
+            u_seq, braking, status, iters,
+        )  # fmt: skip
+        run_time = time.perf_counter() - t0
+        if np.any(braking):
+            u_seq[np.flatnonzero(braking)] = self.braking_input(z[braking])[:, None, :]
+        total = int(iters.sum())
+        if not np.any(act):
+            info = MpcSolveInfo("no active robot", 0, True, 0, 0.0, braking)
+        else:
+            failed = status != dense_qp.SOLVED
+            ok = not bool(np.all(failed[act]))
+            text = "solved"
+            if np.any(failed):
+                worst = dense_qp.STATUS_TEXT[int(status.max())]
+                text = f"{worst} ({int(failed.sum())} of {int(act.sum())} robots braking)"
+            exact = total == 0  # every block's unconstrained optimum was feasible
+            self.exact_solves += int(exact)
+            info = MpcSolveInfo(text, _SOLVED_VAL if ok else -1, ok, total, run_time, braking, exact=exact)
+        self.last_inputs = u_seq
+        self.last_info = info
+        out: FloatArray = u_seq[:m, 0, :].copy()
+        return out
 
     def _matrices(self, k: int) -> tuple[sp.csc_matrix, sp.csc_matrix]:
         """``(P, A)`` of the batched problem for ``k`` robots (cached)."""
@@ -325,18 +384,9 @@ class FormationMpc:
     def _bounds(self, v0: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Constraint bounds ``(l, u)`` (2k·(Nc+Np),) for initial velocities ``v0`` (2k,) (m/s)."""
         s = self.settings
-        dt, umax, vmax = s.dt_s, s.u_max_mps2, s.v_max_mps
-        nc = s.control_horizon
-        reach = self._steps[None, :] * (umax * dt)  # (1, Np) max |Δv| after i steps
-        v0c = v0[:, None]
-        v_hi = np.maximum(vmax, v0c - reach)
-        v_lo = np.minimum(-vmax, v0c + reach)
         lo = np.empty((v0.shape[0], self._ncon_block))
         hi = np.empty_like(lo)
-        lo[:, :nc] = -umax
-        hi[:, :nc] = umax
-        lo[:, nc:] = (v_lo - v0c) / dt
-        hi[:, nc:] = (v_hi - v0c) / dt
+        mpc_kernel.block_bounds(np.ascontiguousarray(v0), s.u_max_mps2, s.v_max_mps, s.dt_s, s.control_horizon, lo, hi)
         return lo.ravel(), hi.ravel()
 
     def _run_osqp(self, robots: IntArray, q: FloatArray, l: FloatArray, u: FloatArray) -> Any:
@@ -454,6 +504,8 @@ class FormationMpc:
         act = np.ones(m, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
         if act.shape != (m,):
             raise ValueError(f"active must have shape ({m},), got {act.shape}")
+        if self._use_active_set:
+            return self._solve_active_set(z, ref, act)
         fast = self._solve_unconstrained(z, ref, act)
         if fast is not None:
             return fast
@@ -487,13 +539,11 @@ class FormationMpc:
                 lo2[over] = rest_lo
                 hi2[over] = rest_hi
                 braking[robots[over]] = True
-            qv = q_blocks.ravel()
-
             try:
                 if self._osqp_iterate_stale and self._solver is not None and np.array_equal(robots, self._robots):
                     self._solver.warm_start(x=self._x_store[robots].ravel(), y=self._y_store[robots].ravel())
                 self._osqp_iterate_stale = False
-                res = self._run_osqp(robots, qv, lo, hi)
+                res = self._run_osqp(robots, q_blocks.ravel(), lo, hi)
                 status, status_val = str(res.info.status), int(res.info.status_val)
                 iters, run_time = int(res.info.iter), float(res.info.run_time)
                 ok = status_val in _USABLE and res.x is not None and res.y is not None

@@ -27,7 +27,9 @@ from ground_station.params import UnicycleParams
 from sim_backends.unicycle import UnicycleBackend
 
 P = UnicycleParams()  # r = 0.05 m, h = 0.12 m, wheel limit 12 rad/s → v_max 0.6 m/s
-S = MpcSettings()
+S = MpcSettings()  # the default: the exact active-set solver
+S_OSQP = MpcSettings(solver="osqp")
+BOTH = pytest.mark.parametrize("settings", [S, S_OSQP], ids=["active_set", "osqp"])
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -227,8 +229,9 @@ def test_zoh_model_is_exact() -> None:
     np.testing.assert_allclose(a @ [1.0, 3.0] + b[:, 0] * 2.0, [1.31, 3.2])
 
 
-def test_zero_error_gives_zero_input() -> None:
-    mpc = FormationMpc(S, 3)
+@BOTH
+def test_zero_error_gives_zero_input(settings: MpcSettings) -> None:
+    mpc = FormationMpc(settings, 3)
     p0 = np.array([[0.0, 0.0], [1.0, -1.0], [-0.5, 2.0]])
     vel = np.array([[0.0, 0.0], [0.1, 0.05], [-0.2, 0.0]])
     z0 = np.column_stack([p0, vel])
@@ -237,8 +240,9 @@ def test_zero_error_gives_zero_input() -> None:
     np.testing.assert_allclose(u, 0.0, atol=1e-4)
 
 
-def test_huge_errors_respect_input_and_velocity_bounds() -> None:
-    mpc = FormationMpc(S, 3)
+@BOTH
+def test_huge_errors_respect_input_and_velocity_bounds(settings: MpcSettings) -> None:
+    mpc = FormationMpc(settings, 3)
     z0 = np.array([[100.0, -50.0, 0.0, 0.0], [0.0, 0.0, 0.25, -0.3], [3.0, 0.0, 0.0, 0.0]])
     ref = np.zeros((3, S.horizon, 4))
     ref[1, :, 0] = 1e4
@@ -254,8 +258,9 @@ def test_huge_errors_respect_input_and_velocity_bounds() -> None:
     assert pred[1, :, 2].max() == pytest.approx(S.v_max_mps, abs=1e-4)
 
 
-def test_initial_speed_above_the_bound_is_feasible_and_brakes() -> None:
-    mpc = FormationMpc(S, 1)
+@BOTH
+def test_initial_speed_above_the_bound_is_feasible_and_brakes(settings: MpcSettings) -> None:
+    mpc = FormationMpc(settings, 1)
     z0 = np.array([[0.0, 0.0, 2.0, -0.1]])  # 2 m/s ≫ v_max: the relaxed bound keeps the QP feasible
     u = mpc.solve(z0, ramp_ref(np.array([[5.0, 0.0]]), np.zeros((1, 2))))
     assert mpc.last_info.ok and not mpc.last_info.braking[0]
@@ -263,9 +268,10 @@ def test_initial_speed_above_the_bound_is_feasible_and_brakes() -> None:
     assert np.all(np.isfinite(u))
 
 
-@pytest.mark.parametrize("eps, atol", [(None, 2e-3), (1e-8, 1e-5)])
-def test_batched_solve_equals_single_robot_solves(eps: float | None, atol: float) -> None:
-    settings = S if eps is None else dataclasses.replace(S, eps_abs=eps, eps_rel=eps, max_iter=50000)
+@pytest.mark.parametrize("solver, eps, atol", [("osqp", None, 2e-3), ("osqp", 1e-8, 1e-5), ("active_set", None, 1e-12)])
+def test_batched_solve_equals_single_robot_solves(solver: str, eps: float | None, atol: float) -> None:
+    base = MpcSettings(solver=solver)
+    settings = base if eps is None else dataclasses.replace(base, eps_abs=eps, eps_rel=eps, max_iter=50000)
     n = 6
     z0, ref = random_problem(n, seed=2)
     batched = FormationMpc(settings, n).solve(z0, ref)
@@ -277,7 +283,7 @@ def test_batched_solve_equals_single_robot_solves(eps: float | None, atol: float
 @pytest.mark.parametrize("eps, atol", [(None, 2e-3), (1e-7, 1e-4)])
 def test_rebuild_each_tick_matches_warm_started(eps: float | None, atol: float) -> None:
     # Saturated transients from random starts: the hardest case for the solver tolerances.
-    settings = S if eps is None else dataclasses.replace(S, eps_abs=eps, eps_rel=eps, max_iter=50000)
+    settings = S_OSQP if eps is None else dataclasses.replace(S_OSQP, eps_abs=eps, eps_rel=eps, max_iter=50000)
     n = 4
     warm = FormationMpc(settings, n)
     naive = FormationMpc.build_naive(settings, n)
@@ -305,11 +311,11 @@ def test_inactive_robots_get_zero_and_are_left_out_of_the_problem() -> None:
     n = 6
     z0, ref = random_problem(n, seed=5)
     active = np.array([True, False, True, False, False, False])
-    mpc = FormationMpc(S, n)
+    mpc = FormationMpc(S_OSQP, n)
     u = mpc.solve(z0, ref, active)
     np.testing.assert_array_equal(u[~active], 0.0)
     np.testing.assert_array_equal(mpc.robots_in_problem, [0, 2])
-    compact = FormationMpc(S, 2).solve(z0[active], ref[active])
+    compact = FormationMpc(S_OSQP, 2).solve(z0[active], ref[active])
     np.testing.assert_allclose(u[active], compact, atol=2e-3)
     setups = mpc.setups
     mpc.solve(z0, ref, active)  # same active set: no new set-up
@@ -323,21 +329,22 @@ def test_inactive_robots_get_zero_and_are_left_out_of_the_problem() -> None:
     assert mpc.solve(z0[:2], ref[:2]).shape == (2, 2)
 
 
-def test_non_finite_estimate_brakes_that_robot_only() -> None:
+@BOTH
+def test_non_finite_estimate_brakes_that_robot_only(settings: MpcSettings) -> None:
     n = 3
     z0, ref = random_problem(n, seed=6)
     z0[1, 0] = np.nan
-    mpc = FormationMpc(S, n)
+    mpc = FormationMpc(settings, n)
     u = mpc.solve(z0, ref)
     assert np.all(np.isfinite(u))
     np.testing.assert_array_equal(mpc.last_info.braking, [False, True, False])
     np.testing.assert_allclose(u[1], np.clip(-z0[1, 2:] / S.dt_s, -1.0, 1.0))
-    good = FormationMpc(S, 2).solve(z0[[0, 2]], ref[[0, 2]])
+    good = FormationMpc(settings, 2).solve(z0[[0, 2]], ref[[0, 2]])
     np.testing.assert_allclose(u[[0, 2]], good, atol=2e-3)
 
 
 def test_max_iter_returns_clipped_iterate() -> None:
-    mpc = FormationMpc(dataclasses.replace(S, max_iter=1, check_termination=1), 2)
+    mpc = FormationMpc(dataclasses.replace(S_OSQP, max_iter=1, check_termination=1), 2)
     z0 = np.array([[50.0, 0.0, 0.0, 0.0], [0.0, -50.0, 0.3, 0.0]])
     u = mpc.solve(z0, np.zeros((2, S.horizon, 4)))
     assert mpc.last_info.status == "maximum iterations reached"
@@ -346,7 +353,7 @@ def test_max_iter_returns_clipped_iterate() -> None:
 
 
 def test_failed_solve_returns_braking_input(monkeypatch: pytest.MonkeyPatch) -> None:
-    mpc = FormationMpc(S, 2)
+    mpc = FormationMpc(S_OSQP, 2)
     z0 = np.array([[0.0, 0.0, 0.3, -0.01], [1.0, 1.0, 0.0, 0.0]])
     ref = np.zeros((2, S.horizon, 4))
     assert mpc._solver is not None
@@ -367,7 +374,7 @@ def test_failed_solve_returns_braking_input(monkeypatch: pytest.MonkeyPatch) -> 
 
 
 def test_absurd_finite_estimate_and_solver_exception_never_give_nan(monkeypatch: pytest.MonkeyPatch) -> None:
-    mpc = FormationMpc(S, 2)
+    mpc = FormationMpc(S_OSQP, 2)
     z0 = np.array([[1e300, -1e300, 1e300, 0.0], [0.5, 0.5, 0.1, 0.0]])
     ref = np.zeros((2, S.horizon, 4))
     u = mpc.solve(z0, ref)
@@ -389,12 +396,13 @@ def test_absurd_finite_estimate_and_solver_exception_never_give_nan(monkeypatch:
 
 
 def test_osqp_prints_nothing(capfd: pytest.CaptureFixture[str]) -> None:
-    mpc = FormationMpc(S, 2)
+    FormationMpc(S, 2).solve(*random_problem(2, seed=7))
+    mpc = FormationMpc(S_OSQP, 2)
     z0, ref = random_problem(2, seed=7)
     mpc.solve(z0, ref)
     mpc.solve(z0, ref, np.array([True, False]))
     FormationMpc.build_naive(S, 2).solve(z0, ref)
-    FormationMpc(dataclasses.replace(S, max_iter=1, time_limit_s=1.0), 2).solve(z0, ref)
+    FormationMpc(dataclasses.replace(S_OSQP, max_iter=1, time_limit_s=1.0), 2).solve(z0, ref)
     out, err = capfd.readouterr()
     assert out == "" and err == ""
 
@@ -493,11 +501,11 @@ def test_unconstrained_optimum_is_returned_exactly_when_feasible_and_osqp_runs_o
     """The shortcut may only answer when no constraint binds, and then it is OSQP's answer, only exact."""
     from dataclasses import replace as dc_replace
 
-    tight = dc_replace(S, eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, exact_if_inactive=False)
+    tight = dc_replace(S_OSQP, eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, exact_if_inactive=False)
     p0 = np.array([[0.0, 0.0], [1.0, -1.0]])
     vel = np.array([[0.05, 0.0], [0.0, 0.05]])
     ref = ramp_ref(p0 + 0.02, vel)  # small error: no bound binds
-    fast, osqp_only = FormationMpc(S, 2), FormationMpc(tight, 2)
+    fast, osqp_only = FormationMpc(S_OSQP, 2), FormationMpc(tight, 2)
     u_fast = fast.solve(np.column_stack([p0, vel]), ref)
     u_ref = osqp_only.solve(np.column_stack([p0, vel]), ref)
     assert fast.last_info.exact and fast.exact_solves == 1 and fast.last_info.iterations == 0
@@ -513,3 +521,52 @@ def test_unconstrained_optimum_is_returned_exactly_when_feasible_and_osqp_runs_o
     u2 = fast.solve(np.column_stack([p0, vel]), ref)
     assert fast.last_info.exact
     np.testing.assert_allclose(u2, u_ref, atol=1e-6)
+
+
+# =========================================================================== active-set solver (default)
+
+
+def test_active_set_equals_a_tight_osqp_solve_on_saturated_transients() -> None:
+    """The exact solver's answer is the QP's optimum: a 1e-10-tolerance OSQP solve agrees to 1e-6 m/s²
+    over 40 closed-loop ticks from random starts (boxes and velocity rows binding)."""
+    tight = dataclasses.replace(S_OSQP, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, exact_if_inactive=False)
+    n = 8
+    exact, reference = FormationMpc(S, n), FormationMpc(tight, n)
+    z, _ = random_problem(n, seed=11)
+    a1, b1 = double_integrator_zoh(S.dt_s)
+    rng = np.random.default_rng(12)
+    centre, vel = rng.uniform(-3.0, 3.0, (n, 2)), rng.uniform(-0.2, 0.2, (n, 2))
+    constrained = 0
+    for k in range(40):
+        ref = ramp_ref(centre + vel * k * S.dt_s, vel)
+        u = exact.solve(z, ref)
+        u_ref = reference.solve(z, ref)
+        assert exact.last_info.ok and exact.last_info.status == "solved" and not exact.last_info.braking.any()
+        np.testing.assert_allclose(exact.last_inputs, reference.last_inputs, atol=1e-6)
+        constrained += int(exact.last_info.iterations > 0)
+        assert exact.last_info.exact == (exact.last_info.iterations == 0)
+        for axis in range(2):
+            s = z[:, [axis, axis + 2]] @ a1.T + u[:, [axis]] @ b1.T
+            z[:, axis], z[:, axis + 2] = s[:, 0], s[:, 1]
+        np.testing.assert_allclose(u, u_ref, atol=1e-6)
+    assert constrained >= 30  # the constraints bound in most ticks: not the trivial case
+    assert exact.setups == 0  # no OSQP problem was ever set up
+
+
+def test_active_set_block_that_fails_brakes_that_robot_only() -> None:
+    capped = dataclasses.replace(S, active_set_max_iter=1)
+    z0 = np.array([[50.0, 0.0, 0.0, 0.0], [0.01, 0.0, 0.0, 0.0]])  # robot 0: many rows bind; robot 1: none
+    ref = np.zeros((2, S.horizon, 4))
+    mpc = FormationMpc(capped, 2)
+    u = mpc.solve(z0, ref)
+    np.testing.assert_array_equal(mpc.last_info.braking, [True, False])
+    assert mpc.last_info.ok and mpc.last_info.status == "maximum iterations reached (1 of 2 robots braking)"
+    np.testing.assert_allclose(u[0], [0.0, 0.0])  # at rest: braking is zero
+    np.testing.assert_allclose(u[1], FormationMpc(S, 1).solve(z0[1:], ref[1:])[0], atol=1e-12)
+
+
+def test_solver_setting_is_validated() -> None:
+    with pytest.raises(ValueError, match=r"MpcSettings.solver must be one of active_set, osqp \(got 'qp'\)"):
+        MpcSettings(solver="qp")
+    with pytest.raises(ValueError, match="active_set_max_iter"):
+        MpcSettings(active_set_max_iter=0)
