@@ -32,7 +32,7 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
-from ground_station.control import dense_qp, mpc_kernel
+from ground_station.control import dense_qp, kernels
 from ground_station.params import UnicycleParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -339,7 +339,7 @@ class FormationMpc:
         status = np.empty(m, dtype=np.int64)
         iters = np.empty(m, dtype=np.int64)
         t0 = time.perf_counter()
-        mpc_kernel.formation_tick(
+        kernels.formation_tick(
             zc, ref_flat, np.ascontiguousarray(act), self._q_from_z, self._q_from_ref, self._hinv, self._a_dense,
             self._ga, self._aga, s.u_max_mps2, s.v_max_mps, s.dt_s, _SANE_LIMIT, s.active_set_max_iter,
             u_seq, braking, status, iters,
@@ -386,7 +386,7 @@ class FormationMpc:
         s = self.settings
         lo = np.empty((v0.shape[0], self._ncon_block))
         hi = np.empty_like(lo)
-        mpc_kernel.block_bounds(np.ascontiguousarray(v0), s.u_max_mps2, s.v_max_mps, s.dt_s, s.control_horizon, lo, hi)
+        kernels.block_bounds(np.ascontiguousarray(v0), s.u_max_mps2, s.v_max_mps, s.dt_s, s.control_horizon, lo, hi)
         return lo.ravel(), hi.ravel()
 
     def _run_osqp(self, robots: IntArray, q: FloatArray, l: FloatArray, u: FloatArray) -> Any:
@@ -648,40 +648,16 @@ def fl_step(
     Non-finite heading, u or ξ for a robot gives v = ω = 0 and resets its ξ to 0. Optionally
     |ω| ≤ ``omega_max_radps``. Outputs are always finite.
     """
-    xi = np.asarray(state.xi_mps, dtype=np.float64).reshape(-1)
-    phi = np.asarray(heading_rad, dtype=np.float64).reshape(-1)
-    uu = np.asarray(u, dtype=np.float64).reshape(-1, 2)
+    xi = np.ascontiguousarray(state.xi_mps, dtype=np.float64).reshape(-1)
+    phi = np.ascontiguousarray(heading_rad, dtype=np.float64).reshape(-1)
+    uu = np.ascontiguousarray(u, dtype=np.float64).reshape(-1, 2)
     n = xi.shape[0]
     if phi.shape != (n,) or uu.shape != (n, 2):
         raise ValueError(f"expected heading (n,) and u (n, 2) with n = {n}, got {phi.shape}, {uu.shape}")
-    vmax = np.broadcast_to(np.asarray(v_max, dtype=np.float64), (n,))
-    good = np.isfinite(xi) & np.isfinite(phi) & np.all(np.isfinite(uu), axis=1)
-    xi = np.where(good, xi, 0.0)
-    phi = np.where(good, phi, 0.0)
-    uu = np.where(good[:, None], uu, 0.0)
-
-    c, s = np.cos(phi), np.sin(phi)
-    a_par = uu[:, 0] * c + uu[:, 1] * s
-    a_perp = uu[:, 1] * c - uu[:, 0] * s
-    xi_new = np.clip(xi + a_par * dt_s, -vmax, vmax)
-    if not allow_reverse:
-        xi_new = np.maximum(xi_new, 0.0)
-    regular = np.abs(xi_new) >= xi_min_mps
-    if allow_reverse:  # direction of motion: that of ξ⁺, or of a_∥ when ξ⁺ = 0 exactly
-        sign_low = np.where(xi_new < 0.0, -1.0, np.where(xi_new > 0.0, 1.0, np.where(a_par < 0.0, -1.0, 1.0)))
-    else:
-        sign_low = np.ones(n)
-    denom = np.where(regular, xi_new, sign_low * xi_min_mps)
-    omega = a_perp / denom
-    if not allow_reverse:
-        # acceleration behind the robot: turn in place at full rate toward it (shorter way)
-        behind = ~regular & (a_par < 0.0)
-        full = np.hypot(uu[:, 0], uu[:, 1]) / xi_min_mps
-        omega = np.where(behind, np.where(a_perp >= 0.0, full, -full), omega)
-    if omega_max_radps is not None:
-        omega = np.clip(omega, -omega_max_radps, omega_max_radps)
-    v = np.where(good, xi_new, 0.0)
-    omega = np.where(good, omega, 0.0)
+    vmax = np.ascontiguousarray(np.broadcast_to(np.asarray(v_max, dtype=np.float64), (n,)))
+    v, omega = np.empty(n), np.empty(n)
+    om_cap = math.inf if omega_max_radps is None else float(omega_max_radps)
+    kernels.fl_batch(xi, phi, uu, float(dt_s), float(xi_min_mps), vmax, bool(allow_reverse), om_cap, v, omega)
     return v, omega, FlState(v.copy())
 
 
@@ -719,16 +695,11 @@ def wheels_from_twist(
 def _wheels(
     v: FloatArray, om: FloatArray, r: FloatArray, h: FloatArray, wmax: FloatArray, eff: FloatArray | None = None
 ) -> tuple[FloatArray, FloatArray]:
-    v = np.where(np.isfinite(v), v, 0.0)
-    om = np.where(np.isfinite(om), om, 0.0)
-    wr = (v + h * om) / r
-    wl = (v - h * om) / r
-    if eff is not None:  # known loss of effectiveness: command each wheel what it needs to achieve
-        wr, wl = wr / eff[:, 0], wl / eff[:, 1]
-    peak = np.maximum(np.abs(wr), np.abs(wl))
-    scale = np.where(peak > wmax, wmax / np.where(peak > 0.0, peak, 1.0), 1.0)
-    wr = np.clip(wr * scale, -wmax, wmax)  # the clip only removes rounding above the limit
-    wl = np.clip(wl * scale, -wmax, wmax)
+    n = v.shape[0]
+    e = np.ones((n, 2)) if eff is None else np.ascontiguousarray(eff, dtype=np.float64)
+    wr, wl = np.empty(n), np.empty(n)
+    c = np.ascontiguousarray
+    kernels.wheels_batch(c(v, dtype=np.float64), c(om, dtype=np.float64), c(r), c(h), c(wmax), e, wr, wl)
     return wr, wl
 
 
@@ -804,28 +775,20 @@ def ugv_control_step(
     u = mpc.solve(z0, z_ref, act)
     if u_filter is not None:
         u = np.asarray(u_filter(u), dtype=np.float64).reshape(n, 2)
-    xi_in = np.where(act, fl_state.xi_mps, 0.0)
-    v, om, _ = fl_step(
-        FlState(xi_in),
-        phi,
-        u,
-        mpc.settings.dt_s,
-        fls.xi_min_mps,
-        vmax,
-        allow_reverse=fls.allow_reverse,
-        omega_max_radps=fls.omega_max_radps,
-    )
-    v = np.where(act, v, 0.0)
-    om = np.where(act, om, 0.0)
-    eff = None if effectiveness is None else np.clip(np.asarray(effectiveness, dtype=np.float64).reshape(n, 2), 1e-3, 1)
-    wr, wl = _wheels(v, om, r, h, wmax, eff)
-    ar, al = (wr, wl) if eff is None else (wr * eff[:, 0], wl * eff[:, 1])
-    v_s = r * (ar + al) * 0.5
-    om_s = r * (ar - al) / (2.0 * h)
+    eff = np.ones((n, 2))
+    if effectiveness is not None:
+        eff = np.clip(np.asarray(effectiveness, dtype=np.float64).reshape(n, 2), 1e-3, 1)
+    wheels, twist = np.empty((n, 2)), np.empty((n, 2))
+    kernels.fl_wheels_step(
+        np.ascontiguousarray(fl_state.xi_mps, dtype=np.float64), np.ascontiguousarray(phi),
+        np.ascontiguousarray(u), np.ascontiguousarray(act), mpc.settings.dt_s, fls.xi_min_mps,
+        np.ascontiguousarray(vmax, dtype=np.float64), fls.allow_reverse,
+        math.inf if fls.omega_max_radps is None else fls.omega_max_radps, r, h, wmax, eff, wheels, twist,
+    )  # fmt: skip
     return UgvControlOutput(
-        wheels_radps=np.stack([wr, wl], axis=1),
-        twist=np.stack([v_s, om_s], axis=1),
+        wheels_radps=wheels,
+        twist=twist,
         u_mps2=u,
-        fl_state=FlState(v_s.copy()),
+        fl_state=FlState(twist[:, 0].copy()),
         info=mpc.last_info,
     )

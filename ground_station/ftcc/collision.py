@@ -42,6 +42,8 @@ import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
+
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
@@ -327,36 +329,16 @@ class CbfFilter:
         """Pair rows ``-nᵀu_i + nᵀu_j ≤ b``: coefficients for u_i (P, 2), for u_j (P, 2), b (P,)
         in m/s², and the barrier values h (P,) in m/s (``inf`` for unconstrained pairs)."""
         s = self.settings
-        pi, pj = self._pi, self._pj
-        valid = np.all(np.isfinite(positions_xy_m), axis=1) & np.all(np.isfinite(velocities_xy_mps), axis=1)
-        dp = positions_xy_m[pi] - positions_xy_m[pj]
-        dv = velocities_xy_mps[pi] - velocities_xy_mps[pj]
-        dp = np.where(np.isfinite(dp), dp, 0.0)
-        dv = np.where(np.isfinite(dv), dv, 0.0)
-        d = np.hypot(dp[:, 0], dp[:, 1])
-        tiny = d < 1e-9
-        nrm = np.where(tiny[:, None], np.array([[1.0, 0.0]]), dp / np.where(tiny, 1.0, d)[:, None])
-        ai = np.where(active[pi], s.braking_accel_mps2, 0.0)
-        aj = np.where(active[pj], s.braking_accel_mps2, 0.0)
-        a = ai + aj
-        used = valid[pi] & valid[pj] & (a > 0) & (d <= s.activation_distance_m)
-        d_safe = s.safety_distance_m + s.margin_m
-        aa = np.where(used, a, 1.0)
-        k_in = s.inside_slope_per_s
-        g0 = aa / (2.0 * k_in**2)  # below this gap the √ is replaced by its tangent (slope k_in)
-        gap = d - d_safe
-        root = np.sqrt(2.0 * aa * np.maximum(gap, g0))
-        phi = np.where(gap >= g0, root, aa / k_in + k_in * (gap - g0))
-        slope = np.where(gap >= g0, aa / root, k_in)
-        ddot = np.einsum("ij,ij->i", nrm, dv)
-        h = phi + ddot
-        tangential_sq = np.maximum(np.einsum("ij,ij->i", dv, dv) - ddot**2, 0.0)
-        b = s.kappa_per_s * h + slope * ddot + tangential_sq / np.where(tiny, 1.0, d)
-        b = np.maximum(b, -a)  # −a is the least −nᵀΔu can be: never ask for more than braking
-        ci = np.where((used & active[pi])[:, None], -nrm, 0.0)
-        cj = np.where((used & active[pj])[:, None], nrm, 0.0)
-        b = np.where(used, b, np.inf)
-        return ci, cj, b, np.where(used, h, np.inf)
+        n_pairs = self._pi.shape[0]
+        ci, cj = np.empty((n_pairs, 2)), np.empty((n_pairs, 2))
+        b, h = np.empty(n_pairs), np.empty(n_pairs)
+        c = np.ascontiguousarray
+        kernels.cbf_rows(
+            c(positions_xy_m, dtype=np.float64), c(velocities_xy_mps, dtype=np.float64), c(active, dtype=np.bool_),
+            self._pi, self._pj, s.braking_accel_mps2, s.activation_distance_m, s.safety_distance_m + s.margin_m,
+            s.inside_slope_per_s, s.kappa_per_s, ci, cj, b, h,
+        )  # fmt: skip
+        return ci, cj, b, h
 
     def brake(self, velocities_xy_mps: ArrayLike) -> FloatArray:
         """Fallback: brake toward rest, ``u = −v / max(τ, |v|_∞ / accel_max)``, (n, 2) m/s²."""
@@ -387,24 +369,24 @@ class CbfFilter:
         p = _xy(positions_xy_m, n, "positions_xy_m")
         v = _xy(velocities_xy_mps, n, "velocities_xy_mps")
         u_nom = _xy(u_nominal_mps2, n, "u_nominal_mps2")
-        finite_state = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(v), axis=1)
+        finite_state = np.isfinite(p).all(axis=1) & np.isfinite(v).all(axis=1)
         act = _mask(active, n) & finite_state
-        u_nom_act = np.clip(np.nan_to_num(u_nom), -s.accel_max_mps2, s.accel_max_mps2)
-
         ci, cj, b, _ = self.constraints(p, v, act)
-        u0 = np.where(act[:, None], u_nom_act, 0.0)
-        pair_lhs = np.einsum("ij,ij->i", ci, u0[self._pi]) + np.einsum("ij,ij->i", cj, u0[self._pj])
-        if bool(np.all(pair_lhs <= b)):
+        u0, passthrough = np.empty((n, 2)), np.empty((n, 2))
+        meets = kernels.cbf_nominal(
+            np.ascontiguousarray(u_nom), act, self._pi, self._pj, s.accel_max_mps2, ci, cj, b, u0, passthrough
+        )
+        if meets:
             # The box projection of the nominal input meets every pair row: it minimises ½‖u − u_nom‖²
             # over the box, so over the smaller feasible set too — the QP's exact optimum, no OSQP call.
             self.last_status = "solved"
             self.exact_count += 1
-            return np.where(act[:, None], u0, np.nan_to_num(u_nom, nan=0.0, posinf=0.0, neginf=0.0))
+            return np.where(act[:, None], u0, passthrough)
         n_pairs = b.shape[0]
         vals = np.concatenate([np.concatenate([ci, cj], axis=1).reshape(-1), np.ones(2 * n)])
         box = np.where(np.repeat(act, 2), s.accel_max_mps2, 0.0)
         self._solver.update(
-            q=-np.where(act[:, None], u_nom_act, 0.0).reshape(-1),
+            q=-u0.reshape(-1),
             l=np.concatenate([np.full(n_pairs, -np.inf), -box]),
             u=np.concatenate([b, box]),
             Ax=vals[self._perm],
@@ -421,6 +403,5 @@ class CbfFilter:
         else:
             self.fallback_count += 1
             u_act = self.brake(v)
-        passthrough = np.nan_to_num(u_nom, nan=0.0, posinf=0.0, neginf=0.0)
         out: FloatArray = np.where(act[:, None], u_act, passthrough)
         return out

@@ -1,0 +1,223 @@
+"""Compiled per-tick parts of the ground robots' controller (:mod:`ground_station.control.ugv`).
+
+Formation MPC (:class:`ground_station.control.ugv.FormationMpc`): one call per control tick does,
+for every active robot: the sanity check of its estimate and reference, the QP vectors q of its
+two axis blocks, their velocity bounds, and the exact solve of both blocks
+(:func:`ground_station.control.dense_qp.solve_one`). The OSQP path of the MPC takes its bounds
+from the same :func:`block_bounds` and its q from the same two maps (vectorised over robots),
+so both solvers see the same QP.
+
+Feedback linearisation and wheels (:func:`ground_station.control.ugv.fl_step`, the wheel scaling
+of :func:`ground_station.control.ugv.wheels_from_twist`): :func:`fl_one` and :func:`wheels_one` per
+robot, :func:`fl_wheels_step` for the whole team in one call. These are the only implementation of
+those laws; the Python functions of :mod:`ground_station.control.ugv` call them.
+"""
+
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .dense_qp import SOLVED, FloatArray, IntArray, solve_one, workspace
+
+
+@njit(cache=True)
+def block_bounds(  # pragma: no cover - compiled
+    v0: FloatArray, umax: float, vmax: float, dt: float, nc: int, lo: FloatArray, hi: FloatArray
+) -> None:
+    """Rows of one block per initial velocity ``v0[b]`` (m/s): ``lo``/``hi`` (B, Nc + Np).
+
+    Input rows |a| ≤ u_max, then velocity rows in units of summed inputs, v_i − v0 = dt · C U, with
+    the bound at step i relaxed to what is reachable from v0 at full acceleration:
+    v_hi,i = max(v_max, v0 − i·u_max·dt), v_lo,i = min(−v_max, v0 + i·u_max·dt).
+    """
+    ncon = lo.shape[1]
+    for b in range(v0.shape[0]):
+        v = v0[b]
+        for c in range(nc):
+            lo[b, c] = -umax
+            hi[b, c] = umax
+        for i in range(ncon - nc):
+            reach = (i + 1) * (umax * dt)
+            lo[b, nc + i] = (min(-vmax, v + reach) - v) / dt
+            hi[b, nc + i] = (max(vmax, v - reach) - v) / dt
+
+
+@njit(cache=True)
+def block_q(  # pragma: no cover - compiled
+    z: FloatArray, ref_flat: FloatArray, q_from_z: FloatArray, q_from_ref: FloatArray, j: int, q: FloatArray
+) -> None:
+    """q of robot ``j``'s two blocks into ``q`` (2, Nc): ``z[j] @ M + ref_flat[j] @ N`` split by axis."""
+    nc = q.shape[1]
+    for c in range(2 * nc):
+        e = 0.0
+        for i in range(4):
+            e += z[j, i] * q_from_z[i, c]
+        for i in range(ref_flat.shape[1]):
+            e += ref_flat[j, i] * q_from_ref[i, c]
+        q[c // nc, c % nc] = e
+
+
+@njit(cache=True)
+def formation_tick(  # pragma: no cover - compiled
+    z: FloatArray,
+    ref_flat: FloatArray,
+    active: np.ndarray,
+    q_from_z: FloatArray,
+    q_from_ref: FloatArray,
+    hinv: FloatArray,
+    a: FloatArray,
+    ga: FloatArray,
+    aga: FloatArray,
+    umax: float,
+    vmax: float,
+    dt: float,
+    sane: float,
+    max_iter: int,
+    u_seq: FloatArray,
+    braking: np.ndarray,
+    status: IntArray,
+    iters: IntArray,
+) -> None:
+    """Solve the MPC of every active robot exactly.
+
+    In: ``z`` (m, 4), ``ref_flat`` (m, 4·Np), ``active`` (m,) bool. Out: ``u_seq`` (≥ m, Nc, 2) input
+    sequences (zeros for inactive and braking robots), ``braking`` (m,) (robots whose estimate or
+    reference is not finite or beyond ``sane``, or whose block was not solved: the caller gives them
+    the braking input), ``status`` (m,) the worse of the two blocks' statuses, ``iters`` (m,) both
+    blocks' iterations.
+    """
+    m = z.shape[0]
+    nc = q_from_z.shape[1] // 2
+    ncon = a.shape[0]
+    ws = workspace(nc, ncon)
+    q = np.empty((2, nc))
+    v0 = np.empty(2)
+    lo = np.empty((2, ncon))
+    hi = np.empty((2, ncon))
+    x = np.empty(nc)
+    y = np.empty(ncon)
+    u_seq[:] = 0.0
+    for j in range(m):
+        braking[j] = False
+        status[j] = SOLVED
+        iters[j] = 0
+        if not active[j]:
+            continue
+        ok = True
+        for i in range(4):
+            if not abs(z[j, i]) <= sane:  # NaN compares False
+                ok = False
+        for i in range(ref_flat.shape[1]):
+            if not abs(ref_flat[j, i]) <= sane:
+                ok = False
+        if not ok:
+            braking[j] = True
+            continue
+        block_q(z, ref_flat, q_from_z, q_from_ref, j, q)
+        v0[0] = z[j, 2]
+        v0[1] = z[j, 3]
+        block_bounds(v0, umax, vmax, dt, nc, lo, hi)
+        for axis in range(2):
+            st, it = solve_one(hinv, a, ga, aga, q[axis], lo[axis], hi[axis], max_iter, x, y, ws)
+            iters[j] += it
+            if st != SOLVED:
+                status[j] = max(status[j], st)
+                braking[j] = True
+            else:
+                for c in range(nc):
+                    u_seq[j, c, axis] = min(umax, max(-umax, x[c]))
+        if braking[j]:
+            for c in range(nc):
+                u_seq[j, c, 0] = 0.0
+                u_seq[j, c, 1] = 0.0
+
+
+@njit(cache=True)
+def fl_one(  # pragma: no cover - compiled
+    xi: float, phi: float, u0: float, u1: float, dt: float, xi_min: float, vmax: float, allow_reverse: bool,
+    omega_max: float,
+) -> tuple[float, float]:
+    """Dynamic compensator (paper Eq. 11) of one robot: ``(v, ω)``; see :func:`ugv.fl_step`.
+    ``omega_max`` = inf for no cap."""
+    if not (math.isfinite(xi) and math.isfinite(phi) and math.isfinite(u0) and math.isfinite(u1)):
+        return 0.0, 0.0
+    c, s = math.cos(phi), math.sin(phi)
+    a_par = u0 * c + u1 * s
+    a_perp = u1 * c - u0 * s
+    xn = min(max(xi + a_par * dt, -vmax), vmax)
+    if not allow_reverse:
+        xn = max(xn, 0.0)
+    regular = abs(xn) >= xi_min
+    if regular:
+        om = a_perp / xn
+    elif allow_reverse:  # direction of motion: that of ξ⁺, or of a_∥ when ξ⁺ = 0 exactly
+        sign_low = -1.0 if xn < 0.0 else (1.0 if xn > 0.0 else (-1.0 if a_par < 0.0 else 1.0))
+        om = a_perp / (sign_low * xi_min)
+    elif a_par < 0.0:  # acceleration behind the robot: turn in place at full rate toward it
+        full = math.hypot(u0, u1) / xi_min
+        om = full if a_perp >= 0.0 else -full
+    else:
+        om = a_perp / xi_min
+    om = min(max(om, -omega_max), omega_max)
+    return xn, om
+
+
+@njit(cache=True)
+def wheels_one(  # pragma: no cover - compiled
+    v: float, om: float, r: float, h: float, wmax: float, eff_r: float, eff_l: float
+) -> tuple[float, float]:
+    """Wheel setpoints ``(right, left)`` (rad/s) of one robot (paper Eqs. 6–7), each divided by its
+    known effectiveness (1 = healthy), both scaled by one factor so the larger is at most ``wmax``."""
+    if not math.isfinite(v):
+        v = 0.0
+    if not math.isfinite(om):
+        om = 0.0
+    wr = (v + h * om) / r / eff_r
+    wl = (v - h * om) / r / eff_l
+    peak = max(abs(wr), abs(wl))
+    scale = wmax / peak if peak > wmax else 1.0
+    return min(max(wr * scale, -wmax), wmax), min(max(wl * scale, -wmax), wmax)  # clip: rounding only
+
+
+@njit(cache=True)
+def fl_wheels_step(  # pragma: no cover - compiled
+    xi: FloatArray, phi: FloatArray, u: FloatArray, active: np.ndarray, dt: float, xi_min: float,
+    vmax: FloatArray, allow_reverse: bool, omega_max: float, r: FloatArray, h: FloatArray, wmax: FloatArray,
+    eff: FloatArray, wheels: FloatArray, twist: FloatArray,
+) -> None:
+    """FL then wheels for every robot: ``wheels`` (n, 2) [right, left] and the ``twist`` (n, 2)
+    [v, ω] the wheels achieve (with effectiveness ``eff`` (n, 2)); inactive robots get zeros."""
+    for j in range(xi.shape[0]):
+        if not active[j]:
+            wheels[j, 0] = wheels[j, 1] = twist[j, 0] = twist[j, 1] = 0.0
+            continue
+        v, om = fl_one(xi[j], phi[j], u[j, 0], u[j, 1], dt, xi_min, vmax[j], allow_reverse, omega_max)
+        wr, wl = wheels_one(v, om, r[j], h[j], wmax[j], eff[j, 0], eff[j, 1])
+        wheels[j, 0], wheels[j, 1] = wr, wl
+        ar, al = wr * eff[j, 0], wl * eff[j, 1]
+        twist[j, 0] = r[j] * (ar + al) * 0.5
+        twist[j, 1] = r[j] * (ar - al) / (2.0 * h[j])
+
+
+@njit(cache=True)
+def fl_batch(  # pragma: no cover - compiled
+    xi: FloatArray, phi: FloatArray, u: FloatArray, dt: float, xi_min: float, vmax: FloatArray,
+    allow_reverse: bool, omega_max: float, v: FloatArray, om: FloatArray,
+) -> None:
+    """:func:`fl_one` for every robot into ``v``, ``om`` (n,)."""
+    for j in range(xi.shape[0]):
+        v[j], om[j] = fl_one(xi[j], phi[j], u[j, 0], u[j, 1], dt, xi_min, vmax[j], allow_reverse, omega_max)
+
+
+@njit(cache=True)
+def wheels_batch(  # pragma: no cover - compiled
+    v: FloatArray, om: FloatArray, r: FloatArray, h: FloatArray, wmax: FloatArray, eff: FloatArray,
+    wr: FloatArray, wl: FloatArray,
+) -> None:
+    """:func:`wheels_one` for every robot into ``wr``, ``wl`` (n,)."""
+    for j in range(v.shape[0]):
+        wr[j], wl[j] = wheels_one(v[j], om[j], r[j], h[j], wmax[j], eff[j, 0], eff[j, 1])

@@ -1,0 +1,105 @@
+"""Compiled per-tick parts of collision avoidance (:mod:`ground_station.ftcc.collision`).
+
+:func:`cbf_rows` is the only implementation of the CBF pair rows (:meth:`CbfFilter.constraints`);
+:func:`cbf_nominal` prepares the nominal input and tells whether it already meets every row (then it
+is the QP's optimum and OSQP is not called). One call each per control tick, whatever the team size.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@njit(cache=True)
+def _finite2(a: FloatArray, i: int) -> bool:  # pragma: no cover - compiled
+    return math.isfinite(a[i, 0]) and math.isfinite(a[i, 1])
+
+
+@njit(cache=True)
+def cbf_rows(  # pragma: no cover - compiled
+    p: FloatArray, v: FloatArray, active: BoolArray, pi: IntArray, pj: IntArray, braking: float,
+    activation: float, d_safe: float, k_in: float, kappa: float,
+    ci: FloatArray, cj: FloatArray, b: FloatArray, h: FloatArray,
+) -> None:
+    """Pair rows ``ciᵀu_i + cjᵀu_j ≤ b`` of every pair (pi[k], pj[k]) and its barrier value ``h``
+    (``inf`` for an unconstrained pair); see :meth:`CbfFilter.constraints` for the law."""
+    for k in range(pi.shape[0]):
+        i, j = pi[k], pj[k]
+        valid = _finite2(p, i) and _finite2(v, i) and _finite2(p, j) and _finite2(v, j)
+        dp0, dp1 = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]
+        dv0, dv1 = v[i, 0] - v[j, 0], v[i, 1] - v[j, 1]
+        dp0 = dp0 if math.isfinite(dp0) else 0.0
+        dp1 = dp1 if math.isfinite(dp1) else 0.0
+        dv0 = dv0 if math.isfinite(dv0) else 0.0
+        dv1 = dv1 if math.isfinite(dv1) else 0.0
+        d = math.hypot(dp0, dp1)
+        tiny = d < 1e-9
+        if tiny:
+            n0, n1 = 1.0, 0.0
+        else:
+            n0, n1 = dp0 / d, dp1 / d
+        a = (braking if active[i] else 0.0) + (braking if active[j] else 0.0)
+        used = valid and a > 0.0 and d <= activation
+        if not used:
+            ci[k, 0] = ci[k, 1] = cj[k, 0] = cj[k, 1] = 0.0
+            b[k] = h[k] = np.inf
+            continue
+        g0 = a / (2.0 * k_in**2)  # below this gap the √ is replaced by its tangent (slope k_in)
+        gap = d - d_safe
+        if gap >= g0:
+            root = math.sqrt(2.0 * a * gap)
+            phi, slope = root, a / root
+        else:
+            phi, slope = a / k_in + k_in * (gap - g0), k_in
+        ddot = n0 * dv0 + n1 * dv1
+        hk = phi + ddot
+        tangential_sq = max(dv0 * dv0 + dv1 * dv1 - ddot**2, 0.0)
+        bk = kappa * hk + slope * ddot + tangential_sq / (1.0 if tiny else d)
+        b[k] = max(bk, -a)  # −a is the least −nᵀΔu can be: never ask for more than braking
+        h[k] = hk
+        if active[i]:
+            ci[k, 0], ci[k, 1] = -n0, -n1
+        else:
+            ci[k, 0] = ci[k, 1] = 0.0
+        if active[j]:
+            cj[k, 0], cj[k, 1] = n0, n1
+        else:
+            cj[k, 0] = cj[k, 1] = 0.0
+
+
+@njit(cache=True)
+def _clean(x: float, inf_as: float) -> float:  # pragma: no cover - compiled
+    if math.isnan(x):
+        return 0.0
+    if math.isinf(x):
+        return inf_as if x > 0 else -inf_as
+    return x
+
+
+@njit(cache=True)
+def cbf_nominal(  # pragma: no cover - compiled
+    u_nom: FloatArray, active: BoolArray, pi: IntArray, pj: IntArray, accel_max: float,
+    ci: FloatArray, cj: FloatArray, b: FloatArray, u0: FloatArray, passthrough: FloatArray,
+) -> bool:
+    """``u0``: the nominal input of the active robots, NaN → 0, clipped to ±``accel_max`` (0 for the
+    others); ``passthrough``: the nominal input with every non-finite entry → 0. True when ``u0`` meets
+    every pair row."""
+    for i in range(u_nom.shape[0]):
+        for c in range(2):
+            x = u_nom[i, c]
+            passthrough[i, c] = _clean(x, 0.0)
+            u0[i, c] = min(max(_clean(x, accel_max), -accel_max), accel_max) if active[i] else 0.0
+    for k in range(pi.shape[0]):
+        i, j = pi[k], pj[k]
+        lhs = ci[k, 0] * u0[i, 0] + ci[k, 1] * u0[i, 1] + cj[k, 0] * u0[j, 0] + cj[k, 1] * u0[j, 1]
+        if not lhs <= b[k]:
+            return False
+    return True
