@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from .config import ExperimentConfig, settings_from_dict
-from .ftcc import collision, replanner, supervisor
+from .ftcc import collision, kernels, replanner, supervisor
 from .ftcc.shapes import ShapeLibrary, Slot
 from .messages import FaultReport, VehicleMessage
 from .trajectory import LeaderTrajectory, ReferenceSample
@@ -79,6 +79,8 @@ class TeamCoordinator:
         if self.settings.obstacle_clearance_m is None:
             self.settings = replace(self.settings, obstacle_clearance_m=self._slot_clearance_m(cbf_settings))
         self.state = supervisor.initial_state(self.settings, self.followers, self.shapes, initial)
+        self._cached_for: object = None
+        self._cached: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=bool), np.zeros((0, 2)))
         self.cost: Any = f.assignment_cost
         lead = cfg.vehicle(leader_name)
         self.trajectory = LeaderTrajectory(cfg.trajectory, (lead.initial_pose.x_m, lead.initial_pose.y_m))
@@ -195,9 +197,22 @@ class TeamCoordinator:
             return self.state.status(name)
         return "nominal"
 
+    def _of_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(active mask, slots array) of the current supervisor state, computed once per state."""
+        if self._cached_for is not self.state:
+            active = np.array([self.status(n) not in ("removed", "hold") for n in self.followers], dtype=bool)
+            slots = np.zeros((len(self.followers), 2))
+            for j, n in enumerate(self.followers):
+                s = self.state.slot_map.get(n)
+                if s is not None:
+                    slots[j] = (s.distance_m, math.radians(s.angle_deg))
+            self._cached = (active, slots)
+            self._cached_for = self.state
+        return self._cached
+
     def active_mask(self) -> np.ndarray:
         """Followers that track a slot this tick (not removed, not on hold)."""
-        return np.array([self.status(n) not in ("removed", "hold") for n in self.followers], dtype=bool)
+        return self._of_state()[0].copy()
 
     def removed(self) -> list[str]:
         return [n for n in self.followers if self.status(n) == "removed"]
@@ -207,12 +222,7 @@ class TeamCoordinator:
 
     def slots_array(self) -> np.ndarray:
         """(n, 2) [distance_m, angle_rad] per follower (removed ones keep their last slot, unused)."""
-        out = np.zeros((len(self.followers), 2))
-        for j, n in enumerate(self.followers):
-            s = self.state.slot_map.get(n)
-            if s is not None:
-                out[j] = (s.distance_m, math.radians(s.angle_deg))
-        return out
+        return self._of_state()[1].copy()
 
     def leader_path_ahead(self, leader_xy: tuple[float, float]) -> np.ndarray:
         """(k, 2) the leader's ground positions over the next ``CLEARANCE_HORIZON_S`` of path time,
@@ -302,6 +312,25 @@ class TeamCoordinator:
         rate = self.cfg.controller.rate_hz
         start = (self._stuck_ticks >= self.DEADLOCK_S * rate) & (self._escape_ticks == 0)
         u_nom = u.copy()
+        if start.any() or self._escape_ticks.any():
+            self._escapes(pos, vel, u, u_nom, active, start)
+        escaping = (self._escape_ticks > 0) & active
+        out = self.cbf.filter(pos, vel, u_nom, active)
+        # a robot held still against its input counts towards an escape; a detour held still again (by a
+        # moving robot, or in a corner) ends, and the next one around the same obstacle takes the other side
+        kernels.deadlock_bookkeeping(
+            np.ascontiguousarray(vel), np.ascontiguousarray(u), out, u_nom, active, escaping, self._detour,
+            self._stuck_ticks, self._detour_held, self._escape_ticks, self._escape_sign, self.DEADLOCK_S * rate,
+        )  # fmt: skip
+        return out
+
+    def _escapes(
+        self, pos: np.ndarray, vel: np.ndarray, u: np.ndarray, u_nom: np.ndarray, active: np.ndarray, start: np.ndarray
+    ) -> None:
+        """Start, end and steer the deadlock escapes (see :meth:`filter_accelerations`): updates the
+        escape state and writes the escaping robots' nominal inputs into ``u_nom``."""
+        assert self.cbf is not None  # escapes exist only with the CBF filter
+        rate = self.cfg.controller.rate_hz
         lx, ly, yaw = self._leader_pose
         slots = self.slots_array()
         goals = np.array([lx, ly]) + slots[:, :1] * np.stack([np.cos(yaw + slots[:, 1]), np.sin(yaw + slots[:, 1])], 1)
@@ -387,22 +416,6 @@ class TeamCoordinator:
                 turn = self._escape_sign[i] * self.DEADLOCK_TURN_RAD
                 c, s_ = math.cos(turn), math.sin(turn)
                 u_nom[i] = (c * u[i, 0] - s_ * u[i, 1], s_ * u[i, 0] + c * u[i, 1])
-        out = self.cbf.filter(pos, vel, u_nom, active)
-        speed = np.hypot(vel[:, 0], vel[:, 1])
-        held = np.hypot(*(out - u).T) > 0.5 * np.maximum(np.hypot(u[:, 0], u[:, 1]), 1e-3)
-        blocked = active & ~escaping & (speed < 0.03) & held & (np.hypot(u[:, 0], u[:, 1]) > 0.05)
-        self._stuck_ticks = np.where(blocked, self._stuck_ticks + 1, np.where(speed > 0.06, 0, self._stuck_ticks))
-        self._stuck_ticks[escaping] = 0
-        # a detour held still again (by a moving robot, or in a corner) ends, and the next one around the
-        # same obstacle takes the other side
-        detour_held = escaping & self._detour & (speed < 0.03) & (np.hypot(*(out - u_nom).T) > 0.05)
-        self._detour_held = np.where(detour_held, self._detour_held + 1, 0)
-        given_up = self._detour_held >= self.DEADLOCK_S * rate
-        self._escape_ticks[given_up] = 0
-        self._escape_sign[given_up] *= -1.0
-        self._detour_held[given_up] = 0
-        self._escape_ticks = np.maximum(self._escape_ticks - 1, 0)
-        return out
 
     def _slot_exit(self, slot: np.ndarray, stopped_xy: np.ndarray, clear_m: float) -> np.ndarray | None:
         """Where the slot (distance_m, angle_rad) first comes out ``clear_m`` from every stopped robot

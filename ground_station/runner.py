@@ -42,6 +42,7 @@ from sim_backends.world import SimWorld
 from .arming import arm_vehicles
 from .clock import Clock, MonotonicClock, SimClock
 from .config import ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
+from .control import kernels as ugv_kernels
 from .control import uav as uavc
 from .control import ugv as ugvc
 from .coordinator import TeamCoordinator
@@ -236,7 +237,7 @@ class ExperimentRunner:
         self.uav_state = uavc.initial_state(self.uav_params)
         self.followers = [v for v in cfg.followers if isinstance(v, UgvVehicleConfig)]
         self.fnames = [v.name for v in self.followers]
-        self.ugv_params = [v.unicycle_params() for v in self.followers]
+        self.ugv_params = tuple(v.unicycle_params() for v in self.followers)
         self.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(self.followers)))
         self.fl_state = ugvc.FlState.zeros(len(self.followers))
         self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
@@ -462,20 +463,14 @@ class ExperimentRunner:
 
         # --- followers: slots from the leader's ground-projected pose, impedance offsets, MPC → (CBF) → FL
         if n:
-            lp = np.array(lead.pos_m[:2])
-            lv = np.array(lead.vel_mps[:2])
-            ang = yaw + self.slots[:, 1]
-            offs = self.slots[:, 0:1] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
-            slot_pos = lp + offs
-            slot_vel = lv + yaw_rate * np.stack([-offs[:, 1], offs[:, 0]], axis=1)
             d_off, d_rate = self.coord.follower_offsets()
-            ref_pos, ref_vel = slot_pos + d_off, slot_vel + d_rate
-            Np = self.mpc.settings.horizon
-            steps = (np.arange(1, Np + 1) * self.outer_dt)[None, :, None]
-            z_ref = np.concatenate(
-                [ref_pos[:, None, :] + ref_vel[:, None, :] * steps, np.repeat(ref_vel[:, None, :], Np, axis=1)],
-                axis=2,
-            )
+            slot_pos = np.empty((n, 2))
+            z_ref = np.empty((n, self.mpc.settings.horizon, 4))
+            ugv_kernels.formation_reference(
+                np.array(lead.pos_m[:2]), np.array(lead.vel_mps[:2]), float(yaw), float(yaw_rate),
+                np.ascontiguousarray(self.slots), np.ascontiguousarray(d_off, dtype=np.float64),
+                np.ascontiguousarray(d_rate, dtype=np.float64), self.outer_dt, slot_pos, z_ref,
+            )  # fmt: skip
             out = ugvc.ugv_control_step(
                 self.mpc,
                 self.fl_state,

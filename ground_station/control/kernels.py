@@ -81,8 +81,9 @@ def formation_tick(  # pragma: no cover - compiled
     braking: np.ndarray,
     status: IntArray,
     iters: IntArray,
-) -> None:
-    """Solve the MPC of every active robot exactly.
+) -> tuple[int, int, int, int, int]:
+    """Solve the MPC of every active robot exactly; returns ``(iterations, active robots, braking
+    robots, robots with an unsolved block, worst status)``.
 
     In: ``z`` (m, 4), ``ref_flat`` (m, 4·Np), ``active`` (m,) bool. Out: ``u_seq`` (≥ m, Nc, 2) input
     sequences (zeros for inactive and braking robots), ``braking`` (m,) (robots whose estimate or
@@ -134,6 +135,14 @@ def formation_tick(  # pragma: no cover - compiled
             for c in range(nc):
                 u_seq[j, c, 0] = 0.0
                 u_seq[j, c, 1] = 0.0
+    n_act = n_brake = n_failed = worst = total = 0
+    for j in range(m):
+        n_act += 1 if active[j] else 0
+        n_brake += 1 if braking[j] else 0
+        n_failed += 1 if status[j] != SOLVED else 0
+        worst = max(worst, status[j])
+        total += iters[j]
+    return total, n_act, n_brake, n_failed, worst
 
 
 @njit(cache=True)
@@ -221,3 +230,25 @@ def wheels_batch(  # pragma: no cover - compiled
     """:func:`wheels_one` for every robot into ``wr``, ``wl`` (n,)."""
     for j in range(v.shape[0]):
         wr[j], wl[j] = wheels_one(v[j], om[j], r[j], h[j], wmax[j], eff[j, 0], eff[j, 1])
+
+
+@njit(cache=True)
+def formation_reference(  # pragma: no cover - compiled
+    leader_xy: FloatArray, leader_vxy: FloatArray, yaw: float, yaw_rate: float, slots: FloatArray,
+    d_off: FloatArray, d_rate: FloatArray, dt: float, slot_pos: FloatArray, z_ref: FloatArray,
+) -> None:
+    """Each follower's slot and MPC reference from the leader's ground-projected pose (leader–follower
+    formation, paper Eq. 10): ``slots`` (n, 2) [distance_m, angle_rad from the leader's heading],
+    impedance offsets ``d_off`` (n, 2) m and ``d_rate`` (n, 2) m/s. Out: ``slot_pos`` (n, 2) and
+    ``z_ref`` (n, Np, 4), the reference moving on at the slot's velocity, [x, y, ẋ, ẏ] at k+1 … k+Np."""
+    for j in range(slots.shape[0]):
+        ang = yaw + slots[j, 1]
+        ox, oy = slots[j, 0] * math.cos(ang), slots[j, 0] * math.sin(ang)
+        slot_pos[j, 0], slot_pos[j, 1] = leader_xy[0] + ox, leader_xy[1] + oy
+        px, py = slot_pos[j, 0] + d_off[j, 0], slot_pos[j, 1] + d_off[j, 1]
+        vx = leader_vxy[0] + yaw_rate * -oy + d_rate[j, 0]
+        vy = leader_vxy[1] + yaw_rate * ox + d_rate[j, 1]
+        for i in range(z_ref.shape[1]):
+            t = (i + 1) * dt
+            z_ref[j, i, 0], z_ref[j, i, 1] = px + vx * t, py + vy * t
+            z_ref[j, i, 2], z_ref[j, i, 3] = vx, vy

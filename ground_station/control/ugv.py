@@ -339,24 +339,21 @@ class FormationMpc:
         status = np.empty(m, dtype=np.int64)
         iters = np.empty(m, dtype=np.int64)
         t0 = time.perf_counter()
-        kernels.formation_tick(
+        total, n_act, n_brake, n_failed, worst = kernels.formation_tick(
             zc, ref_flat, np.ascontiguousarray(act), self._q_from_z, self._q_from_ref, self._hinv, self._a_dense,
             self._ga, self._aga, s.u_max_mps2, s.v_max_mps, s.dt_s, _SANE_LIMIT, s.active_set_max_iter,
             u_seq, braking, status, iters,
         )  # fmt: skip
         run_time = time.perf_counter() - t0
-        if np.any(braking):
+        if n_brake:
             u_seq[np.flatnonzero(braking)] = self.braking_input(z[braking])[:, None, :]
-        total = int(iters.sum())
-        if not np.any(act):
+        if not n_act:
             info = MpcSolveInfo("no active robot", 0, True, 0, 0.0, braking)
         else:
-            failed = status != dense_qp.SOLVED
-            ok = not bool(np.all(failed[act]))
+            ok = n_failed < n_act
             text = "solved"
-            if np.any(failed):
-                worst = dense_qp.STATUS_TEXT[int(status.max())]
-                text = f"{worst} ({int(failed.sum())} of {int(act.sum())} robots braking)"
+            if n_failed:
+                text = f"{dense_qp.STATUS_TEXT[worst]} ({n_failed} of {n_act} robots braking)"
             exact = total == 0  # every block's unconstrained optimum was feasible
             self.exact_solves += int(exact)
             info = MpcSolveInfo(text, _SOLVED_VAL if ok else -1, ok, total, run_time, braking, exact=exact)
@@ -676,6 +673,25 @@ def _param_arrays(
     return r, h, wmax
 
 
+_PARAM_CACHE: dict[int, tuple[object, int, tuple[FloatArray, FloatArray, FloatArray]]] = {}
+
+
+def _param_arrays_cached(
+    params: UnicycleParams | Sequence[UnicycleParams], n: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`_param_arrays`, kept for immutable ``params`` (one set or a tuple: the runner's, every tick)."""
+    if not isinstance(params, (tuple, UnicycleParams)):
+        return _param_arrays(params, n)
+    hit = _PARAM_CACHE.get(id(params))
+    if hit is not None and hit[0] is params and hit[1] == n:
+        return hit[2]
+    arrays = _param_arrays(params, n)  # not marked read-only: numba would compile another variant
+    if len(_PARAM_CACHE) >= 32:
+        _PARAM_CACHE.clear()
+    _PARAM_CACHE[id(params)] = (params, n, arrays)  # the entry holds params: its id is not reused
+    return arrays
+
+
 def wheels_from_twist(
     v_mps: npt.ArrayLike, omega_radps: npt.ArrayLike, params: UnicycleParams | Sequence[UnicycleParams]
 ) -> tuple[FloatArray, FloatArray]:
@@ -768,7 +784,7 @@ def ugv_control_step(
     if vel.shape != (n, 2) or phi.shape != (n,):
         raise ValueError(f"pos (n, 2), vel (n, 2), heading (n,) must agree: {pos.shape}, {vel.shape}, {phi.shape}")
     act = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
-    r, h, wmax = _param_arrays(params, n)
+    r, h, wmax = _param_arrays_cached(params, n)
     vmax = r * wmax if fls.v_max_mps is None else np.full(n, fls.v_max_mps)
 
     z0 = np.concatenate([pos, vel], axis=1)

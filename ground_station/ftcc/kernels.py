@@ -103,3 +103,32 @@ def cbf_nominal(  # pragma: no cover - compiled
         if not lhs <= b[k]:
             return False
     return True
+
+
+@njit(cache=True)
+def deadlock_bookkeeping(  # pragma: no cover - compiled
+    vel: FloatArray, u: FloatArray, out: FloatArray, u_nom: FloatArray, active: BoolArray, escaping: BoolArray,
+    detour: BoolArray, stuck: IntArray, detour_held: IntArray, escape_ticks: IntArray, escape_sign: FloatArray,
+    limit_ticks: float,
+) -> None:
+    """After the CBF filter (``out``): count the ticks each robot was held (almost) still against its
+    MPC input ``u`` (reset once it moves, or while it escapes), and the ticks each detour was held
+    still against its own input ``u_nom``; a detour held for ``limit_ticks`` ends and the next one
+    takes the other side. Every escape then has one tick less to go. Updates the int arrays in place."""
+    for i in range(vel.shape[0]):
+        speed = math.hypot(vel[i, 0], vel[i, 1])
+        u_abs = math.hypot(u[i, 0], u[i, 1])
+        held = math.hypot(out[i, 0] - u[i, 0], out[i, 1] - u[i, 1]) > 0.5 * max(u_abs, 1e-3)
+        if active[i] and not escaping[i] and speed < 0.03 and held and u_abs > 0.05:
+            stuck[i] += 1
+        elif speed > 0.06:
+            stuck[i] = 0
+        if escaping[i]:
+            stuck[i] = 0
+        pushed = math.hypot(out[i, 0] - u_nom[i, 0], out[i, 1] - u_nom[i, 1]) > 0.05
+        detour_held[i] = detour_held[i] + 1 if (escaping[i] and detour[i] and speed < 0.03 and pushed) else 0
+        if detour_held[i] >= limit_ticks:
+            escape_ticks[i] = 0
+            escape_sign[i] *= -1.0
+            detour_held[i] = 0
+        escape_ticks[i] = max(escape_ticks[i] - 1, 0)
