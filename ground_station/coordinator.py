@@ -320,7 +320,7 @@ class TeamCoordinator:
         # moving robot, or in a corner) ends, and the next one around the same obstacle takes the other side
         kernels.deadlock_bookkeeping(
             np.ascontiguousarray(vel), np.ascontiguousarray(u), out, u_nom, active, escaping, self._detour,
-            self._stuck_ticks, self._detour_held, self._escape_ticks, self._escape_sign, self.DEADLOCK_S * rate,
+            self._stuck_ticks, self._detour_held, self._escape_ticks, self._escape_sign, float(self.DEADLOCK_S * rate),
         )  # fmt: skip
         return out
 

@@ -47,6 +47,7 @@ from .control import uav as uavc
 from .control import ugv as ugvc
 from .coordinator import TeamCoordinator
 from .estimation import PoseTracker
+from .ftcc import kernels as ftcc_kernels
 from .gc_pauses import GcWatch
 from .messages import (
     Command,
@@ -238,7 +239,9 @@ class ExperimentRunner:
         self.followers = [v for v in cfg.followers if isinstance(v, UgvVehicleConfig)]
         self.fnames = [v.name for v in self.followers]
         self.ugv_params = tuple(v.unicycle_params() for v in self.followers)
-        self.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(self.followers)))
+        self.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(self.followers)))  # compiles its kernel
+        ugv_kernels.warm_up()  # the control tick's compiled kernels, before the loop (never compiled inside it)
+        ftcc_kernels.warm_up()
         self.fl_state = ugvc.FlState.zeros(len(self.followers))
         self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
         self.limits = command_limits(cfg)
@@ -468,8 +471,8 @@ class ExperimentRunner:
             z_ref = np.empty((n, self.mpc.settings.horizon, 4))
             ugv_kernels.formation_reference(
                 np.array(lead.pos_m[:2]), np.array(lead.vel_mps[:2]), float(yaw), float(yaw_rate),
-                np.ascontiguousarray(self.slots), np.ascontiguousarray(d_off, dtype=np.float64),
-                np.ascontiguousarray(d_rate, dtype=np.float64), self.outer_dt, slot_pos, z_ref,
+                np.ascontiguousarray(self.slots), np.array(d_off, dtype=np.float64),  # writable copies: the
+                np.array(d_rate, dtype=np.float64), float(self.outer_dt), slot_pos, z_ref,  # offsets are frozen
             )  # fmt: skip
             out = ugvc.ugv_control_step(
                 self.mpc,

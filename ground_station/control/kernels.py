@@ -252,3 +252,18 @@ def formation_reference(  # pragma: no cover - compiled
             t = (i + 1) * dt
             z_ref[j, i, 0], z_ref[j, i, 1] = px + vx * t, py + vy * t
             z_ref[j, i, 2], z_ref[j, i, 3] = vx, vy
+
+
+def warm_up() -> None:
+    """Call every kernel the control tick uses once, with the argument types the tick passes, so that
+    numba compiles them (or loads them from its cache) before a run's loop, never inside it."""
+    f1, f2 = np.zeros(1), np.zeros((1, 2))
+    on = np.ones(1, dtype=np.bool_)
+    formation_reference(np.zeros(2), np.zeros(2), 0.0, 0.0, f2, f2, f2, 0.02, np.empty((1, 2)), np.empty((1, 2, 4)))
+    fl_wheels_step(
+        f1, f1, f2, on, 0.02, 0.05, np.ones(1), True, math.inf, np.ones(1), np.ones(1), np.ones(1), np.ones((1, 2)),
+        np.empty((1, 2)), np.empty((1, 2)),
+    )  # fmt: skip
+    fl_batch(f1, f1, f2, 0.02, 0.05, np.ones(1), True, math.inf, np.empty(1), np.empty(1))
+    wheels_batch(f1, f1, np.ones(1), np.ones(1), np.ones(1), np.ones((1, 2)), np.empty(1), np.empty(1))
+    block_bounds(np.zeros(2), 1.0, 0.3, 0.02, 1, np.empty((2, 3)), np.empty((2, 3)))

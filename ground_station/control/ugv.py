@@ -341,7 +341,8 @@ class FormationMpc:
         t0 = time.perf_counter()
         total, n_act, n_brake, n_failed, worst = kernels.formation_tick(
             zc, ref_flat, np.ascontiguousarray(act), self._q_from_z, self._q_from_ref, self._hinv, self._a_dense,
-            self._ga, self._aga, s.u_max_mps2, s.v_max_mps, s.dt_s, _SANE_LIMIT, s.active_set_max_iter,
+            self._ga, self._aga, float(s.u_max_mps2), float(s.v_max_mps), float(s.dt_s), _SANE_LIMIT,
+            int(s.active_set_max_iter),
             u_seq, braking, status, iters,
         )  # fmt: skip
         run_time = time.perf_counter() - t0
@@ -383,7 +384,8 @@ class FormationMpc:
         s = self.settings
         lo = np.empty((v0.shape[0], self._ncon_block))
         hi = np.empty_like(lo)
-        kernels.block_bounds(np.ascontiguousarray(v0), s.u_max_mps2, s.v_max_mps, s.dt_s, s.control_horizon, lo, hi)
+        umax, vmax, dt = float(s.u_max_mps2), float(s.v_max_mps), float(s.dt_s)
+        kernels.block_bounds(np.ascontiguousarray(v0, dtype=np.float64), umax, vmax, dt, s.control_horizon, lo, hi)
         return lo.ravel(), hi.ravel()
 
     def _run_osqp(self, robots: IntArray, q: FloatArray, l: FloatArray, u: FloatArray) -> Any:
@@ -797,9 +799,9 @@ def ugv_control_step(
     wheels, twist = np.empty((n, 2)), np.empty((n, 2))
     kernels.fl_wheels_step(
         np.ascontiguousarray(fl_state.xi_mps, dtype=np.float64), np.ascontiguousarray(phi),
-        np.ascontiguousarray(u), np.ascontiguousarray(act), mpc.settings.dt_s, fls.xi_min_mps,
-        np.ascontiguousarray(vmax, dtype=np.float64), fls.allow_reverse,
-        math.inf if fls.omega_max_radps is None else fls.omega_max_radps, r, h, wmax, eff, wheels, twist,
+        np.ascontiguousarray(u), np.ascontiguousarray(act), float(mpc.settings.dt_s), float(fls.xi_min_mps),
+        np.ascontiguousarray(vmax, dtype=np.float64), bool(fls.allow_reverse),
+        math.inf if fls.omega_max_radps is None else float(fls.omega_max_radps), r, h, wmax, eff, wheels, twist,
     )  # fmt: skip
     return UgvControlOutput(
         wheels_radps=wheels,

@@ -335,8 +335,8 @@ class CbfFilter:
         c = np.ascontiguousarray
         kernels.cbf_rows(
             c(positions_xy_m, dtype=np.float64), c(velocities_xy_mps, dtype=np.float64), c(active, dtype=np.bool_),
-            self._pi, self._pj, s.braking_accel_mps2, s.activation_distance_m, s.safety_distance_m + s.margin_m,
-            s.inside_slope_per_s, s.kappa_per_s, ci, cj, b, h,
+            self._pi, self._pj, float(s.braking_accel_mps2), float(s.activation_distance_m),
+            float(s.safety_distance_m + s.margin_m), float(s.inside_slope_per_s), float(s.kappa_per_s), ci, cj, b, h,
         )  # fmt: skip
         return ci, cj, b, h
 
@@ -374,7 +374,7 @@ class CbfFilter:
         ci, cj, b, _ = self.constraints(p, v, act)
         u0, passthrough = np.empty((n, 2)), np.empty((n, 2))
         meets = kernels.cbf_nominal(
-            np.ascontiguousarray(u_nom), act, self._pi, self._pj, s.accel_max_mps2, ci, cj, b, u0, passthrough
+            np.ascontiguousarray(u_nom), act, self._pi, self._pj, float(s.accel_max_mps2), ci, cj, b, u0, passthrough
         )
         if meets:
             # The box projection of the nominal input meets every pair row: it minimises ½‖u − u_nom‖²

@@ -132,3 +132,16 @@ def deadlock_bookkeeping(  # pragma: no cover - compiled
             escape_sign[i] *= -1.0
             detour_held[i] = 0
         escape_ticks[i] = max(escape_ticks[i] - 1, 0)
+
+
+def warm_up() -> None:
+    """Call every kernel of collision avoidance once with the argument types the control tick passes
+    (numba compiles them, or loads them from its cache, before a run's loop)."""
+    p = np.array([[0.0, 0.0], [1.0, 0.0]])
+    act = np.ones(2, dtype=np.bool_)
+    pi, pj = np.array([0], dtype=np.intp), np.array([1], dtype=np.intp)
+    ci, cj, b, h = np.empty((1, 2)), np.empty((1, 2)), np.empty(1), np.empty(1)
+    cbf_rows(p, p, act, pi, pj, 1.0, 1.5, 0.5, 2.0, 1.0, ci, cj, b, h)
+    cbf_nominal(p, act, pi, pj, 1.0, ci, cj, b, np.empty((2, 2)), np.empty((2, 2)))
+    ticks = np.zeros(2, dtype=np.intp)
+    deadlock_bookkeeping(p, p, p, p, act, act, act, ticks, ticks.copy(), ticks.copy(), np.zeros(2), 25.0)

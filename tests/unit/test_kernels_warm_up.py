@@ -1,0 +1,35 @@
+"""The compiled kernels are compiled before a run's loop, never inside it (a compile takes ~1 s)."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from numba.core.registry import CPUDispatcher
+
+from ground_station.control import dense_qp
+from ground_station.control import kernels as ugv_kernels
+from ground_station.ftcc import kernels as ftcc_kernels
+from ground_station.runner import ExperimentRunner
+from tools.bench.teams import team_config
+
+
+def dispatchers() -> dict[str, CPUDispatcher]:
+    out = {}
+    for mod in (ugv_kernels, ftcc_kernels, dense_qp):
+        for name, obj in vars(mod).items():
+            if isinstance(obj, CPUDispatcher) and obj.__module__ == mod.__name__:
+                out[f"{mod.__name__}.{name}"] = obj
+    return out
+
+
+def test_no_kernel_is_compiled_inside_the_loop() -> None:
+    cfg = team_config(3, duration_s=3.0)
+    with tempfile.TemporaryDirectory() as d:
+        runner = ExperimentRunner(cfg, Path(d))  # warms the kernels up
+        before = {name: len(f.signatures) for name, f in dispatchers().items()}
+        assert before["ground_station.control.kernels.formation_tick"] == 1
+        assert before["ground_station.ftcc.kernels.cbf_rows"] == 1
+        runner.run()
+        after = {name: len(f.signatures) for name, f in dispatchers().items()}
+    assert after == before  # no new specialisation: nothing compiled while the loop ran
