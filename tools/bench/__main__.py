@@ -142,21 +142,27 @@ def render(r: Results) -> str:
         w("program runs, without the simulator's share, from its start to its last command handed to the")
         w("transports. The tick's log records are written after that; *with logging* is the whole tick")
         w("(`tick_total_ms`). *Control* ticks (every 4th, 50 Hz) run the MPC and send")
-        w("every command; the others only the UAV inner loop. *Rebuilt* is the same run with")
-        w("`FormationMpc(..., rebuild_each_tick=True)` (a new OSQP problem every tick, the naive way).")
+        w("every command; the others only the UAV inner loop. The program's MPC is the exact active-set solver")
+        w("(`controller.mpc.solver: active_set`); *OSQP* is the same run with `solver: osqp` (warm-started")
+        w("ADMM, the previous program), *rebuilt* with `FormationMpc(..., rebuild_each_tick=True)` (a new OSQP")
+        w("problem every tick, the naive way). The ratios are rebuilt ÷ program, control ticks.")
         w("Budget: a 360 Hz mocap frame lasts 2.78 ms.")
         w("")
         w(
-            "| team | all ticks p50 / p99 [ms] | control p50 / p99 [ms] | rebuilt control p50 / p99 [ms] "
+            "| team | all ticks p50 / p99 [ms] | control p50 / p99 [ms] | OSQP: all ticks p99, control p50 / p99 [ms] "
+            "| rebuilt control p50 / p99 [ms] "
             "| ratio p50 / p99 | with logging, all ticks p50 / p99 [ms] | target (p99, all ticks) | status |"
         )
-        w("|---|---:|---:|---:|---:|---:|---:|---|")
+        w("|---|---:|---:|---:|---:|---:|---:|---:|---|")
         for t in r.ticks:
             target = f"≤ {t.target_ms:g} ms" if t.target_ms is not None else "–"
             tot = t.all_total
             w(
                 f"| 1 leader + {t.team[2:]} | {_f(t.all_ticks.median, 3)} / {_f(t.all_ticks.p99, 3)} "
                 f"| {_f(t.control.median, 3)} / {_f(t.control.p99, 3)} "
+                f"| {_f(t.all_osqp.p99, 3) if t.all_osqp else '–'}, "
+                f"{_f(t.control_osqp.median, 3) if t.control_osqp else '–'} / "
+                f"{_f(t.control_osqp.p99, 3) if t.control_osqp else '–'} "
                 f"| {_f(t.control_rebuild.median, 3)} / {_f(t.control_rebuild.p99, 3)} "
                 f"| {_f(t.ratio_p50, 2)}× / {_f(t.ratio_p99, 2)}× "
                 f"| {_f(tot.median, 3) if tot else '–'} / {_f(tot.p99, 3) if tot else '–'} | {target} | {_met(t.met)} |"

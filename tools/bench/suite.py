@@ -17,12 +17,13 @@ and also report how far their results differ (they compute the same thing).
 from __future__ import annotations
 
 import gc
+import itertools
 import json
 import math
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -251,7 +252,53 @@ def bench_components(sizes: Sequence[int], n: int) -> list[Pair]:
         path = "plain floats" if m + 1 <= PoseTracker.scalar_max_n else "numpy"
         pairs.append(_pair("pose tracker update", f"{m + 1} bodies", track_fast, track_naive, n, track_agree, path))
 
+    pairs += bench_mpc(sizes, n)
     pairs += bench_runlog(n)
+    return pairs
+
+
+def _mpc_problems(m: int, count: int, seed: int = 5) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``count`` MPC problems of ``m`` robots from a saturated transient: robots 0.5–3 m from slots moving
+    at 0.2 m/s, so that input and velocity rows bind (the take-off and re-assignment case)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    horizon = ugvc.MpcSettings().horizon
+    for _ in range(count):
+        z0 = np.column_stack([rng.uniform(-3.0, 3.0, (m, 2)), rng.uniform(-0.3, 0.3, (m, 2))])
+        vel = rng.uniform(-0.2, 0.2, (m, 2))
+        t = 0.02 * np.arange(1, horizon + 1)[None, :, None]
+        pos = rng.uniform(-1.0, 1.0, (m, 1, 2)) + vel[:, None, :] * t
+        ref = np.concatenate([pos, np.repeat(vel[:, None, :], horizon, 1)], 2)
+        out.append((z0, ref))
+    return out
+
+
+def bench_mpc(sizes: Sequence[int], n: int) -> list[Pair]:
+    """The MPC solve of a saturated transient: the exact active-set kernel (the program) beside OSQP warm-started
+    (the previous program, ADMM to eps 1e-4), cycling through the same problems; *agree* in m/s² (the first
+    inputs)."""
+    pairs = []
+    for m in sizes:
+        probs = _mpc_problems(m, 20)
+        exact = ugvc.FormationMpc(ugvc.MpcSettings(), m)
+        admm = ugvc.FormationMpc(ugvc.MpcSettings(solver="osqp"), m)
+        it_a, it_b = itertools.cycle(probs), itertools.cycle(probs)
+
+        def run_exact(mpc: ugvc.FormationMpc = exact, it: Any = it_a) -> None:
+            mpc.solve(*next(it))
+
+        def run_admm(mpc: ugvc.FormationMpc = admm, it: Any = it_b) -> None:
+            mpc.solve(*next(it))
+
+        def agree(probs: list[tuple[np.ndarray, np.ndarray]] = probs, m: int = m) -> float:
+            a = ugvc.FormationMpc(ugvc.MpcSettings(), m)
+            b = ugvc.FormationMpc(ugvc.MpcSettings(solver="osqp"), m)
+            return float(max(np.abs(a.solve(z, r) - b.solve(z, r)).max() for z, r in probs))
+
+        pairs.append(
+            _pair("MPC solve (saturated)", f"{m} UGV", run_exact, run_admm, max(20, n // 10), agree,
+                  "exact active set (compiled) vs OSQP warm-started")
+        )  # fmt: skip
     return pairs
 
 
@@ -373,6 +420,9 @@ class TickRow:
     target_ms: float | None
     all_total: Stats | None = None
     """Every tick, its log records (written after the commands) included (``tick_total_ms``)."""
+    control_osqp: Stats | None = None
+    """Control ticks with the MPC solved by OSQP warm-started (``controller.mpc.solver: osqp``)."""
+    all_osqp: Stats | None = None
 
     @property
     def ratio_p50(self) -> float:
@@ -393,13 +443,19 @@ class TickRow:
 TICK_TARGETS_MS = {2: 0.5, 6: 1.0, 100: 10.0}
 
 
-def _run_ticks(cfg: ExperimentConfig, rebuild: bool) -> tuple[list[float], list[float], list[float]]:
+def _run_ticks(cfg: ExperimentConfig, mpc: str = "program") -> tuple[list[float], list[float], list[float]]:
     """Run ``cfg`` in lockstep; (control-tick, all-tick) compute times [ms] (``ExperimentRunner.tick_ms``: tick
-    start → last command out) and every tick's total with its logging (``tick_total_ms``)."""
+    start → last command out) and every tick's total with its logging (``tick_total_ms``).
+
+    ``mpc``: ``program`` (the config's MPC: the exact active-set solver by default), ``osqp`` (OSQP
+    warm-started) or ``rebuild`` (a new OSQP problem every tick, the naive way)."""
     with tempfile.TemporaryDirectory() as d:
         runner = ExperimentRunner(cfg, Path(d))
-        if rebuild:
-            runner.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(runner.followers)), rebuild_each_tick=True)
+        n = max(1, len(runner.followers))
+        if mpc == "rebuild":
+            runner.mpc = ugvc.FormationMpc(mpc_settings(cfg), n, rebuild_each_tick=True)
+        elif mpc == "osqp":
+            runner.mpc = ugvc.FormationMpc(replace(mpc_settings(cfg), solver="osqp"), n)
         runner.run()
         ticks = list(runner.tick_ms)
         totals = list(runner.tick_total_ms)
@@ -408,14 +464,18 @@ def _run_ticks(cfg: ExperimentConfig, rebuild: bool) -> tuple[list[float], list[
 
 
 def bench_ticks(sizes: Sequence[int], duration_s: float) -> list[TickRow]:
-    """Tick compute over team sizes (1 + n followers), each run twice: program, then MPC rebuilt every tick."""
+    """Tick compute over team sizes (1 + n followers), each run three times: the program, the MPC on OSQP
+    warm-started, and OSQP rebuilt every tick."""
     rows = []
     for n in sizes:
         cfg = team_config(n, duration_s)
-        c, a, tot = _run_ticks(cfg, rebuild=False)
-        cr, ar, _ = _run_ticks(cfg, rebuild=True)
+        c, a, tot = _run_ticks(cfg)
+        co, ao, _ = _run_ticks(cfg, "osqp")
+        cr, ar, _ = _run_ticks(cfg, "rebuild")
         target = TICK_TARGETS_MS.get(n)
-        rows.append(TickRow(f"1+{n}", Stats.of(c), Stats.of(a), Stats.of(cr), Stats.of(ar), target, Stats.of(tot)))
+        row = TickRow(f"1+{n}", Stats.of(c), Stats.of(a), Stats.of(cr), Stats.of(ar), target, Stats.of(tot))
+        row.control_osqp, row.all_osqp = Stats.of(co), Stats.of(ao)
+        rows.append(row)
     return rows
 
 
