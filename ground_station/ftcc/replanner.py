@@ -71,8 +71,8 @@ DEFAULT_REPLANNER_SETTINGS = ReplannerSettings()
 
 def worst_gamma(gammas: Iterable[float]) -> float:
     """The γ that governs: the largest finite value, clipped to [0, 1]; 0 for none."""
-    vals = np.fromiter((g for g in gammas if math.isfinite(g)), dtype=np.float64)
-    return float(np.clip(vals.max(), 0.0, 1.0)) if vals.size else 0.0
+    vals = [float(g) for g in gammas if math.isfinite(g)]
+    return min(max(max(vals), 0.0), 1.0) if vals else 0.0  # plain floats: np.clip costs µs per scalar
 
 
 def step(
@@ -89,9 +89,9 @@ def step(
     """
     if not (math.isfinite(dt_s) and dt_s >= 0.0):
         raise ValueError(f"dt_s must be finite and >= 0, got {dt_s!r}")
-    target = float(np.clip(gamma_worst, 0.0, 1.0)) if math.isfinite(gamma_worst) else state.gamma
+    target = min(max(float(gamma_worst), 0.0), 1.0) if math.isfinite(gamma_worst) else state.gamma
     max_change = settings.gamma_rate_max_per_s * dt_s
-    gamma = state.gamma + float(np.clip(target - state.gamma, -max_change, max_change))
+    gamma = state.gamma + min(max(target - state.gamma, -max_change), max_change)
     # timescale: ṡ = 1 − γ (trapezoidal over the step); paper: path time is clock time.
     ds = (1.0 - 0.5 * (state.gamma + gamma)) * dt_s if settings.mode == "timescale" else dt_s
     return ReplannerState(s_path_s=state.s_path_s + ds, gamma=gamma)
