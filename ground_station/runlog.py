@@ -347,6 +347,20 @@ def json_bytes(payload: Any) -> bytes:
     return "".join(_encode_c(payload, 0)).encode()
 
 
+def json_floats(template: str, values: tuple[float, ...], payload: Callable[[], Any]) -> bytes:
+    """``template % values`` when every value is a finite ``float`` — the same text as
+    ``json_bytes(payload())`` if ``template`` spells that payload with ``%r`` for each value (JSON
+    writes a float as its ``repr``) — else ``json_bytes(payload())`` (NaN, infinities, other types)."""
+    if all(type(v) is float for v in values) and math.isfinite(sum(values)):
+        return (template % values).encode()
+    return json_bytes(payload())
+
+
+FORMATION_TEMPLATE = '{"t_s": %r, "distance_m": %r, "angle_deg": %r, "slot_error_m": %r}'
+"""A ``gs.Formation`` payload (:func:`json_floats`)."""
+REFERENCE_SLOT_TEMPLATE = '{"t_s": %r, "pos_m": [%r, %r, 0.0], "vel_mps": [0.0, 0.0, 0.0]}'
+"""A follower's ``gs.Reference`` payload: its slot on the ground (:func:`json_floats`)."""
+
 _POSE_TEMPLATE = (
     '{"timestamp": {"sec": %d, "nsec": %d}, "frame_id": "world", "pose": {"position": {"x": %r, "y": %r, "z": %r}, '
     '"orientation": {"x": %r, "y": %r, "z": %r, "w": %r}}}'

@@ -61,7 +61,7 @@ from .messages import (
     WheelSpeedCommand,
 )
 from .rt_priority import SchedulingOutcome, apply_scheduling, process_thread_ids, restore_scheduling
-from .runlog import RunLog
+from .runlog import FORMATION_TEMPLATE, REFERENCE_SLOT_TEMPLATE, RunLog, json_floats
 from .series import Column, SpillStore
 from .trajectory import LeaderTrajectory
 
@@ -258,6 +258,7 @@ class ExperimentRunner:
         e = cfg.controller.estimator
         self.tracker = PoseTracker(body_ids, e.alpha, e.beta)
         self.series = Series(run_dir)
+        self._fcols: list[tuple[Column, ...]] | None = None  # see _follower_columns
         self.limits_seen = CommandLimits()
         # per-tick figures as float32 arrays (4 bytes a tick: a long real-time run must not grow by lists)
         self.tick_ms = array("f")  # tick start → its last command handed to the transports
@@ -595,32 +596,51 @@ class ExperimentRunner:
             now,
             {"t_s": now, "pos_m": list(ref.pos_m), "vel_mps": list(ref.vel_mps)},
         )
-        for j, name in enumerate(self.fnames):
-            p = (float(pos[j, 0]), float(pos[j, 1]), 0.0)
-            s.of(s.pos, name, 3).append(p)
-            s.of(s.speed, name).append(float(np.hypot(vel[j, 0], vel[j, 1])))
-            dx, dy = pos[j, 0] - lead.pos_m[0], pos[j, 1] - lead.pos_m[1]
-            dist = math.hypot(dx, dy)
-            ang = wrap_deg(math.degrees(math.atan2(dy, dx) - yaw)) % 360.0
-            err = float(np.hypot(*(pos[j] - slot_pos[j])))
-            s.of(s.form_dist, name).append(dist)
-            s.of(s.form_angle, name).append(ang)
-            s.of(s.slot_err, name).append(err)
-            s.of(s.wheels, name, 2).append((float(wheels[j, 0]), float(wheels[j, 1])))
-            s.of(s.ref, name, 3).append((float(slot_pos[j, 0]), float(slot_pos[j, 1]), 0.0))
-            est_payload[name] = {"pos_m": p, "vel_mps": (float(vel[j, 0]), float(vel[j, 1]), 0.0)}
-            self.log.log(
-                f"/formation/{name}",
-                "gs.Formation",
-                now,
-                {"t_s": now, "distance_m": dist, "angle_deg": ang, "slot_error_m": err},
-            )
-            self.log.log(
-                f"/reference/{name}",
-                "gs.Reference",
-                now,
-                {"t_s": now, "pos_m": [float(slot_pos[j, 0]), float(slot_pos[j, 1]), 0.0], "vel_mps": [0.0, 0.0, 0.0]},
-            )
+        n = len(self.fnames)
+        if n:
+            # every follower at once (numpy), then plain floats for the columns and the log records
+            px, py = pos[:, 0], pos[:, 1]
+            dx, dy = px - lead.pos_m[0], py - lead.pos_m[1]
+            dist = np.hypot(dx, dy).tolist()
+            ang = (((np.degrees(np.arctan2(dy, dx) - yaw) + 180.0) % 360.0 - 180.0) % 360.0).tolist()
+            err = np.hypot(px - slot_pos[:, 0], py - slot_pos[:, 1]).tolist()
+            speed = np.hypot(vel[:, 0], vel[:, 1]).tolist()
+            pxs, pys, vxs, vys = px.tolist(), py.tolist(), vel[:, 0].tolist(), vel[:, 1].tolist()
+            sxs, sys_ = slot_pos[:, 0].tolist(), slot_pos[:, 1].tolist()
+            wr, wl = wheels[:, 0].tolist(), wheels[:, 1].tolist()
+            cols = self._follower_columns()
+            for j, name in enumerate(self.fnames):
+                c_pos, c_speed, c_dist, c_ang, c_err, c_wheels, c_ref = cols[j]
+                p = (pxs[j], pys[j], 0.0)
+                c_pos.append(p)
+                c_speed.append(speed[j])
+                c_dist.append(dist[j])
+                c_ang.append(ang[j])
+                c_err.append(err[j])
+                c_wheels.append((wr[j], wl[j]))
+                c_ref.append((sxs[j], sys_[j], 0.0))
+                est_payload[name] = {"pos_m": p, "vel_mps": (vxs[j], vys[j], 0.0)}
+                d_j, a_j, e_j, sx, sy = dist[j], ang[j], err[j], sxs[j], sys_[j]
+                self.log.log_bytes(
+                    f"/formation/{name}",
+                    "gs.Formation",
+                    now,
+                    json_floats(
+                        FORMATION_TEMPLATE,
+                        (now, d_j, a_j, e_j),
+                        lambda: {"t_s": now, "distance_m": d_j, "angle_deg": a_j, "slot_error_m": e_j},  # noqa: B023
+                    ),
+                )
+                self.log.log_bytes(
+                    f"/reference/{name}",
+                    "gs.Reference",
+                    now,
+                    json_floats(
+                        REFERENCE_SLOT_TEMPLATE,
+                        (now, sx, sy),
+                        lambda: {"t_s": now, "pos_m": [sx, sy, 0.0], "vel_mps": [0.0, 0.0, 0.0]},  # noqa: B023
+                    ),
+                )
         # closest approach of any two active ground robots (all ground robots if fewer are active)
         if len(self.fnames) >= 2:
             d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
@@ -633,6 +653,18 @@ class ExperimentRunner:
             e = self.tracker.estimate(body, now)
             q = _euler_to_quat(*e.euler_rad)
             self.log.pose(name, now, e.pos_m, q)
+
+    def _follower_columns(self) -> list[tuple[Column, ...]]:
+        """Per follower, its series columns in the order :meth:`_record` fills them (made once)."""
+        if self._fcols is None:
+            s = self.series
+            self._fcols = []
+            for name in self.fnames:
+                cols: tuple[Column, ...] = (s.of(s.pos, name, 3), s.of(s.speed, name), s.of(s.form_dist, name))
+                cols += (s.of(s.form_angle, name), s.of(s.slot_err, name), s.of(s.wheels, name, 2))
+                cols += (s.of(s.ref, name, 3),)
+                self._fcols.append(cols)
+        return self._fcols
 
     def _tick(self, k: int, now: float) -> MocapFrame | None:
         """Everything one tick does after its time has come: mocap, reports, controllers, commands.
