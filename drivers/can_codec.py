@@ -185,7 +185,9 @@ class CanCodec(Codec):
                     self.clamped += 1
                     log.debug("%s: %s.%s = %r clamped to %r", self.ctx.vehicle, msg.name, sig.name, v, c)
                 values[sig.name] = c
-        data = msg.encode(values, scaling=True, strict=True)
+        # strict=False: every signal was clamped into its range just above, which is all strict checks
+        # (13.6 → 5.8 µs a frame here: a real-time tick encodes one per CAN robot)
+        data = msg.encode(values, scaling=True, strict=False)
         return CanFrame(base | (self.node if node is None else node), bytes(data))
 
     def _decode(self, frame: CanFrame) -> dict[str, Any]:
