@@ -89,6 +89,9 @@ REJECT_REASONS: tuple[str, ...] = (
 
 
 def _is_real(x: object) -> bool:
+    t = type(x)
+    if t is float or t is int:  # the common case first: the ABC check costs a microsecond
+        return True
     return isinstance(x, Real) and not isinstance(x, bool)
 
 
@@ -118,10 +121,10 @@ def validate_report(
         return REJECT_UNKNOWN_VEHICLE
     if len(report.gamma) != known_vehicles[report.vehicle]:
         return REJECT_ACTUATOR_COUNT
-    gam = np.asarray(report.gamma, dtype=np.float64)
-    if not np.all(np.isfinite(gam)):
+    gam = [float(g) for g in report.gamma]  # plain floats: a few values, numpy calls cost more
+    if not all(math.isfinite(g) for g in gam):
         return REJECT_GAMMA_NOT_FINITE
-    if np.any((gam < 0.0) | (gam > 1.0)):
+    if any(g < 0.0 or g > 1.0 for g in gam):
         return REJECT_GAMMA_RANGE
     t = float(report.t_s)
     if not math.isfinite(t):
