@@ -96,6 +96,7 @@ class TeamCoordinator:
         self._escape_from = np.full(len(self.followers), -1)  # the robot it went around
         self._detour = np.zeros(len(self.followers), dtype=bool)  # the escape is a detour around stopped robots
         self._detour_held = np.zeros(len(self.followers), dtype=int)  # ticks a detour has been held still
+        self._escape_work = False  # some robot is due to start an escape, or is escaping
         # per follower: the slot (distance, angle) for which the point where it comes out past the stopped
         # robots was computed, and that point (None: not within the horizon)
         self._exits: dict[int, tuple[tuple[float, float], np.ndarray | None]] = {}
@@ -239,9 +240,9 @@ class TeamCoordinator:
     def leader_reference(self, traj: LeaderTrajectory) -> ReferenceSample:
         """The (possibly re-planned) leader reference at the current path time."""
 
-        def ref_fn(s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        def ref_fn(s: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
             r = traj.at(s)
-            return np.array(r.pos_m), np.array(r.vel_mps), np.array(r.acc_mps2)
+            return r.pos_m, r.vel_mps, r.acc_mps2
 
         pos, vel, acc = replanner.reference(self.rp_state, ref_fn, self.rp_settings)
         if self.paused:
@@ -309,18 +310,17 @@ class TeamCoordinator:
         if self.cbf is None:
             return u
         active = self.active_mask()
-        rate = self.cfg.controller.rate_hz
-        start = (self._stuck_ticks >= self.DEADLOCK_S * rate) & (self._escape_ticks == 0)
+        limit = float(self.DEADLOCK_S * self.cfg.controller.rate_hz)
         u_nom = u.copy()
-        if start.any() or self._escape_ticks.any():
+        if self._escape_work:  # a robot is due to escape, or escaping (as the last bookkeeping found)
+            start = (self._stuck_ticks >= limit) & (self._escape_ticks == 0)
             self._escapes(pos, vel, u, u_nom, active, start)
-        escaping = (self._escape_ticks > 0) & active
         out = self.cbf.filter(pos, vel, u_nom, active)
         # a robot held still against its input counts towards an escape; a detour held still again (by a
         # moving robot, or in a corner) ends, and the next one around the same obstacle takes the other side
-        kernels.deadlock_bookkeeping(
-            np.ascontiguousarray(vel), np.ascontiguousarray(u), out, u_nom, active, escaping, self._detour,
-            self._stuck_ticks, self._detour_held, self._escape_ticks, self._escape_sign, float(self.DEADLOCK_S * rate),
+        self._escape_work = kernels.deadlock_bookkeeping(
+            np.ascontiguousarray(vel), np.ascontiguousarray(u), out, u_nom, active, self._detour,
+            self._stuck_ticks, self._detour_held, self._escape_ticks, self._escape_sign, limit,
         )  # fmt: skip
         return out
 

@@ -107,31 +107,38 @@ def cbf_nominal(  # pragma: no cover - compiled
 
 @njit(cache=True)
 def deadlock_bookkeeping(  # pragma: no cover - compiled
-    vel: FloatArray, u: FloatArray, out: FloatArray, u_nom: FloatArray, active: BoolArray, escaping: BoolArray,
+    vel: FloatArray, u: FloatArray, out: FloatArray, u_nom: FloatArray, active: BoolArray,
     detour: BoolArray, stuck: IntArray, detour_held: IntArray, escape_ticks: IntArray, escape_sign: FloatArray,
     limit_ticks: float,
-) -> None:
+) -> bool:
     """After the CBF filter (``out``): count the ticks each robot was held (almost) still against its
-    MPC input ``u`` (reset once it moves, or while it escapes), and the ticks each detour was held
-    still against its own input ``u_nom``; a detour held for ``limit_ticks`` ends and the next one
-    takes the other side. Every escape then has one tick less to go. Updates the int arrays in place."""
+    MPC input ``u`` (reset once it moves, or while it escapes: an active robot with escape ticks
+    left), and the ticks each detour was held still against its own input ``u_nom``; a detour held
+    for ``limit_ticks`` ends and the next one takes the other side. Every escape then has one tick
+    less to go. Updates the int arrays in place; True when, for the next tick, some robot is due to
+    start an escape (held for ``limit_ticks``, not escaping) or has escape ticks left."""
+    work = False
     for i in range(vel.shape[0]):
+        escaping = escape_ticks[i] > 0 and active[i]
         speed = math.hypot(vel[i, 0], vel[i, 1])
         u_abs = math.hypot(u[i, 0], u[i, 1])
         held = math.hypot(out[i, 0] - u[i, 0], out[i, 1] - u[i, 1]) > 0.5 * max(u_abs, 1e-3)
-        if active[i] and not escaping[i] and speed < 0.03 and held and u_abs > 0.05:
+        if active[i] and not escaping and speed < 0.03 and held and u_abs > 0.05:
             stuck[i] += 1
         elif speed > 0.06:
             stuck[i] = 0
-        if escaping[i]:
+        if escaping:
             stuck[i] = 0
         pushed = math.hypot(out[i, 0] - u_nom[i, 0], out[i, 1] - u_nom[i, 1]) > 0.05
-        detour_held[i] = detour_held[i] + 1 if (escaping[i] and detour[i] and speed < 0.03 and pushed) else 0
+        detour_held[i] = detour_held[i] + 1 if (escaping and detour[i] and speed < 0.03 and pushed) else 0
         if detour_held[i] >= limit_ticks:
             escape_ticks[i] = 0
             escape_sign[i] *= -1.0
             detour_held[i] = 0
         escape_ticks[i] = max(escape_ticks[i] - 1, 0)
+        if escape_ticks[i] > 0 or stuck[i] >= limit_ticks:
+            work = True
+    return work
 
 
 def warm_up() -> None:
@@ -144,4 +151,4 @@ def warm_up() -> None:
     cbf_rows(p, p, act, pi, pj, 1.0, 1.5, 0.5, 2.0, 1.0, ci, cj, b, h)
     cbf_nominal(p, act, pi, pj, 1.0, ci, cj, b, np.empty((2, 2)), np.empty((2, 2)))
     ticks = np.zeros(2, dtype=np.intp)
-    deadlock_bookkeeping(p, p, p, p, act, act, act, ticks, ticks.copy(), ticks.copy(), np.zeros(2), 25.0)
+    deadlock_bookkeeping(p, p, p, p, act, act, ticks, ticks.copy(), ticks.copy(), np.zeros(2), 25.0)

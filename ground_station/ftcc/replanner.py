@@ -21,7 +21,7 @@ a bounded rate (so the timescale velocity is continuous too); the default applie
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal, get_args
 
@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
-RefFn = Callable[[float], tuple[FloatArray, FloatArray, FloatArray]]
+RefFn = Callable[[float], tuple[Sequence[float], Sequence[float], Sequence[float]]]
 """``ref(s) -> (pos_m (3,), vel_mps (3,), acc_mps2 (3,))``, derivatives taken w.r.t. s."""
 
 ReplanMode = Literal["paper", "timescale"]
@@ -103,9 +103,16 @@ def reference(
     settings: ReplannerSettings = DEFAULT_REPLANNER_SETTINGS,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The re-planned reference ``(pos_m (3,), vel_mps (3,), acc_mps2 (3,))`` at ``state``."""
-    pos, vel, acc = (np.array(a, dtype=np.float64).reshape(3) for a in ref_fn(state.s_path_s))
+    pos, vel, acc = ([float(x) for x in a] for a in ref_fn(state.s_path_s))  # 3-vectors: plain floats
+    if not len(pos) == len(vel) == len(acc) == 3:
+        raise ValueError(f"ref_fn must give three 3-vectors, got lengths {len(pos)}, {len(vel)}, {len(acc)}")
     k = 1.0 - state.gamma
     if settings.mode == "timescale":
-        return pos, vel * k, acc * (k * k)
-    scale = np.array([k, k, 1.0])
-    return pos * scale, vel * scale, acc * scale
+        kp, kv, ka = (1.0, 1.0, 1.0), (k, k, k), (k * k, k * k, k * k)
+    else:
+        kp = kv = ka = (k, k, 1.0)
+    return (
+        np.array([pos[0] * kp[0], pos[1] * kp[1], pos[2] * kp[2]]),
+        np.array([vel[0] * kv[0], vel[1] * kv[1], vel[2] * kv[2]]),
+        np.array([acc[0] * ka[0], acc[1] * ka[1], acc[2] * ka[2]]),
+    )
