@@ -14,6 +14,7 @@ Paths: ``line`` (straight to ``end_m``), ``waypoints`` (polyline, optionally clo
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
 from dataclasses import dataclass
@@ -104,6 +105,7 @@ class LeaderTrajectory:
         self.start_xy = start_xy
         self.segments = _segments(start_xy, cfg.path)
         self._cum = np.cumsum([0.0] + [s.length for s in self.segments])
+        self._cum_list: list[float] = self._cum.tolist()  # bisect on floats: np.searchsorted costs µs a call
         self.length_m = float(self._cum[-1])
         self.speed_mps = 0.0 if isinstance(cfg.path, HoverPath) else float(cfg.path.speed_mps)
         a = cfg.accel_mps2
@@ -147,9 +149,9 @@ class LeaderTrajectory:
         if not self.segments:
             return self.start_xy, (1.0, 0.0), 0.0
         d = min(max(d, 0.0), self.length_m)
-        i = int(np.searchsorted(self._cum, d, side="right")) - 1
+        i = bisect.bisect_right(self._cum_list, d) - 1  # = np.searchsorted(side="right") - 1
         i = min(max(i, 0), len(self.segments) - 1)
-        return self.segments[i].at(d - float(self._cum[i]))
+        return self.segments[i].at(d - self._cum_list[i])
 
     def _altitude(self, s: float) -> tuple[float, float, float]:
         c = self.cfg

@@ -379,17 +379,18 @@ def _outside_confirmed(g: float, vs: VehicleState, s: SupervisorSettings) -> boo
 
 
 def _observe(vs: VehicleState, g: float, t_s: float, s: SupervisorSettings) -> tuple[VehicleState, Candidate | None]:
-    """Feed one sample; returns the new vehicle state and the confirmed candidate, if any."""
+    """Feed one report's sample (γ ``g`` at ``t_s``); returns the new vehicle state (its
+    ``last_report_t_s`` = ``t_s``) and the confirmed candidate, if any."""
     if not _outside_confirmed(g, vs, s):
-        return replace(vs, candidate=None), None
+        return replace(vs, candidate=None, last_report_t_s=t_s), None
     c = vs.candidate
     if c is None or not _in_widened(g, c.band, s):
         c = Candidate(band=_raw_band(g, s), since_s=t_s, last_s=t_s, gamma_sum=g, count=1)
     else:
-        c = replace(c, last_s=t_s, gamma_sum=c.gamma_sum + g, count=c.count + 1)
+        c = Candidate(band=c.band, since_s=c.since_s, last_s=t_s, gamma_sum=c.gamma_sum + g, count=c.count + 1)
     if c.last_s - c.since_s >= s.confirm_s - 1e-9:
-        return replace(vs, candidate=None), c
-    return replace(vs, candidate=c), None
+        return replace(vs, candidate=None, last_report_t_s=t_s), c
+    return replace(vs, candidate=c, last_report_t_s=t_s), None
 
 
 # --------------------------------------------------------------------------- the step
@@ -573,8 +574,7 @@ def supervisor_step(
         for r in sorted(by_vehicle.get(name, ()), key=lambda r: (r.t_s, r.seq)):
             if r.t_s <= vs.last_report_t_s:
                 continue
-            vs = replace(vs, last_report_t_s=float(r.t_s))
-            vs, confirmed = _observe(vs, float(max(r.gamma)), float(r.t_s), s)
+            vs, confirmed = _observe(vs, float(max(r.gamma)), float(r.t_s), s)  # sets last_report_t_s
             if confirmed is None:
                 continue
             g = confirmed.gamma_mean
