@@ -61,7 +61,7 @@ from .messages import (
     WheelSpeedCommand,
 )
 from .rt_priority import SchedulingOutcome, apply_scheduling, process_thread_ids, restore_scheduling
-from .runlog import FORMATION_TEMPLATE, REFERENCE_SLOT_TEMPLATE, RunLog, json_floats
+from .runlog import FORMATION_TEMPLATE, REFERENCE_SLOT_TEMPLATE, RunLog, json_bytes, json_floats
 from .series import Column, SpillStore
 from .trajectory import LeaderTrajectory
 
@@ -268,7 +268,7 @@ class ExperimentRunner:
         self._slowest: list[tuple[float, float, int, float]] = [(-1.0, 0.0, -1, 0.0)] * 10
         # Inside a tick, log records wait here until every command is out (then they are written):
         # the commands never wait for the log. None outside a tick (records are written at once).
-        self._deferred: list[tuple[str, str, float, dict[str, Any]]] | None = None
+        self._deferred: list[tuple[str, str, float, dict[str, Any] | bytes]] | None = None
         self._pending_record: tuple[Any, ...] | None = None
         self._commands_out: tuple[float, float] = (0.0, 0.0)  # (wall, clock) time the last command left
         self.lateness_ms = array("f")
@@ -676,7 +676,8 @@ class ExperimentRunner:
         figures) are written after the last command has been handed to the transports
         (:attr:`_commands_out`), and also if the tick fails half-way.
         """
-        self._deferred = deferred = []
+        deferred: list[tuple[str, str, float, dict[str, Any] | bytes]] = []
+        self._deferred = deferred
         try:
             deferred.append(("/tick", "gs.Tick", now, {"k": k, "t_s": now}))
             frame = self.mocap.latest()
@@ -684,7 +685,7 @@ class ExperimentRunner:
                 if self.by_name:
                     frame = self._map_by_name(frame)
                 self.tracker.update(frame)
-                deferred.append(("/mocap", "gs.MocapFrame", now, mocap_payload(frame)))
+                deferred.append(("/mocap", "gs.MocapFrame", now, mocap_json(frame)))
                 if self.forward and k % self.multiple == 0 and not self.shadow:
                     self._forward_mocap(now, frame)
             self._drain_reports(now)
@@ -702,9 +703,12 @@ class ExperimentRunner:
             self._commands_out = (self.wall.now(), self.clock.now())
         finally:
             self._deferred = None
-            log_ = self.log.log
+            log_, log_bytes = self.log.log, self.log.log_bytes
             for topic, schema, t_s, payload in deferred:
-                log_(topic, schema, t_s, payload)
+                if isinstance(payload, bytes):  # already encoded
+                    log_bytes(topic, schema, t_s, payload)
+                else:
+                    log_(topic, schema, t_s, payload)
             rec, self._pending_record = self._pending_record, None
             if rec is not None:
                 self._record(*rec)
@@ -1035,6 +1039,35 @@ def mocap_payload(frame: MocapFrame) -> dict[str, Any]:
             for b in frame.bodies
         ],
     }  # fmt: skip
+
+
+_BODY_TEMPLATE = (
+    '{"id": %d, "pos_m": [%r, %r, %r], "quat_xyzw": [%r, %r, %r, %r], "valid": %s, "mean_error_m": %r, "name": %s}'
+)
+_FRAME_TEMPLATE = '{"t_s": %r, "frame_number": %d, "latency_s": %r, "bodies": [%s]}'
+_JSON_NAMES: dict[str, str] = {}
+
+
+def mocap_json(frame: MocapFrame) -> bytes:
+    """``json_bytes(mocap_payload(frame))``, faster: a template per body when every number is a finite
+    float and every id an int (the same bytes; ``tests/unit/test_runlog.py``), the encoder otherwise."""
+    parts = []
+    for b in frame.bodies:
+        p, q = b.pos_m, b.quat_xyzw
+        values = (*p, *q, b.mean_error_m)
+        if type(b.body_id) is not int or len(values) != 8 or not all(type(v) is float for v in values):
+            return json_bytes(mocap_payload(frame))
+        if not math.isfinite(sum(values)):
+            return json_bytes(mocap_payload(frame))
+        name = _JSON_NAMES.get(b.name)
+        if name is None:
+            name = _JSON_NAMES[b.name] = json_bytes(b.name).decode()
+        valid = "true" if b.tracking_valid else "false"
+        parts.append(_BODY_TEMPLATE % (b.body_id, *values[:7], valid, values[7], name))
+    head = (frame.t_s, frame.latency_s)
+    if type(frame.frame_number) is not int or not all(type(v) is float and math.isfinite(v) for v in head):
+        return json_bytes(mocap_payload(frame))
+    return (_FRAME_TEMPLATE % (frame.t_s, frame.frame_number, frame.latency_s, ", ".join(parts))).encode()
 
 
 def report_payload(msg: VehicleMessage) -> dict[str, Any]:

@@ -22,3 +22,27 @@ def test_json_floats_templates_write_what_json_writes() -> None:
     assert b"NaN" in json_bytes(nan)
     ints = {"t_s": 1, "distance_m": 2.0, "angle_deg": 3.0, "slot_error_m": 4.0}
     assert json_floats(FORMATION_TEMPLATE, (1, 2.0, 3.0, 4.0), lambda: ints) == json_bytes(ints)
+
+
+def test_mocap_json_writes_what_json_writes() -> None:
+    import math as _math
+    import random
+
+    from ground_station.messages import MocapFrame, RigidBodyPose
+    from ground_station.runlog import json_bytes
+    from ground_station.runner import mocap_json, mocap_payload
+
+    rng = random.Random(5)
+
+    def body(i: int, bad: bool = False) -> RigidBodyPose:
+        p = tuple(rng.uniform(-5, 5) * 10 ** rng.randint(-6, 2) for _ in range(3))
+        q = tuple(rng.uniform(-1, 1) for _ in range(4))
+        if bad:
+            p = (_math.nan, p[1], p[2])
+        return RigidBodyPose(i, p, q, rng.random() < 0.8, rng.uniform(0, 1e-3), f'body "{i}" é')  # type: ignore[arg-type]
+
+    for n in (0, 1, 3, 20):
+        frame = MocapFrame(rng.uniform(0, 100), rng.randint(0, 10**6), tuple(body(i) for i in range(n)), 0.004)
+        assert mocap_json(frame) == json_bytes(mocap_payload(frame))
+    nan_frame = MocapFrame(1.0, 7, (body(1), body(2, bad=True)), 0.004)
+    assert mocap_json(nan_frame) == json_bytes(mocap_payload(nan_frame)) and b"NaN" in mocap_json(nan_frame)
