@@ -53,7 +53,7 @@ def machine_info() -> dict[str, str]:
     except OSError:
         pass
     versions = []
-    for pkg in ("numpy", "scipy", "osqp", "mcap"):
+    for pkg in ("numpy", "scipy", "osqp", "numba", "mcap"):
         try:
             versions.append(f"{pkg} {importlib.metadata.version(pkg)}")
         except importlib.metadata.PackageNotFoundError:
@@ -203,17 +203,25 @@ def render(r: Results) -> str:
     w("  with one `step_n` per backend (the quadrotor loops internally; the unicycle's exact arc is one step).")
     w("- Mocap sampling: frames built with floats (numpy for > 80 bodies), the same random draws as before;")
     w("  the pose tracker keeps small teams as floats (numpy beyond 60 bodies).")
-    w("- Log: the standard library's C JSON encoder made once (not per message), a template for")
-    w("  `foxglove.PoseInFrame`, and a small MCAP writer (`ground_station.runlog.McapWriter`) that frames")
+    w("- Log: the standard library's C JSON encoder made once (not per message), templates for")
+    w("  `foxglove.PoseInFrame`, `/mocap` frames and the followers' formation and reference records (the same")
+    w("  bytes as the encoder: `tests/unit/test_runlog.py`), and a small MCAP writer")
+    w("  (`ground_station.runlog.McapWriter`) that frames")
     w("  message records with one `struct` call; 16 KiB chunks, each handed to the file as it completes")
     w("  (written by a background thread, `drivers.background_io`), so a crash loses at most the last chunk.")
     w("- Results are unchanged to rounding: the *agree* column above (same inputs), and the *final Δ* column")
-    w("  (whole closed-loop runs, where the QP solver's 1e-3 tolerance lets rounding differences grow: up to")
-    w("  ≈ 1e-5 m over 20 s with 50 robots, enough to flip a last rounded digit of `summary.json` there).")
-    w("- MPC: when the unconstrained optimum U = −H⁻¹q of every block satisfies every constraint it *is* the")
-    w("  QP's optimum and is returned exactly, without calling OSQP (two precomputed maps give q from the")
-    w("  estimate and the reference); OSQP runs, warm-started, only when a constraint binds (take-off,")
-    w("  re-assignment transients). In paper Case 1, 2896 of 2999 control ticks took the shortcut.")
+    w("  (whole closed-loop runs, program vs naive mode, both with the same MPC solver).")
+    w("- MPC: the QP splits into one 5-variable block per robot and axis (paper Remark 1), and every block is")
+    w("  solved *exactly* by a dual active-set method (Goldfarb–Idnani, `ground_station.control.dense_qp`),")
+    w("  the whole team in one numba-compiled call (`control.kernels.formation_tick`): about one iteration")
+    w("  per active constraint, none when the unconstrained optimum is feasible. `controller.mpc.solver: osqp`")
+    w("  keeps OSQP (the *OSQP* columns above; it answers the unconstrained case exactly too, and runs ADMM,")
+    w("  warm-started, when a constraint binds: 300–1800 iterations in take-off and large-team transients).")
+    w("- The rest of the control tick's numbers are numba kernels too (one call each for the team): feedback")
+    w("  linearisation and wheel scaling, the formation references, the CBF pair rows and the check of the")
+    w("  nominal input, the deadlock bookkeeping; compiled once per machine (cached), called once before the")
+    w("  loop (`warm_up()`), never compiled inside it (`tests/unit/test_kernels_warm_up.py`). Scalars that")
+    w("  numpy handled one call at a time (re-planner, report validation, trajectory lookup) are plain floats.")
     w("- Commands first: a tick's log records (inputs, commands, the control tick's series) are written after")
     w("  its last command has been handed to the transports; `tick_compute_ms` ends there, `tick_total_ms`")
     w("  (the *with logging* column) includes them.")
