@@ -268,7 +268,7 @@ class ExperimentRunner:
         self._slowest: list[tuple[float, float, int, float]] = [(-1.0, 0.0, -1, 0.0)] * 10
         # Inside a tick, log records wait here until every command is out (then they are written):
         # the commands never wait for the log. None outside a tick (records are written at once).
-        self._deferred: list[tuple[str, str, float, dict[str, Any] | bytes]] | None = None
+        self._deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame]] | None = None
         self._pending_record: tuple[Any, ...] | None = None
         self._commands_out: tuple[float, float] = (0.0, 0.0)  # (wall, clock) time the last command left
         self.lateness_ms = array("f")
@@ -676,7 +676,7 @@ class ExperimentRunner:
         figures) are written after the last command has been handed to the transports
         (:attr:`_commands_out`), and also if the tick fails half-way.
         """
-        deferred: list[tuple[str, str, float, dict[str, Any] | bytes]] = []
+        deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame]] = []
         self._deferred = deferred
         try:
             deferred.append(("/tick", "gs.Tick", now, {"k": k, "t_s": now}))
@@ -685,7 +685,7 @@ class ExperimentRunner:
                 if self.by_name:
                     frame = self._map_by_name(frame)
                 self.tracker.update(frame)
-                deferred.append(("/mocap", "gs.MocapFrame", now, mocap_json(frame)))
+                deferred.append(("/mocap", "gs.MocapFrame", now, frame))  # encoded after the commands
                 if self.forward and k % self.multiple == 0 and not self.shadow:
                     self._forward_mocap(now, frame)
             self._drain_reports(now)
@@ -705,8 +705,8 @@ class ExperimentRunner:
             self._deferred = None
             log_, log_bytes = self.log.log, self.log.log_bytes
             for topic, schema, t_s, payload in deferred:
-                if isinstance(payload, bytes):  # already encoded
-                    log_bytes(topic, schema, t_s, payload)
+                if isinstance(payload, MocapFrame):
+                    log_bytes(topic, schema, t_s, mocap_json(payload))
                 else:
                     log_(topic, schema, t_s, payload)
             rec, self._pending_record = self._pending_record, None

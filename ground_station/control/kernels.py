@@ -69,8 +69,10 @@ def formation_tick(  # pragma: no cover - compiled
     q_from_z: FloatArray,
     q_from_ref: FloatArray,
     hinv: FloatArray,
-    a: FloatArray,
-    ga: FloatArray,
+    acols: IntArray,
+    avals: FloatArray,
+    gcols: IntArray,
+    gvals: FloatArray,
     aga: FloatArray,
     umax: float,
     vmax: float,
@@ -89,12 +91,13 @@ def formation_tick(  # pragma: no cover - compiled
     sequences (zeros for inactive and braking robots), ``braking`` (m,) (robots whose estimate or
     reference is not finite or beyond ``sane``, or whose block was not solved: the caller gives them
     the braking input), ``status`` (m,) the worse of the two blocks' statuses, ``iters`` (m,) both
-    blocks' iterations.
+    blocks' iterations. ``hinv`` = H⁻¹; A, G = A H⁻¹ (padded) and A H⁻¹ Aᵀ of a block (:func:`dense_qp.dense_rows`).
     """
     m = z.shape[0]
     nc = q_from_z.shape[1] // 2
-    ncon = a.shape[0]
+    ncon = avals.shape[0]
     ws = workspace(nc, ncon)
+    x0 = np.empty(nc)
     q = np.empty((2, nc))
     v0 = np.empty(2)
     lo = np.empty((2, ncon))
@@ -123,7 +126,12 @@ def formation_tick(  # pragma: no cover - compiled
         v0[1] = z[j, 3]
         block_bounds(v0, umax, vmax, dt, nc, lo, hi)
         for axis in range(2):
-            st, it = solve_one(hinv, a, ga, aga, q[axis], lo[axis], hi[axis], max_iter, x, y, ws)
+            for i in range(nc):
+                e = 0.0
+                for c in range(nc):
+                    e -= hinv[i, c] * q[axis, c]
+                x0[i] = e
+            st, it = solve_one(acols, avals, gcols, gvals, aga, x0, lo[axis], hi[axis], max_iter, x, y, ws)
             iters[j] += it
             if st != SOLVED:
                 status[j] = max(status[j], st)

@@ -262,10 +262,9 @@ class FormationMpc:
         self._ncon_block = nc + np_  # Nc input rows, Np velocity rows
         a_dense = np.ascontiguousarray(np.vstack([np.eye(nc), self._count]))
         self._a_block = sp.csc_matrix(a_dense)
-        self._a_dense: FloatArray = a_dense
         self._hinv: FloatArray = np.ascontiguousarray(np.linalg.inv(h))
         self._hinv = 0.5 * (self._hinv + self._hinv.T)
-        self._ga, self._aga = dense_qp.products(self._hinv, a_dense)
+        self._rows = dense_qp.dense_rows(self._hinv, a_dense)  # A and A H⁻¹, padded-sparse
         # U_free = q @ (−H⁻¹) (H symmetric)
         self._neg_hinv: FloatArray = np.asarray(-np.linalg.inv(h), dtype=np.float64)
         # q of both axes of a robot straight from its z0 (4,) and flattened reference (4·Np,):
@@ -340,8 +339,8 @@ class FormationMpc:
         iters = np.empty(m, dtype=np.int64)
         t0 = time.perf_counter()
         total, n_act, n_brake, n_failed, worst = kernels.formation_tick(
-            zc, ref_flat, np.ascontiguousarray(act), self._q_from_z, self._q_from_ref, self._hinv, self._a_dense,
-            self._ga, self._aga, float(s.u_max_mps2), float(s.v_max_mps), float(s.dt_s), _SANE_LIMIT,
+            zc, ref_flat, np.ascontiguousarray(act), self._q_from_z, self._q_from_ref, self._hinv, *self._rows,
+            float(s.u_max_mps2), float(s.v_max_mps), float(s.dt_s), _SANE_LIMIT,
             int(s.active_set_max_iter),
             u_seq, braking, status, iters,
         )  # fmt: skip

@@ -234,6 +234,11 @@ class CbfSettings:
     κ = 1/s and a 5 cm margin a 6-robot antipodal swap at 50 Hz never got closer than 0.43 m
     and never needed the fallback (the √ barrier is stiff near its zero, so the margin absorbs
     the sampled-data error).
+
+    ``solver``: ``"active_set"`` (default) solves the QP exactly with the dual active-set method of
+    :mod:`ground_station.control.dense_qp` (sparse rows, H = I; about one iteration per binding row),
+    falling back to OSQP if it does not finish in ``max_iter`` iterations; ``"osqp"`` uses OSQP
+    (ADMM to ``eps_abs``/``eps_rel``, at most ``max_iter`` iterations) every time.
     """
 
     safety_distance_m: float = 0.4
@@ -247,6 +252,7 @@ class CbfSettings:
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 4000
+    solver: str = "active_set"
 
     def __post_init__(self) -> None:
         for name in (
@@ -269,15 +275,19 @@ class CbfSettings:
             raise ValueError("braking_accel_mps2 must not exceed accel_max_mps2")
         if self.max_iter < 1:
             raise ValueError("max_iter must be >= 1")
+        if self.solver not in ("active_set", "osqp"):
+            raise ValueError(f"CbfSettings.solver must be active_set or osqp, got {self.solver!r}")
 
 
 class CbfFilter:
     """Centralised CBF-QP safety filter for ``n_robots`` double integrators (``p̈ = u``).
 
-    The QP (2n variables, n(n−1)/2 pair rows + 2n box rows) is set up once; each call updates
-    the vectors and matrix values and warm-starts OSQP. Not thread-safe (it owns the solver).
     When the nominal input, clipped to the box, already satisfies every pair row, that is the QP's
-    optimum and is returned without calling OSQP (``exact_count``; most calls, robots far apart).
+    optimum and is returned without a solver (``exact_count``; most calls, robots far apart).
+    Otherwise the QP (2n variables, the constrained pair rows and the box) is solved exactly by the
+    dual active-set method (``settings.solver == "active_set"``, ``active_set_count``), or by OSQP:
+    its problem (all n(n−1)/2 pair rows + 2n box rows) is set up once, each call updates the vectors
+    and matrix values and warm-starts it. Not thread-safe (it owns the solver).
     ``last_status`` is OSQP's status of the last solve, ``fallback_count`` the number of calls
     that had to brake because the QP was not solved.
     """
@@ -287,7 +297,9 @@ class CbfFilter:
         self.settings = settings if settings is not None else CbfSettings()
         self.last_status = "unsolved"
         self.fallback_count = 0
-        self.exact_count = 0  # calls answered without OSQP (no pair row binds the nominal input)
+        self.exact_count = 0  # calls answered without a solver (no pair row binds the nominal input)
+        self.active_set_count = 0  # calls solved exactly by the active-set method
+        self.active_set_iterations = 0
         n = self.n_robots
         if n < 1:
             raise ValueError("n_robots must be >= 1")
@@ -382,6 +394,18 @@ class CbfFilter:
             self.last_status = "solved"
             self.exact_count += 1
             return np.where(act[:, None], u0, passthrough)
+        if s.solver == "active_set":
+            x_as = np.empty((n, 2))
+            status, iters = kernels.cbf_qp(
+                u0, act, self._pi, self._pj, ci, cj, b, float(s.accel_max_mps2), int(s.max_iter), x_as
+            )
+            self.active_set_iterations += iters
+            if status == 0:  # dense_qp.SOLVED: the QP's optimum; otherwise OSQP below
+                self.last_status = "solved"
+                self.active_set_count += 1
+                u_act = np.clip(x_as, -s.accel_max_mps2, s.accel_max_mps2)  # rounding only
+                out_as: FloatArray = np.where(act[:, None], u_act, passthrough)
+                return out_as
         n_pairs = b.shape[0]
         vals = np.concatenate([np.concatenate([ci, cj], axis=1).reshape(-1), np.ones(2 * n)])
         box = np.where(np.repeat(act, 2), s.accel_max_mps2, 0.0)

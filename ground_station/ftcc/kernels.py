@@ -2,7 +2,8 @@
 
 :func:`cbf_rows` is the only implementation of the CBF pair rows (:meth:`CbfFilter.constraints`);
 :func:`cbf_nominal` prepares the nominal input and tells whether it already meets every row (then it
-is the QP's optimum and OSQP is not called). One call each per control tick, whatever the team size.
+is the QP's optimum and no solver runs); :func:`cbf_qp` solves the filter's QP exactly otherwise.
+One call each per control tick, whatever the team size.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import math
 import numpy as np
 import numpy.typing as npt
 from numba import njit
+
+from ..control.dense_qp import solve_one, workspace
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -150,5 +153,65 @@ def warm_up() -> None:
     ci, cj, b, h = np.empty((1, 2)), np.empty((1, 2)), np.empty(1), np.empty(1)
     cbf_rows(p, p, act, pi, pj, 1.0, 1.5, 0.5, 2.0, 1.0, ci, cj, b, h)
     cbf_nominal(p, act, pi, pj, 1.0, ci, cj, b, np.empty((2, 2)), np.empty((2, 2)))
+    cbf_qp(p, act, pi, pj, ci, cj, b, 1.0, 10, np.empty((2, 2)))
     ticks = np.zeros(2, dtype=np.intp)
     deadlock_bookkeeping(p, p, p, p, act, act, ticks, ticks.copy(), ticks.copy(), np.zeros(2), 25.0)
+
+
+@njit(cache=True)
+def cbf_qp(  # pragma: no cover - compiled
+    u0: FloatArray, active: BoolArray, pi: IntArray, pj: IntArray, ci: FloatArray, cj: FloatArray, b: FloatArray,
+    accel_max: float, max_iter: int, out: FloatArray,
+) -> tuple[int, int]:
+    """The CBF filter's QP, exactly: min ½‖u − u0‖² over the active robots' inputs subject to every
+    constrained pair row (``b`` finite) and the box ±``accel_max`` (:func:`dense_qp.solve_one` with
+    H = I and sparse rows: a pair row touches at most four inputs). ``u0`` (n, 2): the clipped nominal
+    input (0 for inactive robots, which stay at 0). Writes the active robots' inputs into ``out``
+    (n, 2); returns ``(status, iterations)``."""
+    n = u0.shape[0]
+    col = np.full(n, -1, dtype=np.int64)  # first input column of each active robot
+    nv = 0
+    for i in range(n):
+        if active[i]:
+            col[i] = nv
+            nv += 2
+    n_rows = nv
+    for k in range(b.shape[0]):
+        if b[k] < np.inf and (col[pi[k]] >= 0 or col[pj[k]] >= 0):
+            n_rows += 1
+    acols = np.zeros((n_rows, 4), dtype=np.int64)
+    avals = np.zeros((n_rows, 4))
+    lo = np.empty(n_rows)
+    hi = np.empty(n_rows)
+    r = 0
+    for k in range(b.shape[0]):
+        ki, kj = col[pi[k]], col[pj[k]]
+        if not (b[k] < np.inf) or (ki < 0 and kj < 0):
+            continue
+        slot = 0
+        if ki >= 0:
+            acols[r, 0], avals[r, 0], acols[r, 1], avals[r, 1] = ki, ci[k, 0], ki + 1, ci[k, 1]
+            slot = 2
+        if kj >= 0:
+            acols[r, slot], avals[r, slot], acols[r, slot + 1], avals[r, slot + 1] = kj, cj[k, 0], kj + 1, cj[k, 1]
+        lo[r], hi[r] = -np.inf, b[k]
+        r += 1
+    for v in range(nv):  # the box, one row per input
+        acols[r, 0], avals[r, 0] = v, 1.0
+        lo[r], hi[r] = -accel_max, accel_max
+        r += 1
+    x0 = np.empty(nv)
+    for i in range(n):
+        if col[i] >= 0:
+            x0[col[i]], x0[col[i] + 1] = u0[i, 0], u0[i, 1]
+    x = np.empty(nv)
+    y = np.empty(n_rows)
+    status, iters = solve_one(
+        acols, avals, acols, avals, np.empty((0, 0)), x0, lo, hi, max_iter, x, y, workspace(max(nv, 1), n_rows)
+    )
+    for i in range(n):
+        if col[i] >= 0:
+            out[i, 0], out[i, 1] = x[col[i]], x[col[i] + 1]
+        else:
+            out[i, 0] = out[i, 1] = 0.0
+    return status, iters

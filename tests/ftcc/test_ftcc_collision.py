@@ -150,14 +150,15 @@ def test_cbf_around_a_stopped_robot() -> None:
     assert cbf.fallback_count == 0
 
 
-def test_cbf_six_robot_swap() -> None:
+@pytest.mark.parametrize("solver", ["active_set", "osqp"])
+def test_cbf_six_robot_swap(solver: str) -> None:
     rng = np.random.default_rng(7)
     n, worst = 6, math.inf
     for case in range(3):
         th = np.linspace(0.0, 2 * np.pi, n, endpoint=False) + rng.uniform(0, 2 * np.pi)
         p = 1.2 * np.stack([np.cos(th), np.sin(th)], axis=1) + rng.normal(0.0, 0.02, (n, 2))
         goal, v = -p.copy(), np.zeros((n, 2))
-        cbf = CbfFilter(n)
+        cbf = CbfFilter(n, CbfSettings(solver=solver))
         for _ in range(600):
             u = cbf.filter(p, v, np.clip(1.0 * (goal - p) - 1.5 * v, -U_MAX, U_MAX))
             p, v = p + v * DT_S + 0.5 * u * DT_S**2, v + u * DT_S
@@ -178,13 +179,13 @@ def test_cbf_is_passive_when_far() -> None:
 
 def test_cbf_shortcut_only_when_no_pair_row_binds() -> None:
     """The nominal input clipped to the box is returned as it is only when it meets every pair row;
-    otherwise OSQP runs and the result differs from the nominal input where a row binds."""
+    otherwise the QP is solved and the result differs from the nominal input where a row binds."""
     cbf = CbfFilter(2)
     p = np.array([[0.0, 0.0], [0.5, 0.0]])  # 0.5 m apart: inside the barrier's reach
     v = np.array([[0.3, 0.0], [-0.3, 0.0]])  # closing at 0.6 m/s
     u_nom = np.array([[0.9, 0.0], [-0.2, 0.1]])  # robot 0 beyond the 0.5 m/s² box, both closing
     u = cbf.filter(p, v, u_nom)
-    assert cbf.exact_count == 0  # the closing pair binds: solved by OSQP
+    assert cbf.exact_count == 0 and cbf.active_set_count == 1  # the closing pair binds: solved
     ci, cj, b, _ = cbf.constraints(p, v, np.ones(2, bool))
     assert float(ci[0] @ u[0] + cj[0] @ u[1]) <= b[0] + 1e-5
     assert u[0, 0] < u_nom[0, 0] and u[1, 0] > u_nom[1, 0]  # both pushed apart
@@ -244,3 +245,34 @@ def test_barrier_is_smooth_at_the_margin_and_pushes_back_from_inside() -> None:
     flips = sum(1 for (_, a), (_, b) in itertools.pairwise(seen) if a * b < 0 and abs(a - b) > 0.3)
     assert flips <= 4  # no banging between "push away" and "free"
     assert seen[-1][0] >= d_safe - 0.005  # back out to the margin
+
+
+def test_cbf_active_set_is_the_qp_optimum() -> None:
+    """Where pair rows bind, the exact active-set answer meets every row and the box, and a tight OSQP
+    solve of the same QP agrees with it (six robots swapping places, 60 states from the run)."""
+    rng = np.random.default_rng(11)
+    n = 6
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    p = 1.2 * np.stack([np.cos(th), np.sin(th)], axis=1) + rng.normal(0.0, 0.02, (n, 2))
+    goal, v = -p.copy(), np.zeros((n, 2))
+    exact = CbfFilter(n)
+    tight = CbfFilter(n, CbfSettings(solver="osqp", eps_abs=1e-10, eps_rel=1e-10, max_iter=200000))
+    compared = 0
+    for step in range(600):
+        u_nom = np.clip(1.0 * (goal - p) - 1.5 * v, -U_MAX, U_MAX)
+        before = exact.active_set_count
+        u = exact.filter(p, v, u_nom)
+        if exact.active_set_count > before and step % 5 == 0:
+            ci, cj, b, _ = exact.constraints(p, v, np.ones(n, bool))
+            lhs = np.einsum("ij,ij->i", ci, u[exact._pi]) + np.einsum("ij,ij->i", cj, u[exact._pj])
+            assert np.all(lhs <= b + 1e-9) and np.all(np.abs(u) <= CbfSettings().accel_max_mps2 + 1e-12)
+            np.testing.assert_allclose(u, tight.filter(p, v, u_nom), atol=2e-5)
+            compared += 1
+        p, v = p + v * DT_S + 0.5 * u * DT_S**2, v + u * DT_S
+    assert compared >= 20 and exact.fallback_count == 0
+    assert exact.active_set_iterations > 0
+
+
+def test_cbf_solver_setting_is_validated() -> None:
+    with pytest.raises(ValueError, match="CbfSettings.solver"):
+        CbfSettings(solver="qp")
