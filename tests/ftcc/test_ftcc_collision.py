@@ -274,5 +274,5 @@ def test_cbf_active_set_is_the_qp_optimum() -> None:
 
 
 def test_cbf_solver_setting_is_validated() -> None:
-    with pytest.raises(ValueError, match="CbfSettings.solver"):
+    with pytest.raises(ValueError, match=r"CbfSettings\.solver"):
         CbfSettings(solver="qp")
