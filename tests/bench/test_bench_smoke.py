@@ -44,10 +44,10 @@ def test_optimised_parts_agree_with_the_naive_ones(numpy_paths: bool, monkeypatc
     pairs = suite.bench_components([2, 7], n=10)
     parts = {p.part for p in pairs}
     assert {"quadrotor physics, 5 steps", "unicycle physics, 5 steps", "mocap frame", "pose tracker update"} <= parts
-    assert "MPC solve (saturated)" in parts
+    assert "MPC solve (saturated)" in parts and "CBF filter (rows binding)" in parts
     for p in pairs:
         assert p.fast.n > 0 and p.naive.n > 0
-        if p.part.startswith("MPC solve"):
+        if p.part.startswith(("MPC solve", "CBF filter")):
             # exact optimum vs OSQP's ADMM stopped at eps_abs 1e-4: within its tolerance, not to rounding
             assert 0.0 < p.agree < 2e-3, (p.part, p.size, p.agree)
         elif not math.isnan(p.agree):

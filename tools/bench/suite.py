@@ -253,7 +253,54 @@ def bench_components(sizes: Sequence[int], n: int) -> list[Pair]:
         pairs.append(_pair("pose tracker update", f"{m + 1} bodies", track_fast, track_naive, n, track_agree, path))
 
     pairs += bench_mpc(sizes, n)
+    pairs += bench_cbf([m for m in sizes if m >= 2], n)
     pairs += bench_runlog(n)
+    return pairs
+
+
+def _cbf_states(m: int, count: int, seed: int = 9) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``count`` CBF filter inputs (positions, velocities, nominal inputs) of ``m`` robots on a circle with
+    neighbours 0.6 m apart, closing on their neighbours (pair rows bind: the QP is solved)."""
+    from ground_station.ftcc.collision import CbfSettings
+
+    rng = np.random.default_rng(seed)
+    radius = 0.6 * m / (2 * math.pi) if m > 2 else 0.3
+    umax = CbfSettings().accel_max_mps2
+    out = []
+    for _ in range(count):
+        th = np.linspace(0.0, 2 * math.pi, m, endpoint=False) + rng.normal(0.0, 0.02, m)
+        p = radius * np.stack([np.cos(th), np.sin(th)], axis=1)
+        v = -0.2 * p / max(radius, 1e-9) + rng.normal(0.0, 0.05, (m, 2))
+        u = np.clip(-p + rng.normal(0.0, 0.3, (m, 2)), -umax, umax)
+        out.append((p, v, u))
+    return out
+
+
+def bench_cbf(sizes: Sequence[int], n: int) -> list[Pair]:
+    """The CBF safety filter where pair rows bind: the exact active-set solve (the program) beside OSQP
+    warm-started (the previous program, eps 1e-6), cycling through the same states; *agree* in m/s²."""
+    from ground_station.ftcc.collision import CbfFilter, CbfSettings
+
+    pairs = []
+    for m in sizes:
+        states = _cbf_states(m, 20)
+        exact, admm = CbfFilter(m), CbfFilter(m, CbfSettings(solver="osqp"))
+        it_a, it_b = itertools.cycle(states), itertools.cycle(states)
+
+        def run_exact(f: CbfFilter = exact, it: Any = it_a) -> None:
+            f.filter(*next(it))
+
+        def run_admm(f: CbfFilter = admm, it: Any = it_b) -> None:
+            f.filter(*next(it))
+
+        def agree(states: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = states, m: int = m) -> float:
+            a, b = CbfFilter(m), CbfFilter(m, CbfSettings(solver="osqp"))
+            return float(max(np.abs(a.filter(*st) - b.filter(*st)).max() for st in states))
+
+        pairs.append(
+            _pair("CBF filter (rows binding)", f"{m} UGV", run_exact, run_admm, max(20, n // 10), agree,
+                  "exact active set (compiled) vs OSQP warm-started")
+        )  # fmt: skip
     return pairs
 
 
