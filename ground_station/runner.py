@@ -268,7 +268,7 @@ class ExperimentRunner:
         self._slowest: list[tuple[float, float, int, float]] = [(-1.0, 0.0, -1, 0.0)] * 10
         # Inside a tick, log records wait here until every command is out (then they are written):
         # the commands never wait for the log. None outside a tick (records are written at once).
-        self._deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame]] | None = None
+        self._deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame | Command]] | None = None
         self._pending_record: tuple[Any, ...] | None = None
         self._commands_out: tuple[float, float] = (0.0, 0.0)  # (wall, clock) time the last command left
         self.lateness_ms = array("f")
@@ -356,6 +356,13 @@ class ExperimentRunner:
             return
         if not self.shadow:
             tr.send(cmd)
+        if self._deferred is not None:  # inside a tick: accounted for and logged once its commands are out
+            self._deferred.append(("", "", cmd.t_s, cmd))
+        else:
+            self._account(cmd)
+
+    def _account(self, cmd: Command) -> None:
+        """A sent command: the extremes seen, the status line and its log record."""
         if self.show_status:
             self.last_command[cmd.vehicle] = _describe(cmd)
         t = cmd.t_s
@@ -676,7 +683,7 @@ class ExperimentRunner:
         figures) are written after the last command has been handed to the transports
         (:attr:`_commands_out`), and also if the tick fails half-way.
         """
-        deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame]] = []
+        deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame | Command]] = []
         self._deferred = deferred
         try:
             deferred.append(("/tick", "gs.Tick", now, {"k": k, "t_s": now}))
@@ -707,8 +714,10 @@ class ExperimentRunner:
             for topic, schema, t_s, payload in deferred:
                 if isinstance(payload, MocapFrame):
                     log_bytes(topic, schema, t_s, mocap_json(payload))
-                else:
+                elif isinstance(payload, dict):
                     log_(topic, schema, t_s, payload)
+                else:  # a command the tick sent, in its place among the records
+                    self._account(payload)
             rec, self._pending_record = self._pending_record, None
             if rec is not None:
                 self._record(*rec)
