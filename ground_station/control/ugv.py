@@ -182,7 +182,12 @@ def double_integrator_zoh(dt_s: float) -> tuple[FloatArray, FloatArray]:
 
 
 class FormationMpc:
-    """Batched condensed MPC for up to ``n_max`` robots, one OSQP problem for all.
+    """Batched condensed MPC for up to ``n_max`` robots: one solve for all of them per tick.
+
+    Solvers (``settings.solver``): ``"active_set"`` (default) solves the 2n independent blocks
+    below exactly, in one compiled call (:func:`ground_station.control.kernels.formation_tick`, the
+    dual active-set method of :mod:`ground_station.control.dense_qp`); ``"osqp"`` solves the batched
+    problem with OSQP, warm-started (what the rest of this docstring's OSQP notes are about).
 
     Per robot and axis (state s = [p, ṗ], input a = p̈), the prediction over the horizon is
     S = Φ s0 + Γ U with U the Nc free inputs (held after Nc). The QP per 1-D block is
