@@ -217,7 +217,7 @@ class CanTransport(Transport):
                 continue
             if isinstance(report, Heartbeat):
                 self.liveness.beat(now)
-            out.append(replace(report, t_s=now))
+            out.append(report if report.t_s == now else replace(report, t_s=now))  # decoded at `now` already
         self._heartbeat_if_due(now)
         self.liveness.update(now, present=self.port.connected)
         if self._log is not None:
