@@ -47,7 +47,7 @@ def _parts() -> list[tuple[int, Any, str, str]]:
         (2, coordinator.TeamCoordinator, "control_tick", "coordinator: supervisor, re-planner, impedance"),
         (2, coordinator.TeamCoordinator, "leader_reference", "leader reference (re-planned)"),
         (2, runner.ugvc, "ugv_control_step", "followers: MPC + CBF filter + FL + wheels"),
-        (3, ugv.FormationMpc, "solve", "MPC solve (exact shortcut or OSQP)"),
+        (3, ugv.FormationMpc, "solve", "MPC solve (active set, or OSQP if configured)"),
         (2, runner.uavc, "outer_step", "leader outer loop (LQR x/y)"),
         (1, runner.uavc, "inner_step", "leader inner loop (SMC)"),
         (1, estimation.PoseTracker, "update", "pose tracker"),
