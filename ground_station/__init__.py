@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import tempfile
 from pathlib import Path
 
 _KERNEL_SOURCES = ("control/dense_qp.py", "control/kernels.py", "ftcc/kernels.py")
@@ -25,7 +26,11 @@ def _numba_cache_dir() -> Path:
             h.update((here / rel).read_bytes())
         except OSError:
             h.update(rel.encode())
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    try:
+        home_cache = Path.home() / ".cache"
+    except RuntimeError:  # no home directory (some service accounts)
+        home_cache = Path(tempfile.gettempdir())
+    base = Path(os.environ.get("XDG_CACHE_HOME") or home_cache)
     return base / "ftcc-ground-station" / "numba" / h.hexdigest()[:16]
 
 

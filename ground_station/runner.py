@@ -72,8 +72,10 @@ class PreflightRefused(RuntimeError):
     """Preflight said no-go (or the operator declined); the message is the go/no-go table."""
 
 
-def wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
+def wrap_deg(a: np.ndarray) -> np.ndarray:
+    """Angles in degrees wrapped to [−180, 180)."""
+    out: np.ndarray = (a + 180.0) % 360.0 - 180.0
+    return out
 
 
 class Series:
@@ -609,7 +611,7 @@ class ExperimentRunner:
             px, py = pos[:, 0], pos[:, 1]
             dx, dy = px - lead.pos_m[0], py - lead.pos_m[1]
             dist = np.hypot(dx, dy).tolist()
-            ang = (((np.degrees(np.arctan2(dy, dx) - yaw) + 180.0) % 360.0 - 180.0) % 360.0).tolist()
+            ang = (wrap_deg(np.degrees(np.arctan2(dy, dx) - yaw)) % 360.0).tolist()
             err = np.hypot(px - slot_pos[:, 0], py - slot_pos[:, 1]).tolist()
             speed = np.hypot(vel[:, 0], vel[:, 1]).tolist()
             pxs, pys, vxs, vys = px.tolist(), py.tolist(), vel[:, 0].tolist(), vel[:, 1].tolist()

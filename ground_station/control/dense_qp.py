@@ -23,7 +23,7 @@ Rows are given padded-sparse (:func:`padded`): ``cols``/``vals`` (m, w) hold eac
 (unused slots: value 0), for A and for G = A H⁻¹ (row i of G is (H⁻¹aᵢ)ᵀ; G = A when H = I), so a
 dense 5-column block and a 200-variable sparse filter run the same code.
 
-Written for numba (compiled once, cached next to this file); with ``NUMBA_DISABLE_JIT=1`` the same
+Written for numba (compiled once, cached: see ``ground_station/__init__.py``); with ``NUMBA_DISABLE_JIT=1`` the same
 code runs as plain Python.
 
 Multipliers follow OSQP's convention: ``H x + q + Aᵀ y = 0``, ``y_i ≥ 0`` where the upper bound is
@@ -45,6 +45,8 @@ SOLVED: Final = 0
 INFEASIBLE: Final = 1
 MAX_ITER: Final = 2
 STATUS_TEXT: Final = {SOLVED: "solved", INFEASIBLE: "primal infeasible", MAX_ITER: "maximum iterations reached"}
+SOLVERS: Final = ("active_set", "osqp")
+"""The QP solvers the MPC and the CBF filter can be set to: this module's exact method, or OSQP."""
 
 Workspace = tuple[IntArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
 
@@ -120,6 +122,10 @@ def _step_dirs(  # pragma: no cover - compiled
             z[gcols[p, b]] += psign * gvals[p, b]
     if k == 0:
         return
+    # The dense and sparse cases are spelled out here and in solve_one's scan rather than through the
+    # small helpers (_gram, _row_dot_x): numba does not inline those calls, and through them the
+    # saturated 1 + 100 MPC tick took 1.7–3.0 ms instead of 0.83 ms (kernels.formation_tick timed by an
+    # exploratory script, 2026-12-15).
     for j in range(k):
         if dense:
             r[j] = wsign[j] * psign * aga[wrows[j], p]
@@ -260,6 +266,17 @@ def solve_one(  # pragma: no cover - compiled
     return status, iters
 
 
+@njit(cache=True)
+def unconstrained(hinv: FloatArray, q: FloatArray, x0: FloatArray) -> None:  # pragma: no cover - compiled
+    """The unconstrained minimiser x₀ = −H⁻¹q into ``x0`` (n,)."""
+    n = hinv.shape[0]
+    for i in range(n):
+        e = 0.0
+        for j in range(n):
+            e -= hinv[i, j] * q[j]
+        x0[i] = e
+
+
 def padded(dense: FloatArray) -> tuple[IntArray, FloatArray]:
     """``(cols, vals)`` of a dense matrix's rows: every column of every row (width n)."""
     m, n = dense.shape
@@ -281,11 +298,7 @@ def solve_blocks(  # pragma: no cover - compiled
     ws = workspace(n, lo.shape[1])
     x0 = np.empty(n)
     for b in range(q.shape[0]):
-        for i in range(n):
-            e = 0.0
-            for j in range(n):
-                e -= hinv[i, j] * q[b, j]
-            x0[i] = e
+        unconstrained(hinv, q[b], x0)
         s, it = solve_one(acols, avals, gcols, gvals, aga, x0, lo[b], hi[b], max_iter, x[b], y[b], ws)
         status[b] = s
         iters[b] = it

@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .dense_qp import SOLVED, FloatArray, IntArray, solve_one, workspace
+from .dense_qp import SOLVED, FloatArray, IntArray, solve_one, unconstrained, workspace
 
 
 @njit(cache=True)
@@ -126,11 +126,7 @@ def formation_tick(  # pragma: no cover - compiled
         v0[1] = z[j, 3]
         block_bounds(v0, umax, vmax, dt, nc, lo, hi)
         for axis in range(2):
-            for i in range(nc):
-                e = 0.0
-                for c in range(nc):
-                    e -= hinv[i, c] * q[axis, c]
-                x0[i] = e
+            unconstrained(hinv, q[axis], x0)
             st, it = solve_one(acols, avals, gcols, gvals, aga, x0, lo[axis], hi[axis], max_iter, x, y, ws)
             iters[j] += it
             if st != SOLVED:

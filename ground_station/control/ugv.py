@@ -68,7 +68,7 @@ _USABLE = {
 
 # =========================================================================== MPC
 
-SOLVERS = ("active_set", "osqp")
+SOLVERS = dense_qp.SOLVERS
 _SOLVED_VAL = int(osqp.SolverStatus.OSQP_SOLVED)
 
 
@@ -267,11 +267,11 @@ class FormationMpc:
         self._ncon_block = nc + np_  # Nc input rows, Np velocity rows
         a_dense = np.ascontiguousarray(np.vstack([np.eye(nc), self._count]))
         self._a_block = sp.csc_matrix(a_dense)
-        self._hinv: FloatArray = np.ascontiguousarray(np.linalg.inv(h))
-        self._hinv = 0.5 * (self._hinv + self._hinv.T)
-        self._rows = dense_qp.dense_rows(self._hinv, a_dense)  # A and A H⁻¹, padded-sparse
+        hinv = np.linalg.inv(h)
+        self._hinv: FloatArray = np.ascontiguousarray(0.5 * (hinv + hinv.T))
+        self._rows = dense_qp.dense_rows(self._hinv, a_dense)  # A, A H⁻¹ (padded-sparse) and A H⁻¹ Aᵀ
         # U_free = q @ (−H⁻¹) (H symmetric)
-        self._neg_hinv: FloatArray = np.asarray(-np.linalg.inv(h), dtype=np.float64)
+        self._neg_hinv: FloatArray = -self._hinv
         # q of both axes of a robot straight from its z0 (4,) and flattened reference (4·Np,):
         # q = z0 @ M + ref @ N, (2·Nc,) = [x block, y block]; the same numbers as the block layout below.
         qg = self._qbar_gam  # (2Np, Nc): rows p1, v1, p2, v2, …

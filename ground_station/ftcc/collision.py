@@ -42,6 +42,7 @@ import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from ..control import dense_qp
 from . import kernels
 
 FloatArray = NDArray[np.float64]
@@ -275,8 +276,8 @@ class CbfSettings:
             raise ValueError("braking_accel_mps2 must not exceed accel_max_mps2")
         if self.max_iter < 1:
             raise ValueError("max_iter must be >= 1")
-        if self.solver not in ("active_set", "osqp"):
-            raise ValueError(f"CbfSettings.solver must be active_set or osqp, got {self.solver!r}")
+        if self.solver not in dense_qp.SOLVERS:
+            raise ValueError(f"CbfSettings.solver must be one of {', '.join(dense_qp.SOLVERS)}, got {self.solver!r}")
 
 
 class CbfFilter:
@@ -288,7 +289,7 @@ class CbfFilter:
     dual active-set method (``settings.solver == "active_set"``, ``active_set_count``), or by OSQP:
     its problem (all n(n−1)/2 pair rows + 2n box rows) is set up once, each call updates the vectors
     and matrix values and warm-starts it. Not thread-safe (it owns the solver).
-    ``last_status`` is OSQP's status of the last solve, ``fallback_count`` the number of calls
+    ``last_status`` is the status of the last solve (OSQP's words), ``fallback_count`` the number of calls
     that had to brake because the QP was not solved.
     """
 
@@ -400,7 +401,7 @@ class CbfFilter:
                 u0, act, self._pi, self._pj, ci, cj, b, float(s.accel_max_mps2), int(s.max_iter), x_as
             )
             self.active_set_iterations += iters
-            if status == 0:  # dense_qp.SOLVED: the QP's optimum; otherwise OSQP below
+            if status == dense_qp.SOLVED:  # the QP's optimum; otherwise OSQP below
                 self.last_status = "solved"
                 self.active_set_count += 1
                 u_act = np.clip(x_as, -s.accel_max_mps2, s.accel_max_mps2)  # rounding only
