@@ -34,6 +34,7 @@ from can.interfaces.socketcand.socketcand import (
     convert_ascii_message_to_can_message,
     convert_can_message_to_ascii_message,
 )
+from can.typechecking import CanFilters
 
 from ground_station.clock import Clock
 
@@ -98,7 +99,9 @@ class SocketcandClient(can.BusABC):
         self._frames: deque[can.Message] = deque()
         self._failed = ""  # why the connection is unusable ("" while it works)
         self.unparsed = 0  # elements that were neither a frame nor a known reply
-        super().__init__(channel=channel, **kwargs)
+        self.filtered = 0  # frames the filters refused (read from the id, never converted)
+        self._id_filters: tuple[tuple[int, int, bool | None], ...] | None = None
+        super().__init__(channel=channel, **kwargs)  # applies ``can_filters`` (_apply_filters)
 
     # ------------------------------------------------------------------ handshake
 
@@ -128,6 +131,34 @@ class SocketcandClient(can.BusABC):
             raise can.CanInitializationError(f"{self.channel_info}: expected {reply!r}, got {got!r}")
 
     # ------------------------------------------------------------------ running
+
+    def _apply_filters(self, filters: CanFilters | None) -> None:
+        """The "hardware" filters of python-can's ``can_filters``: applied to a frame's id as the
+        daemon writes it, before the frame is converted (a shared bus carries every node's frames
+        and the other connections' commands). Error frames always pass."""
+        if not filters:
+            self._id_filters = None
+            return
+        self._id_filters = tuple(
+            (int(f["can_id"]), int(f["can_mask"]), f.get("extended"))
+            for f in filters
+        )
+
+    def _accepts(self, token: str) -> bool:
+        """Whether a ``< frame ID … >`` element passes the filters (same rule as ``BusABC._matches_filters``)."""
+        filters = self._id_filters
+        if filters is None:
+            return True
+        try:
+            text = token[8 : token.index(" ", 8)]
+            can_id, ext = int(text, 16), len(text) != 3
+        except ValueError:
+            return True  # malformed: let the conversion count it
+        for fid, mask, fext in filters:
+            if (fext is None or fext == ext) and (fid ^ can_id) & mask == 0:
+                return True
+        self.filtered += 1
+        return False
 
     def _fail(self, why: str) -> can.CanOperationError:
         self._failed = self._failed or why
@@ -164,6 +195,8 @@ class SocketcandClient(can.BusABC):
             token = rx[start : end + 1].decode("ascii", errors="replace")
             del rx[: end + 1]
             msg: can.Message | None = None
+            if token.startswith("< frame ") and not self._accepts(token):
+                continue
             if token.startswith(("< frame ", "< error ")):
                 try:
                     msg = convert_ascii_message_to_can_message(token)
@@ -183,7 +216,7 @@ class SocketcandClient(can.BusABC):
             self._read_available()
             self._flush()
         if self._frames:
-            return self._frames.popleft(), False
+            return self._frames.popleft(), self._id_filters is not None
         if self._failed:
             raise can.CanOperationError(f"{self.channel_info}: {self._failed}")
         return None, False
@@ -278,7 +311,8 @@ class CanPort:
         self.retry_min_s = retry_min_s
         self.retry_max_s = retry_max_s
         self.log: FrameLog | None = None
-        self.ignored = 0  # well-formed frames for other nodes, error and remote frames
+        self._ignored = 0  # frames that reached receive() and were not this node's
+        self._filtered_closed = 0  # frames the filters of earlier (lost) connections refused
         self._bus: can.BusABC | None = None
         self._down_since: float | None = None
         self._closed = False
@@ -294,6 +328,12 @@ class CanPort:
     @property
     def connected(self) -> bool:
         return self._bus is not None or self._ready is not None
+
+    @property
+    def ignored(self) -> int:
+        """Frames for other nodes (those the bus's filters refused, where it counts them: socketcand),
+        error and remote frames."""
+        return self._ignored + self._filtered_closed + int(getattr(self._bus, "filtered", 0))
 
     # ------------------------------------------------------------------ lifetime
 
@@ -336,6 +376,7 @@ class CanPort:
 
     def _lost(self, why: str) -> None:
         bus, self._bus = self._bus, None
+        self._filtered_closed += int(getattr(bus, "filtered", 0))
         if bus is not None:
             with contextlib.suppress(can.CanError, OSError):
                 bus.shutdown()
@@ -431,7 +472,7 @@ class CanPort:
                 break
             frame = from_message(msg)
             if msg.is_error_frame or msg.is_remote_frame or not accept(frame):
-                self.ignored += 1
+                self._ignored += 1
                 continue
             if self.log is not None:
                 self.log.write(to_message(frame, now, self.channel, is_rx=True))  # run clock, not the bus's

@@ -154,6 +154,9 @@ class CanCodec(Codec):
         self.node = 1 + ctx.index if node is None else node
         if not 1 <= self.node <= 15:
             raise ValueError(f"CAN node id {self.node} for {ctx.vehicle} must be in 1..15")
+        # the (standard) ids this node's two ends take from the bus: the predicates and the bus filters
+        self.downlink_ids = frozenset([*(fn | self.node for fn in DOWNLINK_IDS), ID_STOP | BROADCAST_NODE])
+        self.uplink_ids = frozenset(fn | self.node for fn in UPLINK_IDS)
         self.db = load_dbc(dbc)
         self._msgs: dict[int, Message] = {m.frame_id: m for m in self.db.messages}
         for base in (*DOWNLINK_IDS, *UPLINK_IDS):
@@ -295,12 +298,10 @@ class CanCodec(Codec):
         raise DecodeError(f"can: 0x{frame.arbitration_id:03X} is not an uplink frame")
 
     def is_downlink_for_me(self, frame: CanFrame) -> bool:
-        if frame.is_extended_id or frame.function not in DOWNLINK_IDS:
-            return False
-        return frame.node == self.node or (frame.function == ID_STOP and frame.node == BROADCAST_NODE)
+        return not frame.is_extended_id and frame.arbitration_id in self.downlink_ids
 
     def is_uplink_from_me(self, frame: CanFrame) -> bool:
-        return not frame.is_extended_id and frame.function in UPLINK_IDS and frame.node == self.node
+        return not frame.is_extended_id and frame.arbitration_id in self.uplink_ids
 
     # --------------------------------------------------------------------------- Codec (bytes)
 

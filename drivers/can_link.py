@@ -20,11 +20,12 @@ format (python-can's CanutilsLogWriter; time = run clock), readable by ``can.Log
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import can
+from can.typechecking import CanFilter
 
 from ground_station.clock import Clock
 from ground_station.messages import Heartbeat, LinkCommand, LinkReport
@@ -83,19 +84,33 @@ class CanOptions:
         """A socketcand connection is reopened when it fails (a kernel or virtual bus has no connection)."""
         return self.interface == "socketcand"
 
-    def open_bus(self) -> can.BusABC:
+    def open_bus(self, accept_ids: Collection[int] = ()) -> can.BusABC:
         """Open the bus; a socketcand daemon that is not there or does not answer fails within
-        :data:`drivers.can_bus.CONNECT_TIMEOUT_S`."""
+        :data:`drivers.can_bus.CONNECT_TIMEOUT_S`.
+
+        Over socketcand the connection takes only the standard ids ``accept_ids`` (all if empty):
+        python-can's ``can_filters``, applied by :class:`SocketcandClient` to a frame's id before it
+        converts the frame, and counted. Kernel and virtual buses get no filters: their refusals
+        would not be counted, and :meth:`CanPort.receive` counts every foreign frame it drops."""
         if self.interface == "socketcand":
             assert self.port is not None
-            return SocketcandClient(channel=self.channel, host=self.host, port=self.port)
+            filters = [CanFilter(can_id=i, can_mask=0x7FF, extended=False) for i in sorted(accept_ids)]
+            return SocketcandClient(channel=self.channel, host=self.host, port=self.port, can_filters=filters or None)
         return can.Bus(interface=self.interface, channel=self.channel)
 
     def make_port(
-        self, name: str, stats: LinkStats, clock: Clock | None, on_event: Callable[[LinkEvent], None] | None = None
+        self,
+        name: str,
+        stats: LinkStats,
+        clock: Clock | None,
+        on_event: Callable[[LinkEvent], None] | None = None,
+        accept_ids: Collection[int] = (),
     ) -> CanPort:
-        """This node's :class:`~drivers.can_bus.CanPort` on the bus (not yet open)."""
-        return CanPort(name, self.open_bus, self.channel, stats, clock, reconnect=self.reconnects, on_event=on_event)
+        """This node's :class:`~drivers.can_bus.CanPort` on the bus (not yet open), taking ``accept_ids``."""
+        ids = frozenset(accept_ids)
+        return CanPort(
+            name, lambda: self.open_bus(ids), self.channel, stats, clock, reconnect=self.reconnects, on_event=on_event
+        )
 
 
 # ------------------------------------------------------------------------------------------ log
@@ -149,7 +164,9 @@ class CanTransport(Transport):
         except ValueError as exc:
             raise DriverUrlError(f"{url.raw!r}: {exc}") from exc
         self.liveness = Liveness(f"can[{vehicle}]", self.options.heartbeat_s, self.options.lost_after)
-        self.port = self.options.make_port(f"can[{vehicle}]", self.stats, ctx.clock, self._on_link_event)
+        self.port = self.options.make_port(
+            f"can[{vehicle}]", self.stats, ctx.clock, self._on_link_event, accept_ids=self.codec.uplink_ids
+        )
         self._log: CanLog | None = None
         self._next_heartbeat_s = 0.0
         self._hb_seq = 0

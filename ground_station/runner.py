@@ -3,11 +3,13 @@
 One tick at the UAV inner rate (``controller.rate_hz × controller.uav_inner_multiple``):
 
 1. lockstep only: the simulated world advances one inner period (physics, then mocap sampling);
-2. the newest mocap frame updates the pose tracker; vehicle reports are drained from the transports;
+2. the newest mocap frame updates the pose tracker;
 3. every ``uav_inner_multiple``-th tick (the control tick, ``controller.rate_hz``): the leader's
    reference, the LQR outer loop, the followers' slot references, the batched MPC → FL → wheel
    setpoints, sent to each UGV;
-4. every tick: the UAV inner SMC → four PWM, sent to the UAV.
+4. every tick: the UAV inner SMC → four PWM, sent to the UAV;
+5. after the commands: vehicle reports are drained from the transports (FDD reports, heartbeats:
+   the supervisor's state for the next control tick), then the tick's log records are written.
 
 Commands are clamped to the configured limits once more just before they are sent; on exit, on
 error and on interrupt every vehicle gets a :class:`~ground_station.messages.StopCommand`.
@@ -676,7 +678,7 @@ class ExperimentRunner:
         return self._fcols
 
     def _tick(self, k: int, now: float) -> MocapFrame | None:
-        """Everything one tick does after its time has come: mocap, reports, controllers, commands.
+        """Everything one tick does after its time has come: mocap, controllers, commands, then reports.
 
         Inputs are logged so that :mod:`ground_station.replay` can feed the same tick the same data:
         ``/tick`` (k, t), ``/mocap`` (every frame consumed) and ``/reports/<vehicle>``.
@@ -697,7 +699,6 @@ class ExperimentRunner:
                 deferred.append(("/mocap", "gs.MocapFrame", now, frame))  # encoded after the commands
                 if self.forward and k % self.multiple == 0 and not self.shadow:
                     self._forward_mocap(now, frame)
-            self._drain_reports(now)
             if not self.tracker.all_seen():
                 # No pose yet for some vehicle: nothing may move (idle motors, wheels at zero).
                 self._hold_before_first_pose(now)
@@ -710,6 +711,10 @@ class ExperimentRunner:
                     )
                     self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
             self._commands_out = (self.wall.now(), self.clock.now())
+            # Reports (FDD, heartbeats, acks) after the commands: decoding them is off the path from
+            # a mocap frame to its commands; what they change (supervisor, liveness) acts from the
+            # next tick on, the next control tick for the supervisor's decisions.
+            self._drain_reports(now)
         finally:
             self._deferred = None
             log_, log_bytes = self.log.log, self.log.log_bytes

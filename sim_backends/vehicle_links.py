@@ -255,7 +255,7 @@ class CanVehiclePort:
         self.gs_liveness = Liveness(f"can-vehicle[{vehicle}]", o.heartbeat_s, o.lost_after)
         self.gs_liveness.start(_now(clock))
         self.gcs_heartbeats = 0
-        self.port = o.make_port(f"can-vehicle[{vehicle}]", self.stats, clock)
+        self.port = o.make_port(f"can-vehicle[{vehicle}]", self.stats, clock, accept_ids=self.codec.downlink_ids)
         try:
             self.port.open()
         except DriverError as exc:
