@@ -139,10 +139,7 @@ class SocketcandClient(can.BusABC):
         if not filters:
             self._id_filters = None
             return
-        self._id_filters = tuple(
-            (int(f["can_id"]), int(f["can_mask"]), f.get("extended"))
-            for f in filters
-        )
+        self._id_filters = tuple((int(f["can_id"]), int(f["can_mask"]), f.get("extended")) for f in filters)
 
     def _accepts(self, token: str) -> bool:
         """Whether a ``< frame ID … >`` element passes the filters (same rule as ``BusABC._matches_filters``)."""

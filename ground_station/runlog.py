@@ -114,6 +114,12 @@ DEFAULT_CHUNK_SIZE = 16 * 1024
 """Bytes of messages per MCAP chunk: a crash loses at most the chunk in progress (≈ 80 ms of the paper
 experiment's log). Measured per-message cost at 4 / 16 / 64 KiB: see ``docs/benchmarks.md``."""
 
+SPILL_ENTRIES = 32 * 1024
+"""Chunk-index integers (8 bytes each) a :class:`McapWriter` with ``index_spill`` keeps before handing
+them to its spill file: 256 KiB, ≈ 250 chunks of a 1 + 6 run (≈ 5 s of its log)."""
+INDEX_SPILL_NAME = "log.mcap.chunk-index"
+"""The run's spill file of chunk indexes, beside ``log.mcap``; removed when the summary is written."""
+
 LIBRARY = "ftcc-ground-station"
 
 # Message record: opcode (1), record length (8), channel id (2), sequence (4), log time (8), publish time (8).
@@ -141,9 +147,24 @@ class McapWriter:
     :param chunk_size: a chunk is completed as soon as its records reach this many bytes.
     """
 
-    def __init__(self, stream: IO[bytes] | BackgroundWriter, chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+    def __init__(
+        self,
+        stream: IO[bytes] | BackgroundWriter,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        index_spill: Path | None = None,
+        spill_entries: int = SPILL_ENTRIES,
+    ) -> None:
         if chunk_size <= 0:
             raise ValueError("chunk_size must be > 0")
+        if spill_entries <= 0:
+            raise ValueError("spill_entries must be > 0")
+        # The summary's chunk indexes grow with the run (≈ 1 KiB a chunk with 60 channels: 1.4 MiB a
+        # minute of a 1 + 6 real-time run, measured with memray). With ``index_spill`` they are handed
+        # to that file (a background writer) whenever ``spill_entries`` integers have gathered, and
+        # read back, a batch at a time, when the summary is written: memory stays flat.
+        self._spill_path = index_spill
+        self._spill: BackgroundWriter | None = None
+        self._spill_entries = spill_entries
         self._stream = stream
         self._chunk_size = chunk_size
         self._offset = 0  # bytes written to the stream so far
@@ -245,6 +266,8 @@ class McapWriter:
         packed.extend((start, end, chunk_offset, len(chunk), len(blob) - len(chunk), len(data), len(offsets)))
         for channel_id, offset in offsets.items():
             packed.extend((channel_id, offset))
+        if self._spill_path is not None and len(packed) >= self._spill_entries:
+            self._spill_index()
         self._chunk_count += 1
         if self.message_count == 0:
             self._start_ns, self._end_ns = start, end
@@ -255,8 +278,30 @@ class McapWriter:
         self._index = {}
         self._chunk_messages = 0
 
-    def _chunk_index_records(self) -> Iterator[ChunkIndex]:
-        packed, i = self._chunk_index, 0
+    def _spill_index(self) -> None:
+        """Hand the gathered chunk indexes to the spill file: a batch is its length (u64), then its integers."""
+        if self._spill is None:
+            assert self._spill_path is not None
+            self._spill = BackgroundWriter(self._spill_path, "wb")
+        packed = self._chunk_index
+        self._spill.write(struct.pack("<Q", len(packed)) + packed.tobytes())
+        self._chunk_index = array("Q")
+
+    def _index_batches(self) -> Iterator[array[int]]:
+        """The chunk indexes in order, a batch at a time: the spilled ones (read back), then the rest."""
+        if self._spill is not None:
+            self._spill.close()  # everything written
+            assert self._spill_path is not None
+            with open(self._spill_path, "rb") as f:
+                while head := f.read(8):
+                    (n,) = struct.unpack("<Q", head)
+                    batch = array("Q")
+                    batch.frombytes(f.read(8 * n))
+                    yield batch
+        yield self._chunk_index
+
+    def _chunk_index_records(self, packed: array[int]) -> Iterator[ChunkIndex]:
+        i = 0
         while i < len(packed):
             start, end, offset, length, index_length, size, n = packed[i : i + 7]
             pairs = packed[i + 7 : i + 7 + 2 * n]
@@ -286,19 +331,29 @@ class McapWriter:
         DataEnd(data_section_crc=0).write(rb)
         self._write(rb.end())
         summary_start = self._offset
-        sb = RecordBuilder()
+        # The summary is written as it is built (its chunk indexes a batch at a time), its CRC on the way.
+        written, crc = 0, 0
         groups: list[SummaryOffset] = []
 
-        def group(opcode: int, records: list[Any]) -> None:
-            begin = sb.count
+        def emit(records: Iterable[Any]) -> None:
+            nonlocal written, crc
+            rb = RecordBuilder()
             for r in records:
-                r.write(sb)
-            groups.append(
-                SummaryOffset(group_opcode=opcode, group_start=summary_start + begin, group_length=sb.count - begin)
-            )
+                r.write(rb)
+            data = rb.end()
+            crc = zlib.crc32(data, crc)
+            written += len(data)
+            self._write(data)
 
-        group(Opcode.SCHEMA, list(self._schemas))
-        group(Opcode.CHANNEL, list(self._channels))
+        def group(opcode: int, batches: Iterable[Iterable[Any]]) -> None:
+            begin = written
+            for records in batches:
+                emit(records)
+            start, length = summary_start + begin, written - begin
+            groups.append(SummaryOffset(group_opcode=opcode, group_start=start, group_length=length))
+
+        group(Opcode.SCHEMA, [self._schemas])
+        group(Opcode.CHANNEL, [self._channels])
         stats = Statistics(
             attachment_count=0,
             channel_count=len(self._channels),
@@ -310,17 +365,15 @@ class McapWriter:
             message_end_time=self._end_ns,
             schema_count=len(self._schemas),
         )
-        group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, list(self._chunk_index_records()))
+        group(Opcode.STATISTICS, [[stats]])
+        group(Opcode.CHUNK_INDEX, (self._chunk_index_records(b) for b in self._index_batches()))
         group(Opcode.ATTACHMENT_INDEX, [])
         group(Opcode.METADATA_INDEX, [])
-        summary_offset_start = summary_start + sb.count
-        for g in groups:
-            g.write(sb)
-        summary = sb.end()
-        crc = zlib.crc32(summary)
+        summary_offset_start = summary_start + written
+        emit(groups)
         crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc)
-        self._write(summary)
+        if self._spill_path is not None:
+            self._spill_path.unlink(missing_ok=True)
         rb = RecordBuilder()
         Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(rb)
         self._write(rb.end() + MCAP0_MAGIC)
@@ -400,7 +453,7 @@ class RunLog:
         self.messages = 0
         if mcap:
             self._file = BackgroundWriter(run_dir / "log.mcap", "wb")
-            self._writer = McapWriter(self._file, chunk_size=chunk_size)
+            self._writer = McapWriter(self._file, chunk_size=chunk_size, index_spill=run_dir / INDEX_SPILL_NAME)
             self._writer.start(profile="", library=LIBRARY)
 
     def _channel(self, topic: str, schema: str) -> int:

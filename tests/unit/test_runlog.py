@@ -46,3 +46,41 @@ def test_mocap_json_writes_what_json_writes() -> None:
         assert mocap_json(frame) == json_bytes(mocap_payload(frame))
     nan_frame = MocapFrame(1.0, 7, (body(1), body(2, bad=True)), 0.004)
     assert mocap_json(nan_frame) == json_bytes(mocap_payload(nan_frame)) and b"NaN" in mocap_json(nan_frame)
+
+
+def _write_log(path, n_messages: int, **kw):  # type: ignore[no-untyped-def]
+    """A log of ``n_messages`` messages on 12 channels in 512-byte chunks; returns its bytes and the writer."""
+    from ground_station.runlog import McapWriter
+
+    with open(path, "wb") as f:
+        w = McapWriter(f, chunk_size=512, **kw)
+        w.start(profile="", library="test")
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        chans = [w.register_channel(f"/t{i}", "json", sid) for i in range(12)]
+        biggest = 0
+        for k in range(n_messages):
+            ns = 1_000_000 * k
+            w.add_message(chans[k % 12], ns, b'{"k": %d}' % k, ns)
+            biggest = max(biggest, len(w._chunk_index))
+        w.finish()
+    return path.read_bytes(), biggest
+
+
+def test_chunk_index_spill_writes_the_same_file_with_bounded_memory(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The summary's chunk indexes handed to a spill file during the run give the same bytes as kept in
+    memory; the writer keeps at most one batch; the spill file is gone afterwards; a reader finds every
+    message through the summary."""
+    from mcap.reader import make_reader
+
+    plain, grown = _write_log(tmp_path / "plain.mcap", 3000)
+    spill = tmp_path / "spill.idx"
+    spilled, bounded = _write_log(tmp_path / "spilled.mcap", 3000, index_spill=spill, spill_entries=200)
+    assert spilled == plain
+    assert not spill.exists()
+    assert grown > 2000 and bounded < 200 + 7 + 2 * 12  # one batch and at most one more chunk's entries
+    with open(tmp_path / "spilled.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and len(summary.chunk_indexes) > 100
+        ks = [int(m.data[6:-1]) for _, _, m in reader.iter_messages(log_time_order=True)]
+    assert ks == list(range(3000))
