@@ -25,7 +25,6 @@ import subprocess
 import sys
 import threading
 import time
-from array import array
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -68,6 +67,9 @@ from .series import Column, SpillStore
 from .trajectory import LeaderTrajectory
 
 log = logging.getLogger(__name__)
+
+TIMING_FILE = "timing.f64"
+"""Per-tick loop figures of a run (:attr:`ExperimentRunner.tick_ms` …), in the run directory."""
 
 
 class PreflightRefused(RuntimeError):
@@ -264,9 +266,12 @@ class ExperimentRunner:
         self.series = Series(run_dir)
         self._fcols: list[tuple[Column, ...]] | None = None  # see _follower_columns
         self.limits_seen = CommandLimits()
-        # per-tick figures as float32 arrays (4 bytes a tick: a long real-time run must not grow by lists)
-        self.tick_ms = array("f")  # tick start → its last command handed to the transports
-        self.tick_total_ms = array("f")  # the whole tick, the logging after the commands included
+        # Per-tick figures: columns of their own spill store, kept in the run directory (``timing.f64``,
+        # the format of ``series.f64``; read after :meth:`run`, e.g. by the benchmarks): a long real-time
+        # run's memory stays flat (as float32 arrays they grew by 0.19 MiB a minute at 200 Hz).
+        self.timing = SpillStore(run_dir / TIMING_FILE)
+        self.tick_ms = self.timing.column()  # tick start → its last command handed to the transports
+        self.tick_total_ms = self.timing.column()  # the whole tick, the logging after the commands included
         # the 10 longest ticks (total ms, CPU ms of the loop thread, k, t): CPU ≪ wall means the thread
         # waited (preempted, the interpreter lock, I/O), CPU ≈ wall that the tick had that much work
         self._slowest: list[tuple[float, float, int, float]] = [(-1.0, 0.0, -1, 0.0)] * 10
@@ -275,11 +280,11 @@ class ExperimentRunner:
         self._deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame | Command]] | None = None
         self._pending_record: tuple[Any, ...] | None = None
         self._commands_out: tuple[float, float] = (0.0, 0.0)  # (wall, clock) time the last command left
-        self.lateness_ms = array("f")
+        self.lateness_ms = self.timing.column()  # real time: tick start − the time it was due
         self.mocap_sync = (
             not self.lockstep and cfg.realtime.tick_sync == "mocap" and type(self.mocap).pushes_frames
         )
-        self.e2e_ms = array("f")
+        self.e2e_ms = self.timing.column()  # real time: a mocap frame's arrival → the tick's commands out
         self.overruns = 0
         self.skipped_ticks = 0
         self.seq = 0
@@ -1028,6 +1033,7 @@ class ExperimentRunner:
             from .results import write_results
 
             self.series.finish()
+            self.timing.finish()
             try:
                 summary = write_results(self)
             finally:

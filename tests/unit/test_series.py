@@ -60,3 +60,19 @@ def test_columns_growing_in_step_spill_in_different_ticks(tmp_path: Path) -> Non
         spills_per_row.append((store.spilled_rows - before) // series.BLOCK_ROWS)
     assert max(spills_per_row) <= 2  # never all 60 in one tick (measured before: ≈ 10 ms for that tick)
     store.remove()
+
+
+def test_a_runs_per_tick_figures_spill_and_stay_readable(tmp_path: Path) -> None:
+    """The per-tick loop figures are spilled columns too (a real-time run's memory stays flat); their
+    file stays in the run directory, so they can be read after the run (the benchmarks do)."""
+    from ground_station.runner import TIMING_FILE, ExperimentRunner
+    from tools.bench.teams import team_config
+
+    runner = ExperimentRunner(team_config(2, 6.0, mcap=False), tmp_path)  # 1200 ticks at 200 Hz
+    summary = runner.run()
+    ticks = np.asarray(runner.tick_ms)
+    assert runner.timing.spilled_rows > 0 and (tmp_path / TIMING_FILE).exists()
+    assert len(ticks) == len(runner.tick_total_ms) == summary["loop"]["ticks"] == 1200
+    assert (ticks > 0).all() and (np.asarray(runner.tick_total_ms) >= ticks).all()
+    assert summary["loop"]["tick_compute_ms"]["max"] == pytest.approx(float(ticks.max()), abs=1e-3)
+    assert not runner.lateness_ms and summary["loop"]["lateness_ms"] is None  # lockstep: no lateness
