@@ -68,6 +68,8 @@ from .trajectory import LeaderTrajectory
 
 log = logging.getLogger(__name__)
 
+PRESTART_DRAIN_S = 0.02
+"""Real time: the last read of the reports before the loop's start is this long before it [s]."""
 TIMING_FILE = "timing.f64"
 """Per-tick loop figures of a run (:attr:`ExperimentRunner.tick_ms` …), in the run directory."""
 
@@ -821,20 +823,25 @@ class ExperimentRunner:
 
         Clock sync: the tick is due at ``deadline``. Mocap sync (``realtime.tick_sync: mocap`` and a
         source that pushes frames): the tick is due when a frame not yet used arrives, from ½ period
-        after the previous tick started (never two ticks closer than that) and at most one period
-        before ``deadline`` (so the loop never runs ahead of the grid by more than a period); without
+        after the previous tick started (never two ticks closer than that) and at most 1½ periods
+        before ``deadline`` (so the loop never runs ahead of the grid by more than that); without
         one by ½ period after ``deadline``, it is due then and runs on the last data (the estimator's
-        hold rules apply). So lateness is the wake-up delay either way.
+        hold rules apply). So lateness is the wake-up delay either way. The window is two periods
+        wide: wherever in the period the frames arrive, the ticks settle on their arrival.
 
         (The window used to open at ½ period before ``deadline``: a frame that arrived while the
         previous tick was still running then waited for it, up to ½ period, and every tick after
-        started at its window's opening on a frame that old — measured: 28 % of the ticks, 2.4 ms.)
+        started at its window's opening on a frame that old — measured: 28 % of the ticks, 2.4 ms.
+        Then it opened one period before ``deadline``: frames arriving between ½ and 1 period after a
+        grid point each waited for the next one — measured: a spawned fleet's frames 2.1 ms before the
+        grid points, every tick 2.4 ms after its frame, unless a long first tick happened to shift
+        the loop onto the frames.)
         """
         if not self.mocap_sync:
             self.clock.sleep_until(deadline)
             return deadline
         half = 0.5 * self.inner_dt
-        opens, closes = max(deadline - self.inner_dt, self._last_tick_start + half), deadline + half
+        opens, closes = max(deadline - 3.0 * half, self._last_tick_start + half), deadline + half
         self.clock.sleep_until(opens)
         now = self.clock.now()
         if now >= closes:
@@ -900,6 +907,15 @@ class ExperimentRunner:
         for name in self.fnames:
             self._send(WheelSpeedCommand(name, now, 0.0, 0.0, self._next_seq()))
 
+    def _drain_until(self, t_s: float) -> None:
+        """Real time, before the loop: read the reports (heartbeats, FDD reports) while waiting for
+        ``t_s``, the last time :data:`PRESTART_DRAIN_S` before it. Left queued, the first tick found
+        them all (101 messages after a spawned fleet's start: tick 0 took 10 ms, an overrun)."""
+        last = t_s - PRESTART_DRAIN_S
+        while (now := self.clock.now()) < last:
+            self._drain_reports(now)
+            self.clock.sleep_until(min(last, now + 0.01))
+
     def _drain_reports(self, now: float) -> None:
         for tr in self.transports.values():
             for msg in tr.poll():
@@ -938,7 +954,10 @@ class ExperimentRunner:
                 late = self.clock.now()
                 if late > 0:
                     self.log.event(late, "late_start", level=3, late_s=round(late, 3))
+                self._drain_until(0.0)
                 self.clock.sleep_until(0.0)
+            elif not self.lockstep:
+                self._drain_reports(self.clock.now())  # what arrived while arming and scheduling
             # With a spawned fleet the tick grid starts at the shared t = 0 exactly (the fleet's fault
             # schedule and FDD reports run on it), as in lockstep; measured before: 4–9 ms late.
             t_start = 0.0 if not self.lockstep and cfg.realtime.spawn_fleet else self.clock.now()
