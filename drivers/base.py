@@ -10,6 +10,7 @@ Subclasses implement two or three methods; the base owns statistics, context man
 from __future__ import annotations
 
 import logging
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -180,8 +181,10 @@ class MocapSource(_Lifetime, ABC):
     #: block until one arrives (the real-time loop then runs each tick on the frame, not on a timer).
     pushes_frames: ClassVar[bool] = False
 
-    def wait_frame(self, timeout_s: float) -> float | None:
-        """Wait up to ``timeout_s`` for a frame not yet delivered; its arrival time (s, driver clock) or None.
+    def wait_frame(self, timeout_s: float, after_s: float = -math.inf) -> float | None:
+        """Wait up to ``timeout_s`` for a frame not yet delivered that arrived after ``after_s``; its
+        arrival time (s, driver clock) or None. (A frame waiting since ``after_s`` or before stays the
+        one :meth:`latest` returns until a newer one replaces it.)
 
         Sources that do not push frames (``pushes_frames`` False) return None at once.
         """

@@ -823,30 +823,40 @@ class ExperimentRunner:
 
         Clock sync: the tick is due at ``deadline``. Mocap sync (``realtime.tick_sync: mocap`` and a
         source that pushes frames): the tick is due when a frame not yet used arrives, from ½ period
-        after the previous tick started (never two ticks closer than that) and at most 1½ periods
-        before ``deadline`` (so the loop never runs ahead of the grid by more than that); without
+        after the previous tick started (never two ticks closer than that) and at most one period
+        before ``deadline`` (so the loop never runs ahead of the grid by more than a period); without
         one by ½ period after ``deadline``, it is due then and runs on the last data (the estimator's
-        hold rules apply). So lateness is the wake-up delay either way. The window is two periods
-        wide: wherever in the period the frames arrive, the ticks settle on their arrival.
+        hold rules apply). So lateness is the wake-up delay either way.
+
+        A frame already waiting when a grid-held window opens (``deadline`` − 1 period, later than ½
+        period after the previous tick) means the loop runs a period ahead of the frames: the tick
+        waits for the next frame instead (the waiting one is superseded), so the loop settles on the
+        frames' arrival wherever in the period they come.
 
         (The window used to open at ½ period before ``deadline``: a frame that arrived while the
         previous tick was still running then waited for it, up to ½ period, and every tick after
         started at its window's opening on a frame that old — measured: 28 % of the ticks, 2.4 ms.
-        Then it opened one period before ``deadline``: frames arriving between ½ and 1 period after a
-        grid point each waited for the next one — measured: a spawned fleet's frames 2.1 ms before the
-        grid points, every tick 2.4 ms after its frame, unless a long first tick happened to shift
-        the loop onto the frames.)
+        Without the grid-held rule, frames arriving before a grid point locked the loop onto the grid:
+        a spawned fleet's frames came 2.1 ms before the grid points and every tick started 2.4 ms
+        after its frame, unless a long first tick happened to shift the loop onto the frames.)
         """
         if not self.mocap_sync:
             self.clock.sleep_until(deadline)
             return deadline
         half = 0.5 * self.inner_dt
-        opens, closes = max(deadline - 3.0 * half, self._last_tick_start + half), deadline + half
+        grid = deadline - self.inner_dt
+        opens, closes = max(grid, self._last_tick_start + half), deadline + half
         self.clock.sleep_until(opens)
         now = self.clock.now()
         if now >= closes:
             return closes  # already past the window (an overrun): run at once, lateness counted from its end
         arrival = self.mocap.wait_frame(closes - now)
+        if arrival is not None and arrival < opens and opens == grid and now < opens + half:
+            newer = self.mocap.wait_frame(closes - self.clock.now(), after_s=arrival)
+            if newer is not None:
+                return max(opens, newer)
+            self.clock.sleep_until(closes)
+            return closes
         if arrival is not None:
             return max(opens, arrival)
         self.clock.sleep_until(closes)

@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import ipaddress
 import logging
+import math
 import select
 import socket
 import sys
@@ -291,12 +292,16 @@ class NatNetSource(MocapSource):
             self._fresh.clear()
         return frame
 
-    def wait_frame(self, timeout_s: float) -> float | None:
-        if not self._fresh.wait(max(0.0, timeout_s)):
-            return None
-        with self._lock:
-            frame = self._slot
-        return frame.t_s if frame is not None else None
+    def wait_frame(self, timeout_s: float, after_s: float = -math.inf) -> float | None:
+        clock = self.ctx.clock
+        end = clock.now() + max(0.0, timeout_s)
+        while self._fresh.wait(max(0.0, end - clock.now())):
+            with self._lock:
+                frame = self._slot
+                if frame is not None and frame.t_s > after_s:
+                    return frame.t_s
+                self._fresh.clear()  # the waiting frame is too old: wait for the receive thread's next one
+        return None
 
     # ------------------------------------------------------------------ public state
     @property

@@ -142,11 +142,11 @@ def test_hil_outcome_matches_lockstep(tmp_path: Path) -> None:
     (d_ls,) = [e for e in ls["events"] if e.get("decision") == "reassign"]
     (d_rt,) = [e for e in rt["events"] if e.get("decision") == "reassign"]
     assert d_rt["decision"] == d_ls["decision"] == "reassign"
-    # The same FDD report confirms the fault (in the same control tick: mocap-synchronised ticks run on
-    # their frames, up to 1½ ticks before their deadline, where lockstep ticks are stamped), or the
-    # next one, 0.1 s later, when the arrival-stamped reports span a hair under the 0.3 s confirmation
-    # window; plus a stall (measured up to 70 ms on this machine under load).
-    assert -0.008 <= d_rt["t_s"] - d_ls["t_s"] < 0.2, (d_ls["t_s"], d_rt["t_s"])
+    # The same FDD report confirms the fault (in the same control tick: a mocap-synchronised tick runs on
+    # its frame, up to a period before the deadline lockstep stamps it), or the next one, 0.1 s later,
+    # when the arrival-stamped reports span a hair under the 0.3 s confirmation window; plus a stall
+    # (measured up to 70 ms on this machine under load).
+    assert -0.0055 <= d_rt["t_s"] - d_ls["t_s"] < 0.2, (d_ls["t_s"], d_rt["t_s"])
     # the loop's timing figures are there and plausible (ms)
     loop = rt["loop"]
     for key in ("tick_compute_ms", "lateness_ms", "e2e_latency_ms"):

@@ -242,6 +242,19 @@ def test_latest_only_delivery_counts_overwritten_frames_and_ages() -> None:
         assert {b.body_id: b.name for b in st.bodies} == {1: "leader", 2: "follower1"}
 
 
+def test_wait_frame_after_a_time_waits_for_a_newer_frame_and_keeps_the_waiting_one() -> None:
+    """The real-time loop's wait: ``wait_frame`` gives the waiting frame's arrival; with ``after_s`` it
+    waits for the next frame (the receive thread's), and ``latest`` still delivers the newest one."""
+    with session("3.1", "unicast", rate_hz=100.0) as (_emu, src, _clock):
+        collect(src, 2)
+        a = src.wait_frame(1.0)
+        assert a is not None and src.wait_frame(0.0) == a  # not consumed by waiting
+        b = src.wait_frame(1.0, after_s=a)
+        assert b is not None and b > a
+        f = src.latest()
+        assert f is not None and f.t_s >= b
+
+
 def test_rate_warning_when_the_stream_leaves_the_window(caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.INFO, logger="drivers.natnet.source")
     with session("3.0", "multicast", rate_hz=30.0, rate_min_hz=80, extra="&rate_window_s=0.25") as (_e, src, _c):

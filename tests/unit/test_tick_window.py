@@ -19,8 +19,10 @@ class FakeSource:
     def __init__(self, clock: ManualClock, arrivals: list[float]) -> None:
         self.clock, self.pending = clock, sorted(arrivals)
 
-    def wait_frame(self, timeout_s: float) -> float | None:
+    def wait_frame(self, timeout_s: float, after_s: float = float("-inf")) -> float | None:
         now = self.clock.now()
+        while self.pending and self.pending[0] <= after_s:  # superseded: the caller waits for a newer one
+            self.pending.pop(0)
         if self.pending and self.pending[0] <= now + timeout_s:
             a = self.pending.pop(0)
             self.clock.t = max(now, a)
@@ -67,15 +69,18 @@ def test_a_frame_that_came_before_its_window_is_used_at_once_and_no_cascade_foll
     assert min(b - a for a, b in itertools.pairwise(starts)) >= 0.5 * DT - 1e-12  # never closer
 
 
-def test_frames_late_in_the_period_are_used_on_arrival_even_if_one_waits_at_the_start() -> None:
+def test_frames_early_in_the_period_are_used_on_arrival_even_if_one_waits_at_the_start() -> None:
     """Frames 2.1 ms before the grid points, the first one already waiting when the loop starts (a
-    spawned fleet streams before t = 0): with the window opening one period before the deadline, every
-    tick ran at its grid point on a frame 2.1 ms old (measured, e2e p50 2.4 ms); now only the first."""
+    spawned fleet streams before t = 0): without the grid-held rule every tick ran at its grid point on
+    a frame 2.1 ms old (measured, e2e p50 2.4 ms); now the waiting frame is superseded by the next one
+    and every tick starts on its frame's arrival."""
     arrivals = [k * DT - 0.0021 for k in range(41)]
     ticks = _loop(arrivals, [0.0003, 0.0003, 0.0003, 0.0027], 40)
     waits = [start - max(a for a in arrivals if a <= start) for _, start in ticks]
-    assert waits[0] == pytest.approx(0.0021)
-    assert max(waits[1:]) < 1e-9, waits  # every later tick starts on its frame's arrival
+    assert max(waits) < 1e-9, waits
+    assert ticks[0][1] == pytest.approx(DT - 0.0021)  # the first tick on the first frame after the start
+    starts = [s for _, s in ticks]
+    assert min(b - a for a, b in itertools.pairwise(starts)) >= 0.5 * DT - 1e-12
 
 
 def test_without_frames_the_tick_runs_half_a_period_after_its_deadline() -> None:
@@ -89,4 +94,4 @@ def test_faster_frames_do_not_make_faster_ticks() -> None:
     ticks = _loop(arrivals, [0.0003], 150)
     starts = [s for _, s in ticks]
     assert min(b - a for a, b in itertools.pairwise(starts)) >= 0.5 * DT - 1e-12
-    assert starts[-1] >= 148.5 * DT  # never ahead of the grid by more than 1½ periods
+    assert starts[-1] >= 149 * DT  # never ahead of the grid by more than a period
