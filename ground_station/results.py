@@ -105,11 +105,11 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "rate_hz": cfg.controller.rate_hz,
             "inner_rate_hz": cfg.inner_rate_hz,
             "ticks": len(run.tick_ms),
-            "tick_compute_ms": _percentiles(run.tick_ms.array().tolist()),  # tick start → last command out
-            "tick_total_ms": _percentiles(run.tick_total_ms.array().tolist()),  # … → its log records written too
+            "tick_compute_ms": _percentiles(run.tick_ms),  # tick start → last command out
+            "tick_total_ms": _percentiles(run.tick_total_ms),  # … → its log records written too
             "tick_sync": "mocap" if run.mocap_sync else ("clock" if not run.lockstep else "lockstep"),
-            "lateness_ms": _percentiles(run.lateness_ms.array().tolist()) if run.lateness_ms else None,
-            "e2e_latency_ms": _percentiles(run.e2e_ms.array().tolist()) if run.e2e_ms else None,
+            "lateness_ms": _percentiles(run.lateness_ms) if run.lateness_ms else None,
+            "e2e_latency_ms": _percentiles(run.e2e_ms) if run.e2e_ms else None,
             "overruns": run.overruns,
             "skipped_ticks": run.skipped_ticks,
             "stalls": run.stalls,
@@ -201,8 +201,7 @@ def write_results(run: ExperimentRunner) -> dict[str, Any]:
         from .report import write_report
 
         limits = {v.name: v.limits.wheel_speed_radps for v in run.cfg.vehicles if v.kind == "ugv"}
-        late = run.lateness_ms.array().tolist() if run.lateness_ms else None
-        write_report(run.run_dir, summary, run.tick_ms.array().tolist(), late, wheel_limits_radps=limits)
+        write_report(run.run_dir, summary, run.tick_ms, run.lateness_ms or None, wheel_limits_radps=limits)
     return summary
 
 

@@ -116,7 +116,7 @@ experiment's log). Measured per-message cost at 4 / 16 / 64 KiB: see ``docs/benc
 
 SPILL_ENTRIES = 32 * 1024
 """Chunk-index integers (8 bytes each) a :class:`McapWriter` with ``index_spill`` keeps before handing
-them to its spill file: 256 KiB, ≈ 250 chunks of a 1 + 6 run (≈ 5 s of its log)."""
+them to its spill file: 256 KiB, ≈ 470 chunks of a 1 + 6 real-time run (≈ 10 s of its log)."""
 INDEX_SPILL_NAME = "log.mcap.chunk-index"
 """The run's spill file of chunk indexes, beside ``log.mcap``; removed when the summary is written."""
 
@@ -158,12 +158,14 @@ class McapWriter:
             raise ValueError("chunk_size must be > 0")
         if spill_entries <= 0:
             raise ValueError("spill_entries must be > 0")
-        # The summary's chunk indexes grow with the run (≈ 1 KiB a chunk with 60 channels: 1.4 MiB a
-        # minute of a 1 + 6 real-time run, measured with memray). With ``index_spill`` they are handed
-        # to that file (a background writer) whenever ``spill_entries`` integers have gathered, and
-        # read back, a batch at a time, when the summary is written: memory stays flat.
+        # The summary's chunk indexes grow with the run (a 1 + 6 real-time run: 44 chunks a second with
+        # 32 channels each, 561 bytes of index a chunk, 1.4 MiB a minute; found with memray). With
+        # ``index_spill`` they are handed to that file whenever ``spill_entries`` integers have
+        # gathered, and read back, a batch at a time, when the summary is written: memory stays flat.
+        # Its background writer starts here, before any loop (a thread started inside a real-time tick
+        # stalls it: docs/benchmarks.md, session 3).
         self._spill_path = index_spill
-        self._spill: BackgroundWriter | None = None
+        self._spill = BackgroundWriter(index_spill, "wb") if index_spill is not None else None
         self._spill_entries = spill_entries
         self._stream = stream
         self._chunk_size = chunk_size
@@ -266,7 +268,7 @@ class McapWriter:
         packed.extend((start, end, chunk_offset, len(chunk), len(blob) - len(chunk), len(data), len(offsets)))
         for channel_id, offset in offsets.items():
             packed.extend((channel_id, offset))
-        if self._spill_path is not None and len(packed) >= self._spill_entries:
+        if self._spill is not None and len(packed) >= self._spill_entries:
             self._spill_index()
         self._chunk_count += 1
         if self.message_count == 0:
@@ -280,9 +282,7 @@ class McapWriter:
 
     def _spill_index(self) -> None:
         """Hand the gathered chunk indexes to the spill file: a batch is its length (u64), then its integers."""
-        if self._spill is None:
-            assert self._spill_path is not None
-            self._spill = BackgroundWriter(self._spill_path, "wb")
+        assert self._spill is not None
         packed = self._chunk_index
         self._spill.write(struct.pack("<Q", len(packed)) + packed.tobytes())
         self._chunk_index = array("Q")

@@ -83,8 +83,9 @@ class SpillStore:
         self.path.unlink(missing_ok=True)
 
 
-class Column:
-    """One series: rows of ``width`` floats (width 1: scalars) appended at the control rate."""
+class Column(Sequence[Any]):
+    """One series: rows of ``width`` floats (width 1: scalars), appended at the control rate (the run's
+    figures) or every tick (its loop timing); a read-only sequence of its rows."""
 
     def __init__(self, store: SpillStore, cid: int, width: int) -> None:
         self._store = store
@@ -112,8 +113,8 @@ class Column:
     def __bool__(self) -> bool:
         return len(self) > 0
 
-    def __getitem__(self, i: int) -> Any:
-        if i == -1:
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, int) and i == -1:
             if self._rows:
                 return self._rows[-1]
             if self._last is not None:
