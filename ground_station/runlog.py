@@ -7,9 +7,9 @@ streaming reader; every event is also appended and flushed to ``events.jsonl`` a
 Cost: a message costs a few µs (JSON text plus ≈ 1 µs of framing) instead of ≈ 20 µs with
 ``json.dumps`` and ``mcap.writer.Writer``: :class:`McapWriter` frames message records with one
 ``struct`` call into a ``bytearray`` and writes the other records with the ``mcap`` package's own
-record classes; the payloads of the fixed-shape schemas are formatted by templates that give the
-same text as ``json.dumps`` (any other payload goes through the standard library's C encoder).
-``python -m tools.bench`` measures both side by side.
+record classes; the payloads are written by orjson (:func:`json_bytes`: the same JSON as ``json.dumps``,
+compact, NaN and infinities through the standard library's encoder). ``python -m tools.bench``
+measures both side by side.
 
 Topics (schema in brackets):
 
@@ -34,6 +34,7 @@ from json.encoder import c_make_encoder, encode_basestring_ascii  # type: ignore
 from pathlib import Path
 from typing import IO, Any
 
+import orjson
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, DataEnd, Footer, Header, Schema, Statistics, SummaryOffset
@@ -385,39 +386,38 @@ def _not_serialisable(obj: Any) -> Any:
 
 
 # The standard library's C JSON encoder, made once (``json.dumps`` makes one per call and checks cycles):
-# the same text as ``json.dumps(obj)`` for the plain dict/list/tuple/str/number payloads of this log.
+# the fallback of :func:`json_bytes`, for the payloads orjson does not write as ``json.dumps`` would.
 _encode_c = (
     c_make_encoder(None, _not_serialisable, encode_basestring_ascii, None, ": ", ", ", False, False, True)
     if c_make_encoder is not None
     else None
 )
+_ORJSON_OPTIONS = orjson.OPT_PASSTHROUGH_DATACLASS
 
 
-def json_bytes(payload: Any) -> bytes:
-    """``json.dumps(payload).encode()``, faster (no cycle check; the C encoder made once)."""
+def _json_stdlib(payload: Any) -> bytes:
     if _encode_c is None:
         return json.dumps(payload).encode()
     return "".join(_encode_c(payload, 0)).encode()
 
 
-def json_floats(template: str, values: tuple[float, ...], payload: Callable[[], Any]) -> bytes:
-    """``template % values`` when every value is a finite ``float`` — the same text as
-    ``json_bytes(payload())`` if ``template`` spells that payload with ``%r`` for each value (JSON
-    writes a float as its ``repr``) — else ``json_bytes(payload())`` (NaN, infinities, other types)."""
-    if all(type(v) is float for v in values) and math.isfinite(sum(values)):
-        return (template % values).encode()
-    return json_bytes(payload())
+def json_bytes(payload: Any) -> bytes:
+    """``payload`` as JSON (UTF-8): what ``json.dumps(payload)`` means, written by orjson (compact; a float
+    as its shortest round-trip digits, like ``repr``, e.g. ``1e-7`` for ``1e-07``), ≈ 13× faster for a
+    mocap frame than the standard library (``python -m tools.bench``, components).
 
-
-FORMATION_TEMPLATE = '{"t_s": %r, "distance_m": %r, "angle_deg": %r, "slot_error_m": %r}'
-"""A ``gs.Formation`` payload (:func:`json_floats`)."""
-REFERENCE_SLOT_TEMPLATE = '{"t_s": %r, "pos_m": [%r, %r, 0.0], "vel_mps": [0.0, 0.0, 0.0]}'
-"""A follower's ``gs.Reference`` payload: its slot on the ground (:func:`json_floats`)."""
-
-_POSE_TEMPLATE = (
-    '{"timestamp": {"sec": %d, "nsec": %d}, "frame_id": "world", "pose": {"position": {"x": %r, "y": %r, "z": %r}, '
-    '"orientation": {"x": %r, "y": %r, "z": %r, "w": %r}}}'
-)
+    orjson writes NaN and the infinities as ``null``; such payloads (any ``null`` in the text, also a
+    genuine ``None``) are written by the standard library's encoder instead, which spells them ``NaN``,
+    ``Infinity``, so that a replay reads back the same numbers. Anything orjson does not take (numpy
+    scalars, non-string keys) also goes there; what neither takes raises ``TypeError``.
+    """
+    try:
+        data = orjson.dumps(payload, option=_ORJSON_OPTIONS)
+    except TypeError:
+        return _json_stdlib(payload)
+    if b"null" in data:
+        return _json_stdlib(payload)
+    return data
 
 
 def _stamp(t_s: float) -> dict[str, int]:
@@ -505,21 +505,15 @@ class RunLog:
         topic = self._pose_topics.get(vehicle)
         if topic is None:
             topic = self._pose_topics[vehicle] = f"/pose/{vehicle}"
-        values = (*pos, *quat_xyzw)
-        if len(values) == 7 and all(type(v) is float for v in values) and math.isfinite(sum(values)):
-            sec = math.floor(t_s)
-            data = (_POSE_TEMPLATE % (sec, round((t_s - sec) * 1e9), *values)).encode()
-        else:  # anything unusual (NaN, numpy scalars, wrong lengths) takes the general encoder
-            data = json_bytes(
-                {
-                    "timestamp": _stamp(t_s),
-                    "frame_id": "world",
-                    "pose": {
-                        "position": dict(zip("xyz", pos, strict=True)),
-                        "orientation": dict(zip("xyzw", quat_xyzw, strict=True)),
-                    },
-                }
-            )
+        x, y, z = pos
+        qx, qy, qz, qw = quat_xyzw
+        data = json_bytes(
+            {
+                "timestamp": _stamp(t_s),
+                "frame_id": "world",
+                "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}},
+            }
+        )
         self.log_bytes(topic, "foxglove.PoseInFrame", t_s, data)
 
     def event(self, t_s: float, type_: str, vehicle: str = "", level: int = 2, **fields: Any) -> dict[str, Any]:

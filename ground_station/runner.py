@@ -62,7 +62,7 @@ from .messages import (
     WheelSpeedCommand,
 )
 from .rt_priority import SchedulingOutcome, apply_scheduling, process_thread_ids, restore_scheduling
-from .runlog import FORMATION_TEMPLATE, REFERENCE_SLOT_TEMPLATE, RunLog, json_bytes, json_floats
+from .runlog import RunLog
 from .series import Column, SpillStore
 from .trajectory import LeaderTrajectory
 
@@ -638,26 +638,17 @@ class ExperimentRunner:
                 c_wheels.append((wr[j], wl[j]))
                 c_ref.append((sxs[j], sys_[j], 0.0))
                 est_payload[name] = {"pos_m": p, "vel_mps": (vxs[j], vys[j], 0.0)}
-                d_j, a_j, e_j, sx, sy = dist[j], ang[j], err[j], sxs[j], sys_[j]
-                self.log.log_bytes(
+                self.log.log(
                     f"/formation/{name}",
                     "gs.Formation",
                     now,
-                    json_floats(
-                        FORMATION_TEMPLATE,
-                        (now, d_j, a_j, e_j),
-                        lambda: {"t_s": now, "distance_m": d_j, "angle_deg": a_j, "slot_error_m": e_j},  # noqa: B023
-                    ),
+                    {"t_s": now, "distance_m": dist[j], "angle_deg": ang[j], "slot_error_m": err[j]},
                 )
-                self.log.log_bytes(
+                self.log.log(
                     f"/reference/{name}",
                     "gs.Reference",
                     now,
-                    json_floats(
-                        REFERENCE_SLOT_TEMPLATE,
-                        (now, sx, sy),
-                        lambda: {"t_s": now, "pos_m": [sx, sy, 0.0], "vel_mps": [0.0, 0.0, 0.0]},  # noqa: B023
-                    ),
+                    {"t_s": now, "pos_m": (sxs[j], sys_[j], 0.0), "vel_mps": (0.0, 0.0, 0.0)},
                 )
         # closest approach of any two active ground robots (all ground robots if fewer are active)
         if len(self.fnames) >= 2:
@@ -724,10 +715,10 @@ class ExperimentRunner:
             self._drain_reports(now)
         finally:
             self._deferred = None
-            log_, log_bytes = self.log.log, self.log.log_bytes
+            log_ = self.log.log
             for topic, schema, t_s, payload in deferred:
                 if isinstance(payload, MocapFrame):
-                    log_bytes(topic, schema, t_s, mocap_json(payload))
+                    log_(topic, schema, t_s, mocap_payload(payload))
                 elif isinstance(payload, dict):
                     log_(topic, schema, t_s, payload)
                 else:  # a command the tick sent, in its place among the records
@@ -1090,35 +1081,6 @@ def mocap_payload(frame: MocapFrame) -> dict[str, Any]:
             for b in frame.bodies
         ],
     }  # fmt: skip
-
-
-_BODY_TEMPLATE = (
-    '{"id": %d, "pos_m": [%r, %r, %r], "quat_xyzw": [%r, %r, %r, %r], "valid": %s, "mean_error_m": %r, "name": %s}'
-)
-_FRAME_TEMPLATE = '{"t_s": %r, "frame_number": %d, "latency_s": %r, "bodies": [%s]}'
-_JSON_NAMES: dict[str, str] = {}
-
-
-def mocap_json(frame: MocapFrame) -> bytes:
-    """``json_bytes(mocap_payload(frame))``, faster: a template per body when every number is a finite
-    float and every id an int (the same bytes; ``tests/unit/test_runlog.py``), the encoder otherwise."""
-    parts = []
-    for b in frame.bodies:
-        p, q = b.pos_m, b.quat_xyzw
-        values = (*p, *q, b.mean_error_m)
-        if type(b.body_id) is not int or len(values) != 8 or not all(type(v) is float for v in values):
-            return json_bytes(mocap_payload(frame))
-        if not math.isfinite(sum(values)):
-            return json_bytes(mocap_payload(frame))
-        name = _JSON_NAMES.get(b.name)
-        if name is None:
-            name = _JSON_NAMES[b.name] = json_bytes(b.name).decode()
-        valid = "true" if b.tracking_valid else "false"
-        parts.append(_BODY_TEMPLATE % (b.body_id, *values[:7], valid, values[7], name))
-    head = (frame.t_s, frame.latency_s)
-    if type(frame.frame_number) is not int or not all(type(v) is float and math.isfinite(v) for v in head):
-        return json_bytes(mocap_payload(frame))
-    return (_FRAME_TEMPLATE % (frame.t_s, frame.frame_number, frame.latency_s, ", ".join(parts))).encode()
 
 
 def report_payload(msg: VehicleMessage) -> dict[str, Any]:

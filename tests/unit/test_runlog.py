@@ -1,36 +1,63 @@
-"""Run log encoding: the float templates write exactly what the JSON encoder writes."""
+"""Run log encoding: :func:`json_bytes` writes the JSON ``json.dumps`` means, numbers exactly."""
 
 from __future__ import annotations
 
 
-def test_json_floats_templates_write_what_json_writes() -> None:
+def test_json_bytes_reads_back_as_json_dumps_does() -> None:
+    import json
     import math as _math
     import random
 
-    from ground_station.runlog import FORMATION_TEMPLATE, REFERENCE_SLOT_TEMPLATE, json_bytes, json_floats
+    from ground_station.runlog import json_bytes
 
     rng = random.Random(3)
-    for _ in range(200):
-        t, d, a, e = (rng.uniform(-1e3, 1e3) * 10 ** rng.randint(-8, 8) for _ in range(4))
-        payload = {"t_s": t, "distance_m": d, "angle_deg": a, "slot_error_m": e}
-        assert json_floats(FORMATION_TEMPLATE, (t, d, a, e), lambda p=payload: p) == json_bytes(payload)
-        ref = {"t_s": t, "pos_m": [d, a, 0.0], "vel_mps": [0.0, 0.0, 0.0]}
-        assert json_floats(REFERENCE_SLOT_TEMPLATE, (t, d, a), lambda r=ref: r) == json_bytes(ref)
-    # non-finite values and non-floats take the general encoder (JSON's NaN / Infinity spelling)
-    nan = {"t_s": 1.0, "distance_m": _math.nan, "angle_deg": 1.0, "slot_error_m": _math.inf}
-    assert json_floats(FORMATION_TEMPLATE, (1.0, _math.nan, 1.0, _math.inf), lambda: nan) == json_bytes(nan)
-    assert b"NaN" in json_bytes(nan)
-    ints = {"t_s": 1, "distance_m": 2.0, "angle_deg": 3.0, "slot_error_m": 4.0}
-    assert json_floats(FORMATION_TEMPLATE, (1, 2.0, 3.0, 4.0), lambda: ints) == json_bytes(ints)
+    for _ in range(300):
+        t, d, a, e = (rng.uniform(-1e3, 1e3) * 10 ** rng.randint(-12, 12) for _ in range(4))
+        payload = {"t_s": t, "distance_m": d, "pos_m": (a, e, 0.0), "k": rng.randint(-(10**12), 10**12), "ok": True}
+        back = json.loads(json_bytes(payload))
+        assert back == json.loads(json.dumps(payload))
+        # every float bit for bit (shortest round-trip digits), tuples as arrays
+        assert [back["t_s"], back["distance_m"], *back["pos_m"]] == [t, d, a, e, 0.0]
+    # NaN, infinities and None: the standard library's spelling, read back as the same values
+    special = {"t_s": 1.0, "distance_m": _math.nan, "angle_deg": -_math.inf, "slot_error_m": None}
+    text = json_bytes(special)
+    assert text == json.dumps(special).encode() and b"NaN" in text and b"-Infinity" in text
+    back = json.loads(text)
+    assert _math.isnan(back["distance_m"]) and back["angle_deg"] == -_math.inf and back["slot_error_m"] is None
+    # non-ASCII names and escapes
+    assert json.loads(json_bytes({"name": 'body "3" é\n'})) == {"name": 'body "3" é\n'}
 
 
-def test_mocap_json_writes_what_json_writes() -> None:
+def test_json_bytes_takes_numpy_scalars_and_refuses_objects() -> None:
+    import dataclasses
+    import json
+
+    import numpy as np
+    import pytest
+
+    from ground_station.runlog import json_bytes
+
+    # numpy scalars are floats / ints to the standard library: the same here
+    assert json.loads(json_bytes({"x": np.float64(0.25), "n": [1, 2]})) == {"x": 0.25, "n": [1, 2]}
+
+    @dataclasses.dataclass
+    class Thing:
+        a: float = 1.0
+
+    with pytest.raises(TypeError, match="Thing"):
+        json_bytes({"thing": Thing()})
+    with pytest.raises(TypeError, match="object"):
+        json_bytes({"x": object()})
+
+
+def test_mocap_record_holds_the_frame_exactly() -> None:
+    import json
     import math as _math
     import random
 
     from ground_station.messages import MocapFrame, RigidBodyPose
     from ground_station.runlog import json_bytes
-    from ground_station.runner import mocap_json, mocap_payload
+    from ground_station.runner import mocap_payload
 
     rng = random.Random(5)
 
@@ -43,9 +70,14 @@ def test_mocap_json_writes_what_json_writes() -> None:
 
     for n in (0, 1, 3, 20):
         frame = MocapFrame(rng.uniform(0, 100), rng.randint(0, 10**6), tuple(body(i) for i in range(n)), 0.004)
-        assert mocap_json(frame) == json_bytes(mocap_payload(frame))
+        back = json.loads(json_bytes(mocap_payload(frame)))
+        assert back["t_s"] == frame.t_s and back["frame_number"] == frame.frame_number
+        for rec, b in zip(back["bodies"], frame.bodies, strict=True):
+            assert (rec["id"], tuple(rec["pos_m"]), tuple(rec["quat_xyzw"])) == (b.body_id, b.pos_m, b.quat_xyzw)
+            assert (rec["valid"], rec["mean_error_m"], rec["name"]) == (b.tracking_valid, b.mean_error_m, b.name)
     nan_frame = MocapFrame(1.0, 7, (body(1), body(2, bad=True)), 0.004)
-    assert mocap_json(nan_frame) == json_bytes(mocap_payload(nan_frame)) and b"NaN" in mocap_json(nan_frame)
+    text = json_bytes(mocap_payload(nan_frame))
+    assert b"NaN" in text and _math.isnan(json.loads(text)["bodies"][1]["pos_m"][0])
 
 
 def _write_log(path, n_messages: int, **kw):  # type: ignore[no-untyped-def]
