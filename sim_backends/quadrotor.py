@@ -24,9 +24,10 @@ Ground contact: z never goes below 0. A vehicle touching the ground whose net ve
 its horizontal position and yaw held, so that it neither slides nor tips over on the ground.
 
 Two code paths compute the same step (they agree to floating-point rounding, ≈ 1e-15 relative):
-for a few vehicles (``n ≤ QuadrotorBackend.scalar_max_n``) plain float arithmetic on the ``math``
-module, which beats numpy on tiny arrays by an order of magnitude (a numpy call costs ≈ 1 µs whatever
-its size); for larger teams the matrix form below, vectorised over vehicles. :meth:`QuadrotorBackend.step_n`
+for a few vehicles (``n ≤ QuadrotorBackend.scalar_max_n``) plain float arithmetic per vehicle, compiled
+(:func:`sim_backends.kernels.quad_integrate`, one call for the team), which beats numpy on tiny arrays
+by an order of magnitude (a numpy call costs ≈ 1 µs whatever its size); for larger teams the matrix
+form below, vectorised over vehicles. :meth:`QuadrotorBackend.step_n`
 integrates several steps with the PWM held, reading and writing the packed state only once.
 """
 
@@ -41,6 +42,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ground_station.params import QuadrotorParams
+
+from .kernels import QUAD_CONSTANTS, quad_integrate
 
 FloatArray = NDArray[np.float64]
 
@@ -164,91 +167,6 @@ class _ScalarStepConstants:
         )
 
 
-def _integrate_scalar(
-    s: list[float],
-    u: Sequence[float],
-    ke: Sequence[float],
-    n_steps: int,
-    c: _ScalarStepConstants,
-    torque: tuple[float, float, float],
-    inv_mass: float,
-    g: float,
-) -> list[float]:
-    """Advance one vehicle ``n_steps`` steps of ``c.h`` seconds with the PWM ``u`` held; plain floats.
-
-    ``s`` is the packed state row (16 floats, see :attr:`QuadrotorBackend.state`), ``ke`` the thrust
-    gain of each motor K·e_i [N per PWM unit], ``torque`` = (L/Jxx, L/Jyy, K_yaw/Jzz) [1/(kg·m)]. The
-    arithmetic is that of the vectorised path written out (closed-form motor lag and attitude, RK4 on
-    the translation, ground contact); returns the new row.
-    """
-    sin, cos = math.sin, math.cos
-    px, py, pz, vx, vy, vz, ph, th, ps, wp, wt, wy, m1, m2, m3, m4 = s
-    k1, k2, k3, k4 = ke[0], ke[1], ke[2], ke[3]
-    u1, u2, u3, u4 = u[0], u[1], u[2], u[3]
-    kphi, kth, kpsi = torque
-    h, half = c.h, c.half
-    d_h, d_f = c.d_half, c.d_full
-    i2_h, i2_f, i1_f = c.i2_half, c.i2_full, c.i1_full
-    c_v, c_p, g_dv, g_dp = c.c_v, c.c_p, c.g_dv, c.g_dp
-    # The u-parts are constant while the PWM is held.
-    b1, b2, b3, b4 = k1 * u1, k2 * u2, k3 * u3, k4 * u4
-    aup, aut, auy = kphi * (b3 - b4), kth * (b1 - b2), kpsi * (b1 + b2 - b3 - b4)
-    uph_h, uth_h, ups_h = aup * c.ia_half, aut * c.ia_half, auy * c.ia_half
-    uph_f, uth_f, ups_f = aup * c.ia_full, aut * c.ia_full, auy * c.ia_full
-    uwp, uwt, uwy = aup * c.hm_i1, aut * c.hm_i1, auy * c.hm_i1
-    sb = (b1 + b2 + b3 + b4) * inv_mass
-    uz_u_h, uz_u_f = sb * (1.0 - d_h), sb * (1.0 - d_f)
-    mu1, mu2, mu3, mu4 = u1 * (1.0 - d_f), u2 * (1.0 - d_f), u3 * (1.0 - d_f), u4 * (1.0 - d_f)
-    # thrust direction R e3 = (sψ sφ + cψ sθ cφ, sψ sθ cφ − cψ sφ, cθ cφ) at the start of the first step;
-    # afterwards that of the previous step's end (the same angles), unless ground contact changed them
-    sph, cph, sth, cth, sps, cps = sin(ph), cos(ph), sin(th), cos(th), sin(ps), cos(ps)
-    dx, dy, dz = sps * sph + cps * sth * cph, sps * sth * cph - cps * sph, cth * cph
-    for _ in range(n_steps):
-        a1, a2, a3, a4 = k1 * m1, k2 * m2, k3 * m3, k4 * m4
-        sa = (a1 + a2 + a3 + a4) * inv_mass
-        avp, avt, avy = kphi * (a3 - a4), kth * (a1 - a2), kpsi * (a1 + a2 - a3 - a4)
-        # accelerations (without gravity) at τ = 0, h/2, h: direction × Uz/M
-        ax0, ay0, az0 = dx * sa, dy * sa, dz * sa
-        ph1 = ph + wp * half + avp * i2_h + uph_h
-        th1 = th + wt * half + avt * i2_h + uth_h
-        ps1 = ps + wy * half + avy * i2_h + ups_h
-        sph, cph, sth, cth, sps, cps = sin(ph1), cos(ph1), sin(th1), cos(th1), sin(ps1), cos(ps1)
-        uz1 = sa * d_h + uz_u_h
-        ax1 = (sps * sph + cps * sth * cph) * uz1
-        ay1 = (sps * sth * cph - cps * sph) * uz1
-        az1 = cth * cph * uz1
-        ph2 = ph + wp * h + avp * i2_f + uph_f
-        th2 = th + wt * h + avt * i2_f + uth_f
-        ps2 = ps + wy * h + avy * i2_f + ups_f
-        sph, cph, sth, cth, sps, cps = sin(ph2), cos(ph2), sin(th2), cos(th2), sin(ps2), cos(ps2)
-        dx, dy, dz = sps * sph + cps * sth * cph, sps * sth * cph - cps * sph, cth * cph
-        uz2 = sa * d_f + uz_u_f
-        ax2, ay2, thrust_z = dx * uz2, dy * uz2, dz * uz2
-        # RK4 on ṗ = v, v̇ = a(τ): Δv = h/6 (a0 + 4 a½ + a1), Δp = h v0 + h²/6 (a0 + 2 a½)
-        px0, py0, pz0, ps0 = px, py, pz, ps
-        px += h * vx + c_p * (ax0 + 2.0 * ax1)
-        py += h * vy + c_p * (ay0 + 2.0 * ay1)
-        pz += h * vz + (c_p * (az0 + 2.0 * az1) - g_dp)
-        vx += c_v * (ax0 + 4.0 * ax1 + ax2)
-        vy += c_v * (ay0 + 4.0 * ay1 + ay2)
-        vz += c_v * (az0 + 4.0 * az1 + thrust_z) - g_dv
-        ph, th, ps = ph2, th2, ps2
-        wp += avp * i1_f + uwp
-        wt += avt * i1_f + uwt
-        wy += avy * i1_f + uwy
-        m1, m2, m3, m4 = m1 * d_f + mu1, m2 * d_f + mu2, m3 * d_f + mu3, m4 * d_f + mu4
-        if pz <= 0.0:  # ground contact (see QuadrotorBackend._ground_contact)
-            pz = 0.0
-            if vz < 0.0:
-                vz = 0.0
-            if thrust_z <= g:  # cannot lift off: rest, level, still
-                if pz0 <= 0.0:
-                    px, py, ps = px0, py0, ps0
-                vx = vy = vz = ph = th = wp = wt = wy = 0.0
-                dx, dy, dz = 0.0, 0.0, 1.0  # level: R e3 = e3 whatever the yaw
-    return [px, py, pz, vx, vy, vz, ph, th, ps, wp, wt, wy, m1, m2, m3, m4]
-
-
 def euler_to_quat_xyzw(euler_rad: FloatArray) -> FloatArray:
     """Quaternions (body → world, scalar last) of ZYX Euler angles ``(..., 3)`` = (roll, pitch, yaw) [rad].
 
@@ -338,9 +256,10 @@ class QuadrotorBackend:
         self._rk4: FloatArray = np.zeros((2, 3))
         self._grav: FloatArray = np.zeros((2, 3))
         self._mot: FloatArray = np.zeros((8, 4))
-        self._torque = (p.arm_m / p.jxx_kgm2, p.arm_m / p.jyy_kgm2, p.k_yaw_nm / p.jzz_kgm2)
+        self._torque = np.array([p.arm_m / p.jxx_kgm2, p.arm_m / p.jyy_kgm2, p.k_yaw_nm / p.jzz_kgm2])
         self._use_scalar = self.n <= self.scalar_max_n  # the code path, chosen once
         self._scalar: _ScalarStepConstants | None = None
+        self._scalar_c = np.zeros(len(QUAD_CONSTANTS))  # the same, in quad_integrate's order
 
     # ------------------------------------------------------------------ state views
 
@@ -498,10 +417,8 @@ class QuadrotorBackend:
             if c is None or c.h != dt_s:
                 p = self.params
                 c = self._scalar = _ScalarStepConstants.of(dt_s, p.motor_bw_radps, p.gravity_mps2)
-            x, u, ke = self._x, self._u.tolist(), self._eff8.tolist()
-            rows = x.tolist()
-            for i in range(self.n):
-                x[i] = _integrate_scalar(rows[i], u[i], ke[i], n_steps, c, self._torque, self._inv_mass, self._g)
+                self._scalar_c = np.array([getattr(c, f) for f in QUAD_CONSTANTS])
+            quad_integrate(self._x, self._u, self._eff8, n_steps, self._scalar_c, self._torque, self._inv_mass, self._g)
             for _ in range(n_steps):
                 self.t_s += dt_s
         else:

@@ -31,6 +31,8 @@ import numpy.typing as npt
 
 from ground_station.params import UnicycleParams
 
+from .kernels import unicycle_arcs
+
 FloatArray = npt.NDArray[np.float64]
 
 __all__ = ["UnicycleBackend", "wrap_angle"]
@@ -99,10 +101,10 @@ class UnicycleBackend:
         self.gamma: FloatArray = np.zeros((n, 2))
         self.t_s: float = 0.0
         self._use_scalar = n <= self.scalar_max_n  # the code path, chosen once
-        # per robot (r/2 [m], r/(2h) [1]) as floats for the scalar path
-        self._geom: list[tuple[float, float]] = [
-            (0.5 * p.wheel_radius_m, p.wheel_radius_m / (2.0 * p.half_track_m)) for p in plist
-        ]
+        # per robot (r/2 [m], r/(2h) [1]) for the compiled path
+        self._geom: FloatArray = np.array(
+            [(0.5 * p.wheel_radius_m, p.wheel_radius_m / (2.0 * p.half_track_m)) for p in plist], dtype=np.float64
+        ).reshape(n, 2)
 
     # ------------------------------------------------------------------ commands
 
@@ -178,31 +180,10 @@ class UnicycleBackend:
 
     def _arc_scalar(self, span_s: float) -> None:
         """Exact arcs of ``span_s`` [s] for every robot, one robot at a time with plain floats."""
-        sin, cos = math.sin, math.cos
-        pose = self.pose
-        rows = pose.tolist()
-        cmd = self.wheel_cmd.tolist()
-        gam = self.gamma.tolist()
-        vs: list[float] = []
-        oms: list[float] = []
-        for i, (r2, rh) in enumerate(self._geom):
-            c, g = cmd[i], gam[i]
-            wr, wl = (1.0 - g[0]) * c[0], (1.0 - g[1]) * c[1]
-            v = r2 * (wr + wl)
-            om = rh * (wr - wl)
-            half = 0.5 * om * span_s
-            chord = v * span_s * (sin(half) / half if half != 0.0 else 1.0)
-            row = rows[i]
-            phi = row[2]
-            mid = phi + half
-            row[0] += chord * cos(mid)
-            row[1] += chord * sin(mid)
-            row[2] = (phi + om * span_s + math.pi) % _TWO_PI - math.pi
-            vs.append(v)
-            oms.append(om)
-        pose[:] = rows
-        self.v_mps = np.array(vs)
-        self.omega_radps = np.array(oms)
+        v, om = np.empty(self.n), np.empty(self.n)
+        unicycle_arcs(self.pose, self.wheel_cmd, self.gamma, self._geom, span_s, v, om)
+        self.v_mps = v
+        self.omega_radps = om
 
     def _arc_vectorised(self, span_s: float) -> None:
         """Exact arcs of ``span_s`` [s] for every robot at once (numpy across robots)."""

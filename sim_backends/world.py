@@ -42,6 +42,7 @@ from ground_station.messages import (
 )
 from ground_station.params import QuadrotorParams, UnicycleParams
 
+from .kernels import mocap_sample
 from .quadrotor import QuadrotorBackend
 from .unicycle import UnicycleBackend
 
@@ -117,7 +118,9 @@ def next_on_grid(now_s: float, period_s: float) -> float:
 _LATCHING = {"estop", "fault", "exit", "error", "link_loss"}
 log = logging.getLogger(__name__)
 
-# Largest team whose mocap frames are perturbed and built with plain floats (numpy beyond).
+_NO_ROWS_3 = np.zeros((0, 3))
+_NO_ROWS_16 = np.zeros((0, 16))
+# Largest team whose mocap frames are sampled by the compiled kernel and built from its rows (numpy beyond).
 _MOCAP_SCALAR_MAX_N = 80  # measured crossover ≈ 85 bodies (2-core bench machine)
 
 
@@ -362,6 +365,12 @@ class SimWorld:
                 self._sample_mocap()
 
     @cached_property
+    def _spec_row_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """:attr:`_spec_rows` as integer arrays (for :func:`sim_backends.kernels.mocap_sample`)."""
+        uav_rows, ugv_rows = self._spec_rows
+        return np.array(uav_rows, dtype=np.intp), np.array(ugv_rows, dtype=np.intp)
+
+    @cached_property
     def _spec_rows(self) -> tuple[list[int], list[int]]:
         """Positions in ``specs`` of the UAVs (backend order) and of the UGVs (backend order)."""
         return (
@@ -382,30 +391,6 @@ class SimWorld:
             pos[ugv_rows], quat[ugv_rows] = p, q
         return pos, quat
 
-    def _true_poses_lists(self) -> tuple[list[list[float]], list[list[float]]]:
-        """:meth:`true_poses` as lists of floats (``n`` × [x, y, z] m, ``n`` × [x, y, z, w]), plain ``math``."""
-        n = len(self.specs)
-        pos: list[list[float]] = [[]] * n
-        quat: list[list[float]] = [[]] * n
-        uav_rows, ugv_rows = self._spec_rows
-        sin, cos = math.sin, math.cos
-        if self.quad is not None:
-            for k, x in zip(uav_rows, self.quad.state.tolist(), strict=True):
-                pos[k] = x[0:3]
-                hr, hp, hy = 0.5 * x[6], 0.5 * x[7], 0.5 * x[8]
-                cr, cp, cy, sr, sp, sy = cos(hr), cos(hp), cos(hy), sin(hr), sin(hp), sin(hy)
-                quat[k] = [
-                    sr * cp * cy - cr * sp * sy,
-                    cr * sp * cy + sr * cp * sy,
-                    cr * cp * sy - sr * sp * cy,
-                    cr * cp * cy + sr * sp * sy,
-                ]
-        if self.ground is not None:
-            for k, (x, y, heading) in zip(ugv_rows, self.ground.pose.tolist(), strict=True):
-                pos[k] = [x, y, 0.0]
-                quat[k] = [0.0, 0.0, sin(0.5 * heading), cos(0.5 * heading)]
-        return pos, quat
-
     def _spec_pos(self, name: str) -> int:
         for k, s in enumerate(self.specs):
             if s.name == name:
@@ -424,13 +409,19 @@ class SimWorld:
         m = self.mocap
         rng = self.rng
         if n <= _MOCAP_SCALAR_MAX_N:
-            pos, quat = self._true_poses_lists()
-            if m.noise_pos_m > 0:
-                noise = rng.normal(0.0, m.noise_pos_m, size=(n, 3)).tolist()
-                pos = [[p[0] + e[0], p[1] + e[1], p[2] + e[2]] for p, e in zip(pos, noise, strict=True)]
-            if m.noise_rot_rad > 0:
-                rot = rng.normal(0.0, m.noise_rot_rad, size=(n, 3)).tolist()
-                quat = [_perturb_one(q, r) for q, r in zip(quat, rot, strict=True)]
+            uav_rows, ugv_rows = self._spec_row_arrays
+            pa, qa = np.empty((n, 3)), np.empty((n, 4))
+            mocap_sample(
+                self.quad.state if self.quad is not None else _NO_ROWS_16,
+                uav_rows,
+                self.ground.pose if self.ground is not None else _NO_ROWS_3,
+                ugv_rows,
+                rng.normal(0.0, m.noise_pos_m, size=(n, 3)) if m.noise_pos_m > 0 else _NO_ROWS_3,
+                rng.normal(0.0, m.noise_rot_rad, size=(n, 3)) if m.noise_rot_rad > 0 else _NO_ROWS_3,
+                pa,
+                qa,
+            )
+            pos, quat = pa.tolist(), qa.tolist()
         else:
             pa, qa = self.true_poses()
             if m.noise_pos_m > 0:
@@ -468,22 +459,6 @@ class SimWorld:
         while self._pending and self._pending[0].t_s <= now_s + 1e-12:
             out.append(self._pending.popleft())
         return out
-
-
-def _perturb_one(q: list[float], r: list[float]) -> list[float]:
-    """:func:`_perturb` for one quaternion ``q`` (x, y, z, w) and one rotation vector ``r`` [rad], plain floats."""
-    rx, ry, rz = r
-    ang = math.sqrt(rx * rx + ry * ry + rz * rz)
-    half = 0.5 * ang
-    s = math.sin(half) / ang if ang > 1e-12 else 0.5
-    x2, y2, z2, w2 = rx * s, ry * s, rz * s, math.cos(half)
-    x1, y1, z1, w1 = q
-    x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
-    y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
-    z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
-    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
-    norm = math.sqrt(x * x + y * y + z * z + w * w)
-    return [x / norm, y / norm, z / norm, w / norm]
 
 
 def _perturb(quat: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
