@@ -245,6 +245,8 @@ class Transport(_Lifetime, ABC):
         if not self.is_open:
             raise DriverError(f"{type(self).__name__}[{self.vehicle}]: poll() on a link that is not open")
         msgs = self._poll()
+        if not msgs:
+            return []
         out: list[VehicleMessage] = [m for m in msgs if not isinstance(m, ArmAck)]
         if len(out) != len(msgs) and self.arm_requested is not None:  # an ack nobody asked for is dropped
             self.arm_ack = next(m for m in reversed(msgs) if isinstance(m, ArmAck))

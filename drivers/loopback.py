@@ -94,7 +94,10 @@ class LoopbackTransport(Transport):
 
     def _poll(self) -> list[LinkReport]:
         out: list[LinkReport] = []
-        for data in LoopbackMedium.drain(self.medium.channel(self.channel_name).up):
+        up = self.medium.channel(self.channel_name).up
+        if not up:  # most ticks: nothing came (a lockstep tick polls every link)
+            return out
+        for data in LoopbackMedium.drain(up):
             try:
                 out.append(self.codec.decode_report(data))
             except DecodeError as exc:
@@ -114,7 +117,10 @@ class LoopbackPort:
 
     def receive(self) -> list[LinkCommand]:
         out: list[LinkCommand] = []
-        for data in LoopbackMedium.drain(self.medium.channel(self.channel_name).down):
+        down = self.medium.channel(self.channel_name).down
+        if not down:
+            return out
+        for data in LoopbackMedium.drain(down):
             try:
                 out.append(self.codec.decode_command(data))
                 self.stats.received += 1

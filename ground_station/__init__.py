@@ -15,7 +15,13 @@ import os
 import tempfile
 from pathlib import Path
 
-_KERNEL_SOURCES = ("control/dense_qp.py", "control/kernels.py", "ftcc/kernels.py", "../sim_backends/kernels.py")
+_KERNEL_SOURCES = (
+    "control/dense_qp.py",
+    "control/kernels.py",
+    "ftcc/kernels.py",
+    "tracker_kernel.py",
+    "../sim_backends/kernels.py",
+)
 
 
 def _numba_cache_dir() -> Path:

@@ -203,10 +203,13 @@ class SimWorld:
         self.frames_sampled = 0
 
     # ------------------------------------------------------------------ vehicle side of the wire
+    @cached_property
+    def _vehicle_ends(self) -> list[tuple[SimVehicleSpec, LoopbackPort | None, _Onboard]]:
+        """(spec, port, on-board state) of every vehicle, in spec order."""
+        return [(s, self.ports.get(s.name), self.onboard[s.name]) for s in self.specs]
+
     def _receive(self, now: float) -> None:
-        for s in self.specs:
-            port = self.ports.get(s.name)
-            ob = self.onboard[s.name]
+        for s, port, ob in self._vehicle_ends:
             for cmd in port.receive() if port is not None and ob.link_up else ():
                 ob.last_cmd_t = now
                 if isinstance(cmd, ArmCommand):
