@@ -658,10 +658,10 @@ class ExperimentRunner:
         self.log.log("/estimate", "gs.Estimates", now, {"t_s": now, "vehicles": est_payload})
         if self.liveview is not None:
             self._publish_live(now, lead, ref, pos, vel, slot_pos, wheels)
+        rows, index = self.tracker.x.tolist(), self.tracker.index  # what estimate() gives, all at once
         for name, body in self.body_of.items():
-            e = self.tracker.estimate(body, now)
-            q = _euler_to_quat(*e.euler_rad)
-            self.log.pose(name, now, e.pos_m, q)
+            x = rows[index[body]]
+            self.log.pose(name, now, (x[0], x[1], x[2]), _euler_to_quat(x[3], x[4], x[5]))
 
     def _follower_columns(self) -> list[tuple[Column, ...]]:
         """Per follower, its series columns in the order :meth:`_record` fills them (made once)."""

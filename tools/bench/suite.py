@@ -402,6 +402,37 @@ def _mcap_messages(path: Path) -> list[tuple[str, int, Any]]:
         return [(ch.topic, m.log_time, json.loads(m.data)) for _, ch, m in reader.iter_messages(log_time_order=False)]
 
 
+def _bench_mocap_record(calls: int, bodies: int = 51) -> Pair:
+    """The ``/mocap`` record of a 1 + 50 frame (noisy 17-digit floats): orjson (``json_bytes``) against
+    ``json.dumps``; *agree* 0 when both texts decode to the same numbers."""
+    from ground_station.messages import MocapFrame, RigidBodyPose
+    from ground_station.runlog import json_bytes
+    from ground_station.runner import mocap_payload
+
+    rng = np.random.default_rng(11)
+    poses = tuple(
+        RigidBodyPose(
+            i + 1, tuple(rng.normal(0, 3, 3).tolist()), tuple(rng.normal(0, 1, 4).tolist()), True, 0.0, f"v{i}"
+        )
+        for i in range(bodies)
+    )
+    frame = MocapFrame(12.345678901234567, 2469, poses, 0.004)
+    pair = _pair(
+        "run log, a mocap frame's record",
+        f"{bodies} bodies",
+        lambda: json_bytes(mocap_payload(frame)),
+        lambda: json.dumps(mocap_payload(frame)).encode(),
+        calls,
+        lambda: (
+            0.0
+            if json.loads(json_bytes(mocap_payload(frame))) == json.loads(json.dumps(mocap_payload(frame)))
+            else math.inf
+        ),
+        "orjson vs json.dumps (floats as shortest round-trip digits either way)",
+    )
+    return pair
+
+
 def bench_runlog(n: int) -> list[Pair]:
     """Cost of one control tick's log messages (1 + 6 team): this log's writer against json.dumps + mcap.Writer.
 
@@ -432,6 +463,7 @@ def bench_runlog(n: int) -> list[Pair]:
         same = len(a) == len(b) and sorted(a, key=repr) == sorted(b, key=repr)
         pair.agree = 0.0 if same else math.inf
         pairs.append(pair)
+        pairs.append(_bench_mocap_record(calls))
         base: Stats | None = None
         series: list[tuple[int, Stats]] = []
         for kib in (16, 4, 64):
