@@ -63,11 +63,12 @@ class PoseTracker:
     which the properties return themselves (read only). Only :meth:`update` changes them.
     """
 
-    scalar_max_n: ClassVar[int] = 60
-    """Largest number of bodies updated one at a time by the compiled kernel
-    (:func:`ground_station.tracker_kernel.track`); larger teams take the numpy path (measured on the
-    2-core bench machine before the kernel: ≈ 3.4 µs per body interpreted against ≈ 130 µs + 1 µs per
-    body for numpy). Read at construction; 0 forces the numpy path (the benchmarks' naive mode)."""
+    scalar_max_n: ClassVar[int] = 1_000_000
+    """Largest number of bodies updated by the compiled kernel (:func:`ground_station.tracker_kernel.track`):
+    in practice every team, since it beats the numpy path at every size measured (21 / 51 / 101 / 201
+    bodies: 17 / 32 / 57 / 112 µs a frame against 158 / 197 / 244 / 373 µs; 2026-12-15). The numpy path is
+    the reference the tests and the benchmarks' naive mode compare against. Read at construction; 0
+    forces the numpy path."""
 
     def __init__(self, body_ids: list[int], alpha: float, beta: float) -> None:
         self.body_ids = list(body_ids)

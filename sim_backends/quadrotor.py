@@ -201,10 +201,11 @@ class QuadrotorBackend:
     the vectorised matrix form (the results agree to rounding).
     """
 
-    scalar_max_n: ClassVar[int] = 8
-    """Largest team integrated with plain floats (measured: the scalar path costs ≈ 6 µs per vehicle and
-    step, the vectorised one ≈ 50 µs per step whatever ``n``). Read at construction; 0 forces the vectorised
-    path."""
+    scalar_max_n: ClassVar[int] = 1_000_000
+    """Largest team integrated per vehicle by the compiled kernel: in practice every team, since it beats
+    the vectorised path at every size measured (5 steps of 20 / 50 / 100 / 200 vehicles: 9.6 / 21 / 40 /
+    79 µs against 416 / 616 / 925 / 1528 µs; 2026-12-15). The vectorised path is the reference the tests
+    and the benchmarks' naive mode compare against. Read at construction; 0 forces the vectorised path."""
 
     def __init__(
         self,

@@ -67,10 +67,11 @@ class UnicycleBackend:
     - ``wheel_radius_m``, ``half_track_m``, ``wheel_speed_max_radps`` — ``(n,)`` parameter arrays.
     """
 
-    scalar_max_n: ClassVar[int] = 40
-    """Largest team integrated with plain floats (measured on the 2-core bench machine: ≈ 8 µs + 1 µs per
-    robot per call for the scalar path, ≈ 50 µs per call for the numpy path). Read at construction; 0 forces
-    the numpy path."""
+    scalar_max_n: ClassVar[int] = 1_000_000
+    """Largest team integrated per robot by the compiled kernel: in practice every team, since it beats
+    numpy at every size measured (5 steps of 20 / 50 / 100 / 200 robots: 3.8 / 5.1 / 7.3 / 11.9 µs against
+    50 / 52 / 56 / 65 µs; 2026-12-15). The numpy path is the reference the tests and the benchmarks'
+    naive mode compare against. Read at construction; 0 forces the numpy path."""
 
     def __init__(self, params: Sequence[UnicycleParams] | UnicycleParams, pose0: npt.ArrayLike) -> None:
         pose = np.array(pose0, dtype=np.float64, copy=True)

@@ -120,8 +120,10 @@ log = logging.getLogger(__name__)
 
 _NO_ROWS_3 = np.zeros((0, 3))
 _NO_ROWS_16 = np.zeros((0, 16))
-# Largest team whose mocap frames are sampled by the compiled kernel and built from its rows (numpy beyond).
-_MOCAP_SCALAR_MAX_N = 80  # measured crossover ≈ 85 bodies (2-core bench machine)
+# Largest team whose mocap frames are sampled by the compiled kernel and built from its rows (numpy beyond):
+# in practice every team (21 / 51 / 101 / 201 bodies: 53 / 107 / 199 / 379 µs a frame against 255 / 303 /
+# 408 / 616 µs with numpy; 2026-12-15); the numpy path is the reference of the tests and the naive benchmark.
+_MOCAP_SCALAR_MAX_N = 1_000_000
 
 
 def _pose_builder() -> Callable[[int, Vec3, Quat, bool, float, str], RigidBodyPose]:

@@ -160,7 +160,7 @@ def bench_components(sizes: Sequence[int], n: int) -> list[Pair]:
             quad_naive,
             n,
             lambda: float(np.abs(qa.state - qb.state).max()) if qa.t_s == qb.t_s else math.nan,
-            "plain floats, step_n vs numpy per step",
+            "compiled per vehicle, step_n vs numpy per step",
         )
     )
 
@@ -184,7 +184,7 @@ def bench_components(sizes: Sequence[int], n: int) -> list[Pair]:
             d[:, 2] = (d[:, 2] + np.pi) % (2 * np.pi) - np.pi
             return float(np.abs(d).max())
 
-        path = "plain floats" if m <= UnicycleBackend.scalar_max_n else "numpy"
+        path = "compiled per robot" if m <= UnicycleBackend.scalar_max_n else "numpy"
         pairs.append(
             _pair(
                 "unicycle physics, 5 steps",
@@ -249,7 +249,7 @@ def bench_components(sizes: Sequence[int], n: int) -> list[Pair]:
                 b.update(f)
             return float(max(np.abs(a.x - b.x).max(), np.abs(a.v - b.v).max()))
 
-        path = "plain floats" if m + 1 <= PoseTracker.scalar_max_n else "numpy"
+        path = "compiled per body" if m + 1 <= PoseTracker.scalar_max_n else "numpy"
         pairs.append(_pair("pose tracker update", f"{m + 1} bodies", track_fast, track_naive, n, track_agree, path))
 
     pairs += bench_mpc(sizes, n)
