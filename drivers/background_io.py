@@ -88,6 +88,60 @@ class BackgroundWriter:
         return self._file.fileno()
 
 
+class DirectWriter:
+    """:class:`BackgroundWriter`'s surface, writing in the caller's thread: every ``write`` goes to the
+    operating system at once (an unbuffered file), so nothing waits in memory.
+
+    For a lockstep run, which has no deadline a disk stall could break: there a writer thread only
+    costs (its handoffs contend for the interpreter lock): ``python -m tools.bench.writers_ab`` runs a
+    lockstep experiment both ways side by side (hexagon_nominal, 20 s: 1.720 s direct, 1.795 s
+    threaded, medians of 3, 2026-12-15).
+    """
+
+    def __init__(self, path: Path | str, mode: str = "wb", text: bool = False) -> None:
+        if mode not in ("wb", "ab"):
+            raise ValueError("mode must be 'wb' or 'ab'")
+        self.path = Path(path)
+        self.text = text
+        self._file = open(self.path, mode, buffering=0)  # noqa: SIM115 - closed by close()
+        self.closed = False
+        self.bytes_written = 0
+
+    def write(self, data: bytes | bytearray | str) -> int:
+        if self.closed:
+            raise ValueError(f"{self.path}: write to a closed DirectWriter")
+        view = memoryview(data.encode() if isinstance(data, str) else data)
+        done = 0
+        while done < len(view):  # a raw write may take less than it was given
+            done += self._file.write(view[done:]) or 0
+        self.bytes_written += done
+        return len(data)
+
+    def flush(self) -> None:
+        """Nothing waits: every write has reached the operating system already."""
+
+    def close(self) -> None:
+        if not self.closed:
+            self._file.close()
+            self.closed = True
+
+    def writable(self) -> bool:
+        return True
+
+    def fileno(self) -> int:
+        return self._file.fileno()
+
+
+def open_writer(
+    path: Path | str, mode: str = "wb", *, text: bool = False, flush_s: float = 0.1, background: bool = True
+) -> BackgroundWriter | DirectWriter:
+    """An append-only file for a run's records: written by a thread (``background``, real time: no disk
+    stall reaches the tick) or directly (lockstep)."""
+    if background:
+        return BackgroundWriter(path, mode, text=text, flush_s=flush_s)
+    return DirectWriter(path, mode, text=text)
+
+
 _SHARED: dict[Path, tuple[BackgroundWriter, int]] = {}
 _SHARED_LOCK = threading.Lock()
 

@@ -40,7 +40,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, DataEnd, Footer, Header, Schema, Statistics, SummaryOffset
 from mcap.writer import MCAP0_MAGIC
 
-from drivers.background_io import BackgroundWriter
+from drivers.background_io import BackgroundWriter, DirectWriter, open_writer
 
 _TIME = {
     "type": "object",
@@ -146,14 +146,17 @@ class McapWriter:
 
     :param stream: a binary file opened for writing, positioned at its start.
     :param chunk_size: a chunk is completed as soon as its records reach this many bytes.
+    :param index_spill: the file the chunk indexes are spilled to (None: kept in memory).
+    :param background: the spill file written by a thread (real time) or directly (lockstep).
     """
 
     def __init__(
         self,
-        stream: IO[bytes] | BackgroundWriter,
+        stream: IO[bytes] | BackgroundWriter | DirectWriter,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         index_spill: Path | None = None,
         spill_entries: int = SPILL_ENTRIES,
+        background: bool = True,
     ) -> None:
         if chunk_size <= 0:
             raise ValueError("chunk_size must be > 0")
@@ -166,7 +169,7 @@ class McapWriter:
         # Its background writer starts here, before any loop (a thread started inside a real-time tick
         # stalls it: docs/benchmarks.md, session 3).
         self._spill_path = index_spill
-        self._spill = BackgroundWriter(index_spill, "wb") if index_spill is not None else None
+        self._spill = open_writer(index_spill, "wb", background=background) if index_spill is not None else None
         self._spill_entries = spill_entries
         self._stream = stream
         self._chunk_size = chunk_size
@@ -431,6 +434,9 @@ class RunLog:
     :param run_dir: the run directory (``log.mcap`` and ``events.jsonl`` are created in it).
     :param mcap: write ``log.mcap``.
     :param chunk_size: MCAP chunk size [bytes] (small for crash safety).
+    :param background: the files are written by background threads, so that a disk stall never blocks
+        a real-time tick; False (lockstep runs, which have no deadline): written directly, each chunk
+        and event handed to the operating system as it is written.
     """
 
     def __init__(
@@ -439,21 +445,25 @@ class RunLog:
         mcap: bool = True,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         sink: Callable[[dict[str, Any]], None] | None = None,
+        background: bool = True,
     ) -> None:
         self.run_dir = run_dir
         self.events: list[dict[str, Any]] = []
         self.sink = sink  # e.g. the live view: every event, as it happens
-        # Both files are written by background threads: a disk stall never blocks the tick.
-        self._events_file = BackgroundWriter(run_dir / "events.jsonl", "wb", text=True, flush_s=0.05)
-        self._file: BackgroundWriter | None = None
+        self._events_file = open_writer(
+            run_dir / "events.jsonl", "wb", text=True, flush_s=0.05, background=background
+        )
+        self._file: BackgroundWriter | DirectWriter | None = None
         self._writer: McapWriter | None = None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._pose_topics: dict[str, str] = {}
         self.messages = 0
         if mcap:
-            self._file = BackgroundWriter(run_dir / "log.mcap", "wb")
-            self._writer = McapWriter(self._file, chunk_size=chunk_size, index_spill=run_dir / INDEX_SPILL_NAME)
+            self._file = open_writer(run_dir / "log.mcap", "wb", background=background)
+            self._writer = McapWriter(
+                self._file, chunk_size=chunk_size, index_spill=run_dir / INDEX_SPILL_NAME, background=background
+            )
             self._writer.start(profile="", library=LIBRARY)
 
     def _channel(self, topic: str, schema: str) -> int:

@@ -91,8 +91,8 @@ class Series:
     run directory); read them (``np.asarray``) after :meth:`finish`.
     """
 
-    def __init__(self, run_dir: Path) -> None:
-        self.store = SpillStore(run_dir / "series.f64")
+    def __init__(self, run_dir: Path, background: bool = True) -> None:
+        self.store = SpillStore(run_dir / "series.f64", background=background)
         self.t = self.store.column()
         self.pwm = self.store.column(4)
         self.min_sep = self.store.column()
@@ -217,7 +217,12 @@ class ExperimentRunner:
             delay_ns = int(delay_s * 1e9) if rt.spawn_fleet else 0
             self.clock = clock or MonotonicClock(epoch_ns=time.monotonic_ns() + delay_ns)
         self.liveview = liveview  # liveview.LiveView (started by the caller), or None
-        self.log = RunLog(run_dir, mcap=cfg.outputs.mcap, sink=liveview.publish_event if liveview is not None else None)
+        self.log = RunLog(
+            run_dir,
+            mcap=cfg.outputs.mcap,
+            sink=liveview.publish_event if liveview is not None else None,
+            background=not self.lockstep,  # lockstep: no deadline, no writer threads (they only cost)
+        )
         (run_dir / "config.json").write_text(cfg.model_dump_json(indent=1) + "\n")
         self.medium = LoopbackMedium()
         self.world: SimWorld | None = None
@@ -265,13 +270,13 @@ class ExperimentRunner:
         self.body_of = {v.name: v.rigid_body_id for v in cfg.vehicles if v.enabled}
         e = cfg.controller.estimator
         self.tracker = PoseTracker(body_ids, e.alpha, e.beta)
-        self.series = Series(run_dir)
+        self.series = Series(run_dir, background=not self.lockstep)
         self._fcols: list[tuple[Column, ...]] | None = None  # see _follower_columns
         self.limits_seen = CommandLimits()
         # Per-tick figures: columns of their own spill store, kept in the run directory (``timing.f64``,
         # the format of ``series.f64``; read after :meth:`run`, e.g. by the benchmarks): a long real-time
         # run's memory stays flat (as float32 arrays they grew by 0.19 MiB a minute at 200 Hz).
-        self.timing = SpillStore(run_dir / TIMING_FILE)
+        self.timing = SpillStore(run_dir / TIMING_FILE, background=not self.lockstep)
         self.tick_ms = self.timing.column()  # tick start → its last command handed to the transports
         self.tick_total_ms = self.timing.column()  # the whole tick, the logging after the commands included
         # the 10 longest ticks (total ms, CPU ms of the loop thread, k, t): CPU ≪ wall means the thread

@@ -4,7 +4,8 @@ A run records, at the control rate, a few dozen series (positions, speeds, forma
 its summary and figures. Kept as Python lists they grew by ≈ 9 MiB a minute for 1 + 6 vehicles, without
 bound. A :class:`Column` keeps at most :data:`BLOCK_ROWS` rows as a Python list (appending stays a list
 append, ≈ 50 ns) and hands every full block, as float64 bytes, to the :class:`SpillStore`, whose file is
-written by a background thread (:class:`drivers.background_io.BackgroundWriter`: no disk I/O in the tick).
+written by a background thread (:class:`drivers.background_io.BackgroundWriter`: no disk I/O in the tick;
+in lockstep, ``background=False``, directly).
 Reading a column (``np.asarray(col)``, iteration, ``len``, ``col[-1]``) works during the run (``[-1]`` and
 ``len``) and after :meth:`SpillStore.finish` (the whole series, spilled blocks and the rest).
 
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from drivers.background_io import BackgroundWriter
+from drivers.background_io import BackgroundWriter, DirectWriter, open_writer
 
 BLOCK_ROWS = 512
 """Rows a column keeps in memory before it spills them (≈ 10 s at 50 Hz), plus its stagger (below)."""
@@ -36,9 +37,9 @@ _HEADER = struct.Struct("<III")
 class SpillStore:
     """The spill file shared by a run's columns."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, background: bool = True) -> None:
         self.path = path
-        self._writer: BackgroundWriter | None = BackgroundWriter(path, "wb")
+        self._writer: BackgroundWriter | DirectWriter | None = open_writer(path, "wb", background=background)
         self._next_id = 0
         self._blocks: dict[int, list[npt.NDArray[np.float64]]] | None = None
         self.spilled_rows = 0

@@ -82,3 +82,25 @@ def test_saver_uses_one_worker_thread_and_close_finishes_the_pending_saves() -> 
     assert saved == [1, 3]
     s.submit(7)  # after close: saved at once, in the caller's thread
     assert saved == [1, 3, 7]
+
+
+def test_direct_writer_hands_every_write_to_the_os_at_once(tmp_path: Path) -> None:
+    import pytest
+
+    from drivers.background_io import DirectWriter, open_writer
+
+    w = open_writer(tmp_path / "d.bin", background=False)
+    assert isinstance(w, DirectWriter)
+    w.write(b"chunk-1|")
+    assert (tmp_path / "d.bin").read_bytes() == b"chunk-1|"  # before any flush or close: a crash keeps it
+    w.write(bytearray(b"chunk-2|"))
+    w.write("événement\n")  # text is UTF-8
+    assert (tmp_path / "d.bin").read_bytes() == b"chunk-1|chunk-2|" + "événement\n".encode()
+    assert w.bytes_written == len((tmp_path / "d.bin").read_bytes())
+    w.close()
+    w.close()  # twice is fine
+    with pytest.raises(ValueError, match="closed"):
+        w.write(b"late")
+    background = open_writer(tmp_path / "b.bin")
+    assert isinstance(background, BackgroundWriter)
+    background.close()
