@@ -140,23 +140,9 @@ def repulsive_forces(
     ``positions_xy_m`` (n, 2); rows with a non-finite position neither push nor are pushed.
     Coincident robots are pushed apart along ±x (by index order).
     """
-    p = _xy(positions_xy_m, None, "positions_xy_m")
-    n = p.shape[0]
-    valid = np.all(np.isfinite(p), axis=1)
-    q = np.where(valid[:, None], p, 0.0)
-    diff = q[:, None, :] - q[None, :, :]  # p_i − p_j
-    dist = np.hypot(diff[..., 0], diff[..., 1])
-    idx = np.arange(n)
-    near = (dist < settings.radius_m) & valid[:, None] & valid[None, :] & (idx[:, None] != idx[None, :])
-    tiny = dist < 1e-9
-    safe = np.where(tiny, 1.0, dist)
-    unit = diff / safe[..., None]
-    fallback = np.sign(idx[:, None] - idx[None, :]).astype(np.float64)  # i > j → +x
-    unit = np.where(tiny[..., None], np.stack([fallback, np.zeros_like(fallback)], axis=-1), unit)
-    with np.errstate(divide="ignore"):
-        mag = settings.gain_n * (settings.radius_m / np.where(tiny, 0.0, dist) - 1.0)
-    mag = np.where(near, np.minimum(mag, settings.max_force_n), 0.0)
-    forces: FloatArray = np.einsum("ij,ijk->ik", mag, unit)
+    p = np.ascontiguousarray(_xy(positions_xy_m, None, "positions_xy_m"))
+    forces: FloatArray = np.empty((p.shape[0], 2))
+    kernels.repulsion(p, settings.radius_m, settings.gain_n, settings.max_force_n, forces)
     return forces
 
 
@@ -196,19 +182,8 @@ def impedance_step(
     # all differ, and each new value cost a matrix exponential in the tick (≈ 0.1 ms). The virtual
     # offset then integrates a step up to 50 µs off (none at 50 Hz, whose 20 ms is a whole multiple).
     ad, bd = _zoh(settings.mass_kg, settings.damping_nspm, settings.stiffness_npm, round(float(dt_s), 4))
-    d0, r0 = state.offset_m, state.offset_rate_mps
-    d1 = ad[0, 0] * d0 + ad[0, 1] * r0 + bd[0] * f
-    r1 = ad[1, 0] * d0 + ad[1, 1] * r0 + bd[1] * f
-    norm = np.hypot(d1[:, 0], d1[:, 1])
-    over = norm > settings.max_offset_m
-    if np.any(over):
-        scale = np.where(over, settings.max_offset_m / np.where(over, norm, 1.0), 1.0)
-        d1 = d1 * scale[:, None]
-        u = d1 / np.maximum(np.hypot(d1[:, 0], d1[:, 1]), 1e-12)[:, None]
-        outward = np.maximum(np.einsum("ij,ij->i", r1, u), 0.0)
-        r1 = r1 - np.where(over, outward, 0.0)[:, None] * u
-    d1 = np.where(act[:, None], d1, 0.0)
-    r1 = np.where(act[:, None], r1, 0.0)
+    d1, r1 = np.empty((state.n, 2)), np.empty((state.n, 2))
+    kernels.impedance_offsets(state.offset_m, state.offset_rate_mps, f, act, ad, bd, settings.max_offset_m, d1, r1)
     return ImpedanceState(d1, r1)
 
 

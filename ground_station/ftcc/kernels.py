@@ -3,6 +3,9 @@
 :func:`cbf_rows` is the only implementation of the CBF pair rows (:meth:`CbfFilter.constraints`);
 :func:`cbf_nominal` prepares the nominal input and tells whether it already meets every row (then it
 is the QP's optimum and no solver runs); :func:`cbf_qp` solves the filter's QP exactly otherwise.
+:func:`repulsion` and :func:`impedance_offsets` are the paper's impedance scheme (repulsive forces, the
+exact ZOH step of the offsets); they replaced numpy code that did the same operations in the same
+order (bit-identical on 3000 random cases of 1–7 robots, and paper Case 1's log byte-identical).
 One call each per control tick, whatever the team size.
 """
 
@@ -215,3 +218,80 @@ def cbf_qp(  # pragma: no cover - compiled
         else:
             out[i, 0] = out[i, 1] = 0.0
     return status, iters
+
+
+@njit(cache=True)
+def repulsion(  # pragma: no cover - compiled
+    p: FloatArray, radius: float, gain: float, max_force: float, out: FloatArray
+) -> None:
+    """Sum of the virtual repulsive forces on each robot from every other one into ``out`` (n, 2) [N].
+
+    ``p`` (n, 2) [m]; a row with a non-finite position neither pushes nor is pushed. Robot j pushes
+    robot i (j ≠ i, closer than ``radius``) along the unit vector from j to i with
+    ``min(gain · (radius / d − 1), max_force)``; coincident robots (d < 1e-9) along ±x by index order.
+    The only implementation (:func:`ground_station.ftcc.collision.repulsive_forces`).
+    """
+    n = p.shape[0]
+    for i in range(n):
+        fx = 0.0
+        fy = 0.0
+        if _finite2(p, i):
+            for j in range(n):
+                if j == i or not _finite2(p, j):
+                    continue
+                dx = p[i, 0] - p[j, 0]
+                dy = p[i, 1] - p[j, 1]
+                d = math.hypot(dx, dy)
+                if not d < radius:
+                    continue
+                if d < 1e-9:
+                    ux = 1.0 if i > j else -1.0
+                    uy = 0.0
+                    m = gain * (math.inf - 1.0)  # NaN for a zero gain, as 0 · inf
+                else:
+                    ux = dx / d
+                    uy = dy / d
+                    m = gain * (radius / d - 1.0)
+                if m > max_force:  # min(m, max_force); a NaN stays NaN (as np.minimum)
+                    m = max_force
+                fx += m * ux
+                fy += m * uy
+        out[i, 0] = fx
+        out[i, 1] = fy
+
+
+@njit(cache=True)
+def impedance_offsets(  # pragma: no cover - compiled
+    d0: FloatArray,
+    r0: FloatArray,
+    f: FloatArray,
+    active: BoolArray,
+    ad: FloatArray,
+    bd: FloatArray,
+    max_offset: float,
+    d1: FloatArray,
+    r1: FloatArray,
+) -> None:
+    """One exact ZOH step of the impedance offsets ``[δ, δ̇]`` (n, 2 each) under the forces ``f``
+    (held), ``|δ|`` limited to ``max_offset`` (the outward rate then removed), inactive rows zero;
+    into ``d1``, ``r1``. The only implementation (:func:`ground_station.ftcc.collision.impedance_step`)."""
+    n = d0.shape[0]
+    for i in range(n):
+        for k in range(2):
+            d1[i, k] = ad[0, 0] * d0[i, k] + ad[0, 1] * r0[i, k] + bd[0] * f[i, k]
+            r1[i, k] = ad[1, 0] * d0[i, k] + ad[1, 1] * r0[i, k] + bd[1] * f[i, k]
+    for i in range(n):
+        norm = math.hypot(d1[i, 0], d1[i, 1])
+        if norm > max_offset:
+            s = max_offset / norm
+            d1[i, 0] *= s
+            d1[i, 1] *= s
+            u = max(math.hypot(d1[i, 0], d1[i, 1]), 1e-12)
+            ux = d1[i, 0] / u
+            uy = d1[i, 1] / u
+            outward = max(r1[i, 0] * ux + r1[i, 1] * uy, 0.0)
+            r1[i, 0] -= outward * ux
+            r1[i, 1] -= outward * uy
+        if not active[i]:
+            d1[i, 0] = d1[i, 1] = 0.0
+            r1[i, 0] = r1[i, 1] = 0.0
