@@ -40,6 +40,7 @@ from drivers.registry import make_mocap_source, make_transport
 from sim_backends.fleet import vehicle_ports, world_from_config
 from sim_backends.world import SimWorld
 
+from . import tracker_kernel
 from .arming import arm_vehicles
 from .clock import Clock, MonotonicClock, SimClock
 from .config import ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
@@ -255,6 +256,7 @@ class ExperimentRunner:
         self.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(self.followers)))  # compiles its kernel
         ugv_kernels.warm_up()  # the control tick's compiled kernels, before the loop (never compiled inside it)
         ftcc_kernels.warm_up()
+        tracker_kernel.warm_up()
         self.fl_state = ugvc.FlState.zeros(len(self.followers))
         self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
         self.limits = command_limits(cfg)

@@ -77,3 +77,11 @@ def track(  # pragma: no cover - compiled
             v[i, 5] += kk * r5
         t_meas[i] = t
         seen[i] = True
+
+
+def warm_up() -> None:
+    """Call :func:`track` once with the argument types the tracker passes (numba compiles it, or loads it
+    from its cache, before a run's loop)."""
+    x, v = np.zeros((1, 6)), np.zeros((1, 6))
+    track(x, v, np.full(1, -np.inf), np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.intp),
+          np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]), 0.0, 0.5, 0.1, 0.25)  # fmt: skip

@@ -216,3 +216,15 @@ def mocap_sample(  # pragma: no cover - compiled
             w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
             norm = math.sqrt(x * x + y * y + z * z + w * w)
             quat_out[r, 0], quat_out[r, 1], quat_out[r, 2], quat_out[r, 3] = x / norm, y / norm, z / norm, w / norm
+
+
+def warm_up() -> None:
+    """Call every simulator kernel once with the argument types the backends pass (numba compiles them,
+    or loads them from its cache, before a run's loop: a real-time fleet must not compile in its loop)."""
+    quad_integrate(np.zeros((1, 16)), np.zeros((1, 4)), np.zeros((1, 8)), 1, np.zeros(len(QUAD_CONSTANTS)),
+                   np.zeros(3), 1.0, 9.81)  # fmt: skip
+    unicycle_arcs(np.zeros((1, 3)), np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)), 0.005,
+                  np.zeros(1), np.zeros(1))  # fmt: skip
+    rows = np.zeros(1, dtype=np.intp)
+    mocap_sample(np.zeros((1, 16)), rows, np.zeros((1, 3)), rows, np.zeros((1, 3)), np.zeros((0, 3)),
+                 np.zeros((1, 3)), np.zeros((1, 4)))  # fmt: skip

@@ -43,6 +43,7 @@ from ground_station.messages import (
 from ground_station.params import QuadrotorParams, UnicycleParams
 
 from .kernels import mocap_sample
+from .kernels import warm_up as warm_up_kernels
 from .quadrotor import QuadrotorBackend
 from .unicycle import UnicycleBackend
 
@@ -170,6 +171,7 @@ class SimWorld:
     _pending: deque[MocapFrame] = field(default_factory=deque)
 
     def __post_init__(self) -> None:
+        warm_up_kernels()  # compiled (or loaded from numba's cache) now, never inside a run's loop
         self.rng = np.random.default_rng(self.seed)
         self.uavs = [s for s in self.specs if s.kind == "uav"]
         self.ugvs = [s for s in self.specs if s.kind == "ugv"]

@@ -159,6 +159,11 @@ def warm_up() -> None:
     cbf_qp(p, act, pi, pj, ci, cj, b, 1.0, 10, np.empty((2, 2)))
     ticks = np.zeros(2, dtype=np.intp)
     deadlock_bookkeeping(p, p, p, p, act, act, ticks, ticks.copy(), ticks.copy(), np.zeros(2), 25.0)
+    f = np.empty((2, 2))
+    repulsion(p, 1.0, 1.0, 1.0, f)
+    frozen = p.copy()
+    frozen.setflags(write=False)  # the impedance state's offsets are read-only arrays
+    impedance_offsets(frozen, frozen, f, act, np.eye(2), np.zeros(2), 1.0, np.empty((2, 2)), np.empty((2, 2)))
 
 
 @njit(cache=True)
