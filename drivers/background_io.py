@@ -18,7 +18,19 @@ from pathlib import Path
 from typing import IO
 
 
-class BackgroundWriter:
+class _FileSurface:
+    """The minimal file-object surface writers that expect one use (python-can, json)."""
+
+    _file: IO[bytes]
+
+    def writable(self) -> bool:
+        return True
+
+    def fileno(self) -> int:
+        return self._file.fileno()
+
+
+class BackgroundWriter(_FileSurface):
     """An append-only binary (or, with ``text=True``, UTF-8 text) file written by a thread."""
 
     def __init__(self, path: Path | str, mode: str = "wb", text: bool = False, flush_s: float = 0.1) -> None:
@@ -80,15 +92,8 @@ class BackgroundWriter:
         self._file.close()
         self.closed = True
 
-    # minimal file-object surface for writers that expect one (python-can, json)
-    def writable(self) -> bool:
-        return True
 
-    def fileno(self) -> int:
-        return self._file.fileno()
-
-
-class DirectWriter:
+class DirectWriter(_FileSurface):
     """:class:`BackgroundWriter`'s surface, writing in the caller's thread: every ``write`` goes to the
     operating system at once (an unbuffered file), so nothing waits in memory.
 
@@ -124,12 +129,6 @@ class DirectWriter:
         if not self.closed:
             self._file.close()
             self.closed = True
-
-    def writable(self) -> bool:
-        return True
-
-    def fileno(self) -> int:
-        return self._file.fileno()
 
 
 def open_writer(

@@ -2,25 +2,17 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from ground_station.estimation import PoseTracker
 from ground_station.messages import MocapFrame, RigidBodyPose
+from sim_backends.quadrotor import euler_to_quat_xyzw
 
 
 def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    )
+    q = euler_to_quat_xyzw(np.array([roll, pitch, yaw])).tolist()
+    return (q[0], q[1], q[2], q[3])
 
 
 def _frame(t: float, bodies: list[tuple[int, tuple[float, float, float], tuple[float, ...], bool]]) -> MocapFrame:
