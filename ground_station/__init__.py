@@ -5,7 +5,7 @@ directory named after a hash of every kernel source file, unless ``NUMBA_CACHE_D
 numba invalidates a cached function only when *its own* file changes, not when a function it calls
 in another file does (``control/kernels.py`` calls ``control/dense_qp.py``): an edited solver would
 otherwise keep running its old compiled code. With the hash, any edit to any kernel file compiles
-everything afresh (≈ 11 s once), and nothing stale is ever loaded.
+everything afresh (≈ 23 s once, 2026-12-15), and nothing stale is ever loaded.
 """
 
 from __future__ import annotations

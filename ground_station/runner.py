@@ -37,6 +37,7 @@ from drivers.base import DriverContext, MocapSource, Transport
 from drivers.codec import CodecContext
 from drivers.loopback import LoopbackMedium
 from drivers.registry import make_mocap_source, make_transport
+from sim_backends import kernels as sim_kernels
 from sim_backends.fleet import vehicle_ports, world_from_config
 from sim_backends.world import SimWorld
 
@@ -206,6 +207,13 @@ class ExperimentRunner:
         self.outer_dt = 1.0 / cfg.controller.rate_hz
         self.multiple = cfg.controller.uav_inner_multiple
         self.wall = MonotonicClock()  # for measuring compute time only; never drives the loop
+        # Every compiled kernel, before any loop and before t = 0 is placed: on a machine without
+        # numba's cache the first compile takes ≈ 25 s, which would otherwise eat a spawned fleet's
+        # start delay; the simulator's too, so that the fleet's processes find them in the cache.
+        ugv_kernels.warm_up()
+        ftcc_kernels.warm_up()
+        tracker_kernel.warm_up()
+        sim_kernels.warm_up()
         self.clock: Clock
         if self.lockstep:
             self.sim_clock = SimClock(1.0 / cfg.simulation.physics_rate_hz)
@@ -254,9 +262,6 @@ class ExperimentRunner:
         self.fnames = [v.name for v in self.followers]
         self.ugv_params = tuple(v.unicycle_params() for v in self.followers)
         self.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(self.followers)))  # compiles its kernel
-        ugv_kernels.warm_up()  # the control tick's compiled kernels, before the loop (never compiled inside it)
-        ftcc_kernels.warm_up()
-        tracker_kernel.warm_up()
         self.fl_state = ugvc.FlState.zeros(len(self.followers))
         self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
         self.limits = command_limits(cfg)
