@@ -406,8 +406,8 @@ def _json_stdlib(payload: Any) -> bytes:
 
 def json_bytes(payload: Any) -> bytes:
     """``payload`` as JSON (UTF-8): what ``json.dumps(payload)`` means, written by orjson (compact; a float
-    as its shortest round-trip digits, like ``repr``, e.g. ``1e-7`` for ``1e-07``), ≈ 13× faster for a
-    mocap frame than the standard library (``python -m tools.bench``, components).
+    as its shortest round-trip digits, like ``repr``, e.g. ``1e-7`` for ``1e-07``): a 51-body mocap
+    frame's record 52 µs against 518 µs with ``json.dumps`` (``python -m tools.bench``, hot parts).
 
     orjson writes NaN and the infinities as ``null``; such payloads (any ``null`` in the text, also a
     genuine ``None``) are written by the standard library's encoder instead, which spells them ``NaN``,
