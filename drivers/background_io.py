@@ -98,9 +98,8 @@ class DirectWriter(_FileSurface):
     operating system at once (an unbuffered file), so nothing waits in memory.
 
     For a lockstep run, which has no deadline a disk stall could break: there a writer thread only
-    costs (its handoffs contend for the interpreter lock): ``python -m tools.bench.writers_ab`` runs a
-    lockstep experiment both ways side by side (hexagon_nominal, 20 s: 1.720 s direct, 1.795 s
-    threaded, medians of 3, 2026-12-15).
+    costs. ``python -m tools.bench.writers_ab`` runs a lockstep experiment both ways side by side
+    (hexagon_nominal, 20 s: 1.720 s direct, 1.795 s threaded, medians of 3, 2026-12-15).
     """
 
     def __init__(self, path: Path | str, mode: str = "wb", text: bool = False) -> None:
@@ -118,7 +117,7 @@ class DirectWriter(_FileSurface):
         view = memoryview(data.encode() if isinstance(data, str) else data)
         done = 0
         while done < len(view):  # a raw write may take less than it was given
-            done += self._file.write(view[done:]) or 0
+            done += self._file.write(view[done:])
         self.bytes_written += done
         return len(data)
 

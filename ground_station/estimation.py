@@ -7,13 +7,12 @@ frame (arrival time minus the reported latency), so estimates are valid at captu
 controllers then use them as the current state.
 
 Two code paths compute the same update (to rounding): a compiled per-body loop
-(:mod:`ground_station.tracker_kernel`) for up to :attr:`PoseTracker.scalar_max_n` bodies, where a numpy
-call (≈ 1 µs each, whatever the size) would dominate, and numpy across bodies for larger teams.
+(:mod:`ground_station.tracker_kernel`; every team up to :attr:`PoseTracker.scalar_max_n` bodies, i.e. in
+practice all), and numpy across bodies (the reference the tests compare against).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -22,8 +21,6 @@ import numpy as np
 from .messages import MocapFrame
 from .tracker_kernel import track
 
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
 _RESET_GAP_S = 0.25  # a body unseen for longer than this is reset to its measurement
 
 

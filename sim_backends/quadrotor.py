@@ -24,10 +24,10 @@ Ground contact: z never goes below 0. A vehicle touching the ground whose net ve
 its horizontal position and yaw held, so that it neither slides nor tips over on the ground.
 
 Two code paths compute the same step (they agree to floating-point rounding, ≈ 1e-15 relative):
-for a few vehicles (``n ≤ QuadrotorBackend.scalar_max_n``) plain float arithmetic per vehicle, compiled
-(:func:`sim_backends.kernels.quad_integrate`, one call for the team), which beats numpy on tiny arrays
-by an order of magnitude (a numpy call costs ≈ 1 µs whatever its size); for larger teams the matrix
-form below, vectorised over vehicles. :meth:`QuadrotorBackend.step_n`
+plain float arithmetic per vehicle, compiled (:func:`sim_backends.kernels.quad_integrate`, one call for
+the team; every team up to :attr:`QuadrotorBackend.scalar_max_n`, i.e. in practice all), and the matrix
+form below, vectorised over vehicles with numpy (the reference the tests compare against; a numpy call
+costs ≈ 1 µs whatever its size, which the compiled loop avoids). :meth:`QuadrotorBackend.step_n`
 integrates several steps with the PWM held, reading and writing the packed state only once.
 """
 
@@ -259,8 +259,7 @@ class QuadrotorBackend:
         self._mot: FloatArray = np.zeros((8, 4))
         self._torque = np.array([p.arm_m / p.jxx_kgm2, p.arm_m / p.jyy_kgm2, p.k_yaw_nm / p.jzz_kgm2])
         self._use_scalar = self.n <= self.scalar_max_n  # the code path, chosen once
-        self._scalar: _ScalarStepConstants | None = None
-        self._scalar_c = np.zeros(len(QUAD_CONSTANTS))  # the same, in quad_integrate's order
+        self._step_c: tuple[float, FloatArray] | None = None  # (h, its constants in QUAD_CONSTANTS order)
 
     # ------------------------------------------------------------------ state views
 
@@ -414,12 +413,12 @@ class QuadrotorBackend:
         if n_steps == 0:
             return
         if self._use_scalar:
-            c = self._scalar
-            if c is None or c.h != dt_s:
+            if self._step_c is None or self._step_c[0] != dt_s:
                 p = self.params
-                c = self._scalar = _ScalarStepConstants.of(dt_s, p.motor_bw_radps, p.gravity_mps2)
-                self._scalar_c = np.array([getattr(c, f) for f in QUAD_CONSTANTS])
-            quad_integrate(self._x, self._u, self._eff8, n_steps, self._scalar_c, self._torque, self._inv_mass, self._g)
+                c = _ScalarStepConstants.of(dt_s, p.motor_bw_radps, p.gravity_mps2)
+                self._step_c = (dt_s, np.array([getattr(c, f) for f in QUAD_CONSTANTS]))
+            consts = self._step_c[1]
+            quad_integrate(self._x, self._u, self._eff8, n_steps, consts, self._torque, self._inv_mass, self._g)
             for _ in range(n_steps):
                 self.t_s += dt_s
         else:

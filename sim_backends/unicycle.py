@@ -12,8 +12,9 @@ Each :meth:`UnicycleBackend.step` holds the wheel speeds constant over ``dt_s`` 
 arc exactly (no discretisation error for constant v, ω), so the result does not depend on the step
 size except through the zero-order hold of the commands. :meth:`UnicycleBackend.step_n` therefore
 integrates ``n`` steps with the commands held as one arc of ``n·dt_s`` (equal to ``n`` single steps
-up to rounding). Teams of at most :attr:`UnicycleBackend.scalar_max_n` robots are integrated with
-plain floats (``math``), larger ones with numpy across robots. Arrays are public for cheap reads;
+up to rounding). Teams of at most :attr:`UnicycleBackend.scalar_max_n` robots (in practice all) are
+integrated per robot by a compiled kernel (:func:`sim_backends.kernels.unicycle_arcs`), otherwise with
+numpy across robots (the reference the tests compare against). Arrays are public for cheap reads;
 write through the setters.
 
 Conventions: wheel index 0 is the right wheel, 1 the left one (as in :class:`FaultReport`); poses
@@ -37,7 +38,6 @@ FloatArray = npt.NDArray[np.float64]
 
 __all__ = ["UnicycleBackend", "wrap_angle"]
 
-_TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(a: npt.ArrayLike) -> FloatArray:
