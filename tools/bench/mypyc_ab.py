@@ -1,0 +1,140 @@
+"""Lockstep runs of the interpreted program against the same program with some modules compiled by mypyc.
+
+::
+
+    python -m tools.bench.mypyc_ab                              # paper Case 1 and hexagon_nominal, 20 s, 2 runs each
+    python -m tools.bench.mypyc_ab --repeat 3 --module ground_station/runlog.py --module drivers/codec.py
+
+The program is typed (``mypy`` clean), so mypyc can compile its modules to C extensions without a
+change to the code. This copies ``ground_station/``, ``drivers/`` and ``sim_backends/`` to a temporary
+directory, compiles the given modules there (default: :data:`DEFAULT_MODULES`, the modules where a
+profile of paper Case 1 finds most of the interpreted time that mypyc can compile: classes that other,
+interpreted modules subclass cannot be), checks that the compiled modules are the ones imported, and
+runs each experiment with the interpreted tree and with the compiled copy, alternating, in fresh
+processes. It prints the loop's wall time (``summary.json`` → ``wall_time_s``) of each run, the ratio
+of the medians, and whether both trees wrote the same ``log.mcap`` (they must: same arithmetic).
+Results and figures are not written. Needs a C compiler and the Python headers (mypyc's own needs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import filecmp
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Final, TextIO
+
+REPO: Final = Path(__file__).resolve().parents[2]
+PACKAGES: Final = ("ground_station", "drivers", "sim_backends")
+DEFAULT_MODULES: Final = (
+    "ground_station/runlog.py",
+    "ground_station/series.py",
+    "ground_station/estimation.py",
+    "ground_station/control/uav.py",
+    "sim_backends/world.py",
+    "sim_backends/quadrotor.py",
+)
+DEFAULT_EXPERIMENTS: Final = ("config/experiments/paper_case1_severe.yaml", "config/experiments/hexagon_nominal.yaml")
+
+
+def copy_tree(dest: Path) -> None:
+    """The program's packages (sources only) and its ``pyproject.toml`` under ``dest``."""
+    ignore = shutil.ignore_patterns("*.so")  # numba's caches are copied (valid: copy2 keeps the sources' times)
+    for pkg in PACKAGES:
+        shutil.copytree(REPO / pkg, dest / pkg, ignore=ignore)
+    shutil.copy2(REPO / "pyproject.toml", dest / "pyproject.toml")  # mypy's settings, which mypyc reads
+
+
+def compile_modules(tree: Path, modules: list[str], log: Path) -> None:
+    """mypyc ``modules`` (paths relative to ``tree``) in place; raises with mypyc's output if it fails."""
+    with open(log, "wb") as f:
+        rc = subprocess.run(
+            [sys.executable, "-m", "mypyc", *modules], cwd=tree, stdout=f, stderr=subprocess.STDOUT
+        ).returncode
+    if rc != 0:
+        tail = log.read_text(errors="replace").splitlines()[-15:]
+        raise RuntimeError(f"mypyc failed (exit {rc}; {log}):\n" + "\n".join(tail))
+
+
+def imported_files(pythonpath: Path, modules: list[str]) -> list[str]:
+    """The files Python imports for ``modules`` with ``PYTHONPATH=pythonpath``."""
+    names = [m.removesuffix(".py").replace("/", ".") for m in modules]
+    code = "import importlib, sys\nfor n in sys.argv[1:]: print(importlib.import_module(n).__file__)"
+    out = subprocess.run(
+        [sys.executable, "-c", code, *names],
+        cwd=pythonpath,
+        env=_env(pythonpath),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return out.stdout.split()
+
+
+def _env(pythonpath: Path) -> dict[str, str]:
+    """``PYTHONPATH`` for a run of the tree ``pythonpath`` (which is also its working directory: ``python -m``
+    and ``-c`` put the working directory before ``PYTHONPATH``)."""
+    return {**os.environ, "PYTHONPATH": str(pythonpath)}
+
+
+def run_once(pythonpath: Path, config: Path, duration_s: float, out_dir: Path) -> float:
+    """One lockstep run in a fresh process; returns the loop's wall time [s]."""
+    cmd = [sys.executable, "-m", "ground_station.cli", "run", str(config), "--out", str(out_dir)]
+    for s in ("outputs.figures=false", "outputs.report=false", f"duration_s={duration_s}"):
+        cmd += ["--set", s]
+    p = subprocess.run(cmd, cwd=pythonpath, env=_env(pythonpath), capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"run failed ({pythonpath}): {' '.join(cmd)}\n{p.stderr[-2000:]}")
+    return float(json.loads((out_dir / "summary.json").read_text())["wall_time_s"])
+
+
+def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
+    out = stdout if stdout is not None else sys.stdout
+    p = argparse.ArgumentParser(prog="python -m tools.bench.mypyc_ab", description=__doc__.split("\n", 1)[0])
+    p.add_argument("configs", nargs="*", type=Path, default=[REPO / c for c in DEFAULT_EXPERIMENTS])
+    p.add_argument("--module", action="append", dest="modules", help="a module to compile (path); repeatable")
+    p.add_argument("--duration", type=float, default=20.0)
+    p.add_argument("--repeat", type=int, default=2)
+    args = p.parse_args(argv)
+    modules: list[str] = args.modules or list(DEFAULT_MODULES)
+    with tempfile.TemporaryDirectory(prefix="mypyc_ab_") as d:
+        tree = Path(d) / "tree"
+        copy_tree(tree)
+        compile_modules(tree, modules, Path(d) / "mypyc.log")
+        files = imported_files(tree, modules)
+        not_compiled = [f for f in files if not f.endswith(".so")]
+        if not_compiled:
+            raise RuntimeError(f"compiled tree imports interpreted modules: {not_compiled}")
+        compiled_here = [f for f in imported_files(REPO, modules) if not f.endswith(".py")]
+        if compiled_here:
+            raise RuntimeError(f"the interpreted tree imports compiled modules: {compiled_here}")
+        print(f"compiled with mypyc: {', '.join(modules)}", file=out)
+        for config in args.configs:
+            interp: list[float] = []
+            comp: list[float] = []
+            same = True
+            for i in range(args.repeat):  # alternate, so that load changes hit both alike
+                a, b = Path(d) / f"i{i}", Path(d) / f"c{i}"
+                interp.append(run_once(REPO, config, args.duration, a))
+                comp.append(run_once(tree, config, args.duration, b))
+                same = same and filecmp.cmp(a / "log.mcap", b / "log.mcap", shallow=False)
+                shutil.rmtree(a)
+                shutil.rmtree(b)
+            mi, mc = statistics.median(interp), statistics.median(comp)
+            print(
+                f"{config.stem}, {args.duration:g} s simulated, {args.repeat} runs each (loop wall time [s]):", file=out
+            )
+            print(f"  interpreted (the program): {' '.join(f'{x:.3f}' for x in interp)}  median {mi:.3f}", file=out)
+            print(f"  mypyc-compiled modules:    {' '.join(f'{x:.3f}' for x in comp)}  median {mc:.3f}", file=out)
+            print(f"  interpreted / compiled: {mi / mc:.3f}; same log.mcap: {'yes' if same else 'NO'}", file=out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
