@@ -366,6 +366,17 @@ class RealtimeConfig(_Frozen):
     pose_feed_port: Annotated[int, Field(ge=1024, le=65535)] = 15520
 
 
+class SafetyConfig(_Frozen):
+    """What the loop does to make sure a stop arrives."""
+
+    stop_repeat_s: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] = 0.25
+    """A stop command is sent again at every control tick for this long after the first (a datagram
+    or frame can be lost; vehicles latch a stop, so a repeat changes nothing on one that got it). At
+    the end of a run, on an error and on an abort, every stop is repeated once a control period for
+    this long before the links close (real time; lockstep's loopback loses nothing: once more at
+    once). 0: each stop is sent once."""
+
+
 class OutputsConfig(_Frozen):
     dir: str = "runs"
     mcap: bool = True
@@ -389,6 +400,7 @@ class ExperimentConfig(_Frozen):
     ftcc: FtccConfig = FtccConfig()
     mocap: MocapConfig = MocapConfig()
     realtime: RealtimeConfig = RealtimeConfig()
+    safety: SafetyConfig = SafetyConfig()
     outputs: OutputsConfig = OutputsConfig()
 
     # ------------------------------------------------------------------ helpers

@@ -4,7 +4,8 @@
 very same :class:`~ground_station.runner.ExperimentRunner` tick by tick with the recorded inputs:
 the tick index and time (``/tick``), every mocap frame the loop consumed (``/mocap``) and every
 vehicle message it drained (``/reports/<vehicle>``). No world, no sockets: the commands the replay
-computes are captured and compared, one by one, with the recorded ``/command/<vehicle>`` messages.
+computes are captured and compared, one by one, with the recorded ``/command/<vehicle>`` and
+``/stop/<vehicle>`` messages.
 A lockstep run replays exactly (the regression check for controller changes); a real-time run
 replays its decisions and controllers on the timing it had.
 
@@ -135,7 +136,7 @@ def load_recording(run: Path) -> Recording:
         elif topic.startswith("/reports/"):
             v = topic.split("/", 2)[2]
             rec.reports[v].setdefault(t_ns, []).append(_report(v, d))
-        elif topic.startswith("/command/"):
+        elif topic.startswith(("/command/", "/stop/")):  # one list a vehicle, in the order they were sent
             rec.commands[topic.split("/", 2)[2]].append(d)
         elif topic == "/events/structured":
             rec.events.append(d)

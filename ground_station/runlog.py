@@ -17,7 +17,8 @@ Topics (schema in brackets):
 * ``/pose/<vehicle>`` [foxglove.PoseInFrame] — estimated pose at the control rate;
 * ``/estimate`` [gs.Estimates] — every vehicle's estimate (position, velocity, Euler, age);
 * ``/reference/<vehicle>`` [gs.Reference] — reference position/velocity (leader: trajectory; follower: slot);
-* ``/command/<vehicle>`` [gs.MotorPwm | gs.WheelSpeed | gs.Stop] — every command sent;
+* ``/command/<vehicle>`` [gs.MotorPwm (the leader) | gs.WheelSpeed (a follower)] — every setpoint sent;
+* ``/stop/<vehicle>`` [gs.Stop] — every stop sent (repeats included: ``safety.stop_repeat_s``);
 * ``/formation/<follower>`` [gs.Formation] — distance/angle to the leader and slot error;
 * ``/events`` [foxglove.Log] and ``/events/structured`` [gs.Event] — decisions, faults, warnings.
 """

@@ -305,6 +305,9 @@ class ExperimentRunner:
         self.takeoff_done_t = cfg.trajectory.takeoff_start_s + cfg.trajectory.takeoff_duration_s
         self.alt_err_after_takeoff = 0.0
         self.stop_sent: dict[str, StopReason] = {}
+        # vehicle → (the reason of its latest stop, control ticks it is still repeated for)
+        self._stop_repeats: dict[str, tuple[StopReason, int]] = {}
+        self.stop_repeat_ticks = math.ceil(cfg.safety.stop_repeat_s * cfg.controller.rate_hz - 1e-9)
         self._last_control_t: float | None = None  # real time: when the last control tick ran
 
     # ------------------------------------------------------------------ construction helpers
@@ -403,7 +406,8 @@ class ExperimentRunner:
                 {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps},
             )
         else:
-            self._log(f"/command/{cmd.vehicle}", "gs.Stop", t, {"t_s": t, "reason": cmd.reason})
+            # a topic of its own: an MCAP channel has one schema (/command/<vehicle> has the setpoints')
+            self._log(f"/stop/{cmd.vehicle}", "gs.Stop", t, {"t_s": t, "reason": cmd.reason})
 
     def _log_channels(self) -> list[tuple[str, str]]:
         """The (topic, schema) of every record a tick writes, registered before the first tick."""
@@ -414,6 +418,7 @@ class ExperimentRunner:
             out += [(f"/command/{name}", "gs.WheelSpeed"), (f"/reference/{name}", "gs.Reference")]
             out += [(f"/formation/{name}", "gs.Formation")]
         out += [(f"/reports/{name}", "gs.Report") for name in self.transports]
+        out += [(f"/stop/{name}", "gs.Stop") for name in self.transports]
         out += [(f"/pose/{name}", "foxglove.PoseInFrame") for name in self.body_of]
         return out
 
@@ -428,14 +433,53 @@ class ExperimentRunner:
         """Send stop/land to every vehicle (each transport separately, so one failure cannot block the rest)."""
         t = self.clock.now()
         for name, tr in self.transports.items():
-            if not tr.is_open:
-                continue
-            try:
-                self._send(StopCommand(name, t, reason, self._next_seq()))
-                self.stop_sent.setdefault(name, reason)  # keep the first reason (e.g. "fault")
-            except Exception as exc:
-                log.error("stop to %s failed: %s", name, exc)
+            if tr.is_open:
+                self._stop(name, t, reason)
         self.log.event(t, "stop_all", reason=reason)
+
+    def _stop(self, name: str, now: float, reason: StopReason) -> None:
+        """Send ``name`` a stop, and repeat it for the next ``safety.stop_repeat_s`` of control ticks
+        (:meth:`_repeat_stops`). A failed send is logged, never raised (the other stops must go)."""
+        try:
+            self._send(StopCommand(name, now, reason, self._next_seq()))
+        except Exception as exc:
+            log.error("stop to %s failed: %s", name, exc)
+        self.stop_sent.setdefault(name, reason)  # keep the first reason (e.g. "fault")
+        if self.stop_repeat_ticks:
+            self._stop_repeats[name] = (reason, self.stop_repeat_ticks)
+
+    def _repeat_stops(self, now: float) -> None:
+        """Once a control tick: every stop sent in the last ``safety.stop_repeat_s`` is sent again (a
+        datagram or a frame can be lost; a vehicle latches a stop, so a repeat never changes one that
+        obeyed). Repeats that fail are logged, like the stop."""
+        for name, (reason, left) in list(self._stop_repeats.items()):
+            if left <= 1:
+                del self._stop_repeats[name]
+            else:
+                self._stop_repeats[name] = (reason, left - 1)
+            tr = self.transports.get(name)
+            if tr is not None and tr.is_open:
+                try:
+                    self._send(StopCommand(name, now, reason, self._next_seq()))
+                except Exception as exc:
+                    log.error("repeated stop to %s failed: %s", name, exc)
+
+    def _repeat_stops_at_exit(self) -> None:
+        """Real time, after the last tick: the stops still to repeat go out once a control period (on
+        the run's clock) until none is left, before the links close. An interrupt (a second Ctrl-C)
+        ends the repeats, not the rest of the shutdown."""
+        if self.lockstep or self.shadow:
+            return  # lockstep: the loopback loses nothing; shadow: nothing was sent
+        t0 = self.clock.now()
+        try:
+            i = 0
+            while self._stop_repeats:
+                i += 1
+                self.clock.sleep_until(t0 + i * self.outer_dt)
+                self._repeat_stops(self.clock.now())
+        except KeyboardInterrupt:
+            log.error("stop repeats interrupted: %d vehicle(s) had repeats left", len(self._stop_repeats))
+            self._stop_repeats.clear()
 
     def _next_seq(self) -> int:
         self.seq += 1
@@ -462,6 +506,7 @@ class ExperimentRunner:
         if not self.lockstep and self._last_control_t is not None:
             dt = max(0.0, now - self._last_control_t)
         self._last_control_t = now
+        self._repeat_stops(now)  # the stops of earlier control ticks (this one's are repeated from the next)
         decisions = self.coord.control_tick(now, dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw))
         for d in decisions:
             self._apply_decision(d, now)
@@ -589,9 +634,7 @@ class ExperimentRunner:
         reasons: dict[str, StopReason] = {"link_loss": "link_loss", "mocap_loss": "mocap_loss"}
         for name, cause in d.removed.items():
             if name not in self.stop_sent:
-                reason = reasons.get(cause, "fault")
-                self._send(StopCommand(name, now, reason, self._next_seq()))
-                self.stop_sent[name] = reason
+                self._stop(name, now, reasons.get(cause, "fault"))
 
     def _abort(self, now: float, reason: StopReason, message: str) -> None:
         if not self.aborted:
@@ -1042,6 +1085,7 @@ class ExperimentRunner:
         finally:
             if not self.aborted:
                 self.stop_all(reason)
+            self._repeat_stops_at_exit()
             if self.world is not None:
                 self.world.advance(1)  # the vehicles read their stop commands
             elif self.fleet:

@@ -68,6 +68,22 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path) -> Non
     assert n > 1000
     frames = list(can.LogReader(str(out / "can.log")))
     assert len(frames) > 100
+    # every stop was repeated over the real links (safety.stop_repeat_s = 0.25: 13 more, one a control
+    # period): f2's after its removal, and everyone's at the end, after the landing
+    from mcap.reader import make_reader
+
+    stops: dict[str, list[float]] = {}
+    with open(out / "log.mcap", "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages(topics=["/stop/leader", "/stop/f1", "/stop/f2"]):
+            assert schema is not None and schema.name == "gs.Stop"
+            stops.setdefault(channel.topic.rsplit("/", 1)[1], []).append(message.log_time / 1e9)
+    t_removed = d["t_s"]
+    f2_removal = [t for t in stops["f2"] if t < t_removed + 1.0]
+    assert len(f2_removal) == 14 and f2_removal[0] == pytest.approx(t_removed, abs=1e-3), stops["f2"]
+    for name in ("leader", "f1", "f2"):
+        at_exit = [t for t in stops[name] if t > t_removed + 1.0]
+        assert len(at_exit) == 14, (name, at_exit)
+        assert at_exit[-1] - at_exit[0] == pytest.approx(0.26, abs=0.02), (name, at_exit)
 
 
 @pytest.mark.slow
