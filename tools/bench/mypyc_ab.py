@@ -23,12 +23,13 @@ import filecmp
 import json
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 from typing import Final, TextIO
+
+from tools.bench.ab_report import print_ab
 
 REPO: Final = Path(__file__).resolve().parents[2]
 PACKAGES: Final = ("ground_station", "drivers", "sim_backends")
@@ -126,12 +127,8 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
                 same = same and filecmp.cmp(a / "log.mcap", b / "log.mcap", shallow=False)
                 shutil.rmtree(a)
                 shutil.rmtree(b)
-            mi, mc = statistics.median(interp), statistics.median(comp)
-            print(
-                f"{config.stem}, {args.duration:g} s simulated, {args.repeat} runs each (loop wall time [s]):", file=out
-            )
-            print(f"  interpreted (the program): {' '.join(f'{x:.3f}' for x in interp)}  median {mi:.3f}", file=out)
-            print(f"  mypyc-compiled modules:    {' '.join(f'{x:.3f}' for x in comp)}  median {mc:.3f}", file=out)
+            title = f"{config.stem}, {args.duration:g} s simulated, {args.repeat} runs each (loop wall time [s]):"
+            mi, mc = print_ab(out, title, ("interpreted (the program)", interp), ("mypyc-compiled modules", comp))
             print(f"  interpreted / compiled: {mi / mc:.3f}; same log.mcap: {'yes' if same else 'NO'}", file=out)
     return 0
 

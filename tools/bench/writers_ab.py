@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import statistics
 import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Final, TextIO
+
+from tools.bench.ab_report import print_ab
 
 REPO: Final = Path(__file__).resolve().parents[2]
 
@@ -67,10 +68,8 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
         direct.append(wall_s(cfg))
         with threaded_writers():
             threaded.append(wall_s(cfg))
-    md, mt = statistics.median(direct), statistics.median(threaded)
-    print(f"{cfg.experiment}, {cfg.duration_s:g} s simulated, {args.repeat} runs each (loop wall time [s]):", file=out)
-    print(f"  direct writers (the program): {' '.join(f'{x:.3f}' for x in direct)}  median {md:.3f}", file=out)
-    print(f"  writer threads:               {' '.join(f'{x:.3f}' for x in threaded)}  median {mt:.3f}", file=out)
+    title = f"{cfg.experiment}, {cfg.duration_s:g} s simulated, {args.repeat} runs each (loop wall time [s]):"
+    md, mt = print_ab(out, title, ("direct writers (the program)", direct), ("writer threads", threaded))
     print(f"  threads / direct: {mt / md:.3f}", file=out)
     return 0
 
