@@ -1,18 +1,25 @@
-"""The printout of a side-by-side (A/B) benchmark of whole runs: both variants' times and medians."""
+"""Side-by-side (A/B) benchmarks of whole runs: both variants run alternately, then their times and medians."""
 
 from __future__ import annotations
 
 import statistics
+from collections.abc import Callable
 from typing import TextIO
 
+Variant = tuple[str, Callable[[int], float]]
+"""A label and a function running repetition ``i`` of that variant, returning its time [s]."""
 
-def print_ab(out: TextIO, title: str, a: tuple[str, list[float]], b: tuple[str, list[float]]) -> tuple[float, float]:
-    """Print ``title`` and one line a variant (label, each run's time [s], median); return the medians."""
+
+def run_ab(out: TextIO, title: str, repeat: int, a: Variant, b: Variant) -> tuple[float, float]:
+    """Run ``a`` and ``b`` ``repeat`` times each, alternating (so that load changes hit both alike);
+    print ``title`` and one line a variant (each run's time, the median); return the two medians."""
+    times: tuple[list[float], list[float]] = ([], [])
+    for i in range(repeat):
+        times[0].append(a[1](i))
+        times[1].append(b[1](i))
     width = max(len(a[0]), len(b[0])) + 1
-    print(title, file=out)
-    medians = []
-    for label, xs in (a, b):
-        m = statistics.median(xs)
-        medians.append(m)
-        print(f"  {label + ':':<{width}} {' '.join(f'{x:.3f}' for x in xs)}  median {m:.3f}", file=out)
-    return medians[0], medians[1]
+    print(f"{title}, {repeat} runs each (loop wall time [s]):", file=out)
+    for (label, _), xs in zip((a, b), times, strict=True):
+        runs = " ".join(f"{x:.3f}" for x in xs)
+        print(f"  {label + ':':<{width}} {runs}  median {statistics.median(xs):.3f}", file=out)
+    return statistics.median(times[0]), statistics.median(times[1])

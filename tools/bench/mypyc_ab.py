@@ -29,7 +29,7 @@ import tempfile
 from pathlib import Path
 from typing import Final, TextIO
 
-from tools.bench.ab_report import print_ab
+from tools.bench.ab_report import run_ab
 
 REPO: Final = Path(__file__).resolve().parents[2]
 PACKAGES: Final = ("ground_station", "drivers", "sim_backends")
@@ -117,19 +117,23 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
             raise RuntimeError(f"the interpreted tree imports compiled modules: {compiled_here}")
         print(f"compiled with mypyc: {', '.join(modules)}", file=out)
         for config in args.configs:
-            interp: list[float] = []
-            comp: list[float] = []
-            same = True
-            for i in range(args.repeat):  # alternate, so that load changes hit both alike
+            same: list[bool] = []
+
+            def interpreted(i: int, config: Path = config) -> float:
+                return run_once(REPO, config, args.duration, Path(d) / f"i{i}")
+
+            def compiled(i: int, config: Path = config, same: list[bool] = same) -> float:
                 a, b = Path(d) / f"i{i}", Path(d) / f"c{i}"
-                interp.append(run_once(REPO, config, args.duration, a))
-                comp.append(run_once(tree, config, args.duration, b))
-                same = same and filecmp.cmp(a / "log.mcap", b / "log.mcap", shallow=False)
+                wall = run_once(tree, config, args.duration, b)
+                same.append(filecmp.cmp(a / "log.mcap", b / "log.mcap", shallow=False))
                 shutil.rmtree(a)
                 shutil.rmtree(b)
-            title = f"{config.stem}, {args.duration:g} s simulated, {args.repeat} runs each (loop wall time [s]):"
-            mi, mc = print_ab(out, title, ("interpreted (the program)", interp), ("mypyc-compiled modules", comp))
-            print(f"  interpreted / compiled: {mi / mc:.3f}; same log.mcap: {'yes' if same else 'NO'}", file=out)
+                return wall
+
+            title = f"{config.stem}, {args.duration:g} s simulated"
+            variants = ("interpreted (the program)", interpreted), ("mypyc-compiled modules", compiled)
+            mi, mc = run_ab(out, title, args.repeat, *variants)
+            print(f"  interpreted / compiled: {mi / mc:.3f}; same log.mcap: {'yes' if all(same) else 'NO'}", file=out)
     return 0
 
 

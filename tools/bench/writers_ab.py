@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Final, TextIO
 
-from tools.bench.ab_report import print_ab
+from tools.bench.ab_report import run_ab
 
 REPO: Final = Path(__file__).resolve().parents[2]
 
@@ -62,14 +62,14 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     from ground_station.config import load_config
 
     cfg = load_config(args.config, ["outputs.figures=false", "outputs.report=false", f"duration_s={args.duration}"])
-    direct: list[float] = []
-    threaded: list[float] = []
-    for _ in range(args.repeat):  # alternate, so that load changes hit both alike
-        direct.append(wall_s(cfg))
+
+    def threaded(_: int) -> float:
         with threaded_writers():
-            threaded.append(wall_s(cfg))
-    title = f"{cfg.experiment}, {cfg.duration_s:g} s simulated, {args.repeat} runs each (loop wall time [s]):"
-    md, mt = print_ab(out, title, ("direct writers (the program)", direct), ("writer threads", threaded))
+            return wall_s(cfg)
+
+    title = f"{cfg.experiment}, {cfg.duration_s:g} s simulated"
+    variants = ("direct writers (the program)", lambda _: wall_s(cfg)), ("writer threads", threaded)
+    md, mt = run_ab(out, title, args.repeat, *variants)
     print(f"  threads / direct: {mt / md:.3f}", file=out)
     return 0
 
