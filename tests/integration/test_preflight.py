@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 from ground_station.config import load_config
 from ground_station.preflight import IdLocks, static_checks
@@ -31,9 +32,14 @@ def refused(tmp_path: Path, gs_overrides: list[str], fleet_overrides: list[str] 
         threading.Thread(target=during, args=(runner,), daemon=True).start()
     with pytest.raises(PreflightRefused) as ei:
         runner.run()
-    # nothing moved: no command but the stops of the exit path was sent
+    # nothing moved: no command but the stops of the exit path was sent (one, and its repeats)
+    assert runner.stop_repeat_ticks == 13
     for name, tr in runner.transports.items():
-        assert tr.stats.sent <= 1, (name, tr.stats.sent)
+        assert tr.stats.sent <= 1 + runner.stop_repeat_ticks, (name, tr.stats.sent)
+    with open(tmp_path / "log.mcap", "rb") as fh:
+        topics = [channel.topic for _, channel, _ in make_reader(fh).iter_messages()]
+    assert not [t for t in topics if t.startswith("/command/")]  # not one setpoint
+    assert {t for t in topics if t.startswith("/stop/")} <= {f"/stop/{name}" for name in runner.transports}
     assert (tmp_path / "preflight.txt").read_text().rstrip().endswith("PREFLIGHT: NO-GO")
     return str(ei.value)
 
