@@ -183,6 +183,33 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0 if rep["identical"] else 1
 
 
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from .logread import LogReadError, LogScan, recover
+
+    src = Path(args.run)
+    src = src if src.suffix == ".mcap" else src / "log.mcap"
+    dest = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
+    try:
+        if not src.is_file():
+            raise LogReadError(f"{src}: no such log (a run directory holds log.mcap)")
+        scan = LogScan(src)
+        for _ in scan:
+            pass
+        assert scan.end is not None
+        if scan.end.complete:
+            print(json.dumps({"log": str(src), "complete": True, "messages": scan.end.messages, "written": None}))
+            print(f"{src}: complete, nothing to recover", file=sys.stderr)
+            return 0
+        end = recover(src, dest)
+    except (LogReadError, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"log": str(src), "complete": False, "messages": end.messages, "written": str(dest),
+                      "lost_bytes": end.lost_bytes, "last_log_time_s": end.last_log_time_ns / 1e9}))  # fmt: skip
+    print(f"{src}: {end.describe()}; written to {dest} (complete, indexed)", file=sys.stderr)
+    return 0
+
+
 def _rate(text: str) -> float:
     """``--rate``: a speed factor > 0, or ``max`` (infinite: as fast as the replay computes)."""
     if text.strip().lower() == "max":
@@ -249,6 +276,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with --view: speed, 1 = real time (default), 10 = ten times faster, or max")  # fmt: skip
     rp.add_argument("--no-wait", action="store_true", help="with --view: start at once, not on the first client")
     rp.set_defaults(func=_cmd_replay)
+    rc = sub.add_parser("recover", help="write a complete, indexed copy of a log.mcap whose run died (crash, kill)")
+    rc.add_argument("run", help="run directory (or its log.mcap)")
+    rc.add_argument("--out", help="where to write it (default: log.recovered.mcap beside it)")
+    rc.set_defaults(func=_cmd_recover)
     c = sub.add_parser("ctl", help="operator commands to a running ground station (authenticated, 127.0.0.1)")
     c.add_argument("command", choices=["estop", "land", "pause", "resume", "inject"])
     c.add_argument("args", nargs="*", help="inject: VEHICLE G1,G2 (loss of effectiveness per actuator)")

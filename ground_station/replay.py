@@ -29,13 +29,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import make_reader
-
 from drivers.base import DriverContext, MocapSource, Transport
 from drivers.url import DriverUrl
 
 from .clock import ManualClock, MonotonicClock
 from .config import load_config_dict
+from .logread import LogEnd, LogReadError, LogScan
 from .messages import (
     ArmCommand,
     Command,
@@ -97,13 +96,18 @@ class Recording:
     reports: dict[str, dict[int, list[VehicleMessage]]] = field(default_factory=lambda: defaultdict(dict))
     commands: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
     events: list[dict[str, Any]] = field(default_factory=list)  # /events/structured, as recorded
+    log_end: LogEnd | None = None  # how the log ended (complete, or cut off where the run died)
 
 
-def _messages(path: Path) -> Iterator[tuple[str, int, dict[str, Any]]]:
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+def _messages(path: Path, rec: Recording) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    """The log's messages in the order they were written, also from a run that died (:class:`LogScan`)."""
+    scan = LogScan(path)
+    try:
+        for _schema, channel, message in scan:
             yield channel.topic, message.log_time, json.loads(message.data)
+    except LogReadError as exc:
+        raise ReplayError(str(exc)) from exc
+    rec.log_end = scan.end
 
 
 def _report(vehicle: str, d: dict[str, Any]) -> VehicleMessage:
@@ -121,7 +125,7 @@ def load_recording(run: Path) -> Recording:
         if not p.exists():
             raise ReplayError(f"{p}: missing (a run directory holds config.json and log.mcap)")
     rec = Recording(json.loads((run_dir / "config.json").read_text()))
-    for topic, t_ns, d in _messages(mcap_path):
+    for topic, t_ns, d in _messages(mcap_path, rec):
         if topic == "/tick":
             rec.ticks.append((d["k"], d["t_s"]))
         elif topic == "/mocap":
@@ -142,6 +146,14 @@ def load_recording(run: Path) -> Recording:
             rec.events.append(d)
     if not rec.ticks:
         raise ReplayError(f"{mcap_path}: no /tick messages (recorded by an older version, or outputs.mcap was off)")
+    if rec.log_end is not None and not rec.log_end.complete:
+        # A run that died: the last tick's records may be cut (they are written together, after its
+        # commands): it is dropped, with whatever it recorded. Every earlier tick is whole.
+        _k, t_last = rec.ticks.pop()
+        for name, cmds in rec.commands.items():
+            rec.commands[name] = [c for c in cmds if c["t_s"] < t_last]
+        if not rec.ticks:
+            raise ReplayError(f"{mcap_path}: {rec.log_end.describe()}; not one whole tick to replay")
     return rec
 
 
@@ -262,6 +274,8 @@ def replay(
                 break
         runner.log.close()
     report: dict[str, Any] = {"run": str(run), "ticks": len(rec.ticks), "tolerance": tolerance, "vehicles": {}}
+    if rec.log_end is not None and not rec.log_end.complete:
+        report["log"] = rec.log_end.describe() + f"; its last tick dropped, {len(rec.ticks)} whole ticks replayed"
     diffs: list[dict[str, Any]] = []
     identical = True
     for name, tr in transports.items():

@@ -1,0 +1,72 @@
+"""A run killed mid-way (SIGKILL: no exit path at all) keeps its records: the journal, the log up to its
+last chunk, which replays exactly and recovers to a complete file."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from ground_station.cli import main
+from ground_station.logread import LogScan
+
+EXP = Path(__file__).resolve().parents[2] / "config" / "experiments"
+
+
+@pytest.mark.slow
+def test_a_killed_run_keeps_its_log_and_journal(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "ground_station.cli", "run", str(EXP / "hexagon_nominal.yaml"), "--out", str(run),
+           "-q", "--set", "outputs.figures=false"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120.0
+        log = run / "log.mcap"
+        while not (log.exists() and log.stat().st_size > 4_000_000):  # a few seconds into the experiment
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            assert time.monotonic() < deadline, "the run did not get going"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+        if proc.stderr is not None:
+            proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (run / "summary.json").exists()  # it really died before its end
+
+    # the journal: whole lines, from the start
+    events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
+    assert events[0]["type"] == "start"
+
+    # the log: everything up to its last whole chunk
+    scan = LogScan(log)
+    ticks = [json.loads(m.data)["k"] for _, c, m in scan if c.topic == "/tick"]
+    assert scan.end is not None and not scan.end.complete
+    assert ticks == list(range(len(ticks))) and len(ticks) > 500  # no tick missing before the cut
+    with open(log, "rb") as fh, pytest.raises(McapError):  # the seeking reader starts at the missing end
+        make_reader(fh).get_summary()
+
+    # replays exactly (its last, possibly cut, tick dropped)
+    assert main(["replay", str(run)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["identical"] and rep["ticks"] == len(ticks) - 1
+    assert "the run did not close it" in rep["log"]
+
+    # and recovers to a complete, indexed file with every message read
+    assert main(["recover", str(run)]) == 0
+    capsys.readouterr()
+    with open(run / "log.recovered.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == scan.end.messages
+        topics = {c.topic for c in summary.channels.values()}
+    assert {"/tick", "/mocap", "/command/leader", "/command/f1", "/estimate"} <= topics
