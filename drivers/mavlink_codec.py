@@ -16,7 +16,8 @@ WheelSpeedCommand (UGV)   ``actuator_target`` (default): SET_ACTUATOR_CONTROL_TA
                           ``bridge`` (alias ``quanser``): HIL_ACTUATOR_CONTROLS, raw rad/s.
 StopCommand               estop → MAV_CMD_COMPONENT_ARM_DISARM forced (21196); hold →
                           MAV_CMD_DO_PAUSE_CONTINUE(0); otherwise UAV → MAV_CMD_NAV_LAND,
-                          UGV → MAV_CMD_COMPONENT_ARM_DISARM. param3 carries the reason index.
+                          UGV → MAV_CMD_COMPONENT_ARM_DISARM. param3 carries the reason index,
+                          ``confirmation`` the repeat (0 first, 1, 2, … its repeats).
 ArmCommand                MAV_CMD_COMPONENT_ARM_DISARM, param1 = 1 arm / 0 disarm, param3 = NaN
                           (no stop reason: what tells a plain disarm from a UGV's stop).
 ArmAck (vehicle → GS)     COMMAND_ACK of MAV_CMD_COMPONENT_ARM_DISARM, ACCEPTED or DENIED; the
@@ -406,13 +407,14 @@ class MavlinkCodec(Codec):
         if isinstance(cmd, StopCommand):
             reason = float(STOP_REASONS.index(cmd.reason))
             nan = math.nan
+            conf = min(max(cmd.repeat, 0), 255)  # COMMAND_LONG.confirmation: 0 first, then each retransmission
             if cmd.reason == "estop":
                 return [
                     m.MAVLink_command_long_message(
                         tgt,
                         comp,
                         m.MAV_CMD_COMPONENT_ARM_DISARM,
-                        0,
+                        conf,
                         0.0,
                         FORCE_DISARM_MAGIC,
                         reason,
@@ -424,14 +426,20 @@ class MavlinkCodec(Codec):
                 ]
             if cmd.reason == "hold":
                 return [
-                    m.MAVLink_command_long_message(tgt, comp, m.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, reason, 0, 0, 0, 0)
+                    m.MAVLink_command_long_message(
+                        tgt, comp, m.MAV_CMD_DO_PAUSE_CONTINUE, conf, 0, 0, reason, 0, 0, 0, 0
+                    )
                 ]
             if self.kind == "uav":
                 return [
-                    m.MAVLink_command_long_message(tgt, comp, m.MAV_CMD_NAV_LAND, 0, 0, 0, reason, nan, nan, nan, nan)
+                    m.MAVLink_command_long_message(
+                        tgt, comp, m.MAV_CMD_NAV_LAND, conf, 0, 0, reason, nan, nan, nan, nan
+                    )
                 ]
             return [
-                m.MAVLink_command_long_message(tgt, comp, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, reason, 0, 0, 0, 0)
+                m.MAVLink_command_long_message(
+                    tgt, comp, m.MAV_CMD_COMPONENT_ARM_DISARM, conf, 0, 0, reason, 0, 0, 0, 0
+                )
             ]
         if isinstance(cmd, MotorPwmCommand):
             if self.kind != "uav":

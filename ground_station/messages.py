@@ -89,6 +89,9 @@ class StopCommand:
     t_s: float
     reason: StopReason = "exit"
     seq: int = 0
+    repeat: int = 0
+    """0: the first stop of this vehicle's latest stop; 1, 2, …: its repeats (``safety.stop_repeat_s``;
+    MAVLink carries it as ``COMMAND_LONG.confirmation``, which counts retransmissions)."""
 
 
 Command = MotorPwmCommand | WheelSpeedCommand | StopCommand

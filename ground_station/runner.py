@@ -459,8 +459,9 @@ class ExperimentRunner:
                 self._stop_repeats[name] = (reason, left - 1)
             tr = self.transports.get(name)
             if tr is not None and tr.is_open:
+                repeat = self.stop_repeat_ticks - left + 1
                 try:
-                    self._send(StopCommand(name, now, reason, self._next_seq()))
+                    self._send(StopCommand(name, now, reason, self._next_seq(), repeat))
                 except Exception as exc:
                     log.error("repeated stop to %s failed: %s", name, exc)
 

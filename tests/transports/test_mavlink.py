@@ -80,6 +80,18 @@ def test_stop_maps_to_a_defined_autopilot_command() -> None:
     assert command_of(ugv, "exit") == (m.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
 
 
+
+@pytest.mark.parametrize(("kind", "reason"), [("uav", "exit"), ("uav", "estop"), ("uav", "hold"), ("ugv", "fault")])
+def test_a_repeated_stop_counts_its_retransmissions_in_confirmation(kind: str, reason: Any) -> None:
+    codec = MavlinkCodec(CodecContext(VEHICLE, kind, 0))
+    msgs = [codec.command_messages(StopCommand(VEHICLE, 0.0, reason, 5, r))[0] for r in (0, 1, 13)]
+    assert [msg.confirmation for msg in msgs] == [0, 1, 13]
+    assert codec.command_messages(StopCommand(VEHICLE, 0.0, reason, 5, 999))[0].confirmation == 255  # a uint8
+    # and the vehicle still reads it as the same stop
+    got = codec.decode_command(codec.encode_command(StopCommand(VEHICLE, 0.0, reason, 5, 3)))
+    assert isinstance(got, StopCommand) and got.reason == reason
+
+
 def test_fault_reports_as_named_values_are_assembled() -> None:
     codec = MavlinkCodec(CodecContext(VEHICLE, "uav", 0), fault_format="named_value")
     data = codec.encode_report(FaultReport(VEHICLE, 3.0, (0.1, 0.2, 0.3, 0.4)))

@@ -67,6 +67,7 @@ def test_a_removed_robot_is_sent_its_stop_again_every_control_tick_for_stop_repe
     # the first at the decision, then one a control period (20 ms) apart
     assert [round(c.t_s - t0, 6) for c in f2] == [round(0.02 * i, 6) for i in range(14)]
     assert len({c.seq for c in f2}) == 14  # each its own sequence number
+    assert [c.repeat for c in f2] == list(range(14))  # the first, then its repeats counted (MAVLink confirmation)
     # the others were not stopped before the end
     assert {c.vehicle for c in sent if c.t_s < 27.0 - 1e-9} == {"f2"}
 
@@ -116,6 +117,7 @@ def test_real_time_exit_repeats_every_stop_once_a_control_period(tmp_path: Path)
     for name in ("leader", "f1", "f2"):
         times = [round(c.t_s - 30.0, 6) for c in sent if c.vehicle == name]
         assert times == [round(0.02 * i, 6) for i in range(14)], name
+        assert [c.repeat for c in sent if c.vehicle == name] == list(range(14)), name
     assert {c.reason for c in sent} == {"exit"}
     assert clock.now() == pytest.approx(30.26)
     assert not runner._stop_repeats
