@@ -163,7 +163,7 @@ def _as_dict(c: Command) -> dict[str, Any]:
     if isinstance(c, WheelSpeedCommand):
         return {"t_s": c.t_s, "right_radps": c.right_radps, "left_radps": c.left_radps}
     assert isinstance(c, StopCommand)
-    return {"t_s": c.t_s, "reason": c.reason}
+    return {"t_s": c.t_s, "reason": c.reason, "repeat": c.repeat}
 
 
 def _differs(a: dict[str, Any], b: dict[str, Any], tol: float) -> bool:

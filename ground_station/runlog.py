@@ -93,7 +93,10 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "left_radps": {"type": "number"},
         },
     },
-    "gs.Stop": {"type": "object", "properties": {"t_s": {"type": "number"}, "reason": {"type": "string"}}},
+    "gs.Stop": {
+        "type": "object",
+        "properties": {"t_s": {"type": "number"}, "reason": {"type": "string"}, "repeat": {"type": "integer"}},
+    },
     "gs.Formation": {
         "type": "object",
         "properties": {

@@ -407,7 +407,7 @@ class ExperimentRunner:
             )
         else:
             # a topic of its own: an MCAP channel has one schema (/command/<vehicle> has the setpoints')
-            self._log(f"/stop/{cmd.vehicle}", "gs.Stop", t, {"t_s": t, "reason": cmd.reason})
+            self._log(f"/stop/{cmd.vehicle}", "gs.Stop", t, {"t_s": t, "reason": cmd.reason, "repeat": cmd.repeat})
 
     def _log_channels(self) -> list[tuple[str, str]]:
         """The (topic, schema) of every record a tick writes, registered before the first tick."""
@@ -440,10 +440,7 @@ class ExperimentRunner:
     def _stop(self, name: str, now: float, reason: StopReason) -> None:
         """Send ``name`` a stop, and repeat it for the next ``safety.stop_repeat_s`` of control ticks
         (:meth:`_repeat_stops`). A failed send is logged, never raised (the other stops must go)."""
-        try:
-            self._send(StopCommand(name, now, reason, self._next_seq()))
-        except Exception as exc:
-            log.error("stop to %s failed: %s", name, exc)
+        self._send_stop(name, now, reason, 0)
         self.stop_sent.setdefault(name, reason)  # keep the first reason (e.g. "fault")
         if self.stop_repeat_ticks:
             self._stop_repeats[name] = (reason, self.stop_repeat_ticks)
@@ -459,11 +456,13 @@ class ExperimentRunner:
                 self._stop_repeats[name] = (reason, left - 1)
             tr = self.transports.get(name)
             if tr is not None and tr.is_open:
-                repeat = self.stop_repeat_ticks - left + 1
-                try:
-                    self._send(StopCommand(name, now, reason, self._next_seq(), repeat))
-                except Exception as exc:
-                    log.error("repeated stop to %s failed: %s", name, exc)
+                self._send_stop(name, now, reason, self.stop_repeat_ticks - left + 1)
+
+    def _send_stop(self, name: str, now: float, reason: StopReason, repeat: int) -> None:
+        try:
+            self._send(StopCommand(name, now, reason, self._next_seq(), repeat))
+        except Exception as exc:
+            log.error("stop (repeat %d) to %s failed: %s", repeat, name, exc)
 
     def _repeat_stops_at_exit(self) -> None:
         """Real time, after the last tick: the stops still to repeat go out once a control period (on
