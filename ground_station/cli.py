@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -74,6 +75,7 @@ def _ask_operator() -> bool:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .arming import ArmRefused
     from .runner import ExperimentRunner, PreflightRefused, default_run_dir
+    from .termination import Terminated, signals_as_interrupt
 
     overrides = list(args.set or [])
     if args.realtime:
@@ -127,7 +129,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if keys is not None:
                 keys.start()
             try:
-                summary = runner.run()
+                with signals_as_interrupt():
+                    summary = runner.run()
             finally:
                 if keys is not None:
                     keys.stop()
@@ -143,6 +146,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except ArmRefused as exc:
         print(f"error: {exc} (see {run_dir / 'events.jsonl'})", file=sys.stderr)
         return 4
+    except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP: the run stopped every vehicle and wrote its outputs
+        name = exc.signal_name if isinstance(exc, Terminated) else "SIGINT"
+        print(f"interrupted ({name}): every vehicle was sent a stop; outputs in {run_dir}/", file=sys.stderr)
+        return 128 + (exc.signum if isinstance(exc, Terminated) else signal.SIGINT)
     if not args.quiet:
         _print_table(summary)
         print(f"outputs in {run_dir}/ (summary.json, report.html, log.mcap, events.jsonl, figures/)")

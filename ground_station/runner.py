@@ -1074,9 +1074,9 @@ class ExperimentRunner:
         except PreflightRefused:
             reason = "exit"
             raise
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP (ground_station.termination)
             reason = "operator"
-            self.log.event(self.clock.now(), "interrupted", level=3)
+            self.log.event(self.clock.now(), "interrupted", level=3, signal=getattr(exc, "signal_name", "SIGINT"))
             raise
         except Exception as exc:
             reason = "error"
