@@ -6,6 +6,12 @@ throttling, a busy disk); measured here: one signing-state save stalled a real-t
 a queue; a daemon thread writes and flushes them every ``flush_s`` or when ``max_pending`` bytes
 wait. :meth:`close` drains the queue. A process killed with SIGKILL loses at most what was queued
 (≤ ``flush_s``); everything before is on disk.
+
+A write that fails in the thread (a full disk, an I/O error) is never silent: the writer keeps the
+error (:attr:`BackgroundWriter.error`), drops what it is given from then on (counted in
+``dropped_bytes``, so memory stays bounded) and adds ``(path, error)`` to :data:`FAILURES`, which the
+run loop watches (``safety.on_write_failure``). A :class:`DirectWriter`'s failure raises in the
+caller, as any write does.
 """
 
 from __future__ import annotations
@@ -16,6 +22,15 @@ from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO
+
+FAILURES: list[tuple[Path, OSError]] = []
+"""Every background write failure of the process, in order (appended by the writer threads)."""
+_FAILURES_LOCK = threading.Lock()
+
+
+def _record_failure(path: Path, exc: OSError) -> None:
+    with _FAILURES_LOCK:
+        FAILURES.append((path, exc))
 
 
 class _FileSurface:
@@ -46,6 +61,8 @@ class BackgroundWriter(_FileSurface):
         self.flush_s = flush_s
         self.closed = False
         self.bytes_written = 0
+        self.error: OSError | None = None  # the first failed write (then everything is dropped)
+        self.dropped_bytes = 0
         self._thread = threading.Thread(target=self._run, name=f"writer:{self.path.name}", daemon=True)
         self._thread.start()
 
@@ -54,6 +71,9 @@ class BackgroundWriter(_FileSurface):
         with self._cond:
             if self._closing:
                 raise ValueError(f"{self.path}: write to a closed BackgroundWriter")
+            if self.error is not None:
+                self.dropped_bytes += len(b)
+                return len(data)
             self._queue.append(b)
             self._pending += len(b)
             if self._pending > 1 << 20:
@@ -74,13 +94,24 @@ class BackgroundWriter(_FileSurface):
                 self._queue.clear()
                 self._pending = 0
                 closing = self._closing
-            if chunks:
+            if chunks and self.error is None:
                 data = b"".join(chunks)
-                self._file.write(data)
-                self._file.flush()
-                self.bytes_written += len(data)
+                try:
+                    self._file.write(data)
+                    self._file.flush()
+                    self.bytes_written += len(data)
+                except OSError as exc:
+                    self._fail(exc, len(data))
             if closing and not chunks:
                 return
+
+    def _fail(self, exc: OSError, lost: int) -> None:
+        with self._cond:
+            self.error = exc
+            self.dropped_bytes += lost + self._pending
+            self._queue.clear()
+            self._pending = 0
+        _record_failure(self.path, exc)
 
     def close(self) -> None:
         with self._cond:
@@ -89,7 +120,11 @@ class BackgroundWriter(_FileSurface):
             self._closing = True
             self._cond.notify()
         self._thread.join()
-        self._file.close()
+        try:
+            self._file.close()
+        except OSError as exc:  # its last flush failed
+            if self.error is None:
+                self._fail(exc, 0)
         self.closed = True
 
 

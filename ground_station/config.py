@@ -367,14 +367,19 @@ class RealtimeConfig(_Frozen):
 
 
 class SafetyConfig(_Frozen):
-    """What the loop does to make sure a stop arrives."""
+    """What the loop does to make sure a stop arrives, and when the run's record cannot be kept."""
 
     stop_repeat_s: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] = 0.25
     """A stop command is sent again at every control tick for this long after the first (a datagram
     or frame can be lost; vehicles latch a stop, so a repeat changes nothing on one that got it). At
     the end of a run, on an error and on an abort, every stop is repeated once a control period for
-    this long before the links close (real time; lockstep's loopback loses nothing: once more at
-    once). 0: each stop is sent once."""
+    this long before the links close (real time; in lockstep, whose loopback loses nothing, the final
+    stops go once). 0: each stop is sent once."""
+    on_write_failure: Literal["abort", "continue"] = "abort"
+    """A run file that cannot be written (a full disk, an I/O error in a background writer): ``abort``
+    stops every vehicle (the UAV lands) and ends the run at the next control tick, since its record is
+    incomplete from then on; ``continue`` flies on with a level-4 event (once a file) and the failure
+    in ``summary.json``. In lockstep a failed write raises in the loop (the error path: all stopped)."""
 
 
 class OutputsConfig(_Frozen):

@@ -119,6 +119,7 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
         },
         "links": {name: tr.stats.as_dict() for name, tr in run.transports.items()},
         "mocap": run.mocap.stats.as_dict(),
+        "write_failures": run.write_failures,  # run files a background writer could not write
     }
     return summary
 

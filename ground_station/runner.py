@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers import background_io
 from drivers.base import DriverContext, MocapSource, Transport
 from drivers.codec import CodecContext
 from drivers.loopback import LoopbackMedium
@@ -309,6 +310,8 @@ class ExperimentRunner:
         self._stop_repeats: dict[str, tuple[StopReason, int]] = {}
         self.stop_repeat_ticks = math.ceil(cfg.safety.stop_repeat_s * cfg.controller.rate_hz - 1e-9)
         self._last_control_t: float | None = None  # real time: when the last control tick ran
+        self._failures_seen = len(background_io.FAILURES)  # the process's write failures before this run
+        self.write_failures: list[dict[str, Any]] = []
 
     # ------------------------------------------------------------------ construction helpers
     def _build_world(self) -> SimWorld:
@@ -740,6 +743,10 @@ class ExperimentRunner:
         figures) are written after the last command has been handed to the transports
         (:attr:`_commands_out`), and also if the tick fails half-way.
         """
+        if len(background_io.FAILURES) > self._failures_seen:
+            self._write_failed(now)
+            if self.aborted:
+                return None
         deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame | Command]] = []
         self._deferred = deferred
         try:
@@ -782,6 +789,19 @@ class ExperimentRunner:
             if rec is not None:
                 self._record(*rec)
         return frame
+
+    def _write_failed(self, now: float) -> None:
+        """A background writer could not write a run file (``drivers.background_io.FAILURES``): an
+        event and an error for each, then ``safety.on_write_failure`` (abort: every vehicle stopped)."""
+        new = background_io.FAILURES[self._failures_seen :]
+        self._failures_seen += len(new)
+        for path, exc in new:
+            self.write_failures.append({"t_s": round(now, 6), "file": str(path), "error": str(exc)})
+            log.error("run file %s cannot be written: %s", path, exc)
+            self.log.event(now, "write_failed", level=4, file=str(path), error=str(exc))
+        if self.cfg.safety.on_write_failure == "abort":
+            path, exc = new[0]
+            self._abort(now, "error", f"run file {path.name} cannot be written ({exc}): the record is incomplete")
 
     def _preflight_enabled(self) -> bool:
         pf = self.cfg.realtime.preflight
