@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/ground-station run config/experiments/paper_case1_severe.yaml --out runs/demo-paper_case1_severe
+	$(BIN)/ground-station run config/experiments/paper_case1_severe.yaml --out runs/demo-paper_case1_severe --overwrite
 
 test: $(STAMP)
 	$(BIN)/ruff check ground_station drivers sim_backends tools tests

@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 import math
+import shutil
 import signal
 import sys
 from pathlib import Path
@@ -88,6 +89,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     run_dir = Path(args.out) if args.out else default_run_dir(cfg)
+    refusal = _claim_run_dir(run_dir, args.overwrite)
+    if refusal:
+        print(f"error: {refusal}", file=sys.stderr)
+        return 2
     from rich.live import Live
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -154,6 +159,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
         _print_table(summary)
         print(f"outputs in {run_dir}/ (summary.json, report.html, log.mcap, events.jsonl, figures/)")
     return 0
+
+
+def _claim_run_dir(run_dir: Path, overwrite: bool) -> str:
+    """Make sure a run never overwrites another's records: ``run_dir`` must be new or empty; with
+    ``overwrite``, a previous run in it (it holds ``config.json`` or ``events.jsonl``) is deleted first.
+    Returns why not ("" if the directory may be used)."""
+    if run_dir.exists() and not run_dir.is_dir():
+        return f"--out {run_dir} is a file, not a directory"
+    held = sorted(p.name for p in run_dir.iterdir()) if run_dir.is_dir() else []
+    if not held:
+        return ""
+    listed = ", ".join(held[:4]) + (", …" if len(held) > 4 else "")
+    if not overwrite:
+        return (f"{run_dir} already holds {listed}: a run never overwrites another's records "
+                "(choose another --out, or --overwrite to replace the run in it)")  # fmt: skip
+    if not ((run_dir / "config.json").exists() or (run_dir / "events.jsonl").exists()):
+        return f"{run_dir} holds {listed} but no run (no config.json, no events.jsonl): --overwrite only replaces a run"
+    shutil.rmtree(run_dir)
+    return ""
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -271,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock")
     r.add_argument("--yes", action="store_true", help="start after a GO preflight without asking")
     r.add_argument("--shadow", action="store_true", help="compute and log every command, send none")
+    r.add_argument("--overwrite", action="store_true", help="replace the run already in --out (deleted first)")
     _add_view_option(r)
     r.add_argument("-q", "--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)

@@ -1180,5 +1180,11 @@ def _euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float,
 
 
 def default_run_dir(cfg: ExperimentConfig) -> Path:
+    """``<outputs.dir>/<experiment>-<UTC time>``, with ``-2``, ``-3``, … if runs started in the same second."""
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    return Path(cfg.outputs.dir) / f"{cfg.experiment}-{stamp}"
+    base = Path(cfg.outputs.dir) / f"{cfg.experiment}-{stamp}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    return path

@@ -100,7 +100,7 @@ def run_once(label: str, duration_s: float, overrides: list[str], config: Path, 
     """Start one real-time run as an operator would, sample its memory, return its figures."""
     cmd = [
         sys.executable, "-m", "ground_station.cli", "run", str(config), "--realtime", "--yes", "-q",
-        "--out", str(out), "--set", f"duration_s={duration_s}", "--set", "outputs.figures=false",
+        "--out", str(out), "--overwrite", "--set", f"duration_s={duration_s}", "--set", "outputs.figures=false",
         "--set", "outputs.report=false",
     ]  # fmt: skip
     for o in overrides:
