@@ -134,7 +134,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if keys is not None:
                 keys.start()
             try:
-                with signals_as_interrupt():
+                with signals_as_interrupt(active=lambda: not runner.shutting_down):
                     summary = runner.run()
             finally:
                 if keys is not None:

@@ -312,6 +312,7 @@ class ExperimentRunner:
         self._last_control_t: float | None = None  # real time: when the last control tick ran
         self._failures_seen = len(background_io.FAILURES)  # the process's write failures before this run
         self.write_failures: list[dict[str, Any]] = []
+        self.shutting_down = False  # set when run() enters its exit path (stops, results, log closed)
 
     # ------------------------------------------------------------------ construction helpers
     def _build_world(self) -> SimWorld:
@@ -1103,6 +1104,7 @@ class ExperimentRunner:
             self.log.event(self.clock.now(), "error", level=4, message=repr(exc))
             raise
         finally:
+            self.shutting_down = True
             if not self.aborted:
                 self.stop_all(reason)
             self._repeat_stops_at_exit()

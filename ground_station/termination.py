@@ -5,8 +5,9 @@ Python's default for SIGTERM (``kill PID``, a service manager stopping the groun
 ``log.mcap`` is left without its summary. :func:`signals_as_interrupt` turns either into
 :class:`Terminated` (a ``KeyboardInterrupt``) raised in the main thread, where the loop runs: the
 run's interrupt path stops every vehicle, repeats the stops, disarms, writes the results and closes
-the log. Only the first such signal raises; later ones (a service manager insisting) are logged and
-ignored, so that they cannot cut that shutdown short.
+the log. Only the first such signal raises, and only while ``active()`` says so (the loop runs);
+later ones (a service manager insisting) and any during the shutdown are logged and ignored, so that
+they cannot cut the shutdown short.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import contextlib
 import logging
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from types import FrameType
 
 log = logging.getLogger(__name__)
@@ -33,9 +34,10 @@ class Terminated(KeyboardInterrupt):
 
 
 @contextlib.contextmanager
-def signals_as_interrupt() -> Iterator[None]:
-    """Inside: SIGTERM and SIGHUP raise :class:`Terminated` once (main thread only; elsewhere a no-op,
-    since Python lets only the main thread set signal handlers). The previous handlers come back after."""
+def signals_as_interrupt(active: Callable[[], bool] = lambda: True) -> Iterator[None]:
+    """Inside: SIGTERM and SIGHUP raise :class:`Terminated` once, while ``active()`` (main thread only;
+    elsewhere a no-op, since Python lets only the main thread set signal handlers). The previous
+    handlers come back after."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -43,7 +45,7 @@ def signals_as_interrupt() -> Iterator[None]:
 
     def handler(signum: int, _frame: FrameType | None) -> None:
         nonlocal raised
-        if raised:
+        if raised or not active():
             log.warning("%s during the shutdown: ignored (every vehicle is being stopped)", signal.Signals(signum).name)
             return
         raised = True

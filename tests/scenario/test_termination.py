@@ -66,6 +66,14 @@ def test_signals_as_interrupt_raises_once_then_ignores_and_restores() -> None:
     assert signal.getsignal(signal.SIGTERM) is before
 
 
+def test_a_signal_during_the_shutdown_is_ignored() -> None:
+    shutting_down = [False]
+    with signals_as_interrupt(active=lambda: not shutting_down[0]):
+        shutting_down[0] = True
+        os.kill(os.getpid(), signal.SIGTERM)  # e.g. while the results are written: must not cut that short
+        time.sleep(0.05)
+
+
 def test_outside_the_main_thread_it_changes_nothing() -> None:
     before = signal.getsignal(signal.SIGTERM)
     seen: list[object] = []
