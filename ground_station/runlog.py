@@ -106,11 +106,27 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "slot_error_m": {"type": "number"},
         },
     },
-    "gs.Event": {"type": "object", "properties": {"t_s": {"type": "number"}, "type": {"type": "string"}}},
+    "gs.Event": {
+        "type": "object",
+        "description": "an event of events.jsonl; each type adds its own fields",
+        "properties": {
+            "t_s": {"type": "number"},
+            "type": {"type": "string"},
+            "vehicle": {"type": "string"},
+            "level": {"type": "integer", "description": "1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+        },
+        "additionalProperties": True,
+    },
     "gs.Tick": {"type": "object", "properties": {"k": {"type": "integer"}, "t_s": {"type": "number"}}},
     "gs.Report": {
         "type": "object",
-        "properties": {"type": {"type": "string"}, "t_s": {"type": "number"}, "gamma": {"type": "array"}},
+        "properties": {
+            "type": {"type": "string", "description": "fault, heartbeat or telemetry"},
+            "t_s": {"type": "number"},
+            "seq": {"type": "integer"},
+            "gamma": {"type": "array", "description": "fault: loss of effectiveness per actuator"},
+            "values": {"type": "array", "description": "telemetry: [name, value] pairs"},
+        },
     },
 }
 
