@@ -134,7 +134,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if keys is not None:
                 keys.start()
             try:
-                with signals_as_interrupt(active=lambda: not runner.shutting_down):
+                with signals_as_interrupt(active=lambda: not runner.shutting_down, defer=runner.request_stop):
                     summary = runner.run()
             finally:
                 if keys is not None:

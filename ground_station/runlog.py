@@ -26,6 +26,7 @@ Topics (schema in brackets):
 from __future__ import annotations
 
 import json
+import logging
 import math
 import struct
 import zlib
@@ -289,9 +290,10 @@ class McapWriter:
         self._write(blob)
         self._stream.flush()
         packed = self._chunk_index
-        packed.extend((start, end, chunk_offset, len(chunk), len(blob) - len(chunk), len(data), len(offsets)))
+        entry = [start, end, chunk_offset, len(chunk), len(blob) - len(chunk), len(data), len(offsets)]
         for channel_id, offset in offsets.items():
-            packed.extend((channel_id, offset))
+            entry += (channel_id, offset)
+        packed.extend(entry)  # one call: the packed index never holds half an entry
         if self._spill is not None and len(packed) >= self._spill_entries:
             self._spill_index()
         self._chunk_count += 1
@@ -571,10 +573,19 @@ class RunLog:
         return ev
 
     def close(self) -> None:
-        """Finish the MCAP file (summary and indexes) and close both files; safe to call twice."""
+        """Finish the MCAP file (summary and indexes) and close both files; safe to call twice. If the
+        summary cannot be written (the disk, or a writer cut by an error), the file is closed without
+        it — every chunk written so far stays readable (``ground-station recover``) — and the error is
+        logged, not raised: it must not hide what ended the run."""
         if self._writer is not None:
-            self._writer.finish()
-            self._writer = None
+            writer, self._writer = self._writer, None
+            try:
+                writer.finish()
+            except Exception as exc:
+                logging.getLogger(__name__).error(
+                    "log.mcap: summary not written (%s: %s); its chunks stay readable: ground-station recover %s",
+                    type(exc).__name__, exc, self.run_dir,
+                )  # fmt: skip
         if self._file is not None:
             self._file.close()
             self._file = None

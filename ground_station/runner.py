@@ -67,6 +67,7 @@ from .messages import (
 from .rt_priority import SchedulingOutcome, apply_scheduling, process_thread_ids, restore_scheduling
 from .runlog import RunLog
 from .series import Column, SpillStore
+from .termination import Terminated
 from .trajectory import LeaderTrajectory
 
 log = logging.getLogger(__name__)
@@ -114,8 +115,16 @@ class Series:
         return col
 
     def finish(self) -> None:
-        """Stop recording; every column can be read whole from now on."""
+        """Stop recording; every column can be read whole from now on.
+
+        A control tick that an interrupt (Ctrl-C, SIGTERM) or an error cut inside :meth:`ExperimentRunner._record`
+        leaves the columns it had reached one row longer than the rest: that row is dropped from them,
+        so that every series holds the same control ticks (the summary and figures pair them)."""
         self.store.finish()
+        lengths = [len(c) for c in self.store.columns if len(c)]
+        if lengths and max(lengths) - min(lengths) == 1:
+            for c in self.store.columns:
+                c.truncate(min(lengths))
 
 
 @dataclass
@@ -313,6 +322,8 @@ class ExperimentRunner:
         self._failures_seen = len(background_io.FAILURES)  # the process's write failures before this run
         self.write_failures: list[dict[str, Any]] = []
         self.shutting_down = False  # set when run() enters its exit path (stops, results, log closed)
+        self.in_loop = False  # run() is ticking: a termination signal waits for the next tick (request_stop)
+        self.stop_requested: int | None = None  # that signal's number
 
     # ------------------------------------------------------------------ construction helpers
     def _build_world(self) -> SimWorld:
@@ -791,6 +802,14 @@ class ExperimentRunner:
                 self._record(*rec)
         return frame
 
+    def request_stop(self, signum: int) -> bool:
+        """A termination signal (:mod:`ground_station.termination`): while the loop runs, it ends at the
+        start of the next tick (True); before the loop, the caller raises at once (False)."""
+        if not self.in_loop:
+            return False
+        self.stop_requested = signum
+        return True
+
     def _write_failed(self, now: float) -> None:
         """A background writer could not write a run file (``drivers.background_io.FAILURES``): an
         event and an error for each, then ``safety.on_write_failure`` (abort: every vehicle stopped)."""
@@ -1043,6 +1062,7 @@ class ExperimentRunner:
             self.log.declare(self._log_channels())
             self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)
             k = -1
+            self.in_loop = True
             # Real time: after the experiment the leader lands (descent at 0.3 m/s), then everything is
             # stopped (disarmed); at most `land_budget` more ticks. Lockstep runs end at duration_s.
             land_budget = (
@@ -1050,6 +1070,8 @@ class ExperimentRunner:
             )
             while k + 1 < n_ticks + land_budget:
                 k += 1
+                if self.stop_requested is not None:  # a tick boundary: nothing is half-written
+                    raise Terminated(self.stop_requested)
                 if self.aborted:
                     break
                 if k >= n_ticks and self.landing_since is None:
@@ -1104,7 +1126,7 @@ class ExperimentRunner:
             self.log.event(self.clock.now(), "error", level=4, message=repr(exc))
             raise
         finally:
-            self.shutting_down = True
+            self.shutting_down, self.in_loop = True, False
             if not self.aborted:
                 self.stop_all(reason)
             self._repeat_stops_at_exit()

@@ -43,10 +43,13 @@ class SpillStore:
         self._next_id = 0
         self._blocks: dict[int, list[npt.NDArray[np.float64]]] | None = None
         self.spilled_rows = 0
+        self.columns: list[Column] = []
 
     def column(self, width: int = 1) -> Column:
         self._next_id += 1
-        return Column(self, self._next_id, width)
+        col = Column(self, self._next_id, width)
+        self.columns.append(col)
+        return col
 
     def spill(self, cid: int, rows: Sequence[Any], width: int) -> None:
         if self._writer is None:
@@ -97,6 +100,7 @@ class Column(Sequence[Any]):
         self._last: Any = None
         self._full: npt.NDArray[np.float64] | None = None
         self._block_rows = BLOCK_ROWS + (cid * _STAGGER) % BLOCK_ROWS
+        self._limit: int | None = None  # rows read back (set by truncate)
 
     def append(self, row: Any) -> None:
         rows = self._rows
@@ -109,13 +113,20 @@ class Column(Sequence[Any]):
             self._full = None
 
     def __len__(self) -> int:
-        return self._spilled + len(self._rows)
+        n = self._spilled + len(self._rows)
+        return n if self._limit is None else min(n, self._limit)
+
+    def truncate(self, n: int) -> None:
+        """Read the column back as its first ``n`` rows (the rows after them stay in the file, unread)."""
+        if n < len(self):
+            self._limit = max(0, n)
+            self._full = None
 
     def __bool__(self) -> bool:
         return len(self) > 0
 
     def __getitem__(self, i: Any) -> Any:
-        if isinstance(i, int) and i == -1:
+        if isinstance(i, int) and i == -1 and self._limit is None:
             if self._rows:
                 return self._rows[-1]
             if self._last is not None:
@@ -130,6 +141,8 @@ class Column(Sequence[Any]):
             if self._rows:
                 parts.append(np.asarray(self._rows, dtype=np.float64).reshape(len(self._rows), self.width))
             full = np.concatenate(parts) if parts else np.zeros((0, self.width))
+            if self._limit is not None:
+                full = full[: self._limit]
             self._full = full[:, 0] if self.width == 1 else full
         return self._full
 

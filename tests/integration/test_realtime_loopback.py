@@ -233,3 +233,54 @@ def test_estop_from_a_second_terminal_stops_every_vehicle_within_100_ms(tmp_path
         assert -0.006 <= t - t_estop < 0.1, (name, t - t_estop)
     assert (tmp_path / "summary.json").exists() and (tmp_path / "events.jsonl").exists()
     assert not (tmp_path / "control.json").exists()  # the channel was closed with the run
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_sigterm_to_a_real_time_run_stops_and_disarms_every_vehicle(tmp_path: Path) -> None:
+    """``kill PID`` mid-flight: the run takes the Ctrl-C path over the real links (stops repeated,
+    fleet disarmed and shut down), writes its results, exits 143."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from ground_station.logread import LogScan
+
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "ground_station.cli", "run", str(EXP / "paper_case1_hil.yaml"), "--out", str(run),
+           "-q", "--set", "duration_s=30", "--set", "simulation.faults=[]",
+           "--set", "outputs.figures=false"]  # fmt: skip
+    default = lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL)  # noqa: E731 - whatever this process inherited
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=default)
+    try:
+        deadline = time.monotonic() + 120.0
+        while True:  # until the leader has taken off (a few seconds after t = 0)
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            assert time.monotonic() < deadline, "the run did not get going"
+            events = (run / "events.jsonl").read_text() if (run / "events.jsonl").exists() else ""
+            if '"type": "start"' in events and (run / "log.mcap").stat().st_size > 1_500_000:
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    s = json.loads((run / "summary.json").read_text())
+    types = [(e["type"], e.get("signal"), e.get("reason")) for e in s["events"]]
+    assert ("interrupted", "SIGTERM", None) in types and ("stop_all", None, "operator") in types
+    stops: dict[str, int] = {}
+    scan = LogScan(run / "log.mcap")
+    for _, channel, _ in scan:
+        if channel.topic.startswith("/stop/"):
+            stops[channel.topic] = stops.get(channel.topic, 0) + 1
+    assert scan.end is not None and scan.end.complete
+    assert stops == {"/stop/leader": 14, "/stop/f1": 14, "/stop/f2": 14}  # each stop and its 13 repeats
+    # the robots disarmed; the UAV, told to land, may still be in the air and refuse (it lands on its own)
+    (disarm,) = [e for e in s["events"] if e["type"] == "disarmed"]
+    assert disarm["vehicles"]["f1"] == disarm["vehicles"]["f2"] == "disarmed", disarm
+    assert disarm["vehicles"]["leader"] in ("disarmed", "refused (still armed)"), disarm

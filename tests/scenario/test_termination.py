@@ -20,13 +20,21 @@ from ground_station.termination import Terminated, signals_as_interrupt
 EXP = Path(__file__).resolve().parents[2] / "config" / "experiments"
 
 
+def _default_signals() -> None:
+    """In the child: the signals at their defaults, whatever this test process inherited (a job started
+    in the background has SIGINT ignored, ``nohup`` SIGHUP; an ignored signal stays ignored)."""
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_DFL)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_a_signalled_run_stops_every_vehicle_and_writes_its_outputs(tmp_path: Path, sig: signal.Signals) -> None:
     run = tmp_path / "run"
     cmd = [sys.executable, "-m", "ground_station.cli", "run", str(EXP / "paper_case1_severe.yaml"), "--out", str(run),
            "-q", "--set", "outputs.figures=false", "--set", "outputs.report=false"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_signals)
     try:
         deadline = time.monotonic() + 120.0
         log = run / "log.mcap"
@@ -55,6 +63,7 @@ def test_a_signalled_run_stops_every_vehicle_and_writes_its_outputs(tmp_path: Pa
 
 
 def test_signals_as_interrupt_raises_once_then_ignores_and_restores() -> None:
+    saved = {s: signal.signal(s, signal.SIG_DFL) for s in (signal.SIGTERM, signal.SIGHUP)}
     before = signal.getsignal(signal.SIGTERM)
     with signals_as_interrupt():
         with pytest.raises(Terminated) as ei:
@@ -64,6 +73,8 @@ def test_signals_as_interrupt_raises_once_then_ignores_and_restores() -> None:
         os.kill(os.getpid(), signal.SIGHUP)  # the shutdown is under way: ignored
         time.sleep(0.05)
     assert signal.getsignal(signal.SIGTERM) is before
+    for s, h in saved.items():
+        signal.signal(s, h)
 
 
 def test_a_signal_during_the_shutdown_is_ignored() -> None:
@@ -86,3 +97,56 @@ def test_outside_the_main_thread_it_changes_nothing() -> None:
     t.start()
     t.join()
     assert seen == [before]
+
+
+def test_a_signal_ignored_at_start_stays_ignored() -> None:
+    """``nohup`` starts the ground station with SIGHUP ignored: a closed terminal must not end the run."""
+    before = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    term_before = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        with signals_as_interrupt():
+            assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGHUP)
+            time.sleep(0.05)
+            assert signal.getsignal(signal.SIGTERM) != signal.SIG_DFL  # SIGTERM (at its default) is taken
+        assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGHUP, before)
+        signal.signal(signal.SIGTERM, term_before)
+
+
+def test_while_the_loop_runs_a_signal_is_deferred_to_the_next_tick() -> None:
+    saved = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    requests: list[int] = []
+    try:
+        with signals_as_interrupt(defer=lambda s: requests.append(s) is None):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)  # no exception here: the loop raises it at its next tick
+        assert requests == [signal.SIGTERM]
+    finally:
+        signal.signal(signal.SIGTERM, saved)
+
+
+def test_the_loop_raises_a_requested_stop_at_the_start_of_a_tick(tmp_path: Path) -> None:
+    from ground_station.config import load_config
+    from ground_station.runner import ExperimentRunner
+
+    overrides = ["duration_s=5", "outputs.figures=false", "outputs.report=false"]
+    cfg = load_config(EXP / "paper_case1_severe.yaml", overrides)
+    runner = ExperimentRunner(cfg, tmp_path)
+    assert runner.request_stop(signal.SIGTERM) is False  # before the loop: the caller raises at once
+    orig = runner._tick
+
+    def tick(k: int, now: float) -> object:
+        if k == 100:
+            assert runner.request_stop(signal.SIGTERM) is True  # as the handler would, mid-tick
+        return orig(k, now)
+
+    runner._tick = tick  # type: ignore[method-assign]
+    with pytest.raises(Terminated):
+        runner.run()
+    assert len(runner.tick_ms) == 101  # tick 100 ran whole; 101 never started
+    scan = LogScan(tmp_path / "log.mcap")
+    ticks = [c.topic for _, c, _ in scan].count("/tick")
+    assert scan.end is not None and scan.end.complete and ticks == 101

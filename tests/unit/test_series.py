@@ -76,3 +76,59 @@ def test_a_runs_per_tick_figures_spill_and_stay_readable(tmp_path: Path) -> None
     assert (ticks > 0).all() and (np.asarray(runner.tick_total_ms) >= ticks).all()
     assert summary["loop"]["tick_compute_ms"]["max"] == pytest.approx(float(ticks.max()), abs=1e-3)
     assert not runner.lateness_ms and summary["loop"]["lateness_ms"] is None  # lockstep: no lateness
+
+
+@pytest.mark.parametrize("extra_spilled", [False, True])
+def test_truncate_reads_a_column_back_as_its_first_rows(tmp_path: Path, extra_spilled: bool) -> None:
+    store = series.SpillStore(tmp_path / "series.f64")
+    col = store.column(2)
+    # the extra row either waits in memory or has just been spilled with its block
+    n = col._block_rows if extra_spilled else col._block_rows + 5
+    for i in range(n):
+        col.append((float(i), -float(i)))
+    assert (not col._rows) == extra_spilled
+    store.finish()
+    col.truncate(n - 1)
+    a = np.asarray(col)
+    assert len(col) == n - 1 and a.shape == (n - 1, 2)
+    np.testing.assert_array_equal(a[:, 0], np.arange(n - 1))
+    np.testing.assert_array_equal(col[-1], (n - 2.0, -(n - 2.0)))
+    col.truncate(n + 10)  # never longer than it is
+    assert len(col) == n - 1
+
+
+def test_a_control_tick_cut_inside_its_recording_leaves_every_series_aligned(tmp_path: Path) -> None:
+    """Ctrl-C (or SIGTERM) half-way through a control tick's series: the summary is still written, every
+    series holding the same control ticks (it failed with an index mismatch before)."""
+    import json
+
+    from ground_station.config import load_config
+    from ground_station.runner import ExperimentRunner
+
+    cfg = load_config(
+        Path(__file__).resolve().parents[2] / "config" / "experiments" / "paper_case1_severe.yaml",
+        ["duration_s=12", "outputs.figures=false", "outputs.report=false", "outputs.mcap=false"],
+    )
+    runner = ExperimentRunner(cfg, tmp_path)
+    log_ = runner.log.log
+    hits = {"n": 0}
+
+    def log_then_interrupt(topic: str, *a: object, **k: object) -> None:
+        log_(topic, *a, **k)  # type: ignore[arg-type]
+        if topic == "/formation/f1" and runner.clock.now() >= 10.0:
+            hits["n"] += 1
+            if hits["n"] == 1:
+                raise KeyboardInterrupt  # after f1's columns, before f2's
+
+    runner.log.log = log_then_interrupt  # type: ignore[method-assign]
+    with pytest.raises(KeyboardInterrupt):
+        runner.run()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert [e["type"] for e in summary["events"] if e["type"] in ("interrupted", "stop_all")] == [
+        "interrupted",
+        "stop_all",
+    ]
+    s = runner.series
+    lengths = {len(c) for c in s.store.columns if len(c)}
+    assert len(lengths) == 1, lengths  # f1's extra row dropped: all aligned
+    assert np.asarray(s.t)[-1] < 10.0
