@@ -6,8 +6,11 @@ the tick index and time (``/tick``), every mocap frame the loop consumed (``/moc
 vehicle message it drained (``/reports/<vehicle>``). No world, no sockets: the commands the replay
 computes are captured and compared, one by one, with the recorded ``/command/<vehicle>`` and
 ``/stop/<vehicle>`` messages.
-A lockstep run replays exactly (the regression check for controller changes); a real-time run
-replays its decisions and controllers on the timing it had.
+A lockstep run replays exactly (the regression check for controller changes); so does a real-time
+run, on the timing it had: its ticks at their recorded times, each control tick advancing the
+mission by the period measured then, from the loop's recorded origin (the ``start`` event), with the
+landing begun where it began (the ``landing`` event). Operator commands (``ctl``, keys) are not
+replayed: from one on, the replay shows what the run would have done without it.
 
 ``replay --view`` also streams the replay to the Foxglove live view
 (:class:`~ground_station.liveview.LiveView`, the very publishing code of a live run: same channels,
@@ -250,6 +253,7 @@ def replay(
         v.pop("type", None)
         if str(v.get("transport", "")).split("://")[0] != "loopback":
             v["transport"] = "loopback://" + v["name"]
+        v["forward_mocap"] = False  # poses forwarded to an autopilot are not commands: nothing to compare
     cfg = load_config_dict(raw, "config.json", overrides or [])
     from .runner import ExperimentRunner
 
@@ -262,12 +266,21 @@ def replay(
     with tempfile.TemporaryDirectory() as d:
         runner = ExperimentRunner(cfg, Path(d), clock=clock, drivers=(mocap, dict(transports)), liveview=view)
         runner.log.sink = None  # the view gets the recording's events (playback), not the re-run's
+        # the loop's origin and its control periods as the run had them (real time: measured ones)
+        start = next((e for e in rec.events if e.get("type") == "start"), {})
+        t_start = float(start.get("t_start_s", start.get("t_s", 0.0)))
+        runner.begin_loop(t_start, measured_dt=rec.config.get("mode") == "realtime")
+        # a real-time run's end: the leader's landing began before the first tick past the duration
+        landing = next((e for e in rec.events if e.get("type") == "landing"), None)
+        n_ticks = round(cfg.duration_s * cfg.inner_rate_hz)
         mocap.open()
         for tr in transports.values():
             tr.open()
         for k, t in rec.ticks:
             if playback is not None:
                 playback.before_tick(t)
+            if landing is not None and k >= n_ticks and runner.landing_since is None:
+                runner.begin_landing(float(landing.get("since_s", landing["t_s"])))
             clock.t = t
             runner._tick(k, t)
             if runner.aborted:

@@ -319,6 +319,7 @@ class ExperimentRunner:
         self._stop_repeats: dict[str, tuple[StopReason, int]] = {}
         self.stop_repeat_ticks = math.ceil(cfg.safety.stop_repeat_s * cfg.controller.rate_hz - 1e-9)
         self._last_control_t: float | None = None  # real time: when the last control tick ran
+        self.measured_dt = not self.lockstep  # see begin_loop
         self._failures_seen = len(background_io.FAILURES)  # the process's write failures before this run
         self.write_failures: list[dict[str, Any]] = []
         self.shutting_down = False  # set when run() enters its exit path (stops, results, log closed)
@@ -444,9 +445,10 @@ class ExperimentRunner:
         else:
             self._deferred.append((topic, schema, t_s, payload))
 
-    def stop_all(self, reason: StopReason) -> None:
-        """Send stop/land to every vehicle (each transport separately, so one failure cannot block the rest)."""
-        t = self.clock.now()
+    def stop_all(self, reason: StopReason, now: float | None = None) -> None:
+        """Send stop/land to every vehicle (each transport separately, so one failure cannot block the
+        rest), stamped ``now`` (the tick's time, when a tick decided it; default: the clock's)."""
+        t = self.clock.now() if now is None else now
         for name, tr in self.transports.items():
             if tr.is_open:
                 self._stop(name, t, reason)
@@ -518,7 +520,7 @@ class ExperimentRunner:
         # passed since the last control tick, skipped ticks included, so that they stay on the clock the
         # vehicles and the fleet's fault schedule run on; lockstep: exactly one control period.
         dt = self.outer_dt
-        if not self.lockstep and self._last_control_t is not None:
+        if self.measured_dt and self._last_control_t is not None:
             dt = max(0.0, now - self._last_control_t)
         self._last_control_t = now
         self._repeat_stops(now)  # the stops of earlier control ticks (this one's are repeated from the next)
@@ -655,7 +657,7 @@ class ExperimentRunner:
         if not self.aborted:
             self.aborted = True
             self.log.event(now, "abort", self.leader_name, level=4, message=message)
-            self.stop_all(reason)
+            self.stop_all(reason, now)
 
     def _record(
         self,
@@ -801,6 +803,22 @@ class ExperimentRunner:
             if rec is not None:
                 self._record(*rec)
         return frame
+
+    def begin_loop(self, t_start: float, measured_dt: bool | None = None) -> None:
+        """The loop's origin ``t_start`` (run clock): the mission and the link ages count from it, and
+        the first control period ends one control period after it. ``measured_dt`` (default: real
+        time) makes each control tick advance the mission by the time that really passed since the
+        previous one; a replay of a real-time run sets it as the run had it."""
+        self.measured_dt = (not self.lockstep) if measured_dt is None else measured_dt
+        self._last_control_t = t_start + self.inner_dt - self.outer_dt  # the first one is a full period
+        self.coord.t_start_s = t_start
+
+    def begin_landing(self, t_s: float) -> None:
+        """The experiment is over (real time): the leader descends from ``t_s`` on, then all stop."""
+        self.landing_since = t_s
+        self.landing_reason = ("exit", "landed at the end of the experiment")
+        # since_s: at full precision (an event's t_s is rounded to 1 µs), for replay
+        self.log.event(t_s, "landing", self.leader_name, since_s=t_s)
 
     def request_stop(self, signum: int) -> bool:
         """A termination signal (:mod:`ground_station.termination`): while the loop runs, it ends at the
@@ -1057,10 +1075,10 @@ class ExperimentRunner:
             # With a spawned fleet the tick grid starts at the shared t = 0 exactly (the fleet's fault
             # schedule and FDD reports run on it), as in lockstep; measured before: 4–9 ms late.
             t_start = 0.0 if not self.lockstep and cfg.realtime.spawn_fleet else self.clock.now()
-            self._last_control_t = t_start + self.inner_dt - self.outer_dt  # the first one is a full period
-            self.coord.t_start_s = t_start
+            self.begin_loop(t_start)
             self.log.declare(self._log_channels())
-            self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment)
+            # t_start_s: the loop's origin at full precision (an event's t_s is rounded to 1 µs), for replay
+            self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment, t_start_s=t_start)
             k = -1
             self.in_loop = True
             # Real time: after the experiment the leader lands (descent at 0.3 m/s), then everything is
@@ -1075,9 +1093,7 @@ class ExperimentRunner:
                 if self.aborted:
                     break
                 if k >= n_ticks and self.landing_since is None:
-                    self.landing_since = self.clock.now()
-                    self.landing_reason = ("exit", "landed at the end of the experiment")
-                    self.log.event(self.landing_since, "landing", self.leader_name)
+                    self.begin_landing(self.clock.now())
                 if self.world is not None:
                     self.world.advance(steps)
                 else:

@@ -16,7 +16,7 @@ EXP = Path(__file__).resolve().parents[2] / "config" / "experiments"
 
 @pytest.mark.slow
 @pytest.mark.network
-def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path) -> None:
+def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import json
 
     out = tmp_path / "run"
@@ -84,6 +84,13 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path) -> Non
         at_exit = [t for t in stops[name] if t > t_removed + 1.0]
         assert len(at_exit) == 14, (name, at_exit)
         assert at_exit[-1] - at_exit[0] == pytest.approx(0.26, abs=0.02), (name, at_exit)
+    # the real-time run replays exactly: its measured control periods, the fault reports and the
+    # decision at their recorded ticks, the landing from its recorded start
+    capsys.readouterr()
+    assert main(["replay", str(out)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["identical"] and rep["first_differences"] == [], rep
+    assert all(v["replayed"] > 100 and v["differing"] == 0 for v in rep["vehicles"].values()), rep
 
 
 @pytest.mark.slow
