@@ -9,8 +9,8 @@ computes are captured and compared, one by one, with the recorded ``/command/<ve
 A lockstep run replays exactly (the regression check for controller changes); so does a real-time
 run, on the timing it had: its ticks at their recorded times, each control tick advancing the
 mission by the period measured then, from the loop's recorded origin (the ``start`` event), with the
-landing begun where it began (the ``landing`` event). Operator commands (``ctl``, keys) are not
-replayed: from one on, the replay shows what the run would have done without it.
+landing begun where it began (the ``landing`` event) and the operator's commands (``ctl``, keys:
+e-stop, land, pause, resume) applied at the ticks they were.
 
 ``replay --view`` also streams the replay to the Foxglove live view
 (:class:`~ground_station.liveview.LiveView`, the very publishing code of a live run: same channels,
@@ -37,6 +37,7 @@ from drivers.url import DriverUrl
 
 from .clock import ManualClock, MonotonicClock
 from .config import load_config_dict
+from .control_channel import OperatorCommand
 from .logread import LogEnd, LogReadError, LogScan
 from .messages import (
     ArmCommand,
@@ -273,6 +274,14 @@ def replay(
         # a real-time run's end: the leader's landing began before the first tick past the duration
         landing = next((e for e in rec.events if e.get("type") == "landing"), None)
         n_ticks = round(cfg.duration_s * cfg.inner_rate_hz)
+        # the operator's commands (ctl, keys), at the tick they were applied (an event's t_s is that
+        # tick's time to 1 µs); a fault injection is refused (no world), as only the fleet acted on it
+        operator: dict[float, tuple[float, list[OperatorCommand]]] = {}
+        for e in rec.events:
+            if e.get("type") == "operator_command":
+                at = float(e.get("at_s", e["t_s"]))  # at_s: the tick's time at full precision
+                entry = operator.setdefault(round(at, 6), (at, []))
+                entry[1].append(OperatorCommand(str(e["cmd"]), tuple(e.get("args", ()))))
         mocap.open()
         for tr in transports.values():
             tr.open()
@@ -282,9 +291,23 @@ def replay(
             if landing is not None and k >= n_ticks and runner.landing_since is None:
                 runner.begin_landing(float(landing.get("since_s", landing["t_s"])))
             clock.t = t
+            due = operator.pop(round(t, 6), None)
+            if due is not None:
+                runner.operator_queue.extend(due[1])
+                runner._operator(t)
+                if runner.aborted:
+                    break  # an e-stop: the run's loop ended here, before this tick
             runner._tick(k, t)
             if runner.aborted:
                 break
+        complete = rec.log_end is None or rec.log_end.complete  # a cut log's last tick was dropped
+        for key in sorted(operator) if complete else []:  # after the last tick: an e-stop ends the
+            if runner.aborted:  # loop before its tick runs
+                break
+            at, cmds = operator[key]
+            clock.t = at
+            runner.operator_queue.extend(cmds)
+            runner._operator(at)
         runner.log.close()
     report: dict[str, Any] = {"run": str(run), "ticks": len(rec.ticks), "tolerance": tolerance, "vehicles": {}}
     if rec.log_end is not None and not rec.log_end.complete:

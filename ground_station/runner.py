@@ -873,7 +873,7 @@ class ExperimentRunner:
         while self.operator_queue:
             cmds.append(self.operator_queue.popleft())
         for c in sorted(cmds, key=lambda c: c.cmd != "estop"):
-            self.log.event(now, "operator_command", level=3, cmd=c.cmd, args=list(c.args))
+            self.log.event(now, "operator_command", level=3, cmd=c.cmd, args=list(c.args), at_s=now)
             if c.cmd == "estop":
                 self._abort(now, "estop", "operator e-stop")
                 return

@@ -240,6 +240,13 @@ def test_estop_from_a_second_terminal_stops_every_vehicle_within_100_ms(tmp_path
         assert -0.006 <= t - t_estop < 0.1, (name, t - t_estop)
     assert (tmp_path / "summary.json").exists() and (tmp_path / "events.jsonl").exists()
     assert not (tmp_path / "control.json").exists()  # the channel was closed with the run
+    # and the run replays exactly, the e-stop applied at the tick it was
+    from ground_station.replay import replay
+
+    rep = replay(tmp_path, rate=None)
+    assert rep["identical"] and rep["first_differences"] == [], rep
+    for name, v in rep["vehicles"].items():  # everything but the e-stop's 13 repeats at the exit (not replayed)
+        assert v["replayed"] > 100 and v["replayed"] == v["recorded"] - 13, (name, v)
 
 
 @pytest.mark.slow

@@ -49,3 +49,34 @@ def test_replay_view_options_are_checked(tmp_path: Path, capsys: pytest.CaptureF
         with pytest.raises(SystemExit):
             main(["replay", str(tmp_path), "--view", "0", "--rate", bad])
         assert "expected a speed factor > 0" in capsys.readouterr().err
+
+
+def test_operator_commands_are_replayed_at_their_ticks(tmp_path: Path) -> None:
+    """pause, resume and land (from ``ctl`` or the keys) change the commands: the replay applies them
+    where the run did, and stays exact."""
+    from ground_station.config import load_config
+    from ground_station.control_channel import OperatorCommand
+    from ground_station.replay import replay
+    from ground_station.runner import ExperimentRunner
+
+    cfg = load_config(EXP / "paper_nominal.yaml", ["duration_s=30", "outputs.figures=false", "outputs.report=false"])
+    runner = ExperimentRunner(cfg, tmp_path / "run")
+    assert runner.world is not None
+    world, advance = runner.world, runner.world.advance
+    plan = {1600: "pause", 2400: "resume", 3200: "land"}  # ticks (200 Hz): 8 s, 12 s, 16 s
+    ticks = {"k": 0}
+
+    def advance_and_command(n: int) -> None:
+        advance(n)
+        ticks["k"] += 1
+        if ticks["k"] in plan:
+            runner.operator_queue.append(OperatorCommand(plan[ticks["k"]]))
+
+    world.advance = advance_and_command  # type: ignore[method-assign]
+    summary = runner.run()
+    assert [e["cmd"] for e in summary["events"] if e["type"] == "operator_command"] == ["pause", "resume", "land"]
+    abort = next(e for e in summary["events"] if e["type"] == "abort")
+    assert abort["message"] == "landed on operator request" and abort["t_s"] < 30.0
+    rep = replay(tmp_path / "run", rate=None)
+    assert rep["identical"] and rep["first_differences"] == [], rep
+    assert rep["vehicles"]["leader"]["replayed"] > 3000
