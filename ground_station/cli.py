@@ -215,7 +215,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_recover(args: argparse.Namespace) -> int:
-    from .logread import LogReadError, LogScan, recover
+    from .logread import LogReadError, recover
 
     src = Path(args.run)
     src = src if src.suffix == ".mcap" else src / "log.mcap"
@@ -223,18 +223,14 @@ def _cmd_recover(args: argparse.Namespace) -> int:
     try:
         if not src.is_file():
             raise LogReadError(f"{src}: no such log (a run directory holds log.mcap)")
-        scan = LogScan(src)
-        for _ in scan:
-            pass
-        assert scan.end is not None
-        if scan.end.complete:
-            print(json.dumps({"log": str(src), "complete": True, "messages": scan.end.messages, "written": None}))
-            print(f"{src}: complete, nothing to recover", file=sys.stderr)
-            return 0
         end = recover(src, dest)
     except (LogReadError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if end.complete:
+        print(json.dumps({"log": str(src), "complete": True, "messages": end.messages, "written": None}))
+        print(f"{src}: complete, nothing to recover", file=sys.stderr)
+        return 0
     print(json.dumps({"log": str(src), "complete": False, "messages": end.messages, "written": str(dest),
                       "lost_bytes": end.lost_bytes, "last_log_time_s": end.last_log_time_ns / 1e9}))  # fmt: skip
     print(f"{src}: {end.describe()}; written to {dest} (complete, indexed)", file=sys.stderr)

@@ -123,36 +123,46 @@ def _reason(exc: Exception, at_end: bool) -> str:
 
 def recover(src: Path, dest: Path) -> LogEnd:
     """Write every message :class:`LogScan` reads from ``src`` to ``dest``: a complete MCAP file (chunks,
-    message indexes, summary, footer) with the same schemas, channels and messages in the same order.
-    Returns how ``src`` ended. ``dest`` must differ from ``src``."""
+    message indexes, summary, footer) with the same schemas, channels and messages in the same order,
+    in one pass over ``src``. Returns how ``src`` ended; a complete ``src`` needs no recovery and
+    leaves ``dest`` as it was. ``dest`` must differ from ``src``."""
     from .runlog import LIBRARY, McapWriter
 
     if dest.resolve() == src.resolve():
         raise ValueError(f"{dest}: the recovered log must not overwrite the one it is read from")
     scan = LogScan(src)
-    with open(dest, "wb") as f:
-        writer = McapWriter(f, background=False)
-        writer.start(profile="", library=LIBRARY)
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
+    partial = dest.with_name(dest.name + ".partial")
+    try:
+        with open(partial, "wb") as f:
+            writer = McapWriter(f, background=False)
+            writer.start(profile="", library=LIBRARY)
+            schema_ids: dict[int, int] = {}
+            channel_ids: dict[int, int] = {}
 
-        def declare() -> None:  # every channel the scan has met so far (also those without messages), in order
-            for channel in scan.channels.values():
-                if channel.id in channel_ids:
-                    continue
-                schema = scan.schemas.get(channel.schema_id)
-                sid = 0
-                if schema is not None:
-                    if schema.id not in schema_ids:
-                        schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-                    sid = schema_ids[schema.id]
-                channel_ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, sid)
+            def declare() -> None:  # every channel the scan has met so far (also those without messages), in order
+                for channel in scan.channels.values():
+                    if channel.id in channel_ids:
+                        continue
+                    schema = scan.schemas.get(channel.schema_id)
+                    sid = 0
+                    if schema is not None:
+                        if schema.id not in schema_ids:
+                            schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                        sid = schema_ids[schema.id]
+                    channel_ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, sid)
 
-        for _, channel, message in scan:
-            if channel.id not in channel_ids:
-                declare()
-            writer.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time)
-        declare()
-        writer.finish()
-    assert scan.end is not None
+            for _, channel, message in scan:
+                if channel.id not in channel_ids:
+                    declare()
+                writer.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time)
+            declare()
+            writer.finish()
+        assert scan.end is not None
+        if scan.end.complete:
+            partial.unlink()
+        else:
+            partial.replace(dest)
+    except BaseException:
+        partial.unlink(missing_ok=True)  # nothing half-written is left behind
+        raise
     return scan.end

@@ -300,11 +300,12 @@ def replay(
             runner._tick(k, t)
             if runner.aborted:
                 break
-        complete = rec.log_end is None or rec.log_end.complete  # a cut log's last tick was dropped
-        for key in sorted(operator) if complete else []:  # after the last tick: an e-stop ends the
-            if runner.aborted:  # loop before its tick runs
+        # Commands left are those after the last recorded tick: an e-stop ends the loop before its
+        # tick runs. (A cut log's are those of its dropped last tick: not applied.)
+        left = sorted(operator.values(), key=lambda e: e[0]) if rec.log_end is None or rec.log_end.complete else []
+        for at, cmds in left:
+            if runner.aborted:
                 break
-            at, cmds = operator[key]
             clock.t = at
             runner.operator_queue.extend(cmds)
             runner._operator(at)

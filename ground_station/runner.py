@@ -319,7 +319,7 @@ class ExperimentRunner:
         self._stop_repeats: dict[str, tuple[StopReason, int]] = {}
         self.stop_repeat_ticks = math.ceil(cfg.safety.stop_repeat_s * cfg.controller.rate_hz - 1e-9)
         self._last_control_t: float | None = None  # real time: when the last control tick ran
-        self.measured_dt = not self.lockstep  # see begin_loop
+        self.measured_dt = not self.lockstep  # real time: measured control periods (see begin_loop)
         self._failures_seen = len(background_io.FAILURES)  # the process's write failures before this run
         self.write_failures: list[dict[str, Any]] = []
         self.shutting_down = False  # set when run() enters its exit path (stops, results, log closed)
@@ -809,7 +809,8 @@ class ExperimentRunner:
         the first control period ends one control period after it. ``measured_dt`` (default: real
         time) makes each control tick advance the mission by the time that really passed since the
         previous one; a replay of a real-time run sets it as the run had it."""
-        self.measured_dt = (not self.lockstep) if measured_dt is None else measured_dt
+        if measured_dt is not None:
+            self.measured_dt = measured_dt
         self._last_control_t = t_start + self.inner_dt - self.outer_dt  # the first one is a full period
         self.coord.t_start_s = t_start
 

@@ -78,11 +78,18 @@ def test_signals_as_interrupt_raises_once_then_ignores_and_restores() -> None:
 
 
 def test_a_signal_during_the_shutdown_is_ignored() -> None:
-    shutting_down = [False]
-    with signals_as_interrupt(active=lambda: not shutting_down[0]):
-        shutting_down[0] = True
-        os.kill(os.getpid(), signal.SIGTERM)  # e.g. while the results are written: must not cut that short
-        time.sleep(0.05)
+    saved = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    shutting_down, deferred, reached = [False], [], []
+    try:
+        with signals_as_interrupt(active=lambda: not shutting_down[0], defer=lambda s: deferred.append(s) is None):
+            assert signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, signal.SIG_IGN)  # ours
+            shutting_down[0] = True
+            os.kill(os.getpid(), signal.SIGTERM)  # e.g. while the results are written: must not cut that short
+            time.sleep(0.05)
+            reached.append(True)  # no Terminated raised
+    finally:
+        signal.signal(signal.SIGTERM, saved)
+    assert reached == [True] and deferred == []  # neither raised nor handed to the loop
 
 
 def test_outside_the_main_thread_it_changes_nothing() -> None:

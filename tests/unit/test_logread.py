@@ -109,5 +109,6 @@ def test_recover_command(complete_log: Path, tmp_path: Path, capsys: pytest.Capt
     assert (run / "log.recovered.mcap").is_file() and _indexed(run / "log.recovered.mcap")
     assert main(["recover", str(complete_log)]) == 0  # complete: nothing written
     assert "nothing to recover" in capsys.readouterr().err
+    assert not [p.name for p in complete_log.parent.iterdir() if "recovered" in p.name]
     assert main(["recover", str(tmp_path / "nowhere")]) == 2
     assert "no such log" in capsys.readouterr().err
