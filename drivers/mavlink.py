@@ -1,10 +1,19 @@
-"""MAVLink 2 over UDP: ``mavlink+udpout://HOST:PORT`` and ``mavlink+udpin://HOST:PORT``.
+"""MAVLink 2 over UDP, TCP and serial lines: ``mavlink+udpout://HOST:PORT``,
+``mavlink+udpin://HOST:PORT``, ``mavlink+tcp://HOST:PORT`` and ``mavlink+serial:///DEVICE?baud=N``.
 
 * ``udpout`` sends to a fixed vehicle address (the vehicle listens on HOST:PORT); the socket is
   ``connect()``-ed, so the kernel only delivers datagrams from that address.
 * ``udpin`` binds HOST:PORT (use 127.0.0.1, or the lab interface's address — never an empty host) and
   answers the address of the last datagram that carried a valid packet from the vehicle's sysid (a
   forged or unsigned packet never moves the return address).
+* ``tcp`` connects to HOST:PORT (a vehicle or autopilot that listens, e.g. ArduPilot SITL's 5760, a
+  WiFi telemetry bridge); a lost connection is retried every ``reconnect_s`` from the poll.
+* ``serial`` opens DEVICE (``/dev/ttyUSB0``, ``/dev/ttyACM0``, a telemetry radio) raw at ``baud``
+  (default 57600) and locks it. The experiment is refused before it starts when its commands need
+  more than 80 % of the line (:func:`serial_budget`).
+
+Streams are cut into packets by :class:`drivers.mavlink_stream.MavlinkFramer` (CRC-checked, noise
+skipped byte by byte); writes never block the tick (see :mod:`drivers.mavlink_stream`).
 
 Query options (all optional)::
 
@@ -18,6 +27,9 @@ Query options (all optional)::
     signing_state=PATH  where the last signing timestamp is kept (default next to key_file)
     lost_after=3      the vehicle is lost after this many missed heartbeats
     heartbeat_s=1.0   heartbeat period, both ways
+    baud=57600        serial line speed
+    reconnect_s=1.0   tcp/serial: retry period after a lost connection
+    connect_timeout_s=2.0  tcp: how long the first connection may take
 
 Every packet sent and received is appended to ``<run_dir>/mavlink.tlog`` (8-byte big-endian
 timestamp in µs of the run clock + the packet), readable by pymavlink's tlog reader and mavlogdump.
@@ -36,13 +48,16 @@ from ground_station.messages import Heartbeat, LinkCommand, LinkReport, RigidBod
 from .background_io import BackgroundSaver, BackgroundWriter, acquire_shared, release_shared
 from .base import DriverContext, DriverError, Liveness, Transport
 from .codec import CodecContext
-from .mavlink_codec import MavlinkCodec, SigningConfig, SigningTimestampStore, load_key
+from .mavlink_codec import MavlinkCodec, SigningConfig, SigningTimestampStore, Uplink, load_key
+from .mavlink_stream import ByteLink, MavlinkFramer, SerialLink, TcpClientLink, baud_constant, dialect_crc_extra
 from .url import DriverUrl, DriverUrlError
 
 log = logging.getLogger(__name__)
 
 _TS = struct.Struct(">Q")
 MAX_DATAGRAM = 65535
+MODES = ("udpout", "udpin", "tcp", "serial")
+STREAM_MODES = ("tcp", "serial")
 
 
 # ------------------------------------------------------------------------------------------ tlog
@@ -78,9 +93,9 @@ class TlogWriter:
 
 @dataclass(frozen=True, slots=True)
 class MavlinkOptions:
-    mode: str  # "udpout" | "udpin"
+    mode: str  # "udpout" | "udpin" | "tcp" | "serial"
     host: str
-    port: int
+    port: int  # 0 for serial
     sysid: int
     gcs_sysid: int
     profile: str | None
@@ -95,13 +110,34 @@ class MavlinkOptions:
     signing_state: Path | None
     lost_after: int
     heartbeat_s: float
+    path: str = ""  # serial device
+    baud: int = 57600
+    reconnect_s: float = 1.0
+    connect_timeout_s: float = 2.0
+
+    @property
+    def stream(self) -> bool:
+        """A byte stream (tcp, serial), not datagrams."""
+        return self.mode in STREAM_MODES
+
+    @property
+    def where(self) -> str:
+        return f"{self.path} at {self.baud} baud" if self.mode == "serial" else f"{self.host}:{self.port}"
 
     @classmethod
     def from_url(cls, url: DriverUrl, index: int) -> MavlinkOptions:
         mode = url.scheme.partition("+")[2]
-        if mode not in ("udpout", "udpin"):
-            raise DriverUrlError(f"{url.raw!r}: MAVLink transport is mavlink+udpout or mavlink+udpin")
-        if url.port is None:
+        if mode not in MODES:
+            raise DriverUrlError(f"{url.raw!r}: MAVLink transport is one of {', '.join('mavlink+' + m for m in MODES)}")
+        baud = url.param_int("baud", 57600)
+        if mode == "serial":
+            if url.host or not url.path or url.path == "/":
+                raise DriverUrlError(f"{url.raw!r}: a serial URL names a device: mavlink+serial:///dev/ttyUSB0?baud=57600")
+            try:
+                baud_constant(baud)
+            except ValueError as exc:
+                raise DriverUrlError(f"{url.raw!r}: {exc}") from exc
+        elif url.port is None:
             raise DriverUrlError(f"{url.raw!r}: MAVLink URL needs a port")
 
         def opt_float(key: str) -> float | None:
@@ -127,7 +163,7 @@ class MavlinkOptions:
         return cls(
             mode=mode,
             host=url.host or "127.0.0.1",
-            port=url.port,
+            port=url.port or 0,
             sysid=sysid,
             gcs_sysid=gcs_sysid,
             profile=url.param("profile"),
@@ -142,6 +178,10 @@ class MavlinkOptions:
             signing_state=state_path,
             lost_after=url.param_int("lost_after", 3),
             heartbeat_s=url.param_float("heartbeat_s", 1.0),
+            path=url.path if mode == "serial" else "",
+            baud=baud,
+            reconnect_s=url.param_float("reconnect_s", 1.0),
+            connect_timeout_s=url.param_float("connect_timeout_s", 2.0),
         )
 
     def make_codec(self, ctx: CodecContext, *, state: Path | None = None) -> MavlinkCodec:
@@ -187,6 +227,8 @@ class MavlinkTransport(Transport):
         self.liveness = Liveness(f"mavlink[{vehicle}]", self.options.heartbeat_s, self.options.lost_after)
         self._saver = BackgroundSaver(self._store.save)
         self._sock: socket.socket | None = None
+        self._stream: ByteLink | None = None
+        self._framer: MavlinkFramer | None = None
         self._peer: tuple[str, int] | None = None
         self._tlog: TlogWriter | None = None
         self._next_heartbeat_s = 0.0
@@ -203,6 +245,29 @@ class MavlinkTransport(Transport):
 
     def _open(self) -> None:
         o = self.options
+        if o.stream:
+            self._stream = self._open_stream()
+        else:
+            self._sock = self._open_datagram()
+        if self.ctx.run_dir is not None:
+            self._tlog = TlogWriter(Path(self.ctx.run_dir) / "mavlink.tlog")
+        now = self.ctx.clock.now()
+        self.liveness.start(now)
+        self._next_heartbeat_s = now
+        self._next_save_s = now + self.SIGNING_SAVE_PERIOD_S
+        self._heartbeat_if_due(now)
+        log.info(
+            "mavlink[%s]: %s %s sysid %d profile %s%s",
+            self.vehicle,
+            o.mode,
+            o.where,
+            o.sysid,
+            self.codec.profile,
+            " signed" if self.signed else " UNSIGNED",
+        )
+
+    def _open_datagram(self) -> socket.socket:
+        o = self.options
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.setblocking(False)
@@ -214,24 +279,21 @@ class MavlinkTransport(Transport):
         except OSError as exc:
             sock.close()
             raise DriverError(f"mavlink[{self.vehicle}]: cannot open {o.mode} {o.host}:{o.port}: {exc}") from exc
-        self._sock = sock
-        if self.ctx.run_dir is not None:
-            self._tlog = TlogWriter(Path(self.ctx.run_dir) / "mavlink.tlog")
-        now = self.ctx.clock.now()
-        self.liveness.start(now)
-        self._next_heartbeat_s = now
-        self._next_save_s = now + self.SIGNING_SAVE_PERIOD_S
-        self._heartbeat_if_due(now)
-        log.info(
-            "mavlink[%s]: %s %s:%d sysid %d profile %s%s",
-            self.vehicle,
-            o.mode,
-            o.host,
-            o.port,
-            o.sysid,
-            self.codec.profile,
-            " signed" if self.signed else " UNSIGNED",
-        )
+        return sock
+
+    def _open_stream(self) -> ByteLink:
+        o = self.options
+        name = f"mavlink[{self.vehicle}] {o.mode} {o.where}"
+        link: ByteLink
+        if o.mode == "tcp":
+            link = TcpClientLink(
+                name, self.stats, o.host, o.port, connect_timeout_s=o.connect_timeout_s, reconnect_s=o.reconnect_s
+            )
+        else:
+            link = SerialLink(name, self.stats, o.path, o.baud, reconnect_s=o.reconnect_s)
+        link.open()
+        self._framer = MavlinkFramer(dialect_crc_extra(self.codec.mod))
+        return link
 
     def _close(self) -> None:
         try:
@@ -242,6 +304,9 @@ class MavlinkTransport(Transport):
             if self._sock is not None:
                 self._sock.close()
                 self._sock = None
+            if self._stream is not None:
+                self._stream.close()
+                self._stream = None
             if self._tlog is not None:
                 self._tlog.close()
                 self._tlog = None
@@ -249,13 +314,15 @@ class MavlinkTransport(Transport):
     # ------------------------------------------------------------------ I/O
 
     def _transmit(self, packets: list[bytes]) -> bool:
-        sock = self._sock
-        if sock is None:
-            return False
         if self._tlog is not None:
             now = self.ctx.clock.now()
             for p in packets:
                 self._tlog.write(now, p)
+        if self._stream is not None:
+            return self._stream.write(packets)
+        sock = self._sock
+        if sock is None:
+            return False
         data = b"".join(packets)
         try:
             if self.options.mode == "udpout":
@@ -281,6 +348,9 @@ class MavlinkTransport(Transport):
 
     def send_raw(self, data: bytes) -> None:
         """Send bytes as they are (fault injection in tests; not logged to the tlog)."""
+        if self._stream is not None:
+            self._stream.write([data])
+            return
         sock = self._sock
         if sock is None:
             raise DriverError(f"mavlink[{self.vehicle}]: send_raw on a closed link")
@@ -304,20 +374,13 @@ class MavlinkTransport(Transport):
             self._next_heartbeat_s = now + self.options.heartbeat_s
 
     def _poll(self) -> list[LinkReport]:
-        sock = self._sock
-        out: list[LinkReport] = []
-        if sock is None:
-            return out
         now = self.ctx.clock.now()
-        for _ in range(self.MAX_DATAGRAMS_PER_POLL):
-            try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:  # e.g. ECONNREFUSED from an earlier send while the vehicle was down
-                self.stats.last_error = f"recv: {exc}"
-                continue
-            out.extend(self._handle_datagram(data, addr, now))
+        if self._stream is not None:
+            out = self._read_stream(self._stream, now)
+        elif self._sock is not None:
+            out = self._read_datagrams(self._sock, now)
+        else:
+            return []
         self._heartbeat_if_due(now)
         self.liveness.update(now)
         if self.signed and now >= self._next_save_s:
@@ -327,25 +390,55 @@ class MavlinkTransport(Transport):
             self._tlog.flush()
         return out
 
-    def _handle_datagram(self, data: bytes, addr: tuple[str, int], now: float) -> list[LinkReport]:
-        up = self.codec.decode_uplink(data)
+    def _read_stream(self, link: ByteLink, now: float) -> list[LinkReport]:
+        framer = self._framer
+        assert framer is not None
+        data = link.read()
+        if link.new_stream:  # (re)connected: a packet cut by the loss will never be completed
+            link.new_stream = False
+            framer.reset()
+        if not data:
+            return []
+        packets, errors = framer.feed(data)
+        if errors:
+            self._count_errors(errors)
+        return self._handle_uplink(self.codec.decode_uplink(b"".join(packets)), now) if packets else []
+
+    def _read_datagrams(self, sock: socket.socket, now: float) -> list[LinkReport]:
+        out: list[LinkReport] = []
+        for _ in range(self.MAX_DATAGRAMS_PER_POLL):
+            try:
+                data, addr = sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ECONNREFUSED from an earlier send while the vehicle was down
+                self.stats.last_error = f"recv: {exc}"
+                continue
+            up = self.codec.decode_uplink(data)
+            out.extend(self._handle_uplink(up, now))
+            if (up.reports or up.acks or up.ignored) and not up.errors and self.options.mode == "udpin":
+                self._peer = addr
+        return out
+
+    def _count_errors(self, errors: list[str]) -> None:
+        self.stats.decode_errors += len(errors)
+        self.stats.last_error = errors[-1]
+        self.signature_refusals += sum("refused" in e for e in errors)
+        log.debug("mavlink[%s]: %s", self.vehicle, "; ".join(errors))
+
+    def _handle_uplink(self, up: Uplink, now: float) -> list[LinkReport]:
         if self._tlog is not None:
             for p in up.packets:
                 self._tlog.write(now, p)
         self.ignored += up.ignored
         self.acks += up.acks
         if up.errors:
-            self.stats.decode_errors += len(up.errors)
-            self.stats.last_error = up.errors[-1]
-            self.signature_refusals += sum("refused" in e for e in up.errors)
-            log.debug("mavlink[%s]: %s", self.vehicle, "; ".join(up.errors))
+            self._count_errors(up.errors)
         reports: list[LinkReport] = []
         for r in up.reports:
             if isinstance(r, Heartbeat):
                 self.liveness.beat(now)
             reports.append(replace(r, t_s=now))
-        if (up.reports or up.acks or up.ignored) and not up.errors and self.options.mode == "udpin":
-            self._peer = addr
         return reports
 
     # ------------------------------------------------------------------ liveness

@@ -635,7 +635,9 @@ class MavlinkCodec(Codec):
         return 4 if self.kind == "uav" else 2
 
     def decode_uplink(self, data: bytes) -> Uplink:
-        """Everything the ground station can use from one datagram."""
+        """Everything the ground station can use from one datagram (or the packets of one stream read),
+        in the order it was sent. A run of NAMED_VALUE_FLOATs with one ``time_boot_ms`` and distinct
+        names is one report (a telemetry set, or the parts of a ``gamma<i>`` fault report)."""
         parsed = self.parse(data)
         out = Uplink(errors=parsed.errors, packets=parsed.packets)
         v = self.ctx.vehicle
@@ -645,6 +647,14 @@ class MavlinkCodec(Codec):
                 out.errors.append(f"mavlink: packet from sysid {msg.get_srcSystem()}, expected {self.sysid}")
                 continue
             typ = msg.get_type()
+            if typ == "NAMED_VALUE_FLOAT":
+                name = msg.name.decode(errors="replace") if isinstance(msg.name, bytes) else str(msg.name)
+                if named and (msg.time_boot_ms != named[0][0] or any(n == name for _, n, _ in named)):
+                    self._named_run(named, out)
+                named.append((msg.time_boot_ms, name, msg.value))
+                continue
+            if named:
+                self._named_run(named, out)
             if typ == "HEARTBEAT":
                 out.reports.append(Heartbeat(v, 0.0, msg.get_seq()))
             elif typ == "DEBUG_FLOAT_ARRAY" and msg.name == FAULT_ARRAY_NAME:
@@ -654,9 +664,6 @@ class MavlinkCodec(Codec):
                     out.errors.append(f"mavlink: {FAULT_ARRAY_NAME} with a bad actuator count {d[0] if d else None}")
                     continue
                 out.reports.append(FaultReport(v, msg.time_usec * 1e-6, tuple(d[1 : 1 + n]), msg.array_id))
-            elif typ == "NAMED_VALUE_FLOAT":
-                name = msg.name.decode(errors="replace") if isinstance(msg.name, bytes) else str(msg.name)
-                named.append((msg.time_boot_ms, name, msg.value))
             elif typ == "SYS_STATUS" and msg.voltage_battery != _U16_MAX:
                 out.reports.append(Telemetry(v, 0.0, (("battery_v", msg.voltage_battery * 1e-3),)))
             elif typ == "COMMAND_ACK":
@@ -668,17 +675,23 @@ class MavlinkCodec(Codec):
             else:
                 out.ignored += 1
         if named:
-            telemetry: list[tuple[str, float]] = []
-            for t_ms, name, value in named:
-                if name.startswith("gamma") and name[5:].isdigit():
-                    report = self._named_gamma_part(t_ms, int(name[5:]), value)
-                    if report is not None:
-                        out.reports.append(report)
-                else:
-                    telemetry.append((name, value))
-            if telemetry:
-                out.reports.append(Telemetry(v, named[0][0] * 1e-3, tuple(telemetry)))
+            self._named_run(named, out)
         return out
+
+    def _named_run(self, named: list[tuple[int, str, float]], out: Uplink) -> None:
+        """One run of NAMED_VALUE_FLOATs (emptied): gamma parts towards a fault report, the rest one
+        telemetry report."""
+        telemetry: list[tuple[str, float]] = []
+        for t_ms, name, value in named:
+            if name.startswith("gamma") and name[5:].isdigit():
+                report = self._named_gamma_part(t_ms, int(name[5:]), value)
+                if report is not None:
+                    out.reports.append(report)
+            else:
+                telemetry.append((name, value))
+        if telemetry:
+            out.reports.append(Telemetry(self.ctx.vehicle, named[0][0] * 1e-3, tuple(telemetry)))
+        named.clear()
 
     def _named_gamma_part(self, t_ms: int, index: int, value: float) -> FaultReport | None:
         n = self._gamma_count()

@@ -26,6 +26,8 @@ TRANSPORTS: dict[str, str] = {
     "loopback": "drivers.loopback:LoopbackTransport",
     "mavlink+udpout": "drivers.mavlink:MavlinkTransport",
     "mavlink+udpin": "drivers.mavlink:MavlinkTransport",
+    "mavlink+tcp": "drivers.mavlink:MavlinkTransport",
+    "mavlink+serial": "drivers.mavlink:MavlinkTransport",
     "can+socketcand": "drivers.can_link:CanTransport",
     "can+socketcan": "drivers.can_link:CanTransport",
     "can+virtual": "drivers.can_link:CanTransport",

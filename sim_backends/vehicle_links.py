@@ -9,6 +9,8 @@ ground station                         vehicle
 =====================================  =====================================================
 ``mavlink+udpout://H:P``               binds H:P, answers the ground station's address
 ``mavlink+udpin://H:P``                sends to H:P (the ground station binds it)
+``mavlink+tcp://H:P``                  listens on H:P (one ground station at a time)
+``mavlink+serial:///PATH``             a pseudo-terminal, its device linked at PATH
 ``can+socketcand://H:P?channel=C``     the same bus: its own socketcand connection to H:P
 ``can+socketcan://can0``               the same SocketCAN interface
 ``can+virtual://bus0``                 the same in-process virtual channel
@@ -42,7 +44,8 @@ from drivers.can_link import CanOptions
 from drivers.codec import CodecContext, DecodeError, WireCodec
 from drivers.loopback import LoopbackMedium, LoopbackPort
 from drivers.mavlink import Liveness, MavlinkOptions
-from drivers.mavlink_codec import SigningTimestampStore
+from drivers.mavlink_codec import Downlink, SigningTimestampStore
+from drivers.mavlink_stream import ByteLink, MavlinkFramer, PtyLink, TcpServerLink, dialect_crc_extra
 from drivers.registry import make_codec
 from drivers.url import DriverUrl, DriverUrlError
 from drivers.zenoh_link import (
@@ -131,13 +134,26 @@ class MavlinkVehiclePort:
         self.ignored = 0
         self.gcs_heartbeats = 0
         self.latest_pose: tuple[float, RigidBodyPose] | None = None
+        self._sock: socket.socket | None = None
+        self._stream: ByteLink | None = None
+        self._peer: tuple[str, int] | None = None
+        self._connected = False
+        if o.stream:
+            name = f"mavlink vehicle {vehicle} {o.mode} {o.where}"
+            link: ByteLink
+            if o.mode == "tcp":
+                link = TcpServerLink(name, self.stats, o.host, o.port)
+            else:
+                link = PtyLink(name, self.stats, o.path)
+            link.open()
+            self._stream = link
+            self._framer = MavlinkFramer(dialect_crc_extra(self.codec.mod))
+            return
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.setblocking(False)
             if o.mode == "udpout":  # the ground station sends to us: we listen
                 sock.bind((o.host, o.port))
-                self._peer: tuple[str, int] | None = None
-                self._connected = False
             else:
                 sock.connect((o.host, o.port))
                 self._peer = (o.host, o.port)
@@ -145,9 +161,15 @@ class MavlinkVehiclePort:
         except OSError as exc:
             sock.close()
             raise DriverError(f"mavlink vehicle {vehicle}: cannot open {o.host}:{o.port}: {exc}") from exc
-        self._sock: socket.socket | None = sock
+        self._sock = sock
+
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None or self._stream is not None
 
     def _tx(self, data: bytes) -> bool:
+        if self._stream is not None:
+            return self._stream.write([data])
         sock = self._sock
         if sock is None:
             raise DriverError(f"mavlink vehicle {self.vehicle}: send on a closed port")
@@ -167,40 +189,57 @@ class MavlinkVehiclePort:
         return True
 
     def receive(self) -> list[LinkCommand]:
-        sock = self._sock
         out: list[LinkCommand] = []
-        if sock is None:
-            return out
         now = _now(self.clock)
-        for _ in range(MAX_PER_RECEIVE):
-            try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:
-                self.stats.last_error = f"recv: {exc}"
-                continue
-            down = self.codec.decode_downlink(data)
-            if down.errors:
-                self.stats.decode_errors += len(down.errors)
-                self.stats.last_error = down.errors[-1]
-                continue
-            self.ignored += down.ignored
-            if down.poses:
-                self.latest_pose = down.poses[-1]
-            if down.gcs_heartbeats:
-                self.gcs_heartbeats += down.gcs_heartbeats
-                self.gs_liveness.beat(now)
-            if not self._connected and (down.commands or down.gcs_heartbeats):
-                self._peer = addr  # only a valid (signed, when signing) packet moves the return address
-            for cmd in down.commands:
-                if cmd.t_s == 0.0 and self.clock is not None:
-                    cmd = replace(cmd, t_s=now)
-                out.append(cmd)
-                if isinstance(cmd, StopCommand):
-                    self._ack_stop(cmd)
+        if self._stream is not None:
+            link = self._stream
+            data = link.read()
+            if link.new_stream:
+                link.new_stream = False
+                self._framer.reset()
+            if data:
+                packets, errors = self._framer.feed(data)
+                if errors:
+                    self._count_errors(errors)
+                for p in packets:  # each packet on its own, as a datagram is (a bad one spoils no other)
+                    self._handle(self.codec.decode_downlink(p), now, out, None)
+        elif self._sock is not None:
+            sock = self._sock
+            for _ in range(MAX_PER_RECEIVE):
+                try:
+                    data, addr = sock.recvfrom(MAX_DATAGRAM)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as exc:
+                    self.stats.last_error = f"recv: {exc}"
+                    continue
+                self._handle(self.codec.decode_downlink(data), now, out, addr)
         self.stats.received += len(out)
         return out
+
+    def _count_errors(self, errors: list[str]) -> None:
+        self.stats.decode_errors += len(errors)
+        self.stats.last_error = errors[-1]
+
+    def _handle(self, down: Downlink, now: float, out: list[LinkCommand], addr: tuple[str, int] | None) -> None:
+        """Take one datagram (or one packet of a stream) from ``addr`` (None: a stream)."""
+        if down.errors:
+            self._count_errors(down.errors)
+            return
+        if addr is not None and not self._connected and (down.commands or down.gcs_heartbeats):
+            self._peer = addr  # only a valid (signed, when signing) packet moves the return address
+        self.ignored += down.ignored
+        if down.poses:
+            self.latest_pose = down.poses[-1]
+        if down.gcs_heartbeats:
+            self.gcs_heartbeats += down.gcs_heartbeats
+            self.gs_liveness.beat(now)
+        for cmd in down.commands:
+            if cmd.t_s == 0.0 and self.clock is not None:
+                cmd = replace(cmd, t_s=now)
+            out.append(cmd)
+            if isinstance(cmd, StopCommand):
+                self._ack_stop(cmd)
 
     def _ack_stop(self, cmd: StopCommand) -> None:
         m = self.codec.mod
@@ -226,13 +265,17 @@ class MavlinkVehiclePort:
 
     def close(self) -> None:
         sock, self._sock = self._sock, None
-        if sock is None:
+        stream, self._stream = self._stream, None
+        if sock is None and stream is None:
             return
         try:
             if self.codec.signing_enabled:
                 self._store.save(self.codec.signing_timestamp)
         finally:
-            sock.close()
+            if sock is not None:
+                sock.close()
+            if stream is not None:
+                stream.close()
 
 
 # ------------------------------------------------------------------------------------------ CAN

@@ -45,11 +45,15 @@ TRANSPORTS = (
     "mavlink-udpout",
     "mavlink-udpin",
     "mavlink-signed",
+    "mavlink-tcp",
+    "mavlink-serial",
     "can-socketcand",
     "can-virtual",
     "zenoh-peer",
 )
-NETWORK = {"mavlink-udpout", "mavlink-udpin", "mavlink-signed", "can-socketcand", "zenoh-peer"}
+NETWORK = {"mavlink-udpout", "mavlink-udpin", "mavlink-signed", "mavlink-tcp", "can-socketcand", "zenoh-peer"}
+STREAMS = {"mavlink-tcp", "mavlink-serial"}
+"""The vehicle end is made first: it listens (TCP) or makes the serial device (a pseudo-terminal)."""
 STOP_REASONS: tuple[StopReason, ...] = (
     "exit",
     "error",
@@ -175,7 +179,8 @@ class Link:
         return int(getattr(self.vehicle, "ignored", 0))
 
     def inject_uplink(self) -> int:
-        """Send malformed and foreign packets towards the ground station; returns how many."""
+        """Send malformed and foreign packets towards the ground station; returns how many errors they
+        make (on a byte stream, noise sent back to back is one run of skipped bytes: one error)."""
         v: Any = self.vehicle
         if self.medium is not None:
             self.medium.push_up(VEHICLE, b"\x00garbage")
@@ -185,7 +190,7 @@ class Link:
             v.send_raw(b"\xfd\x09\x00garbage!")
             v.send_raw(b"not mavlink at all")
             v.send_raw(foreign_report("mavlink", self.kind))
-            return 3
+            return 2 if self.name in STREAMS else 3
         if self.name.startswith("can"):
             node = INDEX + 1
             v.send_raw(CanFrame(ID_FAULT | node, b"\x01"))  # wrong DLC
@@ -258,6 +263,10 @@ def build_link(name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | 
     elif name == "mavlink-signed":
         key = write_key(tmp_path / "link.key")
         url = f"mavlink+udpout://127.0.0.1:{free_port()}?key_file={key}&{extra}"
+    elif name == "mavlink-tcp":
+        url = f"mavlink+tcp://127.0.0.1:{free_port(socket.SOCK_STREAM)}?{extra}"
+    elif name == "mavlink-serial":
+        url = f"mavlink+serial://{tmp_path / 'ttyV1'}?baud=115200&{extra}"
     elif name == "can-socketcand":
         assert broker is not None
         url = f"can+socketcand://127.0.0.1:{broker.port}?channel=vcan0&{extra}"
@@ -270,12 +279,20 @@ def build_link(name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | 
         raise ValueError(name)
     ctx = DriverContext(clock=clock, run_dir=run_dir, medium=medium, codec=CodecContext(VEHICLE, kind, INDEX))
     ground = make_transport(url, VEHICLE, ctx)
-    ground.open()
-    try:
+    if name in STREAMS:
         vehicle = make_vehicle_port(url, VEHICLE, kind, INDEX, clock=clock, medium=medium)
-    except BaseException:
-        ground.close()
-        raise
+        try:
+            ground.open()
+        except BaseException:
+            vehicle.close()
+            raise
+    else:
+        ground.open()
+        try:
+            vehicle = make_vehicle_port(url, VEHICLE, kind, INDEX, clock=clock, medium=medium)
+        except BaseException:
+            ground.close()
+            raise
     return Link(name, kind, url, ground, vehicle, clock, run_dir, medium, broker)
 
 
