@@ -245,10 +245,14 @@ class MavlinkTransport(Transport):
 
     def _open(self) -> None:
         o = self.options
-        if o.stream:
-            self._stream = self._open_stream()
-        else:
-            self._sock = self._open_datagram()
+        try:
+            if o.stream:
+                self._stream = self._open_stream()
+            else:
+                self._sock = self._open_datagram()
+        except BaseException:
+            self._saver.close()  # _close is not called for a driver that did not open
+            raise
         if self.ctx.run_dir is not None:
             self._tlog = TlogWriter(Path(self.ctx.run_dir) / "mavlink.tlog")
         now = self.ctx.clock.now()

@@ -264,6 +264,8 @@ class ByteLink(ABC):
         """Queue whole packets and send what the OS takes; False (counted in ``stats.dropped``) when the
         link is down or its queue is full."""
         if not self._up:
+            self.service()
+        if not self._up:
             self.stats.dropped += 1
             self.stats.last_error = "not connected"
             return False
@@ -490,13 +492,15 @@ def baud_constant(baud: int) -> int:
 
 
 def _raw_fd(fd: int, baud: int | None) -> None:
-    """Raw mode (no echo, no line editing, 8N1, no flow control), reads that never wait, ``baud``."""
+    """Raw mode (no echo, no line editing, 8N1, no flow control) at ``baud``."""
     tty.setraw(fd, termios.TCSANOW)
     attrs = termios.tcgetattr(fd)
     attrs[0] &= ~(termios.IXON | termios.IXOFF | termios.IXANY)
     attrs[2] |= termios.CLOCAL | termios.CREAD
     attrs[2] &= ~termios.CRTSCTS
-    attrs[6][termios.VMIN] = 0
+    # VMIN 1 with O_NONBLOCK: no data is EAGAIN and a hang-up is a read of 0 bytes (with VMIN 0 both
+    # would read 0 bytes, and an unplugged adapter would look like a quiet line)
+    attrs[6][termios.VMIN] = 1
     attrs[6][termios.VTIME] = 0
     if baud is not None:
         attrs[4] = attrs[5] = baud_constant(baud)
@@ -511,8 +515,7 @@ class _FdLink(ByteLink):
 
     def _recv(self, n: int) -> bytes | None:
         assert self._fd is not None
-        data = os.read(self._fd, n)
-        return data if data else None  # a tty read of 0 bytes is "nothing now" (VMIN 0), not an end
+        return os.read(self._fd, n)  # non-blocking: EAGAIN when there is nothing; b"" is a hang-up
 
     def _send(self, data: bytearray) -> int:
         assert self._fd is not None
