@@ -43,7 +43,14 @@ import struct
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ground_station.messages import Heartbeat, LinkCommand, LinkReport, RigidBodyPose
+from ground_station.messages import (
+    Heartbeat,
+    LinkCommand,
+    LinkReport,
+    MotorPwmCommand,
+    RigidBodyPose,
+    WheelSpeedCommand,
+)
 
 from .background_io import BackgroundSaver, BackgroundWriter, acquire_shared, release_shared
 from .base import DriverContext, DriverError, Liveness, Transport
@@ -204,6 +211,39 @@ class MavlinkOptions:
         )
 
 
+# ------------------------------------------------------------------------------------------ serial budget
+
+SERIAL_MAX_LOAD = 0.8
+"""The share of a serial line the ground station's traffic to one vehicle may take (headroom for
+retransmitted stops, the arm requests, and a radio's own framing)."""
+
+
+def serial_load(raw_url: str, kind: str, index: int, command_rate_hz: float, pose_rate_hz: float = 0.0) -> float:
+    """The share of a ``mavlink+serial`` line that the ground station's traffic to the vehicle takes:
+    its setpoints at ``command_rate_hz``, forwarded poses at ``pose_rate_hz`` and heartbeats, as the
+    codec packs them (signed: 13 bytes more a packet), over 10 bits a byte (8N1) at the line's baud.
+
+    Raises :class:`DriverUrlError` for a URL that is not a valid serial one."""
+    url = DriverUrl.parse(raw_url)
+    if url.scheme != "mavlink+serial":
+        raise DriverUrlError(f"{raw_url!r}: not a mavlink+serial URL")
+    key_params = ("key", "key_file", "signing_state")
+    signed = any(k in key_params for k, _ in url.query)
+    # the key itself is not needed for sizes (nor read here: it may be made after the config is checked)
+    o = MavlinkOptions.from_url(replace(url, query=tuple(q for q in url.query if q[0] not in key_params)), index)
+    codec = o.make_codec(CodecContext("budget", kind, index))
+    sig = 13 if signed else 0
+    if kind == "uav":
+        cmd: LinkCommand = MotorPwmCommand("budget", 1.0, (0.01, 0.02, 0.03, 0.04))
+    else:
+        cmd = WheelSpeedCommand("budget", 1.0, 1.0, -1.0)
+    per_cmd = sum(len(codec.pack_gcs(m)) + sig for m in codec.command_messages(cmd))
+    pose = len(codec.pack_gcs(codec.pose_message(1.0, RigidBodyPose(1, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0))))) + sig
+    beat = len(codec.gcs_heartbeat()) + sig
+    bytes_per_s = per_cmd * command_rate_hz + pose * pose_rate_hz + beat / o.heartbeat_s
+    return bytes_per_s * 10.0 / o.baud
+
+
 # ------------------------------------------------------------------------------------------ transport
 
 
@@ -229,6 +269,8 @@ class MavlinkTransport(Transport):
         self._sock: socket.socket | None = None
         self._stream: ByteLink | None = None
         self._framer: MavlinkFramer | None = None
+        self._stream_up = True  # as opened (open fails otherwise)
+        self._down_since = 0.0
         self._peer: tuple[str, int] | None = None
         self._tlog: TlogWriter | None = None
         self._next_heartbeat_s = 0.0
@@ -398,6 +440,8 @@ class MavlinkTransport(Transport):
         framer = self._framer
         assert framer is not None
         data = link.read()
+        if link.connected != self._stream_up:
+            self._stream_changed(link, now)
         if link.new_stream:  # (re)connected: a packet cut by the loss will never be completed
             link.new_stream = False
             framer.reset()
@@ -407,6 +451,23 @@ class MavlinkTransport(Transport):
         if errors:
             self._count_errors(errors)
         return self._handle_uplink(self.codec.decode_uplink(b"".join(packets)), now) if packets else []
+
+    def _stream_changed(self, link: ByteLink, now: float) -> None:
+        """The connection went down (the vehicle is lost at once, as on CAN) or came back (our heartbeat
+        goes at once); a ``link_lost`` / ``link_reconnected`` event either way."""
+        self._stream_up = link.connected
+        mode = self.options.mode
+        if not link.connected:
+            self._down_since = now
+            self.liveness.update(now, present=False)
+            if self.ctx.events is not None:
+                self.ctx.events(now, "link_lost", self.vehicle, level=3, transport=f"mavlink+{mode}",
+                                cause=self.stats.last_error)  # fmt: skip
+            return
+        self._next_heartbeat_s = now
+        if self.ctx.events is not None:
+            self.ctx.events(now, "link_reconnected", self.vehicle, level=3, transport=f"mavlink+{mode}",
+                            down_s=round(now - self._down_since, 3))  # fmt: skip
 
     def _read_datagrams(self, sock: socket.socket, now: float) -> list[LinkReport]:
         out: list[LinkReport] = []
@@ -448,7 +509,10 @@ class MavlinkTransport(Transport):
     # ------------------------------------------------------------------ liveness
 
     def link_alive(self, now_s: float) -> bool:
-        """True while the vehicle's heartbeats keep arriving (lost after ``lost_after`` missed ones)."""
+        """True while the vehicle's heartbeats keep arriving (lost after ``lost_after`` missed ones) and,
+        on TCP or a serial line, while the connection is up."""
+        if self._stream is not None and not self._stream.connected:
+            return False
         return self.liveness.alive(now_s)
 
     @property

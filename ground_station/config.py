@@ -560,6 +560,28 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
     return out
 
 
+def _serial_budget(cfg: ExperimentConfig, i: int) -> list[tuple[str, str]]:
+    """A serial line must carry the vehicle's setpoints (at the UAV inner rate, or the control rate),
+    its forwarded poses and heartbeats with headroom (``drivers.mavlink.SERIAL_MAX_LOAD``)."""
+    from drivers.mavlink import SERIAL_MAX_LOAD, serial_load
+
+    v = cfg.vehicles[i]
+    rate = cfg.inner_rate_hz if v.kind == "uav" else cfg.controller.rate_hz
+    try:
+        load = serial_load(v.transport, v.kind, i, rate, cfg.controller.rate_hz if v.forward_mocap else 0.0)
+    except (DriverUrlError, ValueError) as exc:
+        return [(f"vehicles[{i}].transport", str(exc))]
+    if load <= SERIAL_MAX_LOAD:
+        return []
+    return [
+        (
+            f"vehicles[{i}].transport",
+            f"the serial line is too slow: {v.name}'s commands at {rate:g} Hz need {100 * load:.0f} % of it "
+            f"(at most {100 * SERIAL_MAX_LOAD:.0f} %); raise baud= or lower the rate",
+        )
+    ]
+
+
 def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
     issues: list[tuple[str, str]] = []
     names: dict[str, int] = {}
@@ -605,6 +627,8 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             issues.append((f"vehicles[{i}].forward_mocap", f"{scheme} cannot carry poses (mavlink or zenoh can)"))
         if cfg.mode == "realtime" and scheme == "loopback":
             issues.append((f"vehicles[{i}].transport", "loopback:// works only in lockstep; use mavlink/can/zenoh"))
+        if scheme == "mavlink+serial":
+            issues += _serial_budget(cfg, i)
     issues += _unsafe_starts(cfg)
     f = cfg.formation
     if f.leader not in names:

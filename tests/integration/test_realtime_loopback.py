@@ -298,3 +298,45 @@ def test_sigterm_to_a_real_time_run_stops_and_disarms_every_vehicle(tmp_path: Pa
     (disarm,) = [e for e in s["events"] if e["type"] == "disarmed"]
     assert disarm["vehicles"]["f1"] == disarm["vehicles"]["f2"] == "disarmed", disarm
     assert disarm["vehicles"]["leader"] in ("disarmed", "refused (still armed)"), disarm
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_paper_case1_in_real_time_over_a_serial_line_and_tcp(tmp_path: Path) -> None:
+    """The leader's MAVLink over a serial line (921600 baud, signed; the fleet's end is a
+    pseudo-terminal linked where the config names the device) and f1's over TCP: the same mission
+    as over UDP and CAN, every packet framed, the stops repeated at the end."""
+    import json
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        tcp_port = s.getsockname()[1]
+    tty = tmp_path / "dev" / "ttyLeader"
+    out = tmp_path / "run"
+    overrides = [
+        f"vehicles[0].transport=mavlink+serial://{tty}?baud=921600&sysid=1&key_file=config/keys/sim_leader.key",
+        f"vehicles[1].transport=mavlink+tcp://127.0.0.1:{tcp_port}?sysid=2",
+        "duration_s=14",
+        "simulation.faults=[{t_s: 6.0, vehicle: f2, gamma: [0.0, 0.9]}]",
+        "outputs.figures=false",
+    ]
+    args = ["run", str(EXP / "paper_case1_hil.yaml"), "--out", str(out), "-q"]
+    assert main(args + [x for o in overrides for x in ("--set", o)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    (d,) = [e for e in s["events"] if e.get("decision") == "reassign"]
+    assert d["removed"] == {"f2": "fault"} and d["slot_map"] == {"f1": {"distance_m": 0.75, "angle_deg": 90.0}}
+    for name, least in (("leader", 2000), ("f1", 400)):  # 200 Hz PWM over the line, 50 Hz wheels over TCP
+        link = s["links"][name]
+        assert link["sent"] > least and link["received"] > 5, (name, link)
+        assert link["decode_errors"] == 0 and link["dropped"] == 0 and link["disconnects"] == 0, (name, link)
+    assert s["uav"]["max_altitude_error_m_after_takeoff"] < 0.1  # it flew on the serial line's commands
+    assert s["vehicles"]["leader"]["final_pose"]["z_m"] < 0.1
+    assert not tty.exists() and not tty.is_symlink()  # the fleet removed its device link
+    from mcap.reader import make_reader
+
+    stops: dict[str, int] = {}
+    with open(out / "log.mcap", "rb") as fh:
+        for _, channel, _ in make_reader(fh).iter_messages(topics=["/stop/leader", "/stop/f1"]):
+            stops[channel.topic] = stops.get(channel.topic, 0) + 1
+    assert stops == {"/stop/leader": 14, "/stop/f1": 14}

@@ -11,6 +11,7 @@ import os
 import random
 import socket
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -221,6 +222,8 @@ def test_a_lost_connection_is_reported_never_blocks_and_comes_back(name: str, tm
     lk = build_link(name, "ugv", tmp_path, query="reconnect_s=0.1")
     vehicle: Any = lk.vehicle
     tr: Any = lk.ground
+    events: list[tuple[float, str, str, dict[str, Any]]] = []
+    tr.ctx = replace(tr.ctx, events=lambda t, typ, v, level=2, **kw: events.append((t, typ, v, kw)))
     try:
         lk.handshake()
         assert tr.stats.connected
@@ -228,6 +231,7 @@ def test_a_lost_connection_is_reported_never_blocks_and_comes_back(name: str, tm
         # TCP: the close is seen on the next read; serial: the terminal's end is gone (EIO/hang-up)
         assert wait_until(lambda: not tr.stats.connected, timeout=3.0, each=tr.poll)
         assert tr.stats.disconnects == 1
+        assert tr.lost and not tr.link_alive(lk.clock.now())  # at once, not after 3 missed heartbeats
         took = []
         dropped0 = tr.stats.dropped
         for i in range(30):
@@ -242,6 +246,8 @@ def test_a_lost_connection_is_reported_never_blocks_and_comes_back(name: str, tm
         lk.vehicle = vehicle = make_vehicle_port(lk.url, VEHICLE, "ugv", 0, clock=lk.clock)
         assert wait_until(lambda: tr.stats.connected, timeout=5.0, step=0.01, each=tr.poll)
         assert tr.stats.reconnects == 1
+        assert [e[1] for e in events] == ["link_lost", "link_reconnected"]
+        assert events[0][3]["transport"] == f"mavlink+{name.split('-')[1]}" and events[0][3]["cause"]
         got_cmds: list[Any] = []
         got_reps: list[Any] = []
         tr.send(StopCommand(VEHICLE, 0.0, "hold"))

@@ -121,3 +121,22 @@ def test_validate_cli_exit_codes(capsys: pytest.CaptureFixture[str], tmp_path: P
     bad.write_text("experiment: [unclosed\n")
     assert main(["validate", str(bad)]) == 2
     assert main(["validate", str(tmp_path / "missing.yaml")]) == 2
+
+
+def test_a_serial_line_too_slow_for_the_commands_is_refused() -> None:
+    """The leader's PWM goes at the UAV inner rate (200 Hz): ≈ 1.9 × what 57600 baud carries."""
+    issues = issues_of(["vehicles[0].transport=mavlink+serial:///dev/ttyUSB0?baud=57600"])
+    (_, why), *_ = [x for x in issues if x[0] == "vehicles[0].transport"]
+    assert "serial line is too slow" in why and "200 Hz" in why and "baud=" in why
+    assert int(why.split(" need ")[1].split(" %")[0]) > 150
+    # a follower's 50 Hz setpoints fit in 57600 baud, the leader's 200 Hz in 921600
+    cfg = load_config(
+        PAPER,
+        [
+            "vehicles[0].transport=mavlink+serial:///dev/ttyUSB0?baud=921600",
+            "vehicles[1].transport=mavlink+serial:///dev/ttyUSB1?baud=57600",
+        ],
+    )
+    assert cfg.vehicles[0].transport.endswith("baud=921600")
+    bad = issues_of(["vehicles[1].transport=mavlink+serial:///dev/ttyUSB1?baud=12345"])
+    assert any(p == "vehicles[1].transport" and "baud rate 12345" in w for p, w in bad)
