@@ -275,7 +275,7 @@ def test_a_slow_line_drops_whole_packets_and_stays_framed(tmp_path: Path) -> Non
     try:
         lk.handshake()
         took = []
-        for i in range(3000):  # ≈ 3000 × 51 bytes: far more than a terminal's buffer and the queue
+        for i in range(3000):  # 3000 × 55 bytes: far more than a terminal's buffer and the queue
             t0 = time.perf_counter()
             tr.send(WheelSpeedCommand(VEHICLE, 0.001 * i, 0.001 * i, 0.0, i))
             took.append(time.perf_counter() - t0)
