@@ -14,6 +14,7 @@ import shutil
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 from .config import ConfigError, load_config
 
@@ -216,6 +217,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 def _cmd_recover(args: argparse.Namespace) -> int:
     from .logread import LogReadError, recover
+    from .recovery import RecoveryError, recover_results
 
     src = Path(args.run)
     src = src if src.suffix == ".mcap" else src / "log.mcap"
@@ -227,13 +229,29 @@ def _cmd_recover(args: argparse.Namespace) -> int:
     except (LogReadError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    out: dict[str, Any] = {"log": str(src), "complete": end.complete, "messages": end.messages}
     if end.complete:
-        print(json.dumps({"log": str(src), "complete": True, "messages": end.messages, "written": None}))
+        out["written"] = None
         print(f"{src}: complete, nothing to recover", file=sys.stderr)
-        return 0
-    print(json.dumps({"log": str(src), "complete": False, "messages": end.messages, "written": str(dest),
-                      "lost_bytes": end.lost_bytes, "last_log_time_s": end.last_log_time_ns / 1e9}))  # fmt: skip
-    print(f"{src}: {end.describe()}; written to {dest} (complete, indexed)", file=sys.stderr)
+    else:
+        out.update(written=str(dest), lost_bytes=end.lost_bytes, last_log_time_s=end.last_log_time_ns / 1e9)
+        print(f"{src}: {end.describe()}; written to {dest} (complete, indexed)", file=sys.stderr)
+    out["summary"] = None
+    if not args.log_only:
+        try:
+            summary = recover_results(src.parent)
+        except RecoveryError as exc:
+            print(f"{src.parent}: results not rebuilt: {exc}", file=sys.stderr)
+        except (ValueError, OSError) as exc:
+            print(f"error: results not rebuilt: {exc}", file=sys.stderr)
+            print(json.dumps(out))
+            return 2
+        else:
+            out["summary"] = str(src.parent / "summary.json")
+            rc = summary["recovered"]
+            print(f"{src.parent}: summary.json and report rebuilt from {rc['ticks_replayed']} ticks "
+                  f"(replay identical: {rc['replay_identical']})", file=sys.stderr)  # fmt: skip
+    print(json.dumps(out))
     return 0
 
 
@@ -304,9 +322,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with --view: speed, 1 = real time (default), 10 = ten times faster, or max")  # fmt: skip
     rp.add_argument("--no-wait", action="store_true", help="with --view: start at once, not on the first client")
     rp.set_defaults(func=_cmd_replay)
-    rc = sub.add_parser("recover", help="write a complete, indexed copy of a log.mcap whose run died (crash, kill)")
+    rc = sub.add_parser(
+        "recover", help="a run that died (crash, kill): a complete copy of its log, its summary.json and report rebuilt"
+    )
     rc.add_argument("run", help="run directory (or its log.mcap)")
-    rc.add_argument("--out", help="where to write it (default: log.recovered.mcap beside it)")
+    rc.add_argument("--out", help="where to write the log (default: log.recovered.mcap beside it)")
+    rc.add_argument("--log-only", action="store_true", help="recover the log only (no summary, figures, report)")
     rc.set_defaults(func=_cmd_recover)
     c = sub.add_parser("ctl", help="operator commands to a running ground station (authenticated, 127.0.0.1)")
     c.add_argument("command", choices=["estop", "land", "pause", "resume", "inject"])

@@ -28,15 +28,16 @@ import math
 import tempfile
 from collections import defaultdict
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.base import DriverContext, MocapSource, Transport
 from drivers.url import DriverUrl
 
 from .clock import ManualClock, MonotonicClock
-from .config import load_config_dict
+from .config import ExperimentConfig, load_config_dict
 from .control_channel import OperatorCommand
 from .logread import LogEnd, LogReadError, LogScan
 from .messages import (
@@ -53,6 +54,9 @@ from .messages import (
     VehicleMessage,
     WheelSpeedCommand,
 )
+
+if TYPE_CHECKING:
+    from .runner import ExperimentRunner
 
 
 class ReplayError(ValueError):
@@ -228,23 +232,9 @@ class _Playback:
         }
 
 
-def replay(
-    run: Path,
-    tolerance: float = 0.0,
-    max_diffs: int = 20,
-    overrides: list[str] | None = None,
-    view: Any = None,
-    rate: float | None = 1.0,
-) -> dict[str, Any]:
-    """Replay a recorded run; returns a report (``identical``, per-vehicle counts, first differences).
-
-    ``overrides`` (``dotted.path=value``) change the configuration for the replay, e.g. to see what
-    a new controller gain would have commanded on the recorded data.
-
-    ``view``: a started :class:`~ground_station.liveview.LiveView` to stream the replay to, paced at
-    ``rate`` × the run's own pace (``None``: as fast as it computes); the report then has a ``view``
-    entry (what was published, the achieved rate)."""
-    rec = load_recording(run)
+def replay_config(rec: Recording, overrides: list[str] | None = None) -> ExperimentConfig:
+    """The recorded run's configuration as a replay runs it: lockstep, recorded mocap and reports for
+    every vehicle, no log of its own, nothing forwarded."""
     raw = dict(rec.config)
     raw["mode"] = "lockstep"
     raw["outputs"] = {**raw.get("outputs", {}), "mcap": False, "figures": False}
@@ -255,7 +245,24 @@ def replay(
         if str(v.get("transport", "")).split("://")[0] != "loopback":
             v["transport"] = "loopback://" + v["name"]
         v["forward_mocap"] = False  # poses forwarded to an autopilot are not commands: nothing to compare
-    cfg = load_config_dict(raw, "config.json", overrides or [])
+    return load_config_dict(raw, "config.json", overrides or [])
+
+
+@dataclass
+class Rerun:
+    """A replay's runner after its last tick (inside :func:`rerun`: its run directory still exists)."""
+
+    runner: ExperimentRunner
+    transports: dict[str, _RecordedTransport]
+    playback: _Playback | None
+
+
+@contextmanager
+def rerun(
+    rec: Recording, cfg: ExperimentConfig, view: Any = None, rate: float | None = 1.0
+) -> Iterator[Rerun]:
+    """Drive an :class:`ExperimentRunner` (in a temporary directory) through the recorded ticks with the
+    recorded inputs; yields it after the last tick, its series readable (:meth:`Series.finish`)."""
     from .runner import ExperimentRunner
 
     clock = ManualClock()  # set to each recorded tick's time
@@ -309,8 +316,45 @@ def replay(
             clock.t = at
             runner.operator_queue.extend(cmds)
             runner._operator(at)
-        runner.log.close()
-    report: dict[str, Any] = {"run": str(run), "ticks": len(rec.ticks), "tolerance": tolerance, "vehicles": {}}
+        runner.series.finish()
+        try:
+            yield Rerun(runner, transports, playback)
+        finally:
+            runner.log.close()
+            runner.series.store.remove()
+
+
+def replay(
+    run: Path,
+    tolerance: float = 0.0,
+    max_diffs: int = 20,
+    overrides: list[str] | None = None,
+    view: Any = None,
+    rate: float | None = 1.0,
+) -> dict[str, Any]:
+    """Replay a recorded run; returns a report (``identical``, per-vehicle counts, first differences).
+
+    ``overrides`` (``dotted.path=value``) change the configuration for the replay, e.g. to see what
+    a new controller gain would have commanded on the recorded data.
+
+    ``view``: a started :class:`~ground_station.liveview.LiveView` to stream the replay to, paced at
+    ``rate`` × the run's own pace (``None``: as fast as it computes); the report then has a ``view``
+    entry (what was published, the achieved rate)."""
+    rec = load_recording(run)
+    cfg = replay_config(rec, overrides)
+    with rerun(rec, cfg, view, rate) as r:
+        report = compare(rec, r.transports, tolerance, max_diffs)
+        report["run"] = str(run)
+    if r.playback is not None:
+        report["view"] = r.playback.finish()
+    return report
+
+
+def compare(
+    rec: Recording, transports: dict[str, _RecordedTransport], tolerance: float = 0.0, max_diffs: int = 20
+) -> dict[str, Any]:
+    """The replay's commands against the recorded ones, vehicle by vehicle."""
+    report: dict[str, Any] = {"run": "", "ticks": len(rec.ticks), "tolerance": tolerance, "vehicles": {}}
     if rec.log_end is not None and not rec.log_end.complete:
         report["log"] = rec.log_end.describe() + f"; its last tick dropped, {len(rec.ticks)} whole ticks replayed"
     diffs: list[dict[str, Any]] = []
@@ -334,6 +378,4 @@ def replay(
             diffs.append({"vehicle": name, "index": i, "recorded": recorded[i], "replayed": replayed[i]})
     report["identical"] = identical
     report["first_differences"] = diffs
-    if playback is not None:
-        report["view"] = playback.finish()
     return report

@@ -618,6 +618,17 @@ def render_report(
     if removed:
         a(f" · removed: {_e(', '.join(removed))}")
     a("</div></header><main>")
+    rc = s.get("recovered")
+    if isinstance(rc, Mapping):  # rebuilt by `ground-station recover` after the run died
+        same = "every recorded command recomputed"
+        if not rc.get("replay_identical"):
+            same = "COMMANDS DIFFER from the recording"
+        a(
+            "<section id='recovered'><h2>Rebuilt after the run died</h2><p>"
+            f"{_e(rc.get('log', ''))}. {_e(rc.get('ticks_replayed', '—'))} ticks replayed up to "
+            f"t = {_num(rc.get('last_tick_t_s'), 3, 's')} ({_e(same)}). Not recoverable: {_e(rc.get('lost', ''))}."
+            "</p></section>"
+        )
 
     # summary
     rtf = s.get("realtime_factor")

@@ -34,6 +34,23 @@ tick every 512 control ticks: the run's remaining overruns)."""
 _HEADER = struct.Struct("<III")
 
 
+def read_spill(path: Path) -> dict[int, list[npt.NDArray[np.float64]]]:
+    """Every column's spilled blocks in a spill file, in order (column id -> blocks). A file cut by a
+    run that died ends with its last whole block (a cut record is left out)."""
+    blocks: dict[int, list[npt.NDArray[np.float64]]] = {}
+    raw = path.read_bytes() if path.exists() else b""
+    pos = 0
+    while pos + _HEADER.size <= len(raw):
+        c, n, w = _HEADER.unpack_from(raw, pos)
+        nbytes = 8 * n * w
+        if pos + _HEADER.size + nbytes > len(raw):
+            break
+        pos += _HEADER.size
+        blocks.setdefault(c, []).append(np.frombuffer(raw, "<f8", n * w, pos).reshape(n, w))
+        pos += nbytes
+    return blocks
+
+
 class SpillStore:
     """The spill file shared by a run's columns."""
 
@@ -69,16 +86,7 @@ class SpillStore:
         if self._blocks is None:
             if self._writer is not None:
                 raise RuntimeError(f"{self.path}: spilled rows are read after finish() (the run is still recording)")
-            blocks: dict[int, list[npt.NDArray[np.float64]]] = {}
-            raw = self.path.read_bytes() if self.path.exists() else b""
-            pos = 0
-            while pos < len(raw):
-                c, n, w = _HEADER.unpack_from(raw, pos)
-                pos += _HEADER.size
-                nbytes = 8 * n * w
-                blocks.setdefault(c, []).append(np.frombuffer(raw, "<f8", n * w, pos).reshape(n, w))
-                pos += nbytes
-            self._blocks = blocks
+            self._blocks = read_spill(self.path)
         return self._blocks.get(cid, [])
 
     def remove(self) -> None:
@@ -101,6 +109,11 @@ class Column(Sequence[Any]):
         self._full: npt.NDArray[np.float64] | None = None
         self._block_rows = BLOCK_ROWS + (cid * _STAGGER) % BLOCK_ROWS
         self._limit: int | None = None  # rows read back (set by truncate)
+
+    @property
+    def cid(self) -> int:
+        """The column's id in its spill file."""
+        return self._cid
 
     def append(self, row: Any) -> None:
         rows = self._rows

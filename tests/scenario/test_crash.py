@@ -1,5 +1,6 @@
 """A run killed mid-way (SIGKILL: no exit path at all) keeps its records: the journal, the log up to its
-last chunk, which replays exactly and recovers to a complete file."""
+last chunk, which replays exactly and recovers to a complete file; its summary and report are rebuilt
+from them (``ground-station recover``)."""
 
 from __future__ import annotations
 
@@ -60,9 +61,20 @@ def test_a_killed_run_keeps_its_log_and_journal(tmp_path: Path, capsys: pytest.C
     assert rep["identical"] and rep["ticks"] == len(ticks) - 1
     assert "the run did not close it" in rep["log"]
 
-    # and recovers to a complete, indexed file with every message read
+    # and recovers to a complete, indexed file with every message read, and its results are rebuilt
     assert main(["recover", str(run)]) == 0
-    capsys.readouterr()
+    out = json.loads(capsys.readouterr().out)
+    assert out["complete"] is False and out["summary"] == str(run / "summary.json")
+    s = json.loads((run / "summary.json").read_text())
+    rc = s["recovered"]
+    assert rc["log_complete"] is False and "the run did not close it" in rc["log"]
+    assert rc["replay_identical"] and rc["ticks_replayed"] == len(ticks) - 1
+    assert s["loop"]["ticks"] == len(ticks) - 1 and s["links"] is None and s["wall_time_s"] is None
+    assert s["sim_time_s"] == pytest.approx(rc["last_tick_t_s"]) and rc["last_tick_t_s"] > 2.0
+    assert set(s["vehicles"]) == {"leader", "f1", "f2", "f3", "f4", "f5", "f6"}
+    assert s["events"][0]["type"] == "start" and rc["events_from"] == "events.jsonl"
+    assert rc["timing_rows"] > 0 and s["loop"]["tick_compute_ms"]["p50"] > 0
+    assert "Rebuilt after the run died" in (run / "report.html").read_text()
     with open(run / "log.recovered.mcap", "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
@@ -70,3 +82,31 @@ def test_a_killed_run_keeps_its_log_and_journal(tmp_path: Path, capsys: pytest.C
         assert summary.statistics.message_count == scan.end.messages
         topics = {c.topic for c in summary.channels.values()}
     assert {"/tick", "/mocap", "/command/leader", "/command/f1", "/estimate"} <= topics
+
+
+def test_results_rebuilt_from_a_whole_recording_equal_the_runs_own(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """What ``recover`` rebuilds is what the run computed: with a complete recording (its summary
+    removed), every mission result (vehicles, formation, UAV, FTCC counters, events) is the same."""
+    run = tmp_path / "run"
+    args = ["run", str(EXP / "paper_case1_severe.yaml"), "--out", str(run), "-q", "--set", "duration_s=30"]
+    assert main(args) == 0
+    own = json.loads((run / "summary.json").read_text())
+    assert main(["recover", str(run)]) == 0  # a finished run: nothing to rebuild, its summary untouched
+    assert "the run finished" in capsys.readouterr().err
+    assert json.loads((run / "summary.json").read_text()) == own
+    (run / "summary.json").unlink()
+    (run / "report.html").unlink()
+    assert main(["recover", str(run)]) == 0
+    capsys.readouterr()
+    rebuilt = json.loads((run / "summary.json").read_text())
+    mission = ("experiment", "mode", "seed", "vehicles", "formation", "min_ground_separation_m", "uav", "events")
+    for key in (*mission, "ftcc"):
+        assert rebuilt[key] == own[key], key
+    assert [e["decision"] for e in rebuilt["events"] if e.get("decision")] == ["reassign"]
+    assert rebuilt["recovered"]["log_complete"] and rebuilt["recovered"]["replay_identical"]
+    assert (run / "report.html").exists()
+    assert main(["recover", str(run)]) == 0  # a rebuilt summary may be rebuilt again
+    capsys.readouterr()
+    assert json.loads((run / "summary.json").read_text())["formation"] == own["formation"]
