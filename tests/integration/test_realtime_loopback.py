@@ -108,17 +108,26 @@ def test_killing_a_vehicle_process_mid_run(tmp_path: Path) -> None:
     runner = ExperimentRunner(cfg, tmp_path, config_path=EXP / "paper_case1_hil.yaml", overrides=overrides)
     killed: dict[str, float] = {}
 
+    done = threading.Event()
+
     def kill() -> None:
+        # 6 s into the loop (not from the call: a loaded machine can take seconds to start the fleet,
+        # pass preflight and arm, and a kill then would refuse the start instead)
+        while not runner.in_loop and not done.wait(0.01):
+            pass
+        if done.wait(6.0):
+            return
         proc, _ = runner.fleet["f2"]
         proc.kill()
         killed["t"] = runner.clock.now()
 
-    timer = threading.Timer(8.0, kill)
-    timer.start()
+    killer = threading.Thread(target=kill)
+    killer.start()
     try:
         summary = runner.run()
     finally:
-        timer.cancel()
+        done.set()
+        killer.join()
     assert "t" in killed
     (d,) = [e for e in summary["events"] if e.get("decision") == "reassign"]
     assert d["removed"] == {"f2": "link_loss"}
