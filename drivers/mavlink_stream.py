@@ -341,7 +341,24 @@ class ByteLink(ABC):
     def _disconnect(self) -> None: ...
 
 
-class TcpClientLink(ByteLink):
+class _SocketLink(ByteLink):
+    """A byte link whose data flows over one connected socket (``_sock``)."""
+
+    _sock: socket.socket | None = None
+
+    def _fileno(self) -> int:
+        return self._sock.fileno() if self._sock is not None else -1
+
+    def _recv(self, n: int) -> bytes | None:
+        assert self._sock is not None
+        return self._sock.recv(n)
+
+    def _send(self, data: bytearray) -> int:
+        assert self._sock is not None
+        return self._sock.send(data)
+
+
+class TcpClientLink(_SocketLink):
     """Connects to ``host:port`` (``TCP_NODELAY``: a setpoint is not held back to fill a segment).
 
     The first connection waits up to ``connect_timeout_s`` (a vehicle that is not there is an error
@@ -353,7 +370,6 @@ class TcpClientLink(ByteLink):
         super().__init__(name, stats, **kw)
         self.host, self.port = host, port
         self.connect_timeout_s = connect_timeout_s
-        self._sock: socket.socket | None = None
         self._connecting: socket.socket | None = None
 
     def _new_socket(self) -> socket.socket:
@@ -393,17 +409,6 @@ class TcpClientLink(ByteLink):
         self._sock = s
         self._mark_up()
 
-    def _fileno(self) -> int:
-        return self._sock.fileno() if self._sock is not None else -1
-
-    def _recv(self, n: int) -> bytes | None:
-        assert self._sock is not None
-        return self._sock.recv(n)
-
-    def _send(self, data: bytearray) -> int:
-        assert self._sock is not None
-        return self._sock.send(data)
-
     def _disconnect(self) -> None:
         for s in (self._sock, self._connecting):
             if s is not None:
@@ -411,7 +416,7 @@ class TcpClientLink(ByteLink):
         self._sock = self._connecting = None
 
 
-class TcpServerLink(ByteLink):
+class TcpServerLink(_SocketLink):
     """Listens on ``host:port`` and serves one connection at a time; a new one replaces the old (a
     ground station that reconnects). The listening socket is open from :meth:`open` on."""
 
@@ -419,7 +424,6 @@ class TcpServerLink(ByteLink):
         super().__init__(name, stats, reconnect_s=0.0, **kw)
         self.host, self.port = host, port
         self._listener: socket.socket | None = None
-        self._conn: socket.socket | None = None
 
     def open(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -448,36 +452,19 @@ class TcpServerLink(ByteLink):
                 return
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            if self._conn is not None:
-                self._conn.close()
+            if self._sock is not None:
+                self._sock.close()
                 self.stats.reconnects += 1
-            self._conn = conn
+            self._sock = conn
             self._mark_up()
 
     def _connect(self) -> None:
         raise OSError(errno.ENOTCONN, "waiting for the ground station to connect")
 
-    def _lost(self, why: str) -> None:
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
-        super()._lost(why)
-
-    def _fileno(self) -> int:
-        return self._conn.fileno() if self._conn is not None else -1
-
-    def _recv(self, n: int) -> bytes | None:
-        assert self._conn is not None
-        return self._conn.recv(n)
-
-    def _send(self, data: bytearray) -> int:
-        assert self._conn is not None
-        return self._conn.send(data)
-
     def _disconnect(self) -> None:
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
         if not self._opened and self._listener is not None:
             self._listener.close()
             self._listener = None
