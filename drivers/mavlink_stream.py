@@ -53,8 +53,10 @@ _V1_HEADER = 6
 _SIGNATURE = 13
 _IFLAG_SIGNED = 0x01
 READ_CHUNK = 65536
-MAX_READ_PER_POLL = 1 << 20
-"""At most this many bytes are read in one poll (a flooding peer cannot hold the tick)."""
+MAX_READ_PER_POLL = 65536
+"""At most this many bytes are read in one poll (≈ 1200 packets, a few ms of framing and decoding):
+a flooding peer cannot hold the tick; the rest waits in the OS for the next poll (TCP: flow control
+slows the sender)."""
 _REVERSE = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 
 
@@ -308,7 +310,7 @@ class ByteLink(ABC):
         total = 0
         while total < MAX_READ_PER_POLL and self._up:
             try:
-                data = self._recv(READ_CHUNK)
+                data = self._recv(min(READ_CHUNK, MAX_READ_PER_POLL - total))
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:

@@ -318,3 +318,31 @@ def test_telemetry_and_fault_reports_keep_their_order_in_one_read(tmp_path: Path
         assert got[0].values == (("battery_v", 11.5), ("rssi", -60.0))  # type: ignore[attr-defined]
     finally:
         lk.close()
+
+
+@pytest.mark.network
+def test_a_flooding_vehicle_cannot_hold_a_poll(tmp_path: Path) -> None:
+    """One poll reads at most MAX_READ_PER_POLL bytes; the rest waits in the OS for the next polls,
+    and nothing is lost."""
+    from drivers import mavlink_stream
+
+    lk = build_link("mavlink-tcp", "ugv", tmp_path)
+    try:
+        lk.handshake()
+        beat = MavlinkCodec(CodecContext(VEHICLE, "ugv", 0)).encode_report(Heartbeat(VEHICLE, 0.0, 1))
+        n = 3 * mavlink_stream.MAX_READ_PER_POLL // len(beat) + 100
+        sent = 0
+        while sent < n:  # straight into the socket: the OS takes it (loopback buffers are large)
+            lk.vehicle._stream._sock.sendall(beat * min(1000, n - sent))  # type: ignore[attr-defined]
+            sent += min(1000, n - sent)
+        time.sleep(0.2)
+        per_poll = []
+        for _ in range(50):
+            per_poll.append(len(lk.ground.poll()))
+            if sum(per_poll) >= n:
+                break
+        assert max(per_poll) <= mavlink_stream.MAX_READ_PER_POLL // len(beat) + 1
+        assert sum(per_poll) == n and len([p for p in per_poll if p]) >= 4
+        assert lk.ground.stats.decode_errors == 0
+    finally:
+        lk.close()
