@@ -8,6 +8,8 @@
   forged or unsigned packet never moves the return address).
 * ``tcp`` connects to HOST:PORT (a vehicle or autopilot that listens, e.g. ArduPilot SITL's 5760, a
   WiFi telemetry bridge); a lost connection is retried every ``reconnect_s`` from the poll.
+* ``tcpin`` listens on HOST:PORT (use 127.0.0.1 or the lab interface's address) for the vehicle to
+  connect (a companion computer or bridge that dials in); a new connection replaces the old one.
 * ``serial`` opens DEVICE (``/dev/ttyUSB0``, ``/dev/ttyACM0``, a telemetry radio) raw at ``baud``
   (default 57600) and locks it. The experiment is refused before it starts when its commands need
   more than 80 % of the line (:func:`serial_budget`).
@@ -56,15 +58,23 @@ from .background_io import BackgroundSaver, BackgroundWriter, acquire_shared, re
 from .base import DriverContext, DriverError, Liveness, Transport
 from .codec import CodecContext
 from .mavlink_codec import MavlinkCodec, SigningConfig, SigningTimestampStore, Uplink, load_key
-from .mavlink_stream import ByteLink, MavlinkFramer, SerialLink, TcpClientLink, baud_constant, dialect_crc_extra
+from .mavlink_stream import (
+    ByteLink,
+    MavlinkFramer,
+    SerialLink,
+    TcpClientLink,
+    TcpServerLink,
+    baud_constant,
+    dialect_crc_extra,
+)
 from .url import DriverUrl, DriverUrlError
 
 log = logging.getLogger(__name__)
 
 _TS = struct.Struct(">Q")
 MAX_DATAGRAM = 65535
-MODES = ("udpout", "udpin", "tcp", "serial")
-STREAM_MODES = ("tcp", "serial")
+MODES = ("udpout", "udpin", "tcp", "tcpin", "serial")
+STREAM_MODES = ("tcp", "tcpin", "serial")
 
 
 # ------------------------------------------------------------------------------------------ tlog
@@ -100,7 +110,7 @@ class TlogWriter:
 
 @dataclass(frozen=True, slots=True)
 class MavlinkOptions:
-    mode: str  # "udpout" | "udpin" | "tcp" | "serial"
+    mode: str  # "udpout" | "udpin" | "tcp" | "tcpin" | "serial"
     host: str
     port: int  # 0 for serial
     sysid: int
@@ -335,9 +345,12 @@ class MavlinkTransport(Transport):
             link = TcpClientLink(
                 name, self.stats, o.host, o.port, connect_timeout_s=o.connect_timeout_s, reconnect_s=o.reconnect_s
             )
+        elif o.mode == "tcpin":
+            link = TcpServerLink(name, self.stats, o.host, o.port)
         else:
             link = SerialLink(name, self.stats, o.path, o.baud, reconnect_s=o.reconnect_s)
         link.open()
+        self._stream_up = link.connected  # tcpin: not until the vehicle connects
         self._framer = MavlinkFramer(dialect_crc_extra(self.codec.mod))
         return link
 
@@ -453,8 +466,8 @@ class MavlinkTransport(Transport):
         return self._handle_uplink(self.codec.decode_uplink(b"".join(packets)), now) if packets else []
 
     def _stream_changed(self, link: ByteLink, now: float) -> None:
-        """The connection went down (the vehicle is lost at once, as on CAN) or came back (our heartbeat
-        goes at once); a ``link_lost`` / ``link_reconnected`` event either way."""
+        """The connection went down (the vehicle is lost at once, as on CAN) or came up (our heartbeat
+        goes at once); a ``link_lost`` / ``link_reconnected`` (``link_connected``: tcpin's first) event."""
         self._stream_up = link.connected
         mode = self.options.mode
         if not link.connected:
@@ -465,7 +478,11 @@ class MavlinkTransport(Transport):
                                 cause=self.stats.last_error)  # fmt: skip
             return
         self._next_heartbeat_s = now
-        if self.ctx.events is not None:
+        if self.ctx.events is None:
+            return
+        if not self.stats.disconnects:  # tcpin: the vehicle's first connection
+            self.ctx.events(now, "link_connected", self.vehicle, transport=f"mavlink+{mode}")
+        else:
             self.ctx.events(now, "link_reconnected", self.vehicle, level=3, transport=f"mavlink+{mode}",
                             down_s=round(now - self._down_since, 3))  # fmt: skip
 

@@ -253,7 +253,7 @@ class ByteLink(ABC):
             self.stats.last_error = f"reconnect: {exc.strerror or exc}"
             self._next_try = time.monotonic() + self.reconnect_s
             return
-        if self._up:
+        if self._up and self.stats.disconnects:  # not the first connection of a wait_for_peer link
             self.stats.reconnects += 1
             log.warning("%s: connection restored", self.name)
 
@@ -364,15 +364,33 @@ class TcpClientLink(_SocketLink):
     """Connects to ``host:port`` (``TCP_NODELAY``: a setpoint is not held back to fill a segment).
 
     The first connection waits up to ``connect_timeout_s`` (a vehicle that is not there is an error
-    before anything starts); a reconnection is non-blocking, completed over the following polls."""
+    before anything starts); a reconnection is non-blocking, completed over the following polls.
+    ``wait_for_peer``: :meth:`open` does not connect; the polls do, until the other end listens (a
+    vehicle dialling in to a ground station that may start after it)."""
 
     def __init__(
-        self, name: str, stats: LinkStats, host: str, port: int, *, connect_timeout_s: float = 2.0, **kw: Any
+        self,
+        name: str,
+        stats: LinkStats,
+        host: str,
+        port: int,
+        *,
+        connect_timeout_s: float = 2.0,
+        wait_for_peer: bool = False,
+        **kw: Any,
     ) -> None:
         super().__init__(name, stats, **kw)
         self.host, self.port = host, port
         self.connect_timeout_s = connect_timeout_s
+        self.wait_for_peer = wait_for_peer
         self._connecting: socket.socket | None = None
+
+    def open(self) -> None:
+        if self.wait_for_peer:
+            self._opened = True
+            self.stats.last_error = "not connected yet"
+            return
+        super().open()
 
     def _new_socket(self) -> socket.socket:
         s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -426,6 +444,7 @@ class TcpServerLink(_SocketLink):
         super().__init__(name, stats, reconnect_s=0.0, **kw)
         self.host, self.port = host, port
         self._listener: socket.socket | None = None
+        self._accepted = 0
 
     def open(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -456,7 +475,9 @@ class TcpServerLink(_SocketLink):
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             if self._sock is not None:
                 self._sock.close()
-                self.stats.reconnects += 1
+            if self._accepted:
+                self.stats.reconnects += 1  # the other end came back (or connected again)
+            self._accepted += 1
             self._sock = conn
             self._mark_up()
 

@@ -27,6 +27,7 @@ TRANSPORTS: dict[str, str] = {
     "mavlink+udpout": "drivers.mavlink:MavlinkTransport",
     "mavlink+udpin": "drivers.mavlink:MavlinkTransport",
     "mavlink+tcp": "drivers.mavlink:MavlinkTransport",
+    "mavlink+tcpin": "drivers.mavlink:MavlinkTransport",
     "mavlink+serial": "drivers.mavlink:MavlinkTransport",
     "can+socketcand": "drivers.can_link:CanTransport",
     "can+socketcan": "drivers.can_link:CanTransport",

@@ -10,6 +10,7 @@ ground station                         vehicle
 ``mavlink+udpout://H:P``               binds H:P, answers the ground station's address
 ``mavlink+udpin://H:P``                sends to H:P (the ground station binds it)
 ``mavlink+tcp://H:P``                  listens on H:P (one ground station at a time)
+``mavlink+tcpin://H:P``                connects to H:P (the ground station listens), until it can
 ``mavlink+serial:///PATH``             a pseudo-terminal, its device linked at PATH
 ``can+socketcand://H:P?channel=C``     the same bus: its own socketcand connection to H:P
 ``can+socketcan://can0``               the same SocketCAN interface
@@ -45,7 +46,7 @@ from drivers.codec import CodecContext, DecodeError, WireCodec
 from drivers.loopback import LoopbackMedium, LoopbackPort
 from drivers.mavlink import Liveness, MavlinkOptions
 from drivers.mavlink_codec import Downlink, SigningTimestampStore
-from drivers.mavlink_stream import ByteLink, MavlinkFramer, PtyLink, TcpServerLink, dialect_crc_extra
+from drivers.mavlink_stream import ByteLink, MavlinkFramer, PtyLink, TcpClientLink, TcpServerLink, dialect_crc_extra
 from drivers.registry import make_codec
 from drivers.url import DriverUrl, DriverUrlError
 from drivers.zenoh_link import (
@@ -143,6 +144,8 @@ class MavlinkVehiclePort:
             link: ByteLink
             if o.mode == "tcp":
                 link = TcpServerLink(name, self.stats, o.host, o.port)
+            elif o.mode == "tcpin":
+                link = TcpClientLink(name, self.stats, o.host, o.port, wait_for_peer=True, reconnect_s=0.2)
             else:
                 link = PtyLink(name, self.stats, o.path)
             link.open()

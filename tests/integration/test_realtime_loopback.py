@@ -313,19 +313,24 @@ def test_sigterm_to_a_real_time_run_stops_and_disarms_every_vehicle(tmp_path: Pa
 @pytest.mark.network
 def test_paper_case1_in_real_time_over_a_serial_line_and_tcp(tmp_path: Path) -> None:
     """The leader's MAVLink over a serial line (921600 baud, signed; the fleet's end is a
-    pseudo-terminal linked where the config names the device) and f1's over TCP: the same mission
-    as over UDP and CAN, every packet framed, the stops repeated at the end."""
+    pseudo-terminal linked where the config names the device), f1's over TCP to the vehicle, f2's
+    over TCP from it (tcpin: the vehicle dials in; its fault report comes that way): the same
+    mission as over UDP, CAN and Zenoh, every packet framed, the stops repeated at the end."""
     import json
     import socket
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        tcp_port = s.getsockname()[1]
+    ports = []
+    for _ in range(2):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    tcp_port, tcpin_port = ports
     tty = tmp_path / "dev" / "ttyLeader"
     out = tmp_path / "run"
     overrides = [
         f"vehicles[0].transport=mavlink+serial://{tty}?baud=921600&sysid=1&key_file=config/keys/sim_leader.key",
         f"vehicles[1].transport=mavlink+tcp://127.0.0.1:{tcp_port}?sysid=2",
+        f"vehicles[2].transport=mavlink+tcpin://127.0.0.1:{tcpin_port}?sysid=3",
         "duration_s=14",
         "simulation.faults=[{t_s: 6.0, vehicle: f2, gamma: [0.0, 0.9]}]",
         "outputs.figures=false",
@@ -335,10 +340,12 @@ def test_paper_case1_in_real_time_over_a_serial_line_and_tcp(tmp_path: Path) -> 
     s = json.loads((out / "summary.json").read_text())
     (d,) = [e for e in s["events"] if e.get("decision") == "reassign"]
     assert d["removed"] == {"f2": "fault"} and d["slot_map"] == {"f1": {"distance_m": 0.75, "angle_deg": 90.0}}
-    for name, least in (("leader", 2000), ("f1", 400)):  # 200 Hz PWM over the line, 50 Hz wheels over TCP
+    for name, least in (("leader", 2000), ("f1", 400), ("f2", 200)):  # 200 Hz PWM on the line, 50 Hz wheels
         link = s["links"][name]
         assert link["sent"] > least and link["received"] > 5, (name, link)
-        assert link["decode_errors"] == 0 and link["dropped"] == 0 and link["disconnects"] == 0, (name, link)
+        # tcpin: what went before the vehicle dialled in (a heartbeat, an arm request, repeated) is dropped
+        most = 5 if name == "f2" else 0
+        assert link["decode_errors"] == 0 and link["dropped"] <= most and link["disconnects"] == 0, (name, link)
     assert s["uav"]["max_altitude_error_m_after_takeoff"] < 0.1  # it flew on the serial line's commands
     assert s["vehicles"]["leader"]["final_pose"]["z_m"] < 0.1
     assert not tty.exists() and not tty.is_symlink()  # the fleet removed its device link
@@ -346,6 +353,9 @@ def test_paper_case1_in_real_time_over_a_serial_line_and_tcp(tmp_path: Path) -> 
 
     stops: dict[str, int] = {}
     with open(out / "log.mcap", "rb") as fh:
-        for _, channel, _ in make_reader(fh).iter_messages(topics=["/stop/leader", "/stop/f1"]):
+        for _, channel, _ in make_reader(fh).iter_messages(topics=["/stop/leader", "/stop/f1", "/stop/f2"]):
             stops[channel.topic] = stops.get(channel.topic, 0) + 1
-    assert stops == {"/stop/leader": 14, "/stop/f1": 14}
+    assert stops == {"/stop/leader": 14, "/stop/f1": 14, "/stop/f2": 28}  # f2: at its removal and at the end
+    assert [e["type"] for e in s["events"] if e.get("vehicle") == "f2" and e["type"].startswith("link_")] == [
+        "link_connected"
+    ]

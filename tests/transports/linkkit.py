@@ -46,13 +46,24 @@ TRANSPORTS = (
     "mavlink-udpin",
     "mavlink-signed",
     "mavlink-tcp",
+    "mavlink-tcpin",
     "mavlink-serial",
     "can-socketcand",
     "can-virtual",
     "zenoh-peer",
 )
-NETWORK = {"mavlink-udpout", "mavlink-udpin", "mavlink-signed", "mavlink-tcp", "can-socketcand", "zenoh-peer"}
-STREAMS = {"mavlink-tcp", "mavlink-serial"}
+NETWORK = {
+    "mavlink-udpout",
+    "mavlink-udpin",
+    "mavlink-signed",
+    "mavlink-tcp",
+    "mavlink-tcpin",
+    "can-socketcand",
+    "zenoh-peer",
+}
+STREAMS = {"mavlink-tcp", "mavlink-tcpin", "mavlink-serial"}
+"""Byte streams: noise sent back to back is one run of skipped bytes (one error)."""
+VEHICLE_FIRST = {"mavlink-tcp", "mavlink-serial"}
 """The vehicle end is made first: it listens (TCP) or makes the serial device (a pseudo-terminal)."""
 STOP_REASONS: tuple[StopReason, ...] = (
     "exit",
@@ -265,6 +276,8 @@ def build_link(name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | 
         url = f"mavlink+udpout://127.0.0.1:{free_port()}?key_file={key}&{extra}"
     elif name == "mavlink-tcp":
         url = f"mavlink+tcp://127.0.0.1:{free_port(socket.SOCK_STREAM)}?{extra}"
+    elif name == "mavlink-tcpin":
+        url = f"mavlink+tcpin://127.0.0.1:{free_port(socket.SOCK_STREAM)}?{extra}"
     elif name == "mavlink-serial":
         url = f"mavlink+serial://{tmp_path / 'ttyV1'}?baud=115200&{extra}"
     elif name == "can-socketcand":
@@ -279,7 +292,7 @@ def build_link(name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | 
         raise ValueError(name)
     ctx = DriverContext(clock=clock, run_dir=run_dir, medium=medium, codec=CodecContext(VEHICLE, kind, INDEX))
     ground = make_transport(url, VEHICLE, ctx)
-    if name in STREAMS:
+    if name in VEHICLE_FIRST:
         vehicle = make_vehicle_port(url, VEHICLE, kind, INDEX, clock=clock, medium=medium)
         try:
             ground.open()

@@ -213,7 +213,14 @@ def _poll_both(ground: Any, vehicle: Any, got_cmds: list[Any], got_reps: list[An
     got_reps += ground.poll()
 
 
-@pytest.mark.parametrize("name", [pytest.param("mavlink-tcp", marks=pytest.mark.network), "mavlink-serial"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param("mavlink-tcp", marks=pytest.mark.network),
+        pytest.param("mavlink-tcpin", marks=pytest.mark.network),
+        "mavlink-serial",
+    ],
+)
 def test_a_lost_connection_is_reported_never_blocks_and_comes_back(name: str, tmp_path: Path) -> None:
     """The vehicle end goes away (its program exits, the USB adapter is pulled) and comes back at the
     same address: the ground end reports it lost at once, drops (and counts) what it cannot send
@@ -244,10 +251,19 @@ def test_a_lost_connection_is_reported_never_blocks_and_comes_back(name: str, tm
         assert tr.stats.dropped - dropped0 >= 30
         # the vehicle comes back at the same address
         lk.vehicle = vehicle = make_vehicle_port(lk.url, VEHICLE, "ugv", 0, clock=lk.clock)
-        assert wait_until(lambda: tr.stats.connected, timeout=5.0, step=0.01, each=tr.poll)
+        def both() -> None:  # (tcpin: the vehicle end dials in from its own polls)
+            tr.poll()
+            vehicle.receive()
+
+        assert wait_until(lambda: tr.stats.connected, timeout=5.0, step=0.01, each=both)
         assert tr.stats.reconnects == 1
-        assert [e[1] for e in events] == ["link_lost", "link_reconnected"]
-        assert events[0][3]["transport"] == f"mavlink+{name.split('-')[1]}" and events[0][3]["cause"]
+        kinds = [e[1] for e in events]
+        if name == "mavlink-tcpin":  # the vehicle dialled in during the handshake
+            assert kinds[0] == "link_connected"
+            kinds = kinds[1:]
+        assert kinds == ["link_lost", "link_reconnected"]
+        lost = next(e for e in events if e[1] == "link_lost")
+        assert lost[3]["transport"] == f"mavlink+{name.split('-')[1]}" and lost[3]["cause"]
         got_cmds: list[Any] = []
         got_reps: list[Any] = []
         tr.send(StopCommand(VEHICLE, 0.0, "hold"))
