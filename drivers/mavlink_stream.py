@@ -18,8 +18,9 @@ The byte links (:class:`ByteLink`) never block the tick:
   ``disconnects``) and retried every ``reconnect_s`` from the poll; what was queued before the loss is
   discarded, a setpoint must not arrive late.
 
-:class:`TcpClientLink` (the ground station's end, e.g. ArduPilot SITL's ``tcp:5760`` or a WiFi
-telemetry bridge), :class:`TcpServerLink` (a simulated vehicle's end), :class:`SerialLink` (a tty:
+:class:`TcpClientLink` (the end that connects: the ground station to ArduPilot SITL's ``tcp:5760`` or
+a WiFi telemetry bridge, or a vehicle that dials in), :class:`TcpServerLink` (the end that listens:
+a simulated vehicle, or the ground station for ``tcpin``), :class:`SerialLink` (a tty:
 raw mode, the baud rate, an exclusive lock so that a second program cannot read the same port) and
 :class:`PtyLink` (a simulated vehicle's end of a serial line: a pseudo-terminal whose device is
 linked at the path the ground station opens, as ``socat``'s ``link=`` does).
