@@ -523,6 +523,11 @@ class MavlinkTransport(Transport):
             reports.append(replace(r, t_s=now))
         return reports
 
+    @property
+    def noise_bytes(self) -> int:
+        """TCP/serial: bytes skipped between packets (noise, cut packets; many: a wrong baud rate)."""
+        return self._framer.skipped_bytes if self._framer is not None else 0
+
     # ------------------------------------------------------------------ liveness
 
     def link_alive(self, now_s: float) -> bool:

@@ -31,6 +31,25 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_probe(args: argparse.Namespace) -> int:
+    from .linkcheck import probe
+
+    try:
+        cfg = load_config(args.file, args.set or [])
+        results = probe(cfg, args.seconds, args.vehicle or [])
+    except (ConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        rows = [{"vehicle": r.vehicle, "url": r.url, "ok": r.ok, "detail": r.detail, "stats": r.stats} for r in results]
+        print(json.dumps(rows, indent=2))
+    else:
+        width = max(len(r.vehicle) for r in results) if results else 0
+        for r in results:
+            print(f"{r.vehicle:<{width}}  {'ok   ' if r.ok else 'FAIL '} {r.detail}")
+    return 0 if all(r.ok for r in results) else 1
+
+
 def _print_table(summary: dict[str, object]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -329,6 +348,15 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--out", help="where to write the log (default: log.recovered.mcap beside it)")
     rc.add_argument("--log-only", action="store_true", help="recover the log only (no summary, figures, report)")
     rc.set_defaults(func=_cmd_recover)
+    pb = sub.add_parser(
+        "probe", help="open an experiment's vehicle links (nothing armed, no setpoint) and say why one is silent"
+    )
+    pb.add_argument("file")
+    pb.add_argument("--vehicle", action="append", metavar="NAME", help="only this vehicle (repeatable)")
+    pb.add_argument("--seconds", type=float, default=3.0, help="how long to watch (default 3 s: 3 heartbeats)")
+    pb.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a config value")
+    pb.add_argument("--json", action="store_true", help="one JSON object per link, with its counters")
+    pb.set_defaults(func=_cmd_probe)
     c = sub.add_parser("ctl", help="operator commands to a running ground station (authenticated, 127.0.0.1)")
     c.add_argument("command", choices=["estop", "land", "pause", "resume", "inject"])
     c.add_argument("args", nargs="*", help="inject: VEHICLE G1,G2 (loss of effectiveness per actuator)")

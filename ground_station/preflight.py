@@ -29,6 +29,7 @@ from typing import IO, Any
 from drivers.url import DriverUrl
 
 from .config import ExperimentConfig, UavVehicleConfig
+from .linkcheck import LinkWatch, verdict
 
 LOCK_DIR = Path(os.environ.get("FTCC_LOCK_DIR", "/tmp/ftcc-ground-station-locks"))
 
@@ -150,7 +151,7 @@ def live_checks(runner: Any, window_s: float, min_rate_hz: float, max_jump_m: fl
     last_pos: dict[int, tuple[float, float, float]] = {}
     last_t: dict[int, float] = {}
     jump = dict.fromkeys(bodies.values(), 0.0)
-    heard: set[str] = set()
+    watches = {name: LinkWatch() for name in runner.transports}
     t0 = clock.now()
     while clock.now() - t0 < window_s:
         frame = runner.mocap.latest()
@@ -164,8 +165,7 @@ def live_checks(runner: Any, window_s: float, min_rate_hz: float, max_jump_m: fl
                 last_pos[b.body_id] = b.pos_m
                 last_t[b.body_id] = clock.now()
         for name, tr in runner.transports.items():
-            if tr.poll():
-                heard.add(name)
+            watches[name].add(tr.poll(), clock.now())
         clock.sleep_until(clock.now() + 0.005)
     now = clock.now()
     elapsed = max(now - t0, 1e-9)
@@ -186,14 +186,6 @@ def live_checks(runner: Any, window_s: float, min_rate_hz: float, max_jump_m: fl
                 Check("mocap", name, True, f"rigid body {body} at {rate:.0f} Hz, max step {jump[body] * 1e3:.1f} mm")
             )
     for name, tr in runner.transports.items():
-        alive = getattr(tr, "link_alive", None)
-        ok = name in heard and (alive is None or alive(now))
-        u = DriverUrl.parse(tr.url.raw)
-        wants_key = u.param("key_file") is not None or u.param("key") is not None
-        signed = bool(getattr(tr, "signed", False))
-        detail = "heard" if name in heard else f"nothing heard in {window_s:.1f} s"
-        if wants_key:
-            detail += ", signed" if signed else ", NOT signed although a key is configured"
-            ok = ok and signed
-        checks.append(Check("link", name, ok, f"{tr.url.scheme}: {detail}"))
+        ok, detail = verdict(tr, watches[name], window_s, now)
+        checks.append(Check("link", name, ok, detail))
     return checks

@@ -1,0 +1,145 @@
+"""Is a vehicle's link working, and if not, why: the verdict shared by preflight and ``ground-station probe``.
+
+A link is *heard* when a heartbeat or report arrived while it was watched, and *alive* by its own
+liveness (heartbeats, a connection, a liveliness token). When it is not heard, its counters usually
+say why, and the detail says it in the operator's terms: not connected (and the error), packets
+refused by their signature (a wrong or missing key), packets from another system id (a wrong
+``sysid=``), bytes of noise with no packet on a serial line (a wrong baud rate), undecodable packets.
+
+``ground-station probe FILE`` opens the links of an experiment (no mocap, nothing armed, no setpoint
+sent: only the transports' own heartbeats), watches them for a few seconds and prints this verdict
+for each: the first thing to run when a vehicle, a radio or a cable is new.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from drivers.base import DriverContext, DriverError, Transport
+from drivers.codec import CodecContext
+from drivers.registry import make_transport
+from drivers.url import DriverUrl, DriverUrlError
+
+from .clock import MonotonicClock
+from .config import ExperimentConfig
+from .messages import FaultReport, Heartbeat, Telemetry, VehicleMessage
+
+
+@dataclass
+class LinkWatch:
+    """What one link delivered while it was watched."""
+
+    heartbeats: int = 0
+    faults: int = 0
+    telemetry: int = 0
+    other: int = 0
+    first_s: float | None = None  # when the first message came (the watch's clock)
+
+    def add(self, msgs: Sequence[VehicleMessage], now_s: float) -> None:
+        for m in msgs:
+            if isinstance(m, Heartbeat):
+                self.heartbeats += 1
+            elif isinstance(m, FaultReport):
+                self.faults += 1
+            elif isinstance(m, Telemetry):
+                self.telemetry += 1
+            else:
+                self.other += 1
+        if msgs and self.first_s is None:
+            self.first_s = now_s
+
+    @property
+    def heard(self) -> bool:
+        return self.heartbeats + self.faults + self.telemetry + self.other > 0
+
+
+def _why_not(tr: Transport) -> list[str]:
+    """The transport's counters, read as causes (most telling first)."""
+    st = tr.stats
+    why: list[str] = []
+    if not st.connected:
+        why.append(f"not connected ({st.last_error or 'no reason given'})")
+    refused = int(getattr(tr, "signature_refusals", 0))
+    if refused:
+        why.append(f"{refused} packets refused by their signature (a wrong key, an unsigned or replayed sender)")
+    noise = int(getattr(tr, "noise_bytes", 0))
+    other_errors = st.decode_errors - refused
+    if "sysid" in st.last_error and other_errors:
+        why.append(f"{st.last_error} (check the URL's sysid=)")
+    elif noise and other_errors:
+        why.append(f"{noise} bytes of noise (a wrong baud rate, or not MAVLink on this port)")
+    elif other_errors > 0:
+        why.append(f"{other_errors} undecodable ({st.last_error})")
+    ignored = int(getattr(tr, "ignored", 0))
+    if ignored:
+        why.append(f"{ignored} messages ignored (meant for others, or not used)")
+    return why
+
+
+def verdict(tr: Transport, watch: LinkWatch, window_s: float, now_s: float) -> tuple[bool, str]:
+    """(ok, detail) of one watched link: heard, alive, and signed where a key is configured."""
+    alive = getattr(tr, "link_alive", None)
+    ok = watch.heard and (alive is None or bool(alive(now_s)))
+    if watch.heard:
+        detail = f"heard ({watch.heartbeats} heartbeats, {watch.faults + watch.telemetry + watch.other} reports)"
+    else:
+        detail = f"nothing heard in {window_s:.1f} s"
+    u = DriverUrl.parse(tr.url.raw)
+    if u.param("key_file") is not None or u.param("key") is not None:
+        signed = bool(getattr(tr, "signed", False))
+        detail += ", signed" if signed else ", NOT signed although a key is configured"
+        ok = ok and signed
+    why = _why_not(tr)
+    if why and not ok:
+        detail += ": " + "; ".join(why)
+    return ok, f"{tr.url.scheme}: {detail}"
+
+
+@dataclass
+class ProbeResult:
+    vehicle: str
+    url: str
+    ok: bool
+    detail: str
+    watch: LinkWatch = field(default_factory=LinkWatch)
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+def probe(cfg: ExperimentConfig, seconds: float, names: Sequence[str] = ()) -> list[ProbeResult]:
+    """Open the links of ``cfg``'s vehicles (all enabled ones, or ``names``), watch them for ``seconds``
+    and return a verdict for each. Only the transports' heartbeats are sent; a link that cannot be
+    opened is a failed verdict (its error), the others are still probed."""
+    clock = MonotonicClock()
+    vehicles = [(i, v) for i, v in enumerate(cfg.vehicles) if v.enabled and (not names or v.name in names)]
+    unknown = set(names) - {v.name for _, v in vehicles}
+    if unknown:
+        raise ValueError(f"no enabled vehicle named {', '.join(sorted(unknown))}")
+    links: dict[str, Transport] = {}
+    results: dict[str, ProbeResult] = {}
+    try:
+        for i, v in vehicles:
+            ctx = DriverContext(clock=clock, codec=CodecContext(v.name, v.kind, i))
+            try:
+                tr = make_transport(v.transport, v.name, ctx)
+                tr.open()
+            except (DriverError, DriverUrlError) as exc:
+                results[v.name] = ProbeResult(v.name, v.transport, False, f"cannot open: {exc}")
+                continue
+            links[v.name] = tr
+        watches = {name: LinkWatch() for name in links}
+        end = clock.now() + seconds
+        while clock.now() < end:
+            for name, tr in links.items():
+                watches[name].add(tr.poll(), clock.now())
+            time.sleep(0.01)
+        now = clock.now()
+        for name, tr in links.items():
+            ok, detail = verdict(tr, watches[name], seconds, now)
+            results[name] = ProbeResult(name, tr.url.raw, ok, detail, watches[name], tr.stats.as_dict())
+    finally:
+        for tr in links.values():
+            tr.close()
+    return [results[v.name] for _, v in vehicles]

@@ -1,0 +1,108 @@
+"""``ground-station probe``: an experiment's links opened and watched, nothing armed, no setpoint sent,
+and for a silent link the reason in the operator's terms."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from linkkit import free_port, write_key
+
+from ground_station.cli import main
+from ground_station.messages import Heartbeat, LinkCommand
+from sim_backends.vehicle_links import make_vehicle_port
+
+EXP = Path(__file__).resolve().parents[2] / "config" / "experiments" / "paper_case1_hil.yaml"
+
+
+class Fleet:
+    """Vehicle ends pumped by a thread: heartbeats at 20 Hz (or noise), commands collected."""
+
+    def __init__(self) -> None:
+        self.ports: dict[str, tuple[Any, str]] = {}
+        self.commands: list[LinkCommand] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def add(self, name: str, url: str, kind: str, index: int, behaviour: str = "heartbeat") -> None:
+        self.ports[name] = (make_vehicle_port(url, name, kind, index), behaviour)
+
+    def _run(self) -> None:
+        noise = bytes(b for b in os.urandom(4096) if b not in (0xFD, 0xFE))[:64]
+        while not self._stop.wait(0.05):
+            for name, (port, behaviour) in self.ports.items():
+                self.commands += port.receive()
+                if behaviour == "noise":
+                    port.send_raw(noise)
+                else:
+                    port.send(Heartbeat(name, 0.0, 1))
+
+    def __enter__(self) -> Fleet:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        for port, _ in self.ports.values():
+            port.close()
+
+
+@pytest.fixture
+def urls(tmp_path: Path) -> Iterator[dict[str, str]]:
+    key = write_key(tmp_path / "leader.key")
+    yield {
+        "leader": f"mavlink+tcp://127.0.0.1:{free_port(socket.SOCK_STREAM)}?sysid=1&key_file={key}",
+        "f1": f"mavlink+serial://{tmp_path / 'ttyF1'}?baud=115200&sysid=2",
+        "f2": f"mavlink+udpin://127.0.0.1:{free_port()}?sysid=3",
+    }
+
+
+def _args(urls: dict[str, str], *extra: str) -> list[str]:
+    names = ("leader", "f1", "f2")
+    sets = [x for i, name in enumerate(names) for x in ("--set", f"vehicles[{i}].transport={urls[name]}")]
+    return ["probe", str(EXP), "--seconds", "1.5", *sets, *extra]
+
+
+@pytest.mark.network
+def test_probe_says_which_links_work_and_why_the_others_do_not(
+    urls: dict[str, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    with Fleet() as fleet:
+        fleet.add("leader", urls["leader"], "uav", 0)  # a working, signed link
+        fleet.add("f1", urls["f1"], "ugv", 1, "noise")  # a serial line at the wrong speed: bytes, no packet
+        # f2 answers as system 7 where the config says 3
+        fleet.add("f2", urls["f2"].replace("sysid=3", "sysid=7"), "ugv", 2)
+        rc = main(_args(urls, "--json"))
+    rows = {r["vehicle"]: r for r in json.loads(capsys.readouterr().out)}
+    assert rc == 1
+    assert rows["leader"]["ok"] and rows["leader"]["detail"].startswith("mavlink+tcp: heard (")
+    assert "signed" in rows["leader"]["detail"]
+    assert not rows["f1"]["ok"] and "nothing heard in 1.5 s" in rows["f1"]["detail"]
+    assert "bytes of noise (a wrong baud rate" in rows["f1"]["detail"]
+    assert not rows["f2"]["ok"] and "packet from sysid 7, expected 3 (check the URL's sysid=)" in rows["f2"]["detail"]
+    # nothing but heartbeats went to the vehicles: no setpoint, no arm request, no stop
+    assert fleet.commands == []
+
+
+@pytest.mark.network
+def test_probe_of_working_links_exits_0_and_a_missing_vehicle_is_named(
+    urls: dict[str, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    with Fleet() as fleet:
+        fleet.add("leader", urls["leader"], "uav", 0)
+        rc = main(_args(urls, "--vehicle", "leader"))
+        assert rc == 0
+        assert capsys.readouterr().out.startswith("leader  ok    mavlink+tcp: heard (")
+        # f1's serial device does not exist (nothing made it): a clear error, the others still probed
+        assert main(_args(urls, "--vehicle", "leader", "--vehicle", "f1")) == 1
+        out = capsys.readouterr().out
+        assert "leader  ok" in out and "f1      FAIL  cannot open: mavlink[f1] serial" in out and "No such file" in out
+    assert main(_args(urls, "--vehicle", "nobody")) == 2
+    assert "no enabled vehicle named nobody" in capsys.readouterr().err
