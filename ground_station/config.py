@@ -560,19 +560,28 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
     return out
 
 
-def _serial_budget(cfg: ExperimentConfig, i: int) -> list[tuple[str, str]]:
-    """A serial line must carry the vehicle's setpoints (at the UAV inner rate, or the control rate),
-    its forwarded poses and heartbeats with headroom (``drivers.mavlink.SERIAL_MAX_LOAD``)."""
-    from drivers.mavlink import SERIAL_MAX_LOAD, serial_load
+def serial_line_load(cfg: ExperimentConfig, i: int) -> float:
+    """The share of vehicle ``i``'s serial line (``mavlink+serial``) its traffic takes: setpoints at the
+    UAV inner rate or the control rate, forwarded poses, heartbeats (``drivers.mavlink.serial_load``)."""
+    from drivers.mavlink import serial_load
 
     v = cfg.vehicles[i]
     rate = cfg.inner_rate_hz if v.kind == "uav" else cfg.controller.rate_hz
+    return serial_load(v.transport, v.kind, i, rate, cfg.controller.rate_hz if v.forward_mocap else 0.0)
+
+
+def _serial_budget(cfg: ExperimentConfig, i: int) -> list[tuple[str, str]]:
+    """A serial line must carry the vehicle's traffic with headroom (``drivers.mavlink.SERIAL_MAX_LOAD``)."""
+    from drivers.mavlink import SERIAL_MAX_LOAD
+
+    v = cfg.vehicles[i]
     try:
-        load = serial_load(v.transport, v.kind, i, rate, cfg.controller.rate_hz if v.forward_mocap else 0.0)
+        load = serial_line_load(cfg, i)
     except (DriverUrlError, ValueError) as exc:
         return [(f"vehicles[{i}].transport", str(exc))]
     if load <= SERIAL_MAX_LOAD:
         return []
+    rate = cfg.inner_rate_hz if v.kind == "uav" else cfg.controller.rate_hz
     return [
         (
             f"vehicles[{i}].transport",

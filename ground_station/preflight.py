@@ -28,7 +28,7 @@ from typing import IO, Any
 
 from drivers.url import DriverUrl
 
-from .config import ExperimentConfig, UavVehicleConfig
+from .config import ExperimentConfig, UavVehicleConfig, serial_line_load
 from .linkcheck import LinkWatch, verdict
 
 LOCK_DIR = Path(os.environ.get("FTCC_LOCK_DIR", "/tmp/ftcc-ground-station-locks"))
@@ -64,8 +64,13 @@ def identities(cfg: ExperimentConfig) -> dict[str, list[str]]:
             continue
         u = DriverUrl.parse(v.transport)
         ids: list[str] = []
-        if u.scheme.startswith("mavlink+"):
+        if u.scheme == "mavlink+serial":
+            ids.append(f"serial:{u.path}")
+        elif u.scheme.startswith("mavlink+tcp"):
+            ids.append(f"tcp:{u.host}:{u.port}")
+        elif u.scheme.startswith("mavlink+"):
             ids.append(f"udp:{u.host}:{u.port}")
+        if u.scheme.startswith("mavlink+"):
             ids.append(f"mavlink-sysid:{u.param('sysid', str(1 + i))}")
         elif u.scheme.startswith("can+"):
             ids.append(f"can-node:{u.host}:{u.port}:{u.param('channel', '')}:{u.param('node', str(i + 1))}")
@@ -139,6 +144,13 @@ def static_checks(cfg: ExperimentConfig, locks: IdLocks | None) -> list[Check]:
             checks.append(
                 Check("limits", v.name, v.limits.wheel_speed_radps > 0, f"|wheel| ≤ {v.limits.wheel_speed_radps} rad/s")
             )
+    from drivers.mavlink import SERIAL_MAX_LOAD
+
+    for i, v in enumerate(cfg.vehicles):
+        if v.enabled and v.transport.startswith("mavlink+serial:"):
+            load = serial_line_load(cfg, i)  # the config was refused before if it cannot be computed
+            baud = DriverUrl.parse(v.transport).param_int("baud", 57600)
+            checks.append(Check("line", v.name, load <= SERIAL_MAX_LOAD, f"serial at {baud} baud: {load:.0%} in use"))
     return checks
 
 

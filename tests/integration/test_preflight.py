@@ -83,6 +83,26 @@ def test_duplicated_vehicle_id_is_a_no_go() -> None:
     assert "udp:127.0.0.1:14661 also used by leader" in checks[("ids", "f1")].detail
 
 
+def test_serial_and_tcp_links_have_their_own_identities_and_a_line_row() -> None:
+    sets = [
+        "vehicles.leader.transport=mavlink+serial:///dev/ttyACM0?baud=921600&sysid=1",
+        "vehicles.f1.transport=mavlink+serial:///dev/ttyUSB1?baud=57600&sysid=2",
+        "vehicles.f2.transport=mavlink+tcp://10.0.0.5:5760?sysid=3",
+    ]
+    checks = {(c.check, c.subject): c for c in static_checks(load_config(HIL, sets), None)}
+    assert all(checks[("ids", n)].ok for n in ("leader", "f1", "f2"))
+    assert "serial:/dev/ttyACM0" in checks[("ids", "leader")].detail
+    assert "tcp:10.0.0.5:5760" in checks[("ids", "f2")].detail
+    # the share of each serial line the commands take (200 Hz PWM and 50 Hz poses; 50 Hz wheels)
+    assert checks[("line", "leader")].ok and checks[("line", "leader")].detail == "serial at 921600 baud: 15% in use"
+    assert checks[("line", "f1")].ok and checks[("line", "f1")].detail == "serial at 57600 baud: 48% in use"
+    assert ("line", "f2") not in checks
+    # one serial port is one vehicle's (the link locks it)
+    same = load_config(HIL, [*sets[:2], "vehicles.f2.transport=mavlink+serial:///dev/ttyUSB1?baud=57600&sysid=3"])
+    ids = {c.subject: c for c in static_checks(same, None) if c.check == "ids"}
+    assert not ids["f2"].ok and "serial:/dev/ttyUSB1 also used by f1" in ids["f2"].detail
+
+
 def test_another_ground_station_on_the_same_ids_is_a_no_go(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import ground_station.preflight as pf
 
