@@ -618,6 +618,21 @@ class LiveView:
             if published:
                 break
 
+    def flush(self) -> None:
+        """Publish the latest state now, every bulk job (scene, plots, trajectories, status) regardless
+        of the rate limits: the run's end, so that a client shows its final state (a short or fast run
+        can end before a rate-limited job came due: a lockstep run of 8 s takes ≈ 0.4 s)."""
+        if not self._ready() or not self._last_vehicles:
+            return  # not started, or no tick yet
+        now = self._clock()
+        t = self._last_t
+        self._publish_scene(t, self._last_vehicles, self._last_slots, self._last_ref)
+        self._publish_plots(t, self._last_vehicles, self._last_slots)
+        self._publish_trails(t)
+        self._publish_status(now)
+        for job, period in self._periods.items():
+            self._next[job] = now + period
+
     # ------------------------------------------------------------------ builders
     def _publish_status(self, now: float) -> bool:
         assert self._status is not None

@@ -220,6 +220,7 @@ class _Playback:
 
     def finish(self) -> dict[str, Any]:
         self._events_until(math.inf)  # the exit path's events (stop_all, …) come after the last tick
+        self.view.flush()  # the final state, as a live run ends
         wall_s = self.wall.now() if self.wall is not None else 0.0
         run_s = self.t_last - self.t0
         return {

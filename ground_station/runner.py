@@ -1147,6 +1147,8 @@ class ExperimentRunner:
             if not self.aborted:
                 self.stop_all(reason)
             self._repeat_stops_at_exit()
+            if self.liveview is not None:
+                self.liveview.flush()  # the view shows the final state (rate limits would hold it back)
             if self.world is not None:
                 self.world.advance(1)  # the vehicles read their stop commands
             elif self.fleet:
