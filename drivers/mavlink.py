@@ -30,6 +30,7 @@ Query options (all optional)::
     lost_after=3      the vehicle is lost after this many missed heartbeats
     heartbeat_s=1.0   heartbeat period, both ways
     baud=57600        serial line speed
+    rtscts=0          serial: 1 for hardware flow control (RTS/CTS), for a radio wired for it
     reconnect_s=1.0   tcp/serial: retry period after a lost connection
     connect_timeout_s=2.0  tcp: how long the first connection may take
 
@@ -131,6 +132,7 @@ class MavlinkOptions:
     baud: int = 57600
     reconnect_s: float = 1.0
     connect_timeout_s: float = 2.0
+    rtscts: bool = False
 
     @property
     def stream(self) -> bool:
@@ -199,6 +201,7 @@ class MavlinkOptions:
             baud=baud,
             reconnect_s=url.param_float("reconnect_s", 1.0),
             connect_timeout_s=url.param_float("connect_timeout_s", 2.0),
+            rtscts=url.param_int("rtscts", 0) != 0,
         )
 
     def make_codec(self, ctx: CodecContext, *, state: Path | None = None) -> MavlinkCodec:
@@ -348,7 +351,7 @@ class MavlinkTransport(Transport):
         elif o.mode == "tcpin":
             link = TcpServerLink(name, self.stats, o.host, o.port)
         else:
-            link = SerialLink(name, self.stats, o.path, o.baud, reconnect_s=o.reconnect_s)
+            link = SerialLink(name, self.stats, o.path, o.baud, rtscts=o.rtscts, reconnect_s=o.reconnect_s)
         link.open()
         self._stream_up = link.connected  # tcpin: not until the vehicle connects
         self._framer = MavlinkFramer(dialect_crc_extra(self.codec.mod))

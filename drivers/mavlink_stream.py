@@ -502,13 +502,17 @@ def baud_constant(baud: int) -> int:
     return value
 
 
-def _raw_fd(fd: int, baud: int | None) -> None:
-    """Raw mode (no echo, no line editing, 8N1, no flow control) at ``baud``."""
+def _raw_fd(fd: int, baud: int | None, rtscts: bool = False) -> None:
+    """Raw mode (no echo, no line editing, 8N1, no software flow control) at ``baud``; hardware flow
+    control (RTS/CTS) only with ``rtscts`` (a radio wired for it)."""
     tty.setraw(fd, termios.TCSANOW)
     attrs = termios.tcgetattr(fd)
     attrs[0] &= ~(termios.IXON | termios.IXOFF | termios.IXANY)
     attrs[2] |= termios.CLOCAL | termios.CREAD
-    attrs[2] &= ~termios.CRTSCTS
+    if rtscts:
+        attrs[2] |= termios.CRTSCTS
+    else:
+        attrs[2] &= ~termios.CRTSCTS
     # VMIN 1 with O_NONBLOCK: no data is EAGAIN and a hang-up is a read of 0 bytes (with VMIN 0 both
     # would read 0 bytes, and an unplugged adapter would look like a quiet line)
     attrs[6][termios.VMIN] = 1
@@ -543,10 +547,11 @@ class SerialLink(_FdLink):
     (``flock``, as pyserial and MAVProxy do) so that a second program cannot share it. An unplugged
     adapter is a lost connection, reopened at the same path when it comes back."""
 
-    def __init__(self, name: str, stats: LinkStats, path: str, baud: int, **kw: Any) -> None:
+    def __init__(self, name: str, stats: LinkStats, path: str, baud: int, *, rtscts: bool = False, **kw: Any) -> None:
         super().__init__(name, stats, **kw)
         self.path = path
         self.baud = baud
+        self.rtscts = rtscts
         baud_constant(baud)
 
     def _connect(self) -> None:
@@ -558,7 +563,7 @@ class SerialLink(_FdLink):
                 raise OSError(errno.EBUSY, f"{self.path} is in use by another program (locked)") from None
             if not os.isatty(fd):
                 raise OSError(errno.ENOTTY, f"{self.path} is not a serial device")
-            _raw_fd(fd, self.baud)
+            _raw_fd(fd, self.baud, self.rtscts)
             termios.tcflush(fd, termios.TCIOFLUSH)  # bytes from before we opened are stale
         except BaseException:
             os.close(fd)

@@ -200,6 +200,26 @@ def test_a_serial_port_held_by_another_program_is_refused(tmp_path: Path) -> Non
     assert not path.exists() and not path.is_symlink()  # the vehicle end removes its link
 
 
+@pytest.mark.parametrize("rtscts", [False, True])
+def test_the_serial_port_is_raw_at_its_baud_rate(tmp_path: Path, rtscts: bool) -> None:
+    import termios
+
+    path = tmp_path / "ttyV"
+    end = PtyLink("vehicle", LinkStats(), str(path))
+    end.open()
+    link = SerialLink("gs", LinkStats(), str(path), 921600, rtscts=rtscts)
+    link.open()
+    try:
+        iflag, _oflag, cflag, lflag, ispeed, ospeed, cc = termios.tcgetattr(link._fd)  # type: ignore[arg-type]
+        assert ispeed == ospeed == termios.B921600
+        assert not lflag & (termios.ECHO | termios.ICANON) and not iflag & (termios.IXON | termios.IXOFF)
+        assert cflag & termios.CS8 and bool(cflag & termios.CRTSCTS) == rtscts
+        assert cc[termios.VMIN] == 1 and cc[termios.VTIME] == 0
+    finally:
+        link.close()
+        end.close()
+
+
 def test_a_simulated_vehicle_never_replaces_a_real_device(tmp_path: Path) -> None:
     real = tmp_path / "ttyUSB0"
     real.write_bytes(b"")
