@@ -12,7 +12,7 @@
   connect (a companion computer or bridge that dials in); a new connection replaces the old one.
 * ``serial`` opens DEVICE (``/dev/ttyUSB0``, ``/dev/ttyACM0``, a telemetry radio) raw at ``baud``
   (default 57600) and locks it. The experiment is refused before it starts when its commands need
-  more than 80 % of the line (:func:`serial_budget`).
+  more than 80 % of the line (:func:`serial_load`).
 
 Streams are cut into packets by :class:`drivers.mavlink_stream.MavlinkFramer` (CRC-checked, noise
 skipped byte by byte); writes never block the tick (see :mod:`drivers.mavlink_stream`).
