@@ -32,22 +32,25 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_probe(args: argparse.Namespace) -> int:
-    from .linkcheck import probe
+    from .preflight import go, table
+    from .probe import probe
 
     try:
         cfg = load_config(args.file, args.set or [])
-        results = probe(cfg, args.seconds, args.vehicle or [])
+        checks, links = probe(cfg, args.seconds, args.vehicle or [], mocap=not args.no_mocap)
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        rows = [{"vehicle": r.vehicle, "url": r.url, "ok": r.ok, "detail": r.detail, "stats": r.stats} for r in results]
+        rows = [
+            {"check": c.check, "subject": c.subject, "ok": c.ok, "detail": c.detail}
+            | ({"stats": links[c.subject].stats.as_dict()} if c.check == "link" and c.subject in links else {})
+            for c in checks
+        ]
         print(json.dumps(rows, indent=2))
-    else:
-        width = max(len(r.vehicle) for r in results) if results else 0
-        for r in results:
-            print(f"{r.vehicle:<{width}}  {'ok   ' if r.ok else 'FAIL '} {r.detail}")
-    return 0 if all(r.ok for r in results) else 1
+    elif checks:
+        print(table(checks, "PROBE"))
+    return 0 if go(checks) else 1
 
 
 def _print_table(summary: dict[str, object]) -> None:
@@ -349,13 +352,14 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--log-only", action="store_true", help="recover the log only (no summary, figures, report)")
     rc.set_defaults(func=_cmd_recover)
     pb = sub.add_parser(
-        "probe", help="open an experiment's vehicle links (nothing armed, no setpoint) and say why one is silent"
+        "probe", help="check an experiment's mocap and vehicle links without running it (nothing armed, no setpoint)"
     )
     pb.add_argument("file")
     pb.add_argument("--vehicle", action="append", metavar="NAME", help="only this vehicle (repeatable)")
     pb.add_argument("--seconds", type=float, default=3.0, help="how long to watch (default 3 s: 3 heartbeats)")
     pb.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a config value")
-    pb.add_argument("--json", action="store_true", help="one JSON object per link, with its counters")
+    pb.add_argument("--no-mocap", action="store_true", help="the vehicle links only")
+    pb.add_argument("--json", action="store_true", help="one JSON object per check (links: with their counters)")
     pb.set_defaults(func=_cmd_probe)
     c = sub.add_parser("ctl", help="operator commands to a running ground station (authenticated, 127.0.0.1)")
     c.add_argument("command", choices=["estop", "land", "pause", "resume", "inject"])

@@ -13,18 +13,12 @@ for each: the first thing to run when a vehicle, a radio or a cable is new.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
-from drivers.base import DriverContext, DriverError, Transport
-from drivers.codec import CodecContext
-from drivers.registry import make_transport
-from drivers.url import DriverUrl, DriverUrlError
+from drivers.base import Transport
+from drivers.url import DriverUrl
 
-from .clock import MonotonicClock
-from .config import ExperimentConfig
 from .messages import FaultReport, Heartbeat, Telemetry, VehicleMessage
 
 
@@ -96,50 +90,3 @@ def verdict(tr: Transport, watch: LinkWatch, window_s: float, now_s: float) -> t
     if why and not ok:
         detail += ": " + "; ".join(why)
     return ok, f"{tr.url.scheme}: {detail}"
-
-
-@dataclass
-class ProbeResult:
-    vehicle: str
-    url: str
-    ok: bool
-    detail: str
-    watch: LinkWatch = field(default_factory=LinkWatch)
-    stats: dict[str, Any] = field(default_factory=dict)
-
-
-def probe(cfg: ExperimentConfig, seconds: float, names: Sequence[str] = ()) -> list[ProbeResult]:
-    """Open the links of ``cfg``'s vehicles (all enabled ones, or ``names``), watch them for ``seconds``
-    and return a verdict for each. Only the transports' heartbeats are sent; a link that cannot be
-    opened is a failed verdict (its error), the others are still probed."""
-    clock = MonotonicClock()
-    vehicles = [(i, v) for i, v in enumerate(cfg.vehicles) if v.enabled and (not names or v.name in names)]
-    unknown = set(names) - {v.name for _, v in vehicles}
-    if unknown:
-        raise ValueError(f"no enabled vehicle named {', '.join(sorted(unknown))}")
-    links: dict[str, Transport] = {}
-    results: dict[str, ProbeResult] = {}
-    try:
-        for i, v in vehicles:
-            ctx = DriverContext(clock=clock, codec=CodecContext(v.name, v.kind, i))
-            try:
-                tr = make_transport(v.transport, v.name, ctx)
-                tr.open()
-            except (DriverError, DriverUrlError) as exc:
-                results[v.name] = ProbeResult(v.name, v.transport, False, f"cannot open: {exc}")
-                continue
-            links[v.name] = tr
-        watches = {name: LinkWatch() for name in links}
-        end = clock.now() + seconds
-        while clock.now() < end:
-            for name, tr in links.items():
-                watches[name].add(tr.poll(), clock.now())
-            time.sleep(0.01)
-        now = clock.now()
-        for name, tr in links.items():
-            ok, detail = verdict(tr, watches[name], seconds, now)
-            results[name] = ProbeResult(name, tr.url.raw, ok, detail, watches[name], tr.stats.as_dict())
-    finally:
-        for tr in links.values():
-            tr.close()
-    return [results[v.name] for _, v in vehicles]

@@ -46,13 +46,13 @@ def go(checks: Sequence[Check]) -> bool:
     return all(c.ok for c in checks)
 
 
-def table(checks: Sequence[Check]) -> str:
-    w1 = max(len(c.check) for c in checks)
-    w2 = max(len(c.subject) for c in checks)
+def table(checks: Sequence[Check], title: str = "PREFLIGHT") -> str:
+    w1 = max(len("check"), *(len(c.check) for c in checks))
+    w2 = max(len("subject"), *(len(c.subject) for c in checks))
     lines = [f"{'check':<{w1}}  {'subject':<{w2}}  go?    detail"]
     for c in checks:
         lines.append(f"{c.check:<{w1}}  {c.subject:<{w2}}  {'GO   ' if c.ok else 'NO-GO'}  {c.detail}")
-    lines.append("PREFLIGHT: GO" if go(checks) else "PREFLIGHT: NO-GO")
+    lines.append(f"{title}: GO" if go(checks) else f"{title}: NO-GO")
     return "\n".join(lines)
 
 
@@ -154,11 +154,22 @@ def static_checks(cfg: ExperimentConfig, locks: IdLocks | None) -> list[Check]:
     return checks
 
 
-def live_checks(runner: Any, window_s: float, min_rate_hz: float, max_jump_m: float, max_age_s: float) -> list[Check]:
-    """Watch the open mocap source and transports for ``window_s`` seconds of the run's clock."""
+def live_checks(
+    runner: Any,
+    window_s: float,
+    min_rate_hz: float,
+    max_jump_m: float,
+    max_age_s: float,
+    vehicles: Sequence[str] | None = None,
+) -> list[Check]:
+    """Watch the open mocap source (``runner.mocap``; None: no mocap rows) and transports
+    (``runner.transports``) for ``window_s`` seconds of ``runner.clock``; ``vehicles``: only these
+    vehicles' rigid bodies (default: every enabled vehicle's)."""
     cfg: ExperimentConfig = runner.cfg
     clock = runner.clock
-    bodies = {v.name: v.rigid_body_id for v in cfg.vehicles if v.enabled}
+    bodies = {v.name: v.rigid_body_id for v in cfg.vehicles if v.enabled and (vehicles is None or v.name in vehicles)}
+    if runner.mocap is None:
+        bodies = {}
     count = dict.fromkeys(bodies.values(), 0)
     last_pos: dict[int, tuple[float, float, float]] = {}
     last_t: dict[int, float] = {}
@@ -166,7 +177,7 @@ def live_checks(runner: Any, window_s: float, min_rate_hz: float, max_jump_m: fl
     watches = {name: LinkWatch() for name in runner.transports}
     t0 = clock.now()
     while clock.now() - t0 < window_s:
-        frame = runner.mocap.latest()
+        frame = runner.mocap.latest() if runner.mocap is not None else None
         if frame is not None:
             for b in frame.bodies:
                 if b.body_id not in count or not b.tracking_valid:

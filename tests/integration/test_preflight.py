@@ -48,7 +48,7 @@ def refused(tmp_path: Path, gs_overrides: list[str], fleet_overrides: list[str] 
 @pytest.mark.network
 def test_missing_rigid_body_is_a_no_go(tmp_path: Path) -> None:
     text = refused(tmp_path, ["vehicles.f1.rigid_body_id=9"], fleet_overrides=[])
-    assert "mocap   f1      NO-GO  rigid body 9 not seen" in text
+    assert "mocap   f1       NO-GO  rigid body 9 not seen" in text
 
 
 @pytest.mark.slow
@@ -56,7 +56,7 @@ def test_missing_rigid_body_is_a_no_go(tmp_path: Path) -> None:
 def test_dead_link_is_a_no_go(tmp_path: Path) -> None:
     dead = "vehicles.f2.transport=zenoh://127.0.0.1:7671?mode=peer&prefix=ftcc&listen=tcp/127.0.0.1:7671"
     text = refused(tmp_path, [dead], fleet_overrides=[])
-    assert "link    f2      NO-GO  zenoh: nothing heard" in text
+    assert "link    f2       NO-GO  zenoh: nothing heard" in text  # the header widens the subject column
 
 
 @pytest.mark.slow

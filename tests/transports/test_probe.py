@@ -1,5 +1,5 @@
-"""``ground-station probe``: an experiment's links opened and watched, nothing armed, no setpoint sent,
-and for a silent link the reason in the operator's terms."""
+"""``ground-station probe``: an experiment's mocap and links opened and watched, nothing armed, no
+setpoint sent, and for a silent link the reason in the operator's terms."""
 
 from __future__ import annotations
 
@@ -70,6 +70,16 @@ def _args(urls: dict[str, str], *extra: str) -> list[str]:
     return ["probe", str(EXP), "--seconds", "1.5", *sets, *extra]
 
 
+def _line(table: str, subject: str) -> str:
+    """The row of ``subject`` in a probe table (columns: check, subject, go?, detail)."""
+    (row,) = [x for x in table.splitlines() if x.split()[1:2] == [subject]]
+    return row
+
+
+def _rows(out: str) -> dict[str, dict[str, Any]]:
+    return {r["subject"]: r for r in json.loads(out) if r["check"] == "link"}
+
+
 @pytest.mark.network
 def test_probe_says_which_links_work_and_why_the_others_do_not(
     urls: dict[str, str], capsys: pytest.CaptureFixture[str]
@@ -79,14 +89,15 @@ def test_probe_says_which_links_work_and_why_the_others_do_not(
         fleet.add("f1", urls["f1"], "ugv", 1, "noise")  # a serial line at the wrong speed: bytes, no packet
         # f2 answers as system 7 where the config says 3
         fleet.add("f2", urls["f2"].replace("sysid=3", "sysid=7"), "ugv", 2)
-        rc = main(_args(urls, "--json"))
-    rows = {r["vehicle"]: r for r in json.loads(capsys.readouterr().out)}
+        rc = main(_args(urls, "--json", "--no-mocap"))
+    rows = _rows(capsys.readouterr().out)
     assert rc == 1
     assert rows["leader"]["ok"] and rows["leader"]["detail"].startswith("mavlink+tcp: heard (")
     assert "signed" in rows["leader"]["detail"]
     assert not rows["f1"]["ok"] and "nothing heard in 1.5 s" in rows["f1"]["detail"]
     assert "bytes of noise (a wrong baud rate" in rows["f1"]["detail"]
     assert not rows["f2"]["ok"] and "packet from sysid 7, expected 3 (check the URL's sysid=)" in rows["f2"]["detail"]
+    assert rows["f2"]["stats"]["decode_errors"] > 0 and rows["leader"]["stats"]["received"] > 0
     # nothing but heartbeats went to the vehicles: no setpoint, no arm request, no stop
     assert fleet.commands == []
 
@@ -97,12 +108,39 @@ def test_probe_of_working_links_exits_0_and_a_missing_vehicle_is_named(
 ) -> None:
     with Fleet() as fleet:
         fleet.add("leader", urls["leader"], "uav", 0)
-        rc = main(_args(urls, "--vehicle", "leader"))
-        assert rc == 0
-        assert capsys.readouterr().out.startswith("leader  ok    mavlink+tcp: heard (")
-        # f1's serial device does not exist (nothing made it): a clear error, the others still probed
-        assert main(_args(urls, "--vehicle", "leader", "--vehicle", "f1")) == 1
+        rc = main(_args(urls, "--vehicle", "leader", "--no-mocap"))
         out = capsys.readouterr().out
-        assert "leader  ok" in out and "f1      FAIL  cannot open: mavlink[f1] serial" in out and "No such file" in out
+        assert rc == 0, out
+        assert _line(out, "leader").split()[2:5] == ["GO", "mavlink+tcp:", "heard"]
+        assert out.rstrip().endswith("PROBE: GO")
+        # f1's serial device does not exist (nothing made it): a clear error, the others still probed
+        assert main(_args(urls, "--vehicle", "leader", "--vehicle", "f1", "--no-mocap")) == 1
+        out = capsys.readouterr().out
+        assert _line(out, "leader").split()[2] == "GO"
+        assert _line(out, "f1").split()[2:6] == ["NO-GO", "cannot", "open:", "mavlink[f1]"] and "No such file" in out
+        assert out.rstrip().endswith("PROBE: NO-GO")
     assert main(_args(urls, "--vehicle", "nobody")) == 2
     assert "no enabled vehicle named nobody" in capsys.readouterr().err
+
+
+@pytest.mark.network
+def test_probe_watches_the_mocap_rigid_bodies_too(urls: dict[str, str], capsys: pytest.CaptureFixture[str]) -> None:
+    """Motive streams the leader's rigid body but not f1's: the leader's row gives its rate, f1's says
+    it is not seen."""
+    from sim_backends.natnet_server import NatNetServerEmulator, ServedBody
+
+    bodies = [ServedBody(1, "leader", (0.0, 0.0, 0.5))]
+    with (
+        NatNetServerEmulator("4.1", lambda t: bodies, multicast=False, rate_hz=120) as emu,
+        Fleet() as fleet,
+    ):
+        fleet.add("leader", urls["leader"], "uav", 0)
+        source = f"mocap.source=natnet://127.0.0.1:{emu.command_port}?mode=unicast&version=auto"
+        rc = main(_args(urls, "--vehicle", "leader", "--vehicle", "f1", "--json", "--set", source))
+    rows = {(r["check"], r["subject"]): r for r in json.loads(capsys.readouterr().out)}
+    assert rc == 1
+    assert rows[("mocap", "leader")]["ok"], rows
+    rate = float(rows[("mocap", "leader")]["detail"].split(" at ")[1].split(" Hz")[0])
+    assert 80 < rate < 140
+    assert not rows[("mocap", "f1")]["ok"] and rows[("mocap", "f1")]["detail"] == "rigid body 2 not seen"
+    assert ("mocap", "f2") not in rows  # only the vehicles asked for
