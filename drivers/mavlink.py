@@ -136,7 +136,7 @@ class MavlinkOptions:
 
     @property
     def stream(self) -> bool:
-        """A byte stream (tcp, serial), not datagrams."""
+        """A byte stream (tcp, tcpin, serial), not datagrams."""
         return self.mode in STREAM_MODES
 
     @property
