@@ -32,6 +32,7 @@ from ground_station.messages import (
     LinkCommand,
     LinkReport,
     MotorPwmCommand,
+    StopAck,
     StopCommand,
     StopReason,
     Telemetry,
@@ -51,6 +52,7 @@ EXTENDED_FLAG = 0x8000_0000
 ID_STOP = 0x080
 ID_ARM = 0x090
 ID_ARM_ACK = 0x0A0
+ID_STOP_ACK = 0x0B0
 ID_FAULT = 0x100
 ID_WHEEL = 0x200
 ID_PWM = 0x210
@@ -58,7 +60,7 @@ ID_TELEMETRY = 0x300
 ID_HEARTBEAT = 0x700
 ID_GS_HEARTBEAT = 0x710
 DOWNLINK_IDS = (ID_STOP, ID_ARM, ID_WHEEL, ID_PWM, ID_GS_HEARTBEAT)
-UPLINK_IDS = (ID_ARM_ACK, ID_FAULT, ID_TELEMETRY, ID_HEARTBEAT)
+UPLINK_IDS = (ID_ARM_ACK, ID_STOP_ACK, ID_FAULT, ID_TELEMETRY, ID_HEARTBEAT)
 
 
 _BLOB_HDR = struct.Struct("<d")
@@ -229,6 +231,8 @@ class CanCodec(Codec):
                     ID_ARM_ACK, {"Armed": int(msg.armed), "Accepted": int(msg.accepted), "Seq": msg.seq & 0xFF}
                 )
             ]
+        if isinstance(msg, StopAck):
+            return [self._encode(ID_STOP_ACK, {"Reason": STOP_REASONS.index(msg.reason), "Seq": msg.seq & 0xFF})]
         if isinstance(msg, FaultReport):
             n = len(msg.gamma)
             if not 1 <= n <= 4:
@@ -281,6 +285,11 @@ class CanCodec(Codec):
         fn = frame.function
         if fn == ID_ARM_ACK:
             return ArmAck(v, t_s, int(vals["Armed"]) == 1, int(vals["Accepted"]) == 1, int(vals["Seq"]))
+        if fn == ID_STOP_ACK:
+            r = int(vals["Reason"])
+            if not 0 <= r < len(STOP_REASONS):
+                raise DecodeError(f"can: FTCC_StopAck reason {r} is not 0..{len(STOP_REASONS) - 1}")
+            return StopAck(v, t_s, STOP_REASONS[r], int(vals["Seq"]))
         if fn == ID_FAULT:
             n = int(vals["Count"])
             if not 1 <= n <= 4:

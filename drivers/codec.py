@@ -21,6 +21,7 @@ from ground_station.messages import (
     LinkCommand,
     LinkReport,
     MotorPwmCommand,
+    StopAck,
     StopCommand,
     Telemetry,
     WheelSpeedCommand,
@@ -71,6 +72,7 @@ class Codec(ABC):
 #   type 17 Heartbeat    : (empty)
 #   type 18 Telemetry    : u8 n | n × (u8 len | name utf-8 | f64 value)
 #   type 19 ArmAck       : u8 armed | u8 accepted
+#   type 20 StopAck      : u8 reason index (of the stop obeyed)
 
 _HDR = struct.Struct("<2sBBId")
 _MAGIC = b"GS"
@@ -122,6 +124,8 @@ class WireCodec(Codec):
     def encode_report(self, msg: LinkReport) -> bytes:
         if isinstance(msg, ArmAck):
             return self._hdr(19, msg.seq, msg.t_s) + bytes([int(msg.armed), int(msg.accepted)])
+        if isinstance(msg, StopAck):
+            return self._hdr(20, msg.seq, msg.t_s) + bytes([STOP_REASONS.index(msg.reason)])
         if isinstance(msg, FaultReport):
             n = len(msg.gamma)
             return self._hdr(16, msg.seq, msg.t_s) + struct.pack(f"<B{n}f", n, *msg.gamma)
@@ -139,6 +143,8 @@ class WireCodec(Codec):
         v = self.ctx.vehicle
         if typ == 19 and len(body) == 2 and body[0] in (0, 1) and body[1] in (0, 1):
             return ArmAck(v, t_s, body[0] == 1, body[1] == 1, seq)
+        if typ == 20 and len(body) == 1 and body[0] < len(STOP_REASONS):
+            return StopAck(v, t_s, STOP_REASONS[body[0]], seq)
         if typ == 16 and body and len(body) == 1 + 4 * body[0]:
             n = body[0]
             return FaultReport(v, t_s, struct.unpack_from(f"<{n}f", body, 1), seq)

@@ -61,6 +61,7 @@ from ground_station.messages import (
     LinkReport,
     MotorPwmCommand,
     RigidBodyPose,
+    StopAck,
     StopCommand,
     StopReason,
     Telemetry,
@@ -317,6 +318,7 @@ class MavlinkCodec(Codec):
         self._named_gamma: dict[int, dict[int, float]] = {}  # time_boot_ms -> {index: gamma}
         # The arm request sent last (ground end) and not answered yet: COMMAND_ACK names the command only.
         self._arm_pending: bool | None = None
+        self._stop_sent: StopReason | None = None  # the reason of the last stop sent (ground end)
         self.skipped_names = 0
 
     # --------------------------------------------------------------------------- low level
@@ -352,10 +354,19 @@ class MavlinkCodec(Codec):
         """A COMMAND_ACK (ACCEPTED, or DENIED) from the vehicle to the ground station."""
         return self.pack_vehicle(self._ack_message(command, accepted))
 
-    def _ack_message(self, command: int, accepted: bool) -> Any:
+    def _ack_message(self, command: int, accepted: bool, result_param2: int = 0) -> Any:
         m = self.mod
         result = m.MAV_RESULT_ACCEPTED if accepted else m.MAV_RESULT_DENIED
-        return m.MAVLink_command_ack_message(command, result, 0, 0, self.gcs_sysid, GCS_COMPID)
+        return m.MAVLink_command_ack_message(command, result, 0, result_param2, self.gcs_sysid, GCS_COMPID)
+
+    def stop_command(self, reason: StopReason) -> int:
+        """The MAV_CMD a stop of ``reason`` is sent as (see :meth:`command_messages`)."""
+        m = self.mod
+        if reason == "estop":
+            return int(m.MAV_CMD_COMPONENT_ARM_DISARM)
+        if reason == "hold":
+            return int(m.MAV_CMD_DO_PAUSE_CONTINUE)
+        return int(m.MAV_CMD_NAV_LAND if self.kind == "uav" else m.MAV_CMD_COMPONENT_ARM_DISARM)
 
     def parse(self, data: bytes) -> ParsedDatagram:
         """Parse one datagram. Each datagram is framed on its own: a truncated packet never leaks
@@ -405,6 +416,7 @@ class MavlinkCodec(Codec):
                 )
             ]
         if isinstance(cmd, StopCommand):
+            self._stop_sent = cmd.reason
             reason = float(STOP_REASONS.index(cmd.reason))
             nan = math.nan
             conf = min(max(cmd.repeat, 0), 255)  # COMMAND_LONG.confirmation: 0 first, then each retransmission
@@ -594,6 +606,9 @@ class MavlinkCodec(Codec):
         m = self.mod
         if isinstance(msg, ArmAck):
             return [self._ack_message(m.MAV_CMD_COMPONENT_ARM_DISARM, msg.accepted)]
+        if isinstance(msg, StopAck):
+            # the stop's command, ACCEPTED; result_param2 = reason index + 1 (0: not given, as an autopilot acks)
+            return [self._ack_message(self.stop_command(msg.reason), True, STOP_REASONS.index(msg.reason) + 1)]
         if isinstance(msg, FaultReport):
             if self.fault_format == "named_value":
                 t_ms = max(0, round(msg.t_s * 1e3)) & 0xFFFFFFFF
@@ -668,15 +683,30 @@ class MavlinkCodec(Codec):
                 out.reports.append(Telemetry(v, 0.0, (("battery_v", msg.voltage_battery * 1e-3),)))
             elif typ == "COMMAND_ACK":
                 out.acks += 1
-                if msg.command == self.mod.MAV_CMD_COMPONENT_ARM_DISARM and self._arm_pending is not None:
-                    accepted = msg.result == self.mod.MAV_RESULT_ACCEPTED
-                    asked, self._arm_pending = self._arm_pending, None
-                    out.reports.append(ArmAck(v, 0.0, asked if accepted else not asked, accepted))
+                report = self._ack_report(msg)
+                if report is not None:
+                    out.reports.append(report)
             else:
                 out.ignored += 1
         if named:
             self._named_run(named, out)
         return out
+
+    def _ack_report(self, msg: Any) -> ArmAck | StopAck | None:
+        """What a COMMAND_ACK answers: the pending arm request (ArmAck), or a stop (StopAck: its
+        command ACCEPTED; the reason from result_param2 = index + 1, else the last stop sent)."""
+        m, v = self.mod, self.ctx.vehicle
+        rp2 = int(getattr(msg, "result_param2", 0) or 0)
+        stop_ids = (m.MAV_CMD_COMPONENT_ARM_DISARM, m.MAV_CMD_DO_PAUSE_CONTINUE, m.MAV_CMD_NAV_LAND)
+        given = 1 <= rp2 <= len(STOP_REASONS)
+        if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM and self._arm_pending is not None and not given:
+            accepted = msg.result == m.MAV_RESULT_ACCEPTED
+            asked, self._arm_pending = self._arm_pending, None
+            return ArmAck(v, 0.0, asked if accepted else not asked, accepted)
+        if msg.command in stop_ids and msg.result == m.MAV_RESULT_ACCEPTED:
+            reason: StopReason = STOP_REASONS[rp2 - 1] if given else (self._stop_sent or "exit")
+            return StopAck(v, 0.0, reason)
+        return None
 
     def _named_run(self, named: list[tuple[int, str, float]], out: Uplink) -> None:
         """One run of NAMED_VALUE_FLOATs (emptied): gamma parts towards a fault report, the rest one

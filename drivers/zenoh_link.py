@@ -8,6 +8,7 @@ Key expressions, per vehicle (``<prefix>`` defaults to ``ftcc``)::
     <prefix>/<vehicle>/telemetry  vehicle → ground   Telemetry (wire v1)
     <prefix>/<vehicle>/heartbeat  vehicle → ground   Heartbeat (wire v1)
     <prefix>/<vehicle>/armed      vehicle → ground   ArmAck, the answer to an ArmCommand (wire v1)
+    <prefix>/<vehicle>/stopped    vehicle → ground   StopAck, the confirmation of a stop (wire v1)
     <prefix>/<vehicle>/alive      liveliness token of the vehicle (presence)
     <prefix>/<vehicle>/gs         liveliness token of the ground station's link to that vehicle
 
@@ -46,6 +47,7 @@ from ground_station.messages import (
     LinkCommand,
     LinkReport,
     RigidBodyPose,
+    StopAck,
     StopCommand,
     Telemetry,
 )
@@ -63,6 +65,7 @@ REPORT_LEAVES: dict[str, type[LinkReport]] = {
     "telemetry": Telemetry,
     "heartbeat": Heartbeat,
     "armed": ArmAck,
+    "stopped": StopAck,
 }
 RING_CAPACITY = 1024
 _BLOCK = zenoh.CongestionControl.BLOCK

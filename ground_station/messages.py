@@ -149,7 +149,19 @@ class Telemetry:
     values: tuple[tuple[str, float], ...] = field(default_factory=tuple)
 
 
-VehicleMessage = FaultReport | Heartbeat | Telemetry
+@dataclass(frozen=True, slots=True)
+class StopAck:
+    """A vehicle's confirmation that it received a :class:`StopCommand` and obeys it (``reason``: the
+    stop's; ``seq``: the stop's repeat count or sequence where the protocol carries one). Handed to
+    the loop, which records which stops were confirmed (``stop_confirmed`` / ``stop_unconfirmed``)."""
+
+    vehicle: str
+    t_s: float
+    reason: StopReason = "exit"
+    seq: int = 0
+
+
+VehicleMessage = FaultReport | Heartbeat | Telemetry | StopAck
 
 
 @dataclass(frozen=True, slots=True)

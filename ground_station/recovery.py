@@ -90,6 +90,7 @@ def recover_results(run_dir: Path) -> dict[str, Any]:
         summary["sim_time_s"] = round(rec.ticks[-1][1], 4)  # the last tick replayed
         summary["wall_time_s"] = summary["realtime_factor"] = None
         summary["links"] = summary["mocap"] = None
+        summary["stops"] = None  # the exit path's stops and confirmations are not replayed (see the events)
         summary["loop"] = {
             "rate_hz": cfg.controller.rate_hz,
             "inner_rate_hz": cfg.inner_rate_hz,
@@ -109,7 +110,8 @@ def recover_results(run_dir: Path) -> dict[str, Any]:
             "commands_differing": {v: c["differing"] for v, c in check["vehicles"].items() if c["differing"]},
             "timing_rows": len(tick_ms),
             "events_from": "events.jsonl" if (run_dir / "events.jsonl").exists() else "log.mcap",
-            "lost": "link and mocap counters, wall time, loop timing after the last spilled block",
+            "lost": "link and mocap counters, stop counts (the events keep the confirmations), wall time, "
+            "loop timing after the last spilled block",
         }
         summary = _strict(summary)
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")

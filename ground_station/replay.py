@@ -49,6 +49,7 @@ from .messages import (
     MocapFrame,
     MotorPwmCommand,
     RigidBodyPose,
+    StopAck,
     StopCommand,
     Telemetry,
     VehicleMessage,
@@ -123,6 +124,8 @@ def _report(vehicle: str, d: dict[str, Any]) -> VehicleMessage:
         return FaultReport(vehicle, d["t_s"], tuple(d["gamma"]), d["seq"])
     if d["type"] == "heartbeat":
         return Heartbeat(vehicle, d["t_s"], d["seq"])
+    if d["type"] == "stop_ack":
+        return StopAck(vehicle, d["t_s"], d["reason"], d["seq"])
     return Telemetry(vehicle, d["t_s"], tuple((k, v) for k, v in d["values"]))
 
 

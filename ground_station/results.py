@@ -118,6 +118,9 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "gc": run.gc_watch.summary() if run.gc_watch is not None else None,
         },
         "links": {name: tr.stats.as_dict() for name, tr in run.transports.items()},
+        # per vehicle: stops sent (first sends, not repeats), confirmed by the vehicle (StopAck), reported
+        # unconfirmed when their repeats ended, and the slowest confirmation
+        "stops": run.stop_confirmations,
         "mocap": run.mocap.stats.as_dict(),
         "write_failures": run.write_failures,  # run files a background writer could not write
     }

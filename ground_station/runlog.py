@@ -122,11 +122,12 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "gs.Report": {
         "type": "object",
         "properties": {
-            "type": {"type": "string", "description": "fault, heartbeat or telemetry"},
+            "type": {"type": "string", "description": "fault, heartbeat, telemetry or stop_ack"},
             "t_s": {"type": "number"},
             "seq": {"type": "integer"},
             "gamma": {"type": "array", "description": "fault: loss of effectiveness per actuator"},
             "values": {"type": "array", "description": "telemetry: [name, value] pairs"},
+            "reason": {"type": "string", "description": "stop_ack: the reason of the stop confirmed"},
         },
     },
 }

@@ -59,6 +59,7 @@ from .messages import (
     Heartbeat,
     MocapFrame,
     MotorPwmCommand,
+    StopAck,
     StopCommand,
     StopReason,
     VehicleMessage,
@@ -317,6 +318,10 @@ class ExperimentRunner:
         self.stop_sent: dict[str, StopReason] = {}
         # vehicle → (the reason of its latest stop, control ticks it is still repeated for)
         self._stop_repeats: dict[str, tuple[StopReason, int]] = {}
+        # vehicle → (when its latest stop was sent, its reason, reported unconfirmed already) until the
+        # vehicle confirms it (StopAck); per vehicle: stops sent, confirmed, reported unconfirmed
+        self._stops_pending: dict[str, tuple[float, StopReason, bool]] = {}
+        self.stop_confirmations: dict[str, dict[str, Any]] = {}
         self.stop_repeat_ticks = math.ceil(cfg.safety.stop_repeat_s * cfg.controller.rate_hz - 1e-9)
         self._last_control_t: float | None = None  # real time: when the last control tick ran
         self.measured_dt = not self.lockstep  # real time: measured control periods (see begin_loop)
@@ -456,11 +461,43 @@ class ExperimentRunner:
 
     def _stop(self, name: str, now: float, reason: StopReason) -> None:
         """Send ``name`` a stop, and repeat it for the next ``safety.stop_repeat_s`` of control ticks
-        (:meth:`_repeat_stops`). A failed send is logged, never raised (the other stops must go)."""
+        (:meth:`_repeat_stops`). A failed send is logged, never raised (the other stops must go).
+        The vehicle's :class:`StopAck` confirms it (:meth:`_stop_confirmed`)."""
         self._send_stop(name, now, reason, 0)
         self.stop_sent.setdefault(name, reason)  # keep the first reason (e.g. "fault")
+        if not self.shadow:  # shadow: nothing was sent, nothing to confirm
+            self._stops_pending[name] = (now, reason, False)
+            c = self.stop_confirmations.setdefault(name, {"stops": 0, "confirmed": 0, "unconfirmed": 0})
+            c["stops"] += 1
         if self.stop_repeat_ticks:
             self._stop_repeats[name] = (reason, self.stop_repeat_ticks)
+        else:
+            self._stop_window_over(name, now)
+
+    def _stop_confirmed(self, ack: StopAck, now: float) -> None:
+        """A vehicle confirmed a stop: the first confirmation of the stop sent last counts (its repeats
+        are confirmed too; they change nothing)."""
+        pending = self._stops_pending.pop(ack.vehicle, None)
+        if pending is None:
+            return
+        sent, reason, late = pending
+        after = now - sent
+        c = self.stop_confirmations[ack.vehicle]
+        c["confirmed"] += 1
+        c["max_after_s"] = round(max(after, c.get("max_after_s", 0.0)), 6)
+        self.log.event(now, "stop_confirmed", ack.vehicle, reason=reason, after_s=round(after, 6), late=late)
+
+    def _stop_window_over(self, name: str, now: float) -> None:
+        """The stop's repeats are over: still unconfirmed, it is reported to the operator (level 4)."""
+        pending = self._stops_pending.get(name)
+        if pending is None or pending[2]:
+            return
+        sent, reason, _ = pending
+        self._stops_pending[name] = (sent, reason, True)
+        self.stop_confirmations[name]["unconfirmed"] += 1
+        log.warning("%s has not confirmed its stop (%s) %.2f s after it was sent: check the vehicle", name, reason,
+                    now - sent)  # fmt: skip
+        self.log.event(now, "stop_unconfirmed", name, level=4, reason=reason, since_s=round(now - sent, 6))
 
     def _repeat_stops(self, now: float) -> None:
         """Once a control tick: every stop sent in the last ``safety.stop_repeat_s`` is sent again (a
@@ -474,6 +511,8 @@ class ExperimentRunner:
             tr = self.transports.get(name)
             if tr is not None and tr.is_open:
                 self._send_stop(name, now, reason, self.stop_repeat_ticks - left + 1)
+            if left <= 1:
+                self._stop_window_over(name, now)
 
     def _send_stop(self, name: str, now: float, reason: StopReason, repeat: int) -> None:
         try:
@@ -493,10 +532,21 @@ class ExperimentRunner:
             while self._stop_repeats:
                 i += 1
                 self.clock.sleep_until(t0 + i * self.outer_dt)
+                self._drain_reports(self.clock.now(), supervise=False)  # the confirmations so far
                 self._repeat_stops(self.clock.now())
         except KeyboardInterrupt:
             log.error("stop repeats interrupted: %d vehicle(s) had repeats left", len(self._stop_repeats))
             self._stop_repeats.clear()
+
+    def _confirm_stops_at_exit(self) -> None:
+        """After the last stops have reached the vehicles: their confirmations are read; a stop still
+        unconfirmed is reported (``stop_unconfirmed``, level 4). Never raises (the shutdown goes on)."""
+        try:
+            self._drain_reports(self.clock.now(), supervise=False)
+        except Exception as exc:
+            log.error("reading the stop confirmations failed: %s", exc)
+        for name in list(self._stops_pending):
+            self._stop_window_over(name, self.clock.now())
 
     def _next_seq(self) -> int:
         self.seq += 1
@@ -1031,11 +1081,18 @@ class ExperimentRunner:
             self._drain_reports(now)
             self.clock.sleep_until(min(last, now + 0.01))
 
-    def _drain_reports(self, now: float) -> None:
+    def _drain_reports(self, now: float, supervise: bool = True) -> None:
+        """Every report received: logged (``/reports``), a stop confirmation taken, and (``supervise``)
+        handed to the supervisor. After the last tick ``supervise`` is False: its decisions ended with
+        the loop, and its counters with them."""
         for tr in self.transports.values():
+            if not tr.is_open:
+                continue
             for msg in tr.poll():
                 self._log(f"/reports/{msg.vehicle}", "gs.Report", now, report_payload(msg))
-                if self.coord.on_message(msg, now) == "link_restored":
+                if isinstance(msg, StopAck):
+                    self._stop_confirmed(msg, now)
+                if supervise and self.coord.on_message(msg, now) == "link_restored":
                     self.log.event(now, "link_restored", msg.vehicle, level=3)
 
     def run(self) -> dict[str, Any]:
@@ -1153,6 +1210,7 @@ class ExperimentRunner:
                 self.world.advance(1)  # the vehicles read their stop commands
             elif self.fleet:
                 self.clock.sleep_until(self.clock.now() + 0.2)  # let the stop commands arrive
+            self._confirm_stops_at_exit()
             if not self.lockstep and not self.shadow:
                 arm_vehicles(self, armed=False)  # after the landing and the stops
             for tr in self.transports.values():
@@ -1207,6 +1265,8 @@ def report_payload(msg: VehicleMessage) -> dict[str, Any]:
         return {"type": "fault", "t_s": msg.t_s, "gamma": list(msg.gamma), "seq": msg.seq}
     if isinstance(msg, Heartbeat):
         return {"type": "heartbeat", "t_s": msg.t_s, "seq": msg.seq}
+    if isinstance(msg, StopAck):
+        return {"type": "stop_ack", "t_s": msg.t_s, "reason": msg.reason, "seq": msg.seq}
     return {"type": "telemetry", "t_s": msg.t_s, "values": [list(kv) for kv in msg.values]}
 
 

@@ -66,7 +66,7 @@ from ground_station.messages import (
     LinkCommand,
     LinkReport,
     RigidBodyPose,
-    StopCommand,
+    StopAck,
     Telemetry,
 )
 
@@ -241,18 +241,6 @@ class MavlinkVehiclePort:
             if cmd.t_s == 0.0 and self.clock is not None:
                 cmd = replace(cmd, t_s=now)
             out.append(cmd)
-            if isinstance(cmd, StopCommand):
-                self._ack_stop(cmd)
-
-    def _ack_stop(self, cmd: StopCommand) -> None:
-        m = self.codec.mod
-        if cmd.reason == "estop" or (self.codec.kind == "ugv" and cmd.reason != "hold"):
-            command = m.MAV_CMD_COMPONENT_ARM_DISARM
-        elif cmd.reason == "hold":
-            command = m.MAV_CMD_DO_PAUSE_CONTINUE
-        else:
-            command = m.MAV_CMD_NAV_LAND
-        self._tx(self.codec.command_ack(command))
 
     def send(self, msg: LinkReport) -> None:
         packets = [self.codec.pack_vehicle(x) for x in self.codec.report_messages(msg)]
@@ -398,6 +386,7 @@ class ZenohVehiclePort:
                 Telemetry: s.declare_publisher(o.key(vehicle, "telemetry"), encoding=enc),
                 Heartbeat: s.declare_publisher(o.key(vehicle, "heartbeat"), encoding=enc),
                 ArmAck: s.declare_publisher(o.key(vehicle, "armed"), encoding=enc, congestion_control=block),
+                StopAck: s.declare_publisher(o.key(vehicle, "stopped"), encoding=enc, congestion_control=block),
             }
             self._entities.extend(self._pubs.values())
             self._cmd = s.declare_subscriber(o.key(vehicle, "cmd"), zenoh.handlers.RingChannel(RING_CAPACITY))

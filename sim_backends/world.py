@@ -36,6 +36,7 @@ from ground_station.messages import (
     MotorPwmCommand,
     Quat,
     RigidBodyPose,
+    StopAck,
     StopCommand,
     Vec3,
     WheelSpeedCommand,
@@ -226,6 +227,8 @@ class SimWorld:
                     ob.latched = ob.latched or cmd.reason in _LATCHING
                     ob.armed = ob.armed and cmd.reason != "estop"  # an e-stop is a forced disarm
                     self._apply_stop(s)
+                    assert port is not None
+                    port.send(StopAck(s.name, now, cmd.reason, cmd.seq))  # confirmed, as a vehicle should
                 elif ob.latched:
                     continue
                 elif not ob.armed:

@@ -48,6 +48,13 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path, capsys
         link = s["links"][name]
         assert link["sent"] > 100 and link["received"] > 5, (name, link)
         assert link["decode_errors"] == 0
+    # every stop was confirmed by its vehicle over its protocol (MAVLink COMMAND_ACK, CAN FTCC_StopAck,
+    # Zenoh <prefix>/<vehicle>/stopped): f2's removal and everyone's at the end
+    assert s["stops"]["f2"]["stops"] == 2 and s["stops"]["leader"]["stops"] == s["stops"]["f1"]["stops"] == 1
+    for name, c in s["stops"].items():
+        assert c["confirmed"] == c["stops"] and c["unconfirmed"] == 0, (name, c)
+        assert c["max_after_s"] < 0.1, (name, c)
+    assert not [e for e in s["events"] if e["type"] == "stop_unconfirmed"]
     # mocap came from real NatNet datagrams
     assert s["mocap"]["received"] > 1000 and s["mocap"]["decode_errors"] == 0
     # loop timing was measured, not assumed
@@ -138,7 +145,15 @@ def test_killing_a_vehicle_process_mid_run(tmp_path: Path) -> None:
     assert [e["group"] for e in exited] == ["f2"]
     # the logs are intact: the journal parses, the MCAP has its summary
     events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
-    assert "stop_all" in [e["type"] for e in events[-3:]]
+    tail = [e["type"] for e in events[-8:]]
+    assert "stop_all" in tail and tail[-2:] == ["disarmed", "fleet_exited"]
+    # the end's stops: the two running vehicles confirmed theirs, the killed one is reported
+    after = events[[e["type"] for e in events].index("stop_all") :]
+    assert sorted(e["vehicle"] for e in after if e["type"] == "stop_confirmed" and e["reason"] == "exit") == [
+        "f1",
+        "leader",
+    ]
+    assert [(e["vehicle"], e["level"]) for e in after if e["type"] == "stop_unconfirmed"] == [("f2", 4)]
     from mcap.reader import make_reader
 
     with open(tmp_path / "log.mcap", "rb") as fh:
@@ -349,6 +364,8 @@ def test_paper_case1_in_real_time_over_a_serial_line_and_tcp(tmp_path: Path) -> 
     assert s["uav"]["max_altitude_error_m_after_takeoff"] < 0.1  # it flew on the serial line's commands
     assert s["vehicles"]["leader"]["final_pose"]["z_m"] < 0.1
     assert not tty.exists() and not tty.is_symlink()  # the fleet removed its device link
+    # every stop confirmed over the serial line and the two TCP links
+    assert all(c["confirmed"] == c["stops"] > 0 and c["unconfirmed"] == 0 for c in s["stops"].values()), s["stops"]
     from mcap.reader import make_reader
 
     stops: dict[str, int] = {}

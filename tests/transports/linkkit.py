@@ -26,6 +26,7 @@ from ground_station.messages import (
     Heartbeat,
     LinkCommand,
     MotorPwmCommand,
+    StopAck,
     StopCommand,
     StopReason,
     Telemetry,
@@ -344,7 +345,9 @@ def sample_reports(kind: str) -> list[VehicleMessage]:
         FaultReport(VEHICLE, 2.5, gamma, 11),
         Heartbeat(VEHICLE, 2.5, 12),
         Telemetry(VEHICLE, 2.5, (("battery_v", 11.5),)),
+        StopAck(VEHICLE, 2.55, "fault", 7),
         FaultReport(VEHICLE, 2.6, tuple(0.5 for _ in range(n)), 13),
+        StopAck(VEHICLE, 2.65, "exit", 8),
     ]
 
 
@@ -374,6 +377,9 @@ def same_report(sent: VehicleMessage, got: VehicleMessage) -> bool:
         return len(got.gamma) == len(sent.gamma) and all(
             close(a, b, 3e-4) for a, b in zip(sent.gamma, got.gamma, strict=True)
         )
+    if isinstance(sent, StopAck):
+        assert isinstance(got, StopAck)
+        return got.reason == sent.reason  # the reason crosses every protocol (MAVLink: result_param2)
     if isinstance(sent, Telemetry):
         assert isinstance(got, Telemetry)
         return [k for k, _ in got.values] == [k for k, _ in sent.values] and all(

@@ -40,6 +40,7 @@ def test_dbc_defines_every_frame_and_cantools_accepts_it() -> None:
         "FTCC_Stop",
         "FTCC_Arm",
         "FTCC_ArmAck",
+        "FTCC_StopAck",
         "FTCC_FaultReport",
         "FTCC_WheelSetpoint",
         "FTCC_MotorPwm",

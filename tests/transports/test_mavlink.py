@@ -24,6 +24,7 @@ from ground_station.messages import (
     Heartbeat,
     MotorPwmCommand,
     RigidBodyPose,
+    StopAck,
     StopCommand,
     Telemetry,
     WheelSpeedCommand,
@@ -269,10 +270,12 @@ def test_tlog_records_every_packet_and_mavutil_reads_it(tmp_path: Path) -> None:
         for rep in (
             FaultReport(VEHICLE, 1.5, (0.0, 0.5, 0.0, 0.0), 3),
             Telemetry(VEHICLE, 1.5, (("battery_v", 11.1),)),
+            StopAck(VEHICLE, 1.5, "hold"),  # the vehicle confirms the handshake's stop and the exit stop
+            StopAck(VEHICLE, 1.5, "exit"),
         ):
             lk.vehicle.send(rep)
-        lk.wait_reports(2)
-        lk.settle(0.02)  # the stop's COMMAND_ACK
+        got = lk.wait_reports(4)
+        assert [r.reason for r in got if isinstance(r, StopAck)] == ["hold", "exit"]  # COMMAND_ACKs
     finally:
         lk.close()
     tlog = lk.run_dir / "mavlink.tlog"

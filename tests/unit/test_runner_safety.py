@@ -50,7 +50,13 @@ def test_every_vehicle_is_stopped_when_the_loop_fails(tmp_path: Path, monkeypatc
     assert abs(runner.world.ground.v_mps).max() == 0.0
     # and the run's records survived
     events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
-    assert [e["type"] for e in events][-2:] == ["error", "stop_all"]
+    types = [e["type"] for e in events]
+    i = types.index("error")
+    assert types[i : i + 2] == ["error", "stop_all"]
+    # then only the vehicles' confirmations of those stops, one each
+    assert types[i + 2 :] == ["stop_confirmed"] * 3
+    confirmed = sorted((e["vehicle"], e["reason"]) for e in events[i + 2 :])
+    assert confirmed == [("f1", "error"), ("f2", "error"), ("leader", "error")]
     assert json.loads((tmp_path / "summary.json").read_text())["vehicles"]["f1"]["status"] == "active"
 
 
