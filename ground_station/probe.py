@@ -6,7 +6,8 @@ armed and no setpoint is sent (only the transports' own heartbeats); for ``secon
 and the links are watched, and preflight's live checks (:func:`ground_station.preflight.live_checks`)
 give one row each: the rigid body's rate, steps and staleness; the link heard, signed, or why it is
 silent (:mod:`ground_station.linkcheck`). A source or link that cannot be opened is a row with its
-error; the others are still probed. A simulated source (``sim://``) has nothing to probe.
+error; the others are still probed. A simulated source (``sim://``) or link (``loopback://``) has
+nothing to probe.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ def probe(
     unknown = set(names) - {v.name for _, v in vehicles}
     if unknown:
         raise ValueError(f"no enabled vehicle named {', '.join(sorted(unknown))}")
-    failed: list[Check] = []
+    rows: list[Check] = []  # what is not watched: simulated, or could not be opened
     source: MocapSource | None = None
     links: dict[str, Transport] = {}
     try:
@@ -44,15 +45,18 @@ def probe(
                 source = make_mocap_source(cfg.mocap.source, DriverContext(clock=clock))
                 source.open()
             except (DriverError, DriverUrlError, OSError) as exc:
-                failed.append(Check("mocap", "source", False, f"cannot open {cfg.mocap.source}: {exc}"))
+                rows.append(Check("mocap", "source", False, f"cannot open {cfg.mocap.source}: {exc}"))
                 source = None
         for i, v in vehicles:
+            if DriverUrl.parse(v.transport).scheme == "loopback":
+                rows.append(Check("link", v.name, True, "loopback: simulated in the run's process, nothing to probe"))
+                continue
             try:
                 ctx = DriverContext(clock=clock, codec=CodecContext(v.name, v.kind, i))
                 tr = make_transport(v.transport, v.name, ctx)
                 tr.open()
             except (DriverError, DriverUrlError) as exc:
-                failed.append(Check("link", v.name, False, f"cannot open: {exc}"))
+                rows.append(Check("link", v.name, False, f"cannot open: {exc}"))
                 continue
             links[v.name] = tr
         pf = cfg.realtime.preflight
@@ -65,4 +69,4 @@ def probe(
             tr.close()
         if source is not None:
             source.close()
-    return failed + checks, links
+    return rows + checks, links

@@ -144,3 +144,11 @@ def test_probe_watches_the_mocap_rigid_bodies_too(urls: dict[str, str], capsys: 
     assert 80 < rate < 140
     assert not rows[("mocap", "f1")]["ok"] and rows[("mocap", "f1")]["detail"] == "rigid body 2 not seen"
     assert ("mocap", "f2") not in rows  # only the vehicles asked for
+
+
+def test_a_lockstep_experiment_has_nothing_to_probe(capsys: pytest.CaptureFixture[str]) -> None:
+    paper = EXP.parent / "paper_case1_severe.yaml"  # sim:// mocap, loopback:// links
+    assert main(["probe", str(paper), "--seconds", "0.1"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("loopback: simulated in the run's process, nothing to probe") == 3
+    assert "mocap " not in out and out.rstrip().endswith("PROBE: GO")
