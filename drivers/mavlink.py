@@ -60,6 +60,7 @@ from .base import DriverContext, DriverError, Liveness, Transport
 from .codec import CodecContext
 from .mavlink_codec import MavlinkCodec, SigningConfig, SigningTimestampStore, Uplink, load_key
 from .mavlink_stream import (
+    SIGNATURE_LEN,
     ByteLink,
     MavlinkFramer,
     SerialLink,
@@ -67,6 +68,7 @@ from .mavlink_stream import (
     TcpServerLink,
     baud_constant,
     dialect_crc_extra,
+    read_packets,
 )
 from .url import DriverUrl, DriverUrlError
 
@@ -76,6 +78,7 @@ _TS = struct.Struct(">Q")
 MAX_DATAGRAM = 65535
 MODES = ("udpout", "udpin", "tcp", "tcpin", "serial")
 STREAM_MODES = ("tcp", "tcpin", "serial")
+DEFAULT_BAUD = 57600  # a telemetry radio's usual rate
 
 
 # ------------------------------------------------------------------------------------------ tlog
@@ -129,7 +132,7 @@ class MavlinkOptions:
     lost_after: int
     heartbeat_s: float
     path: str = ""  # serial device
-    baud: int = 57600
+    baud: int = DEFAULT_BAUD
     reconnect_s: float = 1.0
     connect_timeout_s: float = 2.0
     rtscts: bool = False
@@ -148,7 +151,7 @@ class MavlinkOptions:
         mode = url.scheme.partition("+")[2]
         if mode not in MODES:
             raise DriverUrlError(f"{url.raw!r}: MAVLink transport is one of {', '.join('mavlink+' + m for m in MODES)}")
-        baud = url.param_int("baud", 57600)
+        baud = url.param_int("baud", DEFAULT_BAUD)
         if mode == "serial":
             if url.host or not url.path or url.path == "/":
                 raise DriverUrlError(f"{url.raw!r}: a serial URL names a device: mavlink+serial:///dev/ttyUSB0?baud=57600")
@@ -245,7 +248,7 @@ def serial_load(raw_url: str, kind: str, index: int, command_rate_hz: float, pos
     # the key itself is not needed for sizes (nor read here: it may be made after the config is checked)
     o = MavlinkOptions.from_url(replace(url, query=tuple(q for q in url.query if q[0] not in key_params)), index)
     codec = o.make_codec(CodecContext("budget", kind, index))
-    sig = 13 if signed else 0
+    sig = SIGNATURE_LEN if signed else 0
     if kind == "uav":
         cmd: LinkCommand = MotorPwmCommand("budget", 1.0, (0.01, 0.02, 0.03, 0.04))
     else:
@@ -453,17 +456,10 @@ class MavlinkTransport(Transport):
         return out
 
     def _read_stream(self, link: ByteLink, now: float) -> list[LinkReport]:
-        framer = self._framer
-        assert framer is not None
-        data = link.read()
+        assert self._framer is not None
+        packets, errors = read_packets(link, self._framer)
         if link.connected != self._stream_up:
             self._stream_changed(link, now)
-        if link.new_stream:  # (re)connected: a packet cut by the loss will never be completed
-            link.new_stream = False
-            framer.reset()
-        if not data:
-            return []
-        packets, errors = framer.feed(data)
         if errors:
             self._count_errors(errors)
         return self._handle_uplink(self.codec.decode_uplink(b"".join(packets)), now) if packets else []

@@ -418,41 +418,11 @@ class MavlinkCodec(Codec):
         if isinstance(cmd, StopCommand):
             self._stop_sent = cmd.reason
             reason = float(STOP_REASONS.index(cmd.reason))
-            nan = math.nan
             conf = min(max(cmd.repeat, 0), 255)  # COMMAND_LONG.confirmation: 0 first, then each retransmission
-            if cmd.reason == "estop":
-                return [
-                    m.MAVLink_command_long_message(
-                        tgt,
-                        comp,
-                        m.MAV_CMD_COMPONENT_ARM_DISARM,
-                        conf,
-                        0.0,
-                        FORCE_DISARM_MAGIC,
-                        reason,
-                        0,
-                        0,
-                        0,
-                        0,
-                    )
-                ]
-            if cmd.reason == "hold":
-                return [
-                    m.MAVLink_command_long_message(
-                        tgt, comp, m.MAV_CMD_DO_PAUSE_CONTINUE, conf, 0, 0, reason, 0, 0, 0, 0
-                    )
-                ]
-            if self.kind == "uav":
-                return [
-                    m.MAVLink_command_long_message(
-                        tgt, comp, m.MAV_CMD_NAV_LAND, conf, 0, 0, reason, nan, nan, nan, nan
-                    )
-                ]
-            return [
-                m.MAVLink_command_long_message(
-                    tgt, comp, m.MAV_CMD_COMPONENT_ARM_DISARM, conf, 0, 0, reason, 0, 0, 0, 0
-                )
-            ]
+            command = self.stop_command(cmd.reason)
+            force = FORCE_DISARM_MAGIC if cmd.reason == "estop" else 0.0  # a forced disarm: motors off now
+            tail = 4 * [math.nan] if command == m.MAV_CMD_NAV_LAND else 4 * [0.0]  # NaN: land where it is
+            return [m.MAVLink_command_long_message(tgt, comp, command, conf, 0.0, force, reason, *tail)]
         if isinstance(cmd, MotorPwmCommand):
             if self.kind != "uav":
                 raise ValueError(f"{self.ctx.vehicle}: MotorPwmCommand for a {self.kind}")
@@ -696,7 +666,7 @@ class MavlinkCodec(Codec):
         """What a COMMAND_ACK answers: the pending arm request (ArmAck), or a stop (StopAck: its
         command ACCEPTED; the reason from result_param2 = index + 1, else the last stop sent)."""
         m, v = self.mod, self.ctx.vehicle
-        rp2 = int(getattr(msg, "result_param2", 0) or 0)
+        rp2 = int(msg.result_param2)
         stop_ids = (m.MAV_CMD_COMPONENT_ARM_DISARM, m.MAV_CMD_DO_PAUSE_CONTINUE, m.MAV_CMD_NAV_LAND)
         given = 1 <= rp2 <= len(STOP_REASONS)
         if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM and self._arm_pending is not None and not given:

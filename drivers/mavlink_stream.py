@@ -51,7 +51,8 @@ STX_V2 = 0xFD
 STX_V1 = 0xFE
 _V2_HEADER = 10
 _V1_HEADER = 6
-_SIGNATURE = 13
+SIGNATURE_LEN = 13
+"""Bytes a MAVLink 2 signature adds to a packet (link id, timestamp, signature)."""
 _IFLAG_SIGNED = 0x01
 READ_CHUNK = 65536
 MAX_READ_PER_POLL = 65536
@@ -113,7 +114,7 @@ class MavlinkFramer:
             if b == STX_V2:
                 if n - pos < 3:
                     break
-                length = _V2_HEADER + buf[pos + 1] + 2 + (_SIGNATURE if buf[pos + 2] & _IFLAG_SIGNED else 0)
+                length = _V2_HEADER + buf[pos + 1] + 2 + (SIGNATURE_LEN if buf[pos + 2] & _IFLAG_SIGNED else 0)
                 if buf[pos + 2] & ~_IFLAG_SIGNED:
                     skipped += 1  # unknown incompatibility flags: not a packet we can read
                     pos += 1
@@ -132,16 +133,19 @@ class MavlinkFramer:
                 pos += 1
                 continue
             if skipped:
-                errors.append(f"mavlink: {skipped} bytes skipped to find the next packet (noise or a cut packet)")
-                self.skipped_bytes += skipped
+                errors.append(self._skipped(skipped))
                 skipped = 0
             packets.append(frame)
             pos += length
         if skipped:
-            errors.append(f"mavlink: {skipped} bytes skipped to find the next packet (noise or a cut packet)")
-            self.skipped_bytes += skipped
+            errors.append(self._skipped(skipped))
         del buf[:pos]
         return packets, errors
+
+    def _skipped(self, n: int) -> str:
+        """Count a run of ``n`` skipped bytes; its error text."""
+        self.skipped_bytes += n
+        return f"mavlink: {n} bytes skipped to find the next packet (noise or a cut packet)"
 
     def _crc_ok(self, frame: bytes, header: int, v2: bool) -> bool:
         msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16) if v2 else frame[5]
@@ -160,6 +164,16 @@ def _next_start(buf: bytearray, start: int) -> int:
     return a if b < 0 else min(a, b)
 
 
+def read_packets(link: ByteLink, framer: MavlinkFramer) -> tuple[list[bytes], list[str]]:
+    """What ``link`` has now, cut into packets by ``framer`` (and its errors); a partial packet from
+    before a (re)connection is dropped, its rest will never come. Both ends of a stream read so."""
+    data = link.read()
+    if link.new_stream:
+        link.new_stream = False
+        framer.reset()
+    return framer.feed(data) if data else ([], [])
+
+
 def dialect_crc_extra(mod: Any) -> dict[int, int]:
     """``msgid -> crc_extra`` of a pymavlink dialect module."""
     return {int(i): int(cls.crc_extra) for i, cls in mod.mavlink_map.items()}
@@ -171,7 +185,7 @@ def dialect_crc_extra(mod: Any) -> dict[int, int]:
 class ByteLink(ABC):
     """A non-blocking byte stream with a bounded queue of whole packets (see the module docstring).
 
-    Subclasses implement :meth:`_connect` (returns a file descriptor, or raises ``OSError``),
+    Subclasses implement :meth:`_connect` (connects, or raises ``OSError``), :meth:`_fileno`,
     :meth:`_recv`, :meth:`_send` and :meth:`_disconnect`.
     """
 
@@ -483,7 +497,8 @@ class TcpServerLink(_SocketLink):
             self._mark_up()
 
     def _connect(self) -> None:
-        raise OSError(errno.ENOTCONN, "waiting for the ground station to connect")
+        """Never called: a server's connections come from :meth:`service` (its :meth:`open` listens)."""
+        raise OSError(errno.ENOTCONN, "a server link waits for connections")
 
     def _disconnect(self) -> None:
         if self._sock is not None:

@@ -560,14 +560,20 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
     return out
 
 
+def command_rate_hz(cfg: ExperimentConfig, v: VehicleConfig) -> float:
+    """How often ``v`` gets a setpoint: the UAV inner rate for the leader, the control rate for a UGV."""
+    return cfg.inner_rate_hz if v.kind == "uav" else cfg.controller.rate_hz
+
+
 def serial_line_load(cfg: ExperimentConfig, i: int) -> float:
-    """The share of vehicle ``i``'s serial line (``mavlink+serial``) its traffic takes: setpoints at the
-    UAV inner rate or the control rate, forwarded poses, heartbeats (``drivers.mavlink.serial_load``)."""
+    """The share of vehicle ``i``'s serial line (``mavlink+serial``) its traffic takes: setpoints
+    (:func:`command_rate_hz`), forwarded poses (at the control rate), heartbeats
+    (``drivers.mavlink.serial_load``)."""
     from drivers.mavlink import serial_load
 
     v = cfg.vehicles[i]
-    rate = cfg.inner_rate_hz if v.kind == "uav" else cfg.controller.rate_hz
-    return serial_load(v.transport, v.kind, i, rate, cfg.controller.rate_hz if v.forward_mocap else 0.0)
+    poses_hz = cfg.controller.rate_hz if v.forward_mocap else 0.0
+    return serial_load(v.transport, v.kind, i, command_rate_hz(cfg, v), poses_hz)
 
 
 def _serial_budget(cfg: ExperimentConfig, i: int) -> list[tuple[str, str]]:
@@ -581,12 +587,11 @@ def _serial_budget(cfg: ExperimentConfig, i: int) -> list[tuple[str, str]]:
         return [(f"vehicles[{i}].transport", str(exc))]
     if load <= SERIAL_MAX_LOAD:
         return []
-    rate = cfg.inner_rate_hz if v.kind == "uav" else cfg.controller.rate_hz
     return [
         (
             f"vehicles[{i}].transport",
-            f"the serial line is too slow: {v.name}'s commands at {rate:g} Hz need {100 * load:.0f} % of it "
-            f"(at most {100 * SERIAL_MAX_LOAD:.0f} %); raise baud= or lower the rate",
+            f"the serial line is too slow: {v.name}'s commands at {command_rate_hz(cfg, v):g} Hz need "
+            f"{100 * load:.0f} % of it (at most {100 * SERIAL_MAX_LOAD:.0f} %); raise baud= or lower the rate",
         )
     ]
 

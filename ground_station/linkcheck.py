@@ -6,9 +6,7 @@ say why, and the detail says it in the operator's terms: not connected (and the 
 refused by their signature (a wrong or missing key), packets from another system id (a wrong
 ``sysid=``), bytes of noise with no packet on a serial line (a wrong baud rate), undecodable packets.
 
-``ground-station probe FILE`` opens the links of an experiment (no mocap, nothing armed, no setpoint
-sent: only the transports' own heartbeats), watches them for a few seconds and prints this verdict
-for each: the first thing to run when a vehicle, a radio or a cable is new.
+Preflight's link rows and ``ground-station probe`` (:mod:`ground_station.probe`) give this verdict.
 """
 
 from __future__ import annotations
@@ -17,9 +15,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from drivers.base import Transport
-from drivers.url import DriverUrl
 
-from .messages import FaultReport, Heartbeat, Telemetry, VehicleMessage
+from .messages import Heartbeat, VehicleMessage
 
 
 @dataclass
@@ -27,27 +24,16 @@ class LinkWatch:
     """What one link delivered while it was watched."""
 
     heartbeats: int = 0
-    faults: int = 0
-    telemetry: int = 0
-    other: int = 0
-    first_s: float | None = None  # when the first message came (the watch's clock)
+    reports: int = 0  # everything else (fault reports, telemetry, stop confirmations)
 
-    def add(self, msgs: Sequence[VehicleMessage], now_s: float) -> None:
-        for m in msgs:
-            if isinstance(m, Heartbeat):
-                self.heartbeats += 1
-            elif isinstance(m, FaultReport):
-                self.faults += 1
-            elif isinstance(m, Telemetry):
-                self.telemetry += 1
-            else:
-                self.other += 1
-        if msgs and self.first_s is None:
-            self.first_s = now_s
+    def add(self, msgs: Sequence[VehicleMessage]) -> None:
+        beats = sum(isinstance(m, Heartbeat) for m in msgs)
+        self.heartbeats += beats
+        self.reports += len(msgs) - beats
 
     @property
     def heard(self) -> bool:
-        return self.heartbeats + self.faults + self.telemetry + self.other > 0
+        return self.heartbeats + self.reports > 0
 
 
 def _why_not(tr: Transport) -> list[str]:
@@ -78,11 +64,10 @@ def verdict(tr: Transport, watch: LinkWatch, window_s: float, now_s: float) -> t
     alive = getattr(tr, "link_alive", None)
     ok = watch.heard and (alive is None or bool(alive(now_s)))
     if watch.heard:
-        detail = f"heard ({watch.heartbeats} heartbeats, {watch.faults + watch.telemetry + watch.other} reports)"
+        detail = f"heard ({watch.heartbeats} heartbeats, {watch.reports} reports)"
     else:
         detail = f"nothing heard in {window_s:.1f} s"
-    u = DriverUrl.parse(tr.url.raw)
-    if u.param("key_file") is not None or u.param("key") is not None:
+    if tr.url.param("key_file") is not None or tr.url.param("key") is not None:
         signed = bool(getattr(tr, "signed", False))
         detail += ", signed" if signed else ", NOT signed although a key is configured"
         ok = ok and signed

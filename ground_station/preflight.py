@@ -144,12 +144,12 @@ def static_checks(cfg: ExperimentConfig, locks: IdLocks | None) -> list[Check]:
             checks.append(
                 Check("limits", v.name, v.limits.wheel_speed_radps > 0, f"|wheel| ≤ {v.limits.wheel_speed_radps} rad/s")
             )
-    from drivers.mavlink import SERIAL_MAX_LOAD
+    from drivers.mavlink import DEFAULT_BAUD, SERIAL_MAX_LOAD
 
     for i, v in enumerate(cfg.vehicles):
         if v.enabled and v.transport.startswith("mavlink+serial:"):
             load = serial_line_load(cfg, i)  # the config was refused before if it cannot be computed
-            baud = DriverUrl.parse(v.transport).param_int("baud", 57600)
+            baud = DriverUrl.parse(v.transport).param_int("baud", DEFAULT_BAUD)
             checks.append(Check("line", v.name, load <= SERIAL_MAX_LOAD, f"serial at {baud} baud: {load:.0%} in use"))
     return checks
 
@@ -188,7 +188,7 @@ def live_checks(
                 last_pos[b.body_id] = b.pos_m
                 last_t[b.body_id] = clock.now()
         for name, tr in runner.transports.items():
-            watches[name].add(tr.poll(), clock.now())
+            watches[name].add(tr.poll())
         clock.sleep_until(clock.now() + 0.005)
     now = clock.now()
     elapsed = max(now - t0, 1e-9)

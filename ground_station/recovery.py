@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from .replay import ReplayError, compare, load_recording, replay_config, rerun
-from .results import _percentiles, _strict, build_summary, write_figures
+from .results import _percentiles, build_summary, write_outputs
 from .series import read_spill
 
 RECOVERED = "recovered"
@@ -71,7 +71,9 @@ def recover_results(run_dir: Path) -> dict[str, Any]:
         raise RecoveryError(str(exc)) from exc
     cfg = replay_config(rec)
     outputs = rec.config.get("outputs", {})
-    journal = read_journal(run_dir / "events.jsonl") or rec.events
+    journal = read_journal(run_dir / "events.jsonl")
+    events_from = "events.jsonl" if journal else "log.mcap"
+    journal = journal or rec.events
     with rerun(rec, cfg) as r:
         runner = r.runner
         runner.log.events[:] = journal  # the run's own events (its link losses, preflight, operator, ...)
@@ -109,17 +111,12 @@ def recover_results(run_dir: Path) -> dict[str, Any]:
             "replay_identical": check["identical"],
             "commands_differing": {v: c["differing"] for v, c in check["vehicles"].items() if c["differing"]},
             "timing_rows": len(tick_ms),
-            "events_from": "events.jsonl" if (run_dir / "events.jsonl").exists() else "log.mcap",
+            "events_from": events_from,
             "lost": "link and mocap counters, stop counts (the events keep the confirmations), wall time, "
             "loop timing after the last spilled block",
         }
-        summary = _strict(summary)
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-        if outputs.get("figures", True) and runner.series.t:
-            write_figures(runner, run_dir / "figures")
-        if outputs.get("report", True):
-            from .report import write_report
-
-            limits = {v.name: v.limits.wheel_speed_radps for v in cfg.vehicles if v.kind == "ugv"}
-            write_report(run_dir, summary, tick_ms.tolist(), lateness_ms.tolist() or None, wheel_limits_radps=limits)
+        tick_list, late_list = tick_ms.tolist(), lateness_ms.tolist()
+        summary = write_outputs(
+            runner, summary, run_dir, outputs.get("figures", True), outputs.get("report", True), tick_list, late_list
+        )
     return summary

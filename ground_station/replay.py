@@ -347,8 +347,7 @@ def replay(
     rec = load_recording(run)
     cfg = replay_config(rec, overrides)
     with rerun(rec, cfg, view, rate) as r:
-        report = compare(rec, r.transports, tolerance, max_diffs)
-        report["run"] = str(run)
+        report = {"run": str(run), **compare(rec, r.transports, tolerance, max_diffs)}
     if r.playback is not None:
         report["view"] = r.playback.finish()
     return report
@@ -358,7 +357,7 @@ def compare(
     rec: Recording, transports: dict[str, _RecordedTransport], tolerance: float = 0.0, max_diffs: int = 20
 ) -> dict[str, Any]:
     """The replay's commands against the recorded ones, vehicle by vehicle."""
-    report: dict[str, Any] = {"run": "", "ticks": len(rec.ticks), "tolerance": tolerance, "vehicles": {}}
+    report: dict[str, Any] = {"ticks": len(rec.ticks), "tolerance": tolerance, "vehicles": {}}
     if rec.log_end is not None and not rec.log_end.complete:
         report["log"] = rec.log_end.describe() + f"; its last tick dropped, {len(rec.ticks)} whole ticks replayed"
     diffs: list[dict[str, Any]] = []

@@ -196,16 +196,30 @@ def _recovery_time(
 
 
 def write_results(run: ExperimentRunner) -> dict[str, Any]:
-    summary = build_summary(run)
+    o = run.cfg.outputs
+    return write_outputs(run, build_summary(run), run.run_dir, o.figures, o.report, run.tick_ms, run.lateness_ms)
+
+
+def write_outputs(
+    run: ExperimentRunner,
+    summary: dict[str, Any],
+    out_dir: Path,
+    figures: bool,
+    report: bool,
+    tick_ms: Sequence[float],
+    lateness_ms: Sequence[float],
+) -> dict[str, Any]:
+    """Write ``summary`` (strict JSON: NaN as null) to ``out_dir/summary.json`` and, as asked, the
+    figures of ``run``'s series and ``report.html``; returns the summary as written."""
     summary = _strict(summary)
-    (run.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    if run.cfg.outputs.figures and run.series.t:
-        write_figures(run, run.run_dir / "figures")
-    if run.cfg.outputs.report:
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    if figures and run.series.t:
+        write_figures(run, out_dir / "figures")
+    if report:
         from .report import write_report
 
         limits = {v.name: v.limits.wheel_speed_radps for v in run.cfg.vehicles if v.kind == "ugv"}
-        write_report(run.run_dir, summary, run.tick_ms, run.lateness_ms or None, wheel_limits_radps=limits)
+        write_report(out_dir, summary, tick_ms, lateness_ms or None, wheel_limits_radps=limits)
     return summary
 
 

@@ -318,9 +318,10 @@ class ExperimentRunner:
         self.stop_sent: dict[str, StopReason] = {}
         # vehicle → (the reason of its latest stop, control ticks it is still repeated for)
         self._stop_repeats: dict[str, tuple[StopReason, int]] = {}
-        # vehicle → (when its latest stop was sent, its reason, reported unconfirmed already) until the
-        # vehicle confirms it (StopAck); per vehicle: stops sent, confirmed, reported unconfirmed
-        self._stops_pending: dict[str, tuple[float, StopReason, bool]] = {}
+        # vehicle → (when its latest stop was sent, its reason, control ticks it is still awaited for;
+        # 0: reported unconfirmed) until the vehicle confirms it (StopAck); per vehicle: stops sent,
+        # confirmed, reported unconfirmed
+        self._stops_pending: dict[str, tuple[float, StopReason, int]] = {}
         self.stop_confirmations: dict[str, dict[str, Any]] = {}
         self.stop_repeat_ticks = math.ceil(cfg.safety.stop_repeat_s * cfg.controller.rate_hz - 1e-9)
         self._last_control_t: float | None = None  # real time: when the last control tick ran
@@ -466,13 +467,12 @@ class ExperimentRunner:
         self._send_stop(name, now, reason, 0)
         self.stop_sent.setdefault(name, reason)  # keep the first reason (e.g. "fault")
         if not self.shadow:  # shadow: nothing was sent, nothing to confirm
-            self._stops_pending[name] = (now, reason, False)
+            # awaited for as many control ticks as it is repeated (at least one)
+            self._stops_pending[name] = (now, reason, max(self.stop_repeat_ticks, 1))
             c = self.stop_confirmations.setdefault(name, {"stops": 0, "confirmed": 0, "unconfirmed": 0})
             c["stops"] += 1
         if self.stop_repeat_ticks:
             self._stop_repeats[name] = (reason, self.stop_repeat_ticks)
-        else:
-            self._stop_window_over(name, now)
 
     def _stop_confirmed(self, ack: StopAck, now: float) -> None:
         """A vehicle confirmed a stop: the first confirmation of the stop sent last counts (its repeats
@@ -480,20 +480,31 @@ class ExperimentRunner:
         pending = self._stops_pending.pop(ack.vehicle, None)
         if pending is None:
             return
-        sent, reason, late = pending
+        sent, reason, ticks_left = pending
+        late = ticks_left == 0  # already reported unconfirmed
         after = now - sent
         c = self.stop_confirmations[ack.vehicle]
         c["confirmed"] += 1
         c["max_after_s"] = round(max(after, c.get("max_after_s", 0.0)), 6)
         self.log.event(now, "stop_confirmed", ack.vehicle, reason=reason, after_s=round(after, 6), late=late)
 
-    def _stop_window_over(self, name: str, now: float) -> None:
-        """The stop's repeats are over: still unconfirmed, it is reported to the operator (level 4)."""
+    def _await_confirmations(self, now: float) -> None:
+        """Once a control tick: a stop unconfirmed for as many control ticks as it is repeated is
+        reported (:meth:`_stop_unconfirmed`)."""
+        for name, (sent, reason, ticks_left) in list(self._stops_pending.items()):
+            if ticks_left > 1:
+                self._stops_pending[name] = (sent, reason, ticks_left - 1)
+            elif ticks_left == 1:
+                self._stop_unconfirmed(name, now)
+
+    def _stop_unconfirmed(self, name: str, now: float) -> None:
+        """A stop still unconfirmed: reported to the operator (level 4), once; it stays awaited (a late
+        confirmation is recorded, ``late``)."""
         pending = self._stops_pending.get(name)
-        if pending is None or pending[2]:
+        if pending is None or pending[2] == 0:
             return
         sent, reason, _ = pending
-        self._stops_pending[name] = (sent, reason, True)
+        self._stops_pending[name] = (sent, reason, 0)
         self.stop_confirmations[name]["unconfirmed"] += 1
         log.warning("%s has not confirmed its stop (%s) %.2f s after it was sent: check the vehicle", name, reason,
                     now - sent)  # fmt: skip
@@ -502,7 +513,7 @@ class ExperimentRunner:
     def _repeat_stops(self, now: float) -> None:
         """Once a control tick: every stop sent in the last ``safety.stop_repeat_s`` is sent again (a
         datagram or a frame can be lost; a vehicle latches a stop, so a repeat never changes one that
-        obeyed). Repeats that fail are logged, like the stop."""
+        obeyed). Repeats that fail are logged, like the stop. Then the confirmations still awaited."""
         for name, (reason, left) in list(self._stop_repeats.items()):
             if left <= 1:
                 del self._stop_repeats[name]
@@ -511,8 +522,7 @@ class ExperimentRunner:
             tr = self.transports.get(name)
             if tr is not None and tr.is_open:
                 self._send_stop(name, now, reason, self.stop_repeat_ticks - left + 1)
-            if left <= 1:
-                self._stop_window_over(name, now)
+        self._await_confirmations(now)
 
     def _send_stop(self, name: str, now: float, reason: StopReason, repeat: int) -> None:
         try:
@@ -546,7 +556,7 @@ class ExperimentRunner:
         except Exception as exc:
             log.error("reading the stop confirmations failed: %s", exc)
         for name in list(self._stops_pending):
-            self._stop_window_over(name, self.clock.now())
+            self._stop_unconfirmed(name, self.clock.now())
 
     def _next_seq(self) -> int:
         self.seq += 1

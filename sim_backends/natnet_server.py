@@ -912,9 +912,15 @@ class NatNetServerEmulator:
         return enc.unrecognized(self.app_name)
 
 
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago (for tests)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A port on 127.0.0.1 that was free a moment ago (UDP by default; TCP with ``SOCK_STREAM``), for
+    tests and benchmarks."""
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind((LOOPBACK, 0))
         port: int = s.getsockname()[1]
         return port
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago (for tests)."""
+    return free_port(socket.SOCK_DGRAM)

@@ -46,7 +46,15 @@ from drivers.codec import CodecContext, DecodeError, WireCodec
 from drivers.loopback import LoopbackMedium, LoopbackPort
 from drivers.mavlink import Liveness, MavlinkOptions
 from drivers.mavlink_codec import Downlink, SigningTimestampStore
-from drivers.mavlink_stream import ByteLink, MavlinkFramer, PtyLink, TcpClientLink, TcpServerLink, dialect_crc_extra
+from drivers.mavlink_stream import (
+    ByteLink,
+    MavlinkFramer,
+    PtyLink,
+    TcpClientLink,
+    TcpServerLink,
+    dialect_crc_extra,
+    read_packets,
+)
 from drivers.registry import make_codec
 from drivers.url import DriverUrl, DriverUrlError
 from drivers.zenoh_link import (
@@ -115,7 +123,8 @@ class LoopbackVehiclePort(LoopbackPort):
 
 
 class MavlinkVehiclePort:
-    """A simulated vehicle's MAVLink 2 UDP endpoint (signed when the URL names a key)."""
+    """A simulated vehicle's MAVLink 2 end: UDP, TCP (either side) or a serial line (a pseudo-terminal);
+    signed when the URL names a key."""
 
     def __init__(self, url: DriverUrl, vehicle: str, kind: str, index: int, clock: Clock | None = None) -> None:
         self.url = url
@@ -166,10 +175,6 @@ class MavlinkVehiclePort:
             raise DriverError(f"mavlink vehicle {vehicle}: cannot open {o.host}:{o.port}: {exc}") from exc
         self._sock = sock
 
-    @property
-    def is_open(self) -> bool:
-        return self._sock is not None or self._stream is not None
-
     def _tx(self, data: bytes) -> bool:
         if self._stream is not None:
             return self._stream.write([data])
@@ -195,17 +200,11 @@ class MavlinkVehiclePort:
         out: list[LinkCommand] = []
         now = _now(self.clock)
         if self._stream is not None:
-            link = self._stream
-            data = link.read()
-            if link.new_stream:
-                link.new_stream = False
-                self._framer.reset()
-            if data:
-                packets, errors = self._framer.feed(data)
-                if errors:
-                    self._count_errors(errors)
-                for p in packets:  # each packet on its own, as a datagram is (a bad one spoils no other)
-                    self._handle(self.codec.decode_downlink(p), now, out, None)
+            packets, errors = read_packets(self._stream, self._framer)
+            if errors:
+                self._count_errors(errors)
+            for p in packets:  # each packet on its own, as a datagram is (a bad one spoils no other)
+                self._handle(self.codec.decode_downlink(p), now, out, None)
         elif self._sock is not None:
             sock = self._sock
             for _ in range(MAX_PER_RECEIVE):

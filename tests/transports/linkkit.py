@@ -33,6 +33,7 @@ from ground_station.messages import (
     VehicleMessage,
     WheelSpeedCommand,
 )
+from sim_backends.natnet_server import free_port
 from sim_backends.socketcand_broker import SocketcandBroker
 from sim_backends.vehicle_links import VehiclePort, make_vehicle_port
 
@@ -87,14 +88,6 @@ def socket_fds() -> set[int]:
         except OSError:
             continue
     return out
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    """A port free on 127.0.0.1 right now (UDP by default; TCP with SOCK_STREAM)."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def wait_until(

@@ -73,3 +73,16 @@ def test_a_stop_the_vehicle_never_confirms_is_reported_when_its_repeats_end(tmp_
     assert summary["stops"]["f2"] == {"stops": 2, "confirmed": 0, "unconfirmed": 2}
     assert {e["vehicle"] for e in _events(summary, "stop_confirmed")} == {"leader", "f1"}
     assert len(withheld) == 1 + 13 + 1  # it did receive them all: the stop, its repeats, the end's
+
+
+def test_without_repeats_a_stop_is_awaited_one_control_period(tmp_path: Path) -> None:
+    cfg = load_config(EXP / "paper_case1_severe.yaml", [*SEVERE, "safety.stop_repeat_s=0"])
+    summary = ExperimentRunner(cfg, tmp_path / "a").run()
+    assert not _events(summary, "stop_unconfirmed")
+    assert summary["stops"]["f2"]["confirmed"] == 2
+    muted = ExperimentRunner(cfg, tmp_path / "b")
+    _mute_stop_acks(muted, "f2")
+    summary = muted.run()
+    t0 = _removal_time(summary, "f2")
+    fault = _events(summary, "stop_unconfirmed")[0]
+    assert fault["reason"] == "fault" and fault["t_s"] == round(t0 + 0.02, 6)  # at the next control tick

@@ -25,6 +25,7 @@ from drivers.codec import CodecContext
 from drivers.registry import make_transport
 from ground_station.clock import MonotonicClock
 from ground_station.messages import FaultReport, WheelSpeedCommand
+from sim_backends.natnet_server import free_port
 from sim_backends.vehicle_links import make_vehicle_port
 
 VEHICLE = "f1"
@@ -32,19 +33,12 @@ KEY = "00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff"
 TIMEOUT_S = 1.0
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 def carriers(tmp: Path) -> dict[str, str]:
     """Label -> the ground station's URL (fresh ports and device path)."""
     return {
-        "UDP": f"mavlink+udpout://127.0.0.1:{_free_port(socket.SOCK_DGRAM)}",
-        "UDP signed": f"mavlink+udpout://127.0.0.1:{_free_port(socket.SOCK_DGRAM)}?key={KEY}",
-        "TCP": f"mavlink+tcp://127.0.0.1:{_free_port(socket.SOCK_STREAM)}",
+        "UDP": f"mavlink+udpout://127.0.0.1:{free_port(socket.SOCK_DGRAM)}",
+        "UDP signed": f"mavlink+udpout://127.0.0.1:{free_port(socket.SOCK_DGRAM)}?key={KEY}",
+        "TCP": f"mavlink+tcp://127.0.0.1:{free_port(socket.SOCK_STREAM)}",
         "serial (pty)": f"mavlink+serial://{tmp / 'ttyBench'}?baud=921600",
     }
 
