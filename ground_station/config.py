@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
+import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -263,12 +264,25 @@ class FaultEvent(_Frozen):
     gamma: Annotated[list[Unit], Field(min_length=1)]
 
 
+class MiswiredWheels(_Frozen):
+    """From ``t_s`` on, the simulated robot's motors are wired wrong: ``swapped`` — the right wheel
+    runs the left command and the left wheel the right one (motors plugged into each other's driver);
+    ``reversed`` — both wheels turn the other way (motor polarity, or a rigid body defined with the
+    robot turned around). Its actuators work, so its FDD reports nothing; a reversed robot drives away
+    from its slot. What a geofence is for."""
+
+    vehicle: str
+    t_s: NonNeg = 0.0
+    kind: Literal["swapped", "reversed"] = "reversed"
+
+
 class SimulationConfig(_Frozen):
     physics_rate_hz: PosF = 1000.0
     mocap: MocapSimConfig = MocapSimConfig()
     fdd: FddSimConfig = FddSimConfig()
     faults: list[FaultEvent] = Field(default_factory=list)
     link_outages: list[Outage] = Field(default_factory=list)
+    miswired: list[MiswiredWheels] = Field(default_factory=list)
     watchdog_s: PosF = 0.5
 
 
@@ -311,6 +325,8 @@ class PreflightConfig(_Frozen):
     min_mocap_rate_hz: PosF = 80.0
     max_jump_m: PosF = 0.1
     max_age_s: PosF = 0.2
+    max_start_offset_m: PosF = 0.3
+    """Each vehicle must stand within this distance (on the ground) of its ``initial_pose``."""
 
 
 class SchedulingConfig(_Frozen):
@@ -366,8 +382,32 @@ class RealtimeConfig(_Frozen):
     pose_feed_port: Annotated[int, Field(ge=1024, le=65535)] = 15520
 
 
+class GeofenceConfig(_Frozen):
+    """The lab's flight and driving volume (:mod:`ground_station.geofence`): a vehicle whose tracked
+    position leaves it is stopped (a ground robot, removed from the formation) or landed (the
+    leader); the followers' references are held ``margin_m`` inside it, and a config whose leader path,
+    take-off height or formation slots leave that inner box is refused."""
+
+    x_m: tuple[Pos, Pos]
+    """[min, max] along the mocap's x axis [m]."""
+    y_m: tuple[Pos, Pos]
+    """[min, max] along the mocap's y axis [m]."""
+    z_max_m: PosF
+    """Ceiling for the UAV [m]."""
+    margin_m: NonNeg = 0.2
+    """The soft layer: references are held this far inside; leader path and slots must keep it."""
+
+    @model_validator(mode="after")
+    def _box(self) -> GeofenceConfig:
+        from .geofence import Geofence
+
+        Geofence.from_config(self)  # raises ValueError naming the bound
+        return self
+
+
 class SafetyConfig(_Frozen):
-    """What the loop does to make sure a stop arrives, and when the run's record cannot be kept."""
+    """What the loop does to make sure a stop arrives, and when the run's record cannot be kept;
+    the geofence."""
 
     stop_repeat_s: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] = 0.25
     """A stop command is sent again at every control tick for this long after the first (a datagram
@@ -380,6 +420,8 @@ class SafetyConfig(_Frozen):
     stops every vehicle (the UAV lands) and ends the run at the next control tick, since its record is
     incomplete from then on; ``continue`` flies on with a level-4 event (once a file) and the failure
     in ``summary.json``. In lockstep a failed write raises in the loop (the error path: all stopped)."""
+    geofence: GeofenceConfig | None = None
+    """None: no fence (a simulation); a lab's config should always have one."""
 
 
 class OutputsConfig(_Frozen):
@@ -691,6 +733,11 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         for i, o in enumerate(outs):
             if o.vehicle not in names:
                 issues.append((f"{where}[{i}].vehicle", f"no vehicle named {o.vehicle!r}"))
+    for i, mw in enumerate(s.miswired):
+        if mw.vehicle not in names:
+            issues.append((f"simulation.miswired[{i}].vehicle", f"no vehicle named {mw.vehicle!r}"))
+        elif cfg.vehicles[names[mw.vehicle]].kind != "ugv":
+            issues.append((f"simulation.miswired[{i}].vehicle", f"{mw.vehicle!r} is not a ground robot"))
     for i, fe in enumerate(s.faults):
         if fe.vehicle not in names:
             issues.append((f"simulation.faults[{i}].vehicle", f"no vehicle named {fe.vehicle!r}"))
@@ -726,6 +773,51 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             )
         except (ValueError, KeyError) as exc:
             issues.append(("controller.uav", str(exc)))
+        issues += _geofence_issues(cfg)
+    return issues
+
+
+def _geofence_issues(cfg: ExperimentConfig) -> list[tuple[str, str]]:
+    """What the geofence refuses before a run: a vehicle that starts outside it, a take-off above its
+    ceiling less the margin, a leader path or a formation slot (of the followers' formation or of any
+    shape in ``formation.shapes``, at the trajectory's heading) outside the soft box (the box less
+    ``margin_m``, where the followers' references are held). The path is sampled every 2 cm."""
+    fc = cfg.safety.geofence
+    if fc is None:
+        return []
+    from .geofence import Geofence
+    from .trajectory import LeaderTrajectory
+
+    fence = Geofence.from_config(fc)
+    where = f"safety.geofence ({fence.describe()}, margin {fence.margin_m:g} m)"
+    issues: list[tuple[str, str]] = []
+    for i, v in enumerate(cfg.vehicles):
+        if v.enabled and (why := fence.breach(v.initial_pose.x_m, v.initial_pose.y_m)) is not None:
+            issues.append((f"vehicles[{i}].initial_pose", f"{v.name!r} starts outside {where}: {why}"))
+    h = cfg.trajectory.takeoff_height_m
+    if h > fence.z_max_m - fence.margin_m:
+        issues.append(("trajectory.takeoff_height_m", f"{h:g} m is above the ceiling of {where} less its margin"))
+    lead = cfg.leader
+    traj = LeaderTrajectory(cfg.trajectory, (lead.initial_pose.x_m, lead.initial_pose.y_m))
+    along = np.linspace(0.0, traj.length_m, max(2, math.ceil(traj.length_m / 0.02) + 1))
+    path = np.array([traj.at_distance(d) for d in along])
+    for d, (x, y) in zip(along, path, strict=True):
+        if (why := fence.breach(float(x), float(y), inset_m=fence.margin_m)) is not None:
+            issues.append(("trajectory.path", f"the leader's path leaves {where} {d:.2f} m along it: {why}"))
+            break
+    slots = [(f"formation.followers.{name}", s) for name, s in cfg.formation.followers.items()]
+    for k, shape in cfg.formation.shapes.items():
+        slots += [(f"formation.shapes.{k}[{j}]", s) for j, s in enumerate(shape)]
+    yaw = math.radians(cfg.trajectory.yaw_deg)
+    for key, slot in slots:
+        ang = yaw + math.radians(slot.angle_deg)
+        pts = path + slot.distance_m * np.array([math.cos(ang), math.sin(ang)])
+        for x, y in pts:
+            if (why := fence.breach(float(x), float(y), inset_m=fence.margin_m)) is not None:
+                issues.append(
+                    (key, f"this slot leaves {where} as the leader flies its path (at ({x:.2f}, {y:.2f}) m: {why})")
+                )
+                break
     return issues
 
 

@@ -208,7 +208,42 @@ def live_checks(
             checks.append(
                 Check("mocap", name, True, f"rigid body {body} at {rate:.0f} Hz, max step {jump[body] * 1e3:.1f} mm")
             )
+    checks += place_checks(cfg, {name: last_pos[b] for name, b in bodies.items() if b in last_pos})
     for name, tr in runner.transports.items():
         ok, detail = verdict(tr, watches[name], window_s, now)
         checks.append(Check("link", name, ok, detail))
+    return checks
+
+
+def place_checks(cfg: ExperimentConfig, seen_m: dict[str, tuple[float, float, float]]) -> list[Check]:
+    """Where the vehicles seen by the mocap stand: each within ``realtime.preflight.max_start_offset_m``
+    (on the ground) of its configured ``initial_pose`` — the leader's path and the formation start
+    from there, so a robot put down elsewhere would be driven across the lab at the start — and inside
+    the geofence (``safety.geofence``), where one is configured."""
+    from .geofence import Geofence
+
+    tol = cfg.realtime.preflight.max_start_offset_m
+    fence = Geofence.from_config(cfg.safety.geofence) if cfg.safety.geofence is not None else None
+    checks: list[Check] = []
+    for v in cfg.vehicles:
+        if v.name not in seen_m:
+            continue
+        x, y, z = seen_m[v.name]
+        ip = v.initial_pose
+        off = math.hypot(x - ip.x_m, y - ip.y_m)
+        checks.append(
+            Check(
+                "start",
+                v.name,
+                off <= tol,
+                f"{off:.2f} m from its initial_pose ({ip.x_m:g}, {ip.y_m:g}) m"
+                + ("" if off <= tol else f" (> {tol:g} m): put it there or correct initial_pose"),
+            )
+        )
+        if fence is not None:
+            why = fence.breach(x, y, z)
+            where = f"at ({x:.2f}, {y:.2f}, {z:.2f}) m"
+            checks.append(
+                Check("fence", v.name, why is None, f"{where}, inside" if why is None else f"{where}, outside: {why}")
+            )
     return checks

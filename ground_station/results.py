@@ -123,6 +123,10 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
         "stops": run.stop_confirmations,
         "mocap": run.mocap.stats.as_dict(),
         "write_failures": run.write_failures,  # run files a background writer could not write
+        # the box, who left it (when, across which bound), whose reference was held at its margin (how often)
+        "geofence": None
+        if (g := cfg.safety.geofence) is None
+        else {**g.model_dump(), "breaches": run.fence_breaches, "held": run.fence_holds},
     }
     return summary
 

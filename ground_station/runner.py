@@ -53,6 +53,7 @@ from .coordinator import TeamCoordinator
 from .estimation import PoseTracker
 from .ftcc import kernels as ftcc_kernels
 from .gc_pauses import GcWatch
+from .geofence import Geofence
 from .messages import (
     Command,
     FaultReport,
@@ -191,6 +192,7 @@ class ExperimentRunner:
         self.control: Any = None  # control_channel.ControlServer in real-time runs
         self.operator_queue: deque[Any] = deque()  # commands from the terminal's keys (thread-safe append)
         self.landing_since: float | None = None
+        self.landing_from_z: float | None = None  # the leader's altitude when its landing began [m]
         self.landing_reason: tuple[StopReason, str] = ("operator", "landed on operator request")
         self.locks: Any = None  # preflight.IdLocks held for the run
         self.preflight_started: float | None = None
@@ -282,6 +284,11 @@ class ExperimentRunner:
         self.active = self.coord.active_mask()
         self.leader_hold_xyz: tuple[float, float, float] | None = None
         self.aborted = False
+        gf = cfg.safety.geofence
+        self.fence = Geofence.from_config(gf) if gf is not None else None
+        self.fence_held: set[str] = set()  # followers whose reference is held at the fence's margin now
+        self.fence_breaches: list[dict[str, Any]] = []  # vehicle, t_s, bound: for summary.json
+        self.fence_holds: dict[str, int] = {}  # follower → times its reference began to be held
         self.ref = uavc.UavReference((0.0, 0.0, 0.0))
         self.trajectory = LeaderTrajectory(cfg.trajectory, (leader.initial_pose.x_m, leader.initial_pose.y_m))
         body_ids = [v.rigid_body_id for v in cfg.vehicles if v.enabled]
@@ -306,9 +313,7 @@ class ExperimentRunner:
         self._pending_record: tuple[Any, ...] | None = None
         self._commands_out: tuple[float, float] = (0.0, 0.0)  # (wall, clock) time the last command left
         self.lateness_ms = self.timing.column()  # real time: tick start − the time it was due
-        self.mocap_sync = (
-            not self.lockstep and cfg.realtime.tick_sync == "mocap" and type(self.mocap).pushes_frames
-        )
+        self.mocap_sync = not self.lockstep and cfg.realtime.tick_sync == "mocap" and type(self.mocap).pushes_frames
         self.e2e_ms = self.timing.column()  # real time: a mocap frame's arrival → the tick's commands out
         self.overruns = 0
         self.skipped_ticks = 0
@@ -584,9 +589,15 @@ class ExperimentRunner:
             dt = max(0.0, now - self._last_control_t)
         self._last_control_t = now
         self._repeat_stops(now)  # the stops of earlier control ticks (this one's are repeated from the next)
-        decisions = self.coord.control_tick(now, dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw))
+        outside = self._fence_breaches(now, lead, pos) if self.fence is not None else ()
+        decisions = self.coord.control_tick(
+            now, dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw), outside_fence=outside
+        )
         for d in decisions:
             self._apply_decision(d, now)
+        for name in outside:  # with the FTCC off nobody removes it: stopped here all the same
+            if name not in self.stop_sent:
+                self._stop(name, now, "geofence")
         self.active = self.coord.active_mask()
         self.slots = self.coord.slots_array()
 
@@ -595,9 +606,11 @@ class ExperimentRunner:
         ref = uavc.UavReference(r.pos_m, r.vel_mps, r.acc_mps2, r.yaw_rad)
         if self.landing_since is not None:
             # operator "land": descend at 0.3 m/s where the leader is, then stop everything and end
-            z = max(0.0, self.trajectory.cfg.takeoff_height_m - 0.3 * (now - self.landing_since))
             if self.leader_hold_xyz is None:
                 self.leader_hold_xyz = lead.pos_m
+            if self.landing_from_z is None:  # from where it is (during a take-off: below its height)
+                self.landing_from_z = min(float(lead.pos_m[2]), self.trajectory.cfg.takeoff_height_m)
+            z = max(0.0, self.landing_from_z - 0.3 * (now - self.landing_since))
             ref = uavc.UavReference((self.leader_hold_xyz[0], self.leader_hold_xyz[1], z), yaw_rad=r.yaw_rad)
             if z == 0.0 and lead.pos_m[2] < 0.05:
                 self._abort(now, *self.landing_reason)
@@ -627,6 +640,8 @@ class ExperimentRunner:
                 np.ascontiguousarray(self.slots), np.array(d_off, dtype=np.float64),  # writable copies: the
                 np.array(d_rate, dtype=np.float64), float(self.outer_dt), slot_pos, z_ref,  # offsets are frozen
             )  # fmt: skip
+            if self.fence is not None:
+                self._hold_at_fence(now, z_ref)
             out = ugvc.ugv_control_step(
                 self.mpc,
                 self.fl_state,
@@ -702,13 +717,52 @@ class ExperimentRunner:
                 slots[name] = (float(slot_pos[j, 0]), float(slot_pos[j, 1]))
         self.liveview.publish_tick(now, views, slots, ref.pos_m)
 
+    def _fence_breaches(self, now: float, lead: uavc.UavEstimate, pos: np.ndarray) -> list[str]:
+        """The geofence's hard box, once a control tick: the followers outside it (each reported
+        once, level 4; the caller has them removed and stopped), and the leader — outside it, it
+        lands where it is, then everything stops (as on the operator's ``land``)."""
+        fence = self.fence
+        assert fence is not None
+        x, y, z = lead.pos_m
+        why = fence.breach(x, y, z)
+        if why is not None and self.landing_since is None and not self.aborted:
+            self.log.event(now, "geofence_breach", self.leader_name, level=4, bound=why, x_m=x, y_m=y, z_m=z)
+            self.fence_breaches.append({"vehicle": self.leader_name, "t_s": round(now, 6), "bound": why})
+            self.landing_since = now
+            self.landing_reason = ("geofence", f"landed: left the geofence ({why})")
+        out = []
+        for j in np.flatnonzero(fence.outside(pos)).tolist():
+            name = self.fnames[j]
+            if name not in self.stop_sent and self.coord.status(name) != "removed":
+                px, py = float(pos[j, 0]), float(pos[j, 1])
+                bound = fence.breach(px, py)
+                self.log.event(now, "geofence_breach", name, level=4, bound=bound, x_m=px, y_m=py)
+                self.fence_breaches.append({"vehicle": name, "t_s": round(now, 6), "bound": bound})
+                out.append(name)
+        return out
+
+    def _hold_at_fence(self, now: float, z_ref: np.ndarray) -> None:
+        """Hold the followers' references inside the fence's soft box; an event when a follower's
+        reference starts or stops being held (its slot lies beyond the margin)."""
+        assert self.fence is not None
+        moved = self.fence.hold_inside(z_ref)
+        if not self.fence_held and not moved.any():
+            return
+        held = {self.fnames[j] for j in np.flatnonzero(moved).tolist() if self.active[j]}
+        for name in sorted(held - self.fence_held):
+            self.log.event(now, "geofence_hold", name, level=3, held=True)
+            self.fence_holds[name] = self.fence_holds.get(name, 0) + 1
+        for name in sorted(self.fence_held - held):
+            self.log.event(now, "geofence_hold", name, held=False)
+        self.fence_held = held
+
     def _apply_decision(self, d: Any, now: float) -> None:
         info = d.to_dict()
         for key in ("type", "t_s", "vehicle"):
             info.pop(key, None)
         level = 3 if d.decision in ("reassign", "degrade", "hold", "abort") else 2
         self.log.event(d.t_s, "decision", d.vehicle, level=level, **info)
-        reasons: dict[str, StopReason] = {"link_loss": "link_loss", "mocap_loss": "mocap_loss"}
+        reasons: dict[str, StopReason] = {"link_loss": "link_loss", "mocap_loss": "mocap_loss", "geofence": "geofence"}
         for name, cause in d.removed.items():
             if name not in self.stop_sent:
                 self._stop(name, now, reasons.get(cause, "fault"))

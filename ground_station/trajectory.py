@@ -167,6 +167,10 @@ class LeaderTrajectory:
         acc = h * (60 * x - 180 * x**2 + 120 * x**3) / (T * T)
         return pos, vel, acc
 
+    def at_distance(self, d: float) -> tuple[float, float]:
+        """The path's ground point ``d`` m along it (clamped to [0, length])."""
+        return self._planar(d)[0]
+
     def at(self, s: float) -> ReferenceSample:
         z, vz, az = self._altitude(s)
         d, sp, at = self._profile(s - self.cfg.path_start_s)

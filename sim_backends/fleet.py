@@ -83,6 +83,7 @@ def world_from_config(
         fdd=FddSimSpec(fdd.detection_delay_s, fdd.noise_std, fdd.report_rate_hz, fdd.heartbeat_rate_hz),
         faults=tuple(ScheduledFault(f.t_s, f.vehicle, tuple(f.gamma)) for f in sim.faults if f.vehicle in mine),
         link_outages=tuple((o.vehicle, o.start_s, o.end_s) for o in sim.link_outages if o.vehicle in mine),
+        miswired=tuple((w.vehicle, w.t_s, w.kind) for w in sim.miswired if w.vehicle in mine),
         seed=cfg.seed,
         watchdog_s=sim.watchdog_s,
         require_arm=realtime,  # real-time vehicles start disarmed: the runner arms them after preflight

@@ -103,6 +103,7 @@ class _Onboard:
     next_hb_t: float = -math.inf
     next_fault_t: float = -math.inf
     link_up: bool = True
+    miswired: tuple[tuple[float, str], ...] = ()  # (from t_s, "swapped" or "reversed") wheel wiring faults
 
 
 _TIME_EPS_S = 1e-9  # float tolerance of schedule comparisons (times are multiples of the physics step)
@@ -117,7 +118,7 @@ def next_on_grid(now_s: float, period_s: float) -> float:
     return (math.floor(now_s / period_s + 1e-6) + 1) * period_s
 
 
-_LATCHING = {"estop", "fault", "exit", "error", "link_loss"}
+_LATCHING = {"estop", "fault", "exit", "error", "link_loss", "geofence"}
 log = logging.getLogger(__name__)
 
 _NO_ROWS_3 = np.zeros((0, 3))
@@ -166,6 +167,7 @@ class SimWorld:
     fdd: FddSimSpec = FddSimSpec()
     faults: tuple[ScheduledFault, ...] = ()
     link_outages: tuple[tuple[str, float, float], ...] = ()  # (vehicle, start_s, end_s): radio cut
+    miswired: tuple[tuple[str, float, str], ...] = ()  # (vehicle, t_s, "swapped"/"reversed"): from t_s on
     seed: int = 0
     watchdog_s: float = 0.5
     require_arm: bool = False  # vehicles start disarmed and need an ArmCommand (real-time fleet)
@@ -200,6 +202,8 @@ class SimWorld:
             )
             for s in self.specs
         }
+        for name, t_s, kind in self.miswired:
+            self.onboard[name].miswired += ((t_s, kind),)
         self._faults = sorted(self.faults, key=lambda f: f.t_s)
         self._fault_i = 0
         self._mocap_div = max(1, round(1.0 / (self.mocap.rate_hz * self.clock.step_s)))
@@ -235,7 +239,11 @@ class SimWorld:
                     ob.ignored_disarmed += 1
                 elif isinstance(cmd, WheelSpeedCommand) and s.kind == "ugv" and self.ground is not None:
                     ob.stopped = False
-                    self.ground.set_wheels(self.ugv_index[s.name], cmd.right_radps, cmd.left_radps)
+                    right, left = cmd.right_radps, cmd.left_radps
+                    for t_s, kind in ob.miswired:
+                        if now + _TIME_EPS_S >= t_s:
+                            right, left = (left, right) if kind == "swapped" else (-right, -left)
+                    self.ground.set_wheels(self.ugv_index[s.name], right, left)
                 elif isinstance(cmd, MotorPwmCommand) and s.kind == "uav" and self.quad is not None:
                     ob.stopped = False
                     self.quad.set_pwm(self.uav_index[s.name], cmd.pwm)

@@ -341,6 +341,7 @@ def sample_reports(kind: str) -> list[VehicleMessage]:
         StopAck(VEHICLE, 2.55, "fault", 7),
         FaultReport(VEHICLE, 2.6, tuple(0.5 for _ in range(n)), 13),
         StopAck(VEHICLE, 2.65, "exit", 8),
+        StopAck(VEHICLE, 2.7, "geofence", 9),
     ]
 
 
