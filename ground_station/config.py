@@ -396,6 +396,10 @@ class GeofenceConfig(_Frozen):
     """Ceiling for the UAV [m]."""
     margin_m: NonNeg = 0.2
     """The soft layer: references are held this far inside; leader path and slots must keep it."""
+    confirm_s: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
+    """A vehicle is acted on once its tracked position has stayed outside this long (0: at the first
+    control tick outside). Against a mocap glitch (a swapped marker for a frame) stopping a robot, at
+    the cost of the distance it drives meanwhile."""
 
     @model_validator(mode="after")
     def _box(self) -> GeofenceConfig:

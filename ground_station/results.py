@@ -253,6 +253,10 @@ def write_figures(run: ExperimentRunner, out: Path) -> list[Path]:
         ax.plot(a[-1, 0], a[-1, 1], "s", color=ax.lines[-1].get_color())
     ref = np.asarray(s.ref[run.leader_name])
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.8, label="leader reference")
+    if (f := run.fence) is not None:  # the hard box, and the soft one the references are held in
+        for inset, style, label in ((0.0, "-", "geofence"), (f.margin_m, ":", None)):
+            x0, x1, y0, y1 = f.x_min_m + inset, f.x_max_m - inset, f.y_min_m + inset, f.y_max_m - inset
+            ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], style, color="r", lw=1, label=label)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal")

@@ -289,6 +289,8 @@ class ExperimentRunner:
         self.fence_held: set[str] = set()  # followers whose reference is held at the fence's margin now
         self.fence_breaches: list[dict[str, Any]] = []  # vehicle, t_s, bound: for summary.json
         self.fence_holds: dict[str, int] = {}  # follower → times its reference began to be held
+        self.fence_confirm_s = gf.confirm_s if gf is not None else 0.0
+        self._outside_since: dict[str, float] = {}  # vehicle → first control tick of its current stay outside
         self.ref = uavc.UavReference((0.0, 0.0, 0.0))
         self.trajectory = LeaderTrajectory(cfg.trajectory, (leader.initial_pose.x_m, leader.initial_pose.y_m))
         body_ids = [v.rigid_body_id for v in cfg.vehicles if v.enabled]
@@ -724,22 +726,36 @@ class ExperimentRunner:
         fence = self.fence
         assert fence is not None
         x, y, z = lead.pos_m
-        why = fence.breach(x, y, z)
+        why = self._confirmed_outside(self.leader_name, fence.breach(x, y, z), now)
         if why is not None and self.landing_since is None and not self.aborted:
             self.log.event(now, "geofence_breach", self.leader_name, level=4, bound=why, x_m=x, y_m=y, z_m=z)
             self.fence_breaches.append({"vehicle": self.leader_name, "t_s": round(now, 6), "bound": why})
             self.landing_since = now
             self.landing_reason = ("geofence", f"landed: left the geofence ({why})")
         out = []
-        for j in np.flatnonzero(fence.outside(pos)).tolist():
+        outside = fence.outside(pos)
+        for name in [n for n in self._outside_since if n != self.leader_name]:
+            if not outside[self.fnames.index(name)]:
+                self._confirmed_outside(name, None, now)  # back inside before it was acted on
+        for j in np.flatnonzero(outside).tolist():
             name = self.fnames[j]
-            if name not in self.stop_sent and self.coord.status(name) != "removed":
-                px, py = float(pos[j, 0]), float(pos[j, 1])
-                bound = fence.breach(px, py)
+            if name in self.stop_sent or self.coord.status(name) == "removed":
+                continue
+            px, py = float(pos[j, 0]), float(pos[j, 1])
+            bound = self._confirmed_outside(name, fence.breach(px, py), now)
+            if bound is not None:
                 self.log.event(now, "geofence_breach", name, level=4, bound=bound, x_m=px, y_m=py)
                 self.fence_breaches.append({"vehicle": name, "t_s": round(now, 6), "bound": bound})
                 out.append(name)
         return out
+
+    def _confirmed_outside(self, name: str, why: str | None, now: float) -> str | None:
+        """``why`` once ``name`` has been outside for ``safety.geofence.confirm_s`` (None before, and inside)."""
+        if why is None:
+            self._outside_since.pop(name, None)
+            return None
+        since = self._outside_since.setdefault(name, now)
+        return why if now - since >= self.fence_confirm_s - 1e-9 else None
 
     def _hold_at_fence(self, now: float, z_ref: np.ndarray) -> None:
         """Hold the followers' references inside the fence's soft box; an event when a follower's

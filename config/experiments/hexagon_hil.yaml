@@ -89,5 +89,9 @@ realtime:
   pose_feed_port: 15530
   fleet_groups: [[f1, f2, f3], [f4, f5, f6]]
 
+safety:
+  # the lab's box [m] (mocap frame), inside its walls; references are held margin_m further inside
+  geofence: {x_m: [-2.5, 2.5], y_m: [-2.5, 2.5], z_max_m: 2.5, margin_m: 0.2}
+
 outputs:
   dir: runs

@@ -77,6 +77,10 @@ realtime:
   natnet_version: "3.1"
   fleet_groups: [[f1], [f2]]   # each follower in a process of its own; the leader with the NatNet emulator
 
+safety:
+  # the lab's box [m] (mocap frame), inside its walls; references are held margin_m further inside
+  geofence: {x_m: [-2.0, 2.0], y_m: [-2.0, 2.0], z_max_m: 2.5, margin_m: 0.2}
+
 outputs:
   dir: runs
 

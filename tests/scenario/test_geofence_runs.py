@@ -54,7 +54,7 @@ def test_a_robot_driving_off_is_stopped_at_the_fence_and_its_slot_taken(tmp_path
 def test_without_the_fence_the_same_robot_leaves_the_lab(tmp_path: Path) -> None:
     summary, runner = _run(load_config(EXP / "paper_geofence_runaway.yaml", [*FAST, "safety.geofence=null"]), tmp_path)
     assert not _events(summary, "geofence_breach") and summary["geofence"] is None
-    assert "f1" not in runner.stop_sent or runner.stop_sent["f1"] == "exit"
+    assert runner.stop_sent["f1"] == "exit"  # only the end's stop
     pos = np.asarray(runner.series.pos["f1"])
     assert np.abs(pos[:, :2]).max() > 2.5  # through the wall of a 4 m × 4 m lab
 
@@ -105,3 +105,61 @@ def test_with_the_ftcc_off_the_fence_still_stops_the_robot(tmp_path: Path) -> No
     assert not _events(summary, "decision")  # no supervisor, no re-assignment
     assert runner.stop_sent["f1"] == "geofence"
     assert summary["vehicles"]["f1"]["final_pose"]["y_m"] < 2.015
+
+
+def _glitch(runner: ExperimentRunner, body_id: int, at_s: float, xy: tuple[float, float]) -> list[float]:
+    """One mocap frame, the first released at or after ``at_s``, shows ``body_id`` at ``xy`` (a
+    swapped marker); returns [that frame's time] once it went out."""
+    import dataclasses
+
+    world = runner.world
+    assert world is not None
+    orig = world.released_frames
+    done: list[float] = []
+
+    def released(now_s: float) -> list[Any]:
+        frames = orig(now_s)
+        if frames and not done and now_s >= at_s:
+            f = frames[-1]
+            bodies = tuple(
+                dataclasses.replace(b, pos_m=(xy[0], xy[1], b.pos_m[2])) if b.body_id == body_id else b
+                for b in f.bodies
+            )
+            frames[-1] = dataclasses.replace(f, bodies=bodies)
+            done.append(f.t_s)
+        return frames
+
+    world.released_frames = released  # type: ignore[method-assign]
+    return done
+
+
+def test_confirm_s_rides_out_a_one_frame_mocap_glitch(tmp_path: Path) -> None:
+    base = load_config(EXP / "paper_case1_severe.yaml", [*FAST, "duration_s=12"])
+    fence = GeofenceConfig(x_m=(-2.0, 2.0), y_m=(-2.0, 2.0), z_max_m=2.5, margin_m=0.2)
+    results = {}
+    for confirm_s in (0.0, 0.1):
+        cfg = _fenced(base, fence.model_copy(update={"confirm_s": confirm_s}))
+        runner = ExperimentRunner(cfg, tmp_path / f"c{confirm_s}")
+        # f2 "seen" 6 m beyond the wall in the frame a control tick reads (ticks at 0.005 + 0.02 k s)
+        glitched = _glitch(runner, 3, 10.005, (8.0, 0.0))
+        results[confirm_s] = (runner.run(), runner, glitched)
+    summary, runner, glitched = results[0.0]
+    assert glitched and 9.99 <= glitched[0] < 10.01
+    (breach,) = _events(summary, "geofence_breach")  # at once: stopped on the glitch
+    assert breach["vehicle"] == "f2" and breach["bound"].startswith("x = ") and runner.stop_sent["f2"] == "geofence"
+    summary, runner, glitched = results[0.1]
+    assert glitched  # the same glitch, ridden out
+    assert not _events(summary, "geofence_breach")
+    assert runner.stop_sent["f2"] == "exit"  # only the end's stop
+    assert summary["vehicles"]["f2"]["status"] == "active"
+
+
+def test_confirm_s_delays_the_stop_of_a_robot_that_stays_outside(tmp_path: Path) -> None:
+    runaway = load_config(EXP / "paper_geofence_runaway.yaml", [*FAST, "duration_s=20"])
+    times = {}
+    for confirm_s in (0.0, 0.1):
+        assert runaway.safety.geofence is not None
+        cfg = _fenced(runaway, runaway.safety.geofence.model_copy(update={"confirm_s": confirm_s}))
+        (breach,) = _events(ExperimentRunner(cfg, tmp_path / f"c{confirm_s}").run(), "geofence_breach")
+        times[confirm_s] = breach["t_s"]
+    assert abs(times[0.1] - times[0.0] - 0.1) < 1e-6  # five control ticks later, the same robot
