@@ -212,6 +212,13 @@ class TrajectoryConfig(_Frozen):
 class EstimatorConfig(_Frozen):
     alpha: Annotated[float, Field(gt=0, le=1)] = 0.6
     beta: Annotated[float, Field(gt=0, le=2)] = 0.15
+    gate_m: PosF | None = 0.3
+    """Innovation gate: a rigid body's measurement this far [m] from where the tracker predicts it is
+    an outlier (a swapped or ghost marker), refused and counted (``summary.json`` → ``mocap`` →
+    ``outliers``); the body ages as if unseen (hold after ``mocap_hold_s``) until a measurement fits
+    again, or 0.25 s have passed, after which the next one is taken as it is. None: no gate."""
+    gate_deg: PosF | None = 30.0
+    """The same for the orientation: turned by more than this [°] about any axis."""
 
 
 class ControllerConfig(_Frozen):

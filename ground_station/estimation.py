@@ -13,6 +13,7 @@ practice all), and numpy across bodies (the reference the tests compare against)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -67,12 +68,19 @@ class PoseTracker:
     the reference the tests and the benchmarks' naive mode compare against. Read at construction; 0
     forces the numpy path."""
 
-    def __init__(self, body_ids: list[int], alpha: float, beta: float) -> None:
+    def __init__(
+        self, body_ids: list[int], alpha: float, beta: float, gate_m: float = math.inf, gate_rad: float = math.inf
+    ) -> None:
         self.body_ids = list(body_ids)
         self.index = {b: i for i, b in enumerate(self.body_ids)}
         n = len(body_ids)
         self.n = n
         self.alpha, self.beta = alpha, beta
+        self.gate_m, self.gate_rad = gate_m, gate_rad
+        self.rejected = np.zeros(n, dtype=np.int64)
+        """Per body, measurements refused by the innovation gate (outliers) so far."""
+        self.last_rejected = 0
+        """How many measurements the last :meth:`update` refused."""
         self._compiled = n <= self.scalar_max_n
         self._x = np.zeros((n, 6))
         self._v = np.zeros((n, 6))
@@ -121,7 +129,7 @@ class PoseTracker:
         if not rows:
             return
         m = len(rows)
-        track(
+        self.last_rejected = track(
             self._x,
             self._v,
             self._t,
@@ -132,6 +140,9 @@ class PoseTracker:
             self.alpha,
             self.beta,
             _RESET_GAP_S,
+            self.gate_m,
+            self.gate_rad,
+            self.rejected,
         )
 
     def _update_vectorised(self, frame: MocapFrame) -> None:
@@ -156,13 +167,21 @@ class PoseTracker:
         r[:, 3:] = wrap_pi(r[:, 3:])
         # A body seen for the first time (or after a long gap) is reset to the measurement.
         reset = first | (dt[:, 0] > _RESET_GAP_S)
+        # the innovation gate (see tracker_kernel.track): outliers change nothing but their count
+        outlier = ~reset & (
+            (np.sum(r[:, 0:3] ** 2, axis=1) > self.gate_m**2) | (np.abs(r[:, 3:]).max(axis=1) > self.gate_rad)
+        )
+        np.add.at(self.rejected, idx[outlier], 1)
+        self.last_rejected = int(outlier.sum())
         x_new = pred + self.alpha * r
         v_new = self._v[idx] + (self.beta / dt) * r
         x_new[reset] = z[reset]
         v_new[reset] = 0.0
         x_new[:, 3:] = wrap_pi(x_new[:, 3:])
-        self._x[idx] = x_new
-        self._v[idx] = v_new
+        keep = ~outlier
+        idx = idx[keep]
+        self._x[idx] = x_new[keep]
+        self._v[idx] = v_new[keep]
         self._t[idx] = t
         self._seen[idx] = True
 

@@ -218,6 +218,12 @@ def collect_warnings(
             out.append(ReportWarning(N if name == "mocap" else W, f"{what}: {c['dropped']} message(s) dropped."))
         if c.get("last_error"):
             out.append(ReportWarning(W, f"{what}: last error: {c['last_error']}"))
+    outliers = (summary.get("mocap") or {}).get("outliers") or {}
+    if isinstance(outliers, Mapping) and any(outliers.values()):
+        txt = ", ".join(f"{k}: {v}" for k, v in outliers.items() if v)
+        out.append(
+            ReportWarning(W, f"mocap: {sum(outliers.values())} outlier measurement(s) refused by the tracker ({txt}).")
+        )
     flagged: dict[str, list[Mapping[str, Any]]] = {}
     for e in summary.get("events", []) or []:
         if not isinstance(e, Mapping):

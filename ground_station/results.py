@@ -121,7 +121,13 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
         # per vehicle: stops sent (first sends, not repeats), confirmed by the vehicle (StopAck), reported
         # unconfirmed when their repeats ended, and the slowest confirmation
         "stops": run.stop_confirmations,
-        "mocap": run.mocap.stats.as_dict(),
+        "mocap": {
+            **run.mocap.stats.as_dict(),
+            # per vehicle: measurements refused by the tracker's innovation gate (swapped or ghost markers)
+            "outliers": {
+                name: int(run.tracker.rejected[run.tracker.index[b]]) for name, b in run.body_of.items()
+            },
+        },
         "write_failures": run.write_failures,  # run files a background writer could not write
         # the box, who left it (when, across which bound), whose reference was held at its margin (how often)
         "geofence": None

@@ -296,7 +296,16 @@ class ExperimentRunner:
         body_ids = [v.rigid_body_id for v in cfg.vehicles if v.enabled]
         self.body_of = {v.name: v.rigid_body_id for v in cfg.vehicles if v.enabled}
         e = cfg.controller.estimator
-        self.tracker = PoseTracker(body_ids, e.alpha, e.beta)
+        self.tracker = PoseTracker(
+            body_ids,
+            e.alpha,
+            e.beta,
+            e.gate_m if e.gate_m is not None else math.inf,
+            math.radians(e.gate_deg) if e.gate_deg is not None else math.inf,
+        )
+        self._name_of_body = {b: name for name, b in self.body_of.items()}
+        self._outlier_event_t: dict[str, float] = {}  # vehicle → when its last outlier event was logged
+        self._outliers_logged = np.zeros(len(body_ids), dtype=np.int64)  # tracker.rejected at that event
         self.series = Series(run_dir, background=not self.lockstep)
         self._fcols: list[tuple[Column, ...]] | None = None  # see _follower_columns
         self.limits_seen = CommandLimits()
@@ -900,6 +909,8 @@ class ExperimentRunner:
                 if self.by_name:
                     frame = self._map_by_name(frame)
                 self.tracker.update(frame)
+                if self.tracker.last_rejected:
+                    self._mocap_outliers(now)
                 deferred.append(("/mocap", "gs.MocapFrame", now, frame))  # encoded after the commands
                 if self.forward and k % self.multiple == 0 and not self.shadow:
                     self._forward_mocap(now, frame)
@@ -1146,6 +1157,19 @@ class ExperimentRunner:
         self.skipped_ticks += skipped
         if self.overruns <= 50:  # the first ones in full, then only counted (summary.loop)
             self.log.event(deadline, "overrun", level=3, late_ms=round(late_s * 1e3, 3), skipped_ticks=skipped)
+
+    def _mocap_outliers(self, now: float) -> None:
+        """The tracker refused measurements (its innovation gate): a level-3 event per vehicle, at most
+        one a second (``outliers``: refused since its previous event; ``total``)."""
+        rej = self.tracker.rejected
+        for i in np.flatnonzero(rej > self._outliers_logged).tolist():
+            name = self._name_of_body[self.tracker.body_ids[i]]
+            if now - self._outlier_event_t.get(name, -math.inf) < 1.0:
+                continue
+            new = int(rej[i] - self._outliers_logged[i])
+            self.log.event(now, "mocap_outlier", name, level=3, outliers=new, total=int(rej[i]))
+            self._outlier_event_t[name] = now
+            self._outliers_logged[i] = rej[i]
 
     def _hold_before_first_pose(self, now: float) -> None:
         self._send(MotorPwmCommand(self.leader_name, now, uavc.safe_pwm_for_stop(self.uav_params), self._next_seq()))

@@ -1,11 +1,11 @@
 """Compiled alpha–beta update of :class:`ground_station.estimation.PoseTracker` (numba).
 
-:func:`track` is the tracker's per-body arithmetic written once (quaternion → ZYX Euler, constant-velocity
-prediction, wrapped residuals, the reset after a first sighting or a long gap), the plain-float update
-it replaced operation for operation (numba keeps IEEE double semantics without ``fastmath``; ``%`` is
-Python's), so estimates are the same bits; one call updates every measured body (≈ 1 µs against
-≈ 3.4 µs a body interpreted). Large teams may take the numpy path of the tracker instead (the same
-update to rounding).
+:func:`track` is the tracker's per-body arithmetic written once (quaternion → ZYX Euler,
+constant-velocity prediction, wrapped residuals, the innovation gate, the reset after a first
+sighting or a long gap), the plain-float update it replaced operation for operation (numba keeps
+IEEE double semantics without ``fastmath``; ``%`` is Python's), so estimates are the same bits; one
+call updates every measured body (≈ 1 µs against ≈ 3.4 µs a body interpreted). Large teams may take
+the numpy path of the tracker instead (the same update to rounding).
 """
 
 from __future__ import annotations
@@ -28,12 +28,22 @@ def track(  # pragma: no cover - compiled
     alpha: float,
     beta: float,
     reset_gap_s: float,
-) -> None:
+    gate_m: float,
+    gate_rad: float,
+    rejected: np.ndarray,
+) -> int:
     """Correct bodies ``rows`` (m,) with measurements ``meas`` (m, 7: x, y, z [m], quaternion x, y, z, w)
     captured at ``t`` [s]; ``x``/``v`` (n, 6) [m, rad; m/s, rad/s], ``t_meas`` (n,) [s] and ``seen``
-    (n,) are the tracker's state, updated in place."""
+    (n,) are the tracker's state, updated in place.
+
+    Innovation gate: a measurement farther than ``gate_m`` from the body's prediction, or turned by
+    more than ``gate_rad`` about any axis, is an outlier (a swapped or ghost marker): it changes
+    nothing, counts in ``rejected`` (n,), and the body ages as if unseen — unless the reset applies
+    (a first sighting, or ``reset_gap_s`` without an accepted one: then the body really is there).
+    ``inf`` turns the gate off. Returns the number of measurements rejected."""
     pi = math.pi
     two_pi = 2.0 * math.pi
+    n_rejected = 0
     for k in range(rows.shape[0]):
         i = rows[k]
         px, py, pz = meas[k, 0], meas[k, 1], meas[k, 2]
@@ -63,6 +73,10 @@ def track(  # pragma: no cover - compiled
             r3 = (roll - p3 + pi) % two_pi - pi
             r4 = (pitch - p4 + pi) % two_pi - pi
             r5 = (yaw - p5 + pi) % two_pi - pi
+            if r0 * r0 + r1 * r1 + r2 * r2 > gate_m * gate_m or max(abs(r3), abs(r4), abs(r5)) > gate_rad:
+                rejected[i] += 1
+                n_rejected += 1
+                continue
             x[i, 0] = p0 + alpha * r0
             x[i, 1] = p1 + alpha * r1
             x[i, 2] = p2 + alpha * r2
@@ -77,6 +91,7 @@ def track(  # pragma: no cover - compiled
             v[i, 5] += kk * r5
         t_meas[i] = t
         seen[i] = True
+    return n_rejected
 
 
 def warm_up() -> None:
@@ -84,4 +99,5 @@ def warm_up() -> None:
     from its cache, before a run's loop)."""
     x, v = np.zeros((1, 6)), np.zeros((1, 6))
     track(x, v, np.full(1, -np.inf), np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.intp),
-          np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]), 0.0, 0.5, 0.1, 0.25)  # fmt: skip
+          np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]), 0.0, 0.5, 0.1, 0.25, 0.3, 0.5,
+          np.zeros(1, dtype=np.int64))  # fmt: skip

@@ -80,3 +80,79 @@ def test_tracker_follows_constant_velocity_and_resets_after_a_gap(
     np.testing.assert_allclose(pos, [[1.0, 2.0], [5.0, 5.0]])
     np.testing.assert_allclose(v, 0.0)
     np.testing.assert_allclose(yaw, [0.0, -2.0], atol=1e-12)
+
+
+def test_compiled_and_numpy_gates_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A stream of small steps with outliers (position jumps, a turned orientation) and long gaps: both
+    paths refuse the same measurements and hold the same state."""
+    rng = np.random.default_rng(11)
+    ids = [3, 1, 8]
+    trackers = []
+    for compiled in (True, False):
+        monkeypatch.setattr(PoseTracker, "scalar_max_n", 1000 if compiled else 0)
+        trackers.append(PoseTracker(ids, alpha=0.6, beta=0.2, gate_m=0.3, gate_rad=np.radians(30)))
+    a, b = trackers
+    t = 0.0
+    for step in range(600):
+        t += 0.3 if step in (200, 450) else 0.005
+        bodies = []
+        for k, body in enumerate(ids):
+            pos = [0.001 * step + 0.0005 * float(rng.normal()), 0.2 * k, 1.0]
+            yaw = 0.3 + 0.001 * step
+            if rng.random() < 0.05:
+                pos[k % 3] += 1.0  # a swapped marker: 1 m off for a frame
+            if rng.random() < 0.03:
+                yaw += np.pi  # the body solved turned around
+            bodies.append((body, (pos[0], pos[1], pos[2]), _quat(0.0, 0.0, yaw), True))
+        frame = _frame(t, bodies)
+        a.update(frame)
+        b.update(frame)
+        assert a.last_rejected == b.last_rejected
+        np.testing.assert_array_equal(a.rejected, b.rejected)
+        np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.v, b.v, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(a.t_meas, b.t_meas)
+    assert a.rejected.sum() > 40  # ≈ 8 % of 1800 measurements
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_an_outlier_is_refused_and_a_real_move_taken_after_the_reset_gap(
+    compiled: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(PoseTracker, "scalar_max_n", 1000 if compiled else 0)
+    tr = PoseTracker([1], alpha=0.6, beta=0.2, gate_m=0.3, gate_rad=np.radians(30))
+    q0 = _quat(0.0, 0.0, 0.5)
+    t = 0.0
+    for _ in range(100):
+        t += 0.005
+        tr.update(_frame(t, [(1, (0.1, 0.2, 1.0), q0, True)]))
+    before = (tr.x.copy(), tr.v.copy(), tr.t_meas.copy())
+    # one frame 1 m off, one turned by 40°: refused, nothing changes, counted
+    tr.update(_frame(t + 0.005, [(1, (1.1, 0.2, 1.0), q0, True)]))
+    assert tr.last_rejected == 1 and tr.rejected.tolist() == [1]
+    tr.update(_frame(t + 0.010, [(1, (0.1, 0.2, 1.0), _quat(0.0, 0.0, 0.5 + np.radians(40)), True)]))
+    assert tr.rejected.tolist() == [2]
+    np.testing.assert_array_equal(tr.x, before[0])
+    np.testing.assert_array_equal(tr.v, before[1])
+    np.testing.assert_array_equal(tr.t_meas, before[2])  # it ages as if unseen
+    # within the gate again: taken
+    tr.update(_frame(t + 0.015, [(1, (0.12, 0.2, 1.0), q0, True)]))
+    assert tr.last_rejected == 0 and tr.t_meas[0] == pytest.approx(t + 0.015)
+    t += 0.015
+    # the body really moved (re-solved 0.8 m away): refused for 0.25 s, then taken as it is
+    moved = (0.9, 0.2, 1.0)
+    k = 0
+    while True:
+        k += 1
+        tr.update(_frame(t + 0.005 * k, [(1, moved, q0, True)]))
+        if tr.last_rejected == 0:
+            break
+    assert 0.25 < 0.005 * k <= 0.255
+    assert tr.estimate(1, t + 0.005 * k).pos_m == moved and tr.v[0].tolist() == [0.0] * 6
+    # no gate: the same jump is filtered in
+    monkeypatch.setattr(PoseTracker, "scalar_max_n", 1000 if compiled else 0)
+    open_tr = PoseTracker([1], alpha=0.6, beta=0.2)
+    for j in range(3):
+        open_tr.update(_frame(0.005 * j, [(1, (0.1, 0.2, 1.0), q0, True)]))
+    open_tr.update(_frame(0.015, [(1, (1.1, 0.2, 1.0), q0, True)]))
+    assert open_tr.rejected.tolist() == [0] and open_tr.x[0, 0] == pytest.approx(0.1 + 0.6 * 1.0)
