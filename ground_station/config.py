@@ -97,6 +97,22 @@ class UgvLimits(_Frozen):
     safety_radius_m: PosF = 0.2
 
 
+class BatteryConfig(_Frozen):
+    """A vehicle's battery limits (:mod:`ground_station.battery`), on the voltage it reports."""
+
+    warn_v: PosF
+    """Below this the operator is told (once)."""
+    critical_v: PosF
+    """Below this for ``confirm_s`` the vehicle is taken out: a ground robot stopped and removed, the leader landed."""
+    confirm_s: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 1.0
+
+    @model_validator(mode="after")
+    def _order(self) -> BatteryConfig:
+        if not self.warn_v > self.critical_v:
+            raise ValueError(f"warn_v ({self.warn_v:g}) must be above critical_v ({self.critical_v:g})")
+        return self
+
+
 class _VehicleBase(_Frozen):
     name: Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]{0,31}$")]
     type: str = ""
@@ -107,6 +123,8 @@ class _VehicleBase(_Frozen):
     forward_mocap: bool = False
     """Send the vehicle its own mocap pose (MAVLink ATT_POS_MOCAP, Zenoh ``<prefix>/<vehicle>/pose``)."""
     initial_pose: InitialPose = InitialPose()
+    battery: BatteryConfig | None = None
+    """None: the vehicle's battery is not watched (its reported voltage is only logged)."""
 
 
 class UavVehicleConfig(_VehicleBase):
@@ -283,6 +301,18 @@ class MiswiredWheels(_Frozen):
     kind: Literal["swapped", "reversed"] = "reversed"
 
 
+class BatterySim(_Frozen):
+    """A simulated vehicle's battery: reported (``Telemetry`` ``battery_v``) at ``rate_hz`` from the
+    start, falling linearly from ``start_v``; ``drop_v``/``drop_at_s``: a sudden fall (a dead cell)."""
+
+    vehicle: str
+    start_v: PosF = 12.4
+    drain_v_per_s: NonNeg = 0.0
+    rate_hz: PosF = 2.0
+    drop_at_s: NonNeg | None = None
+    drop_v: NonNeg = 0.0
+
+
 class SimulationConfig(_Frozen):
     physics_rate_hz: PosF = 1000.0
     mocap: MocapSimConfig = MocapSimConfig()
@@ -290,6 +320,7 @@ class SimulationConfig(_Frozen):
     faults: list[FaultEvent] = Field(default_factory=list)
     link_outages: list[Outage] = Field(default_factory=list)
     miswired: list[MiswiredWheels] = Field(default_factory=list)
+    batteries: list[BatterySim] = Field(default_factory=list)
     watchdog_s: PosF = 0.5
 
 
@@ -744,6 +775,9 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         for i, o in enumerate(outs):
             if o.vehicle not in names:
                 issues.append((f"{where}[{i}].vehicle", f"no vehicle named {o.vehicle!r}"))
+    for i, b in enumerate(s.batteries):
+        if b.vehicle not in names:
+            issues.append((f"simulation.batteries[{i}].vehicle", f"no vehicle named {b.vehicle!r}"))
     for i, mw in enumerate(s.miswired):
         if mw.vehicle not in names:
             issues.append((f"simulation.miswired[{i}].vehicle", f"no vehicle named {mw.vehicle!r}"))

@@ -17,7 +17,7 @@ All state is frozen objects from :mod:`ground_station.ftcc`, replaced each tick.
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -151,10 +151,10 @@ class TeamCoordinator:
         follower_xy: np.ndarray,
         mocap_ages_s: Mapping[str, float],
         leader_pose: tuple[float, float, float],
-        outside_fence: Collection[str] = (),
+        removals: Mapping[str, str] | None = None,
     ) -> tuple[supervisor.Decision, ...]:
-        """One supervisor/re-planner/impedance step; returns this tick's decisions. ``outside_fence``:
-        followers whose tracked position left the geofence (removed by the supervisor)."""
+        """One supervisor/re-planner/impedance step; returns this tick's decisions. ``removals``:
+        followers the runner's own checks remove, with the cause (``geofence``, ``battery``)."""
         decisions: tuple[supervisor.Decision, ...] = ()
         self._leader_pose = leader_pose
         if self.enabled:
@@ -185,7 +185,7 @@ class TeamCoordinator:
                 self.shapes,
                 self.cost,
                 leader_path=lambda: self.leader_path_ahead(leader_pose[:2]),
-                outside_fence=outside_fence,
+                removals=removals or {},
             )
         # paused: the mission (path time) stands still; the team holds where the reference stopped
         if not self.paused:

@@ -76,7 +76,9 @@ class WheelSpeedCommand:
     seq: int = 0
 
 
-StopReason = Literal["exit", "error", "estop", "link_loss", "fault", "mocap_loss", "operator", "hold", "geofence"]
+StopReason = Literal[
+    "exit", "error", "estop", "link_loss", "fault", "mocap_loss", "operator", "hold", "geofence", "battery"
+]
 STOP_REASONS: tuple[StopReason, ...] = get_args(StopReason)
 """Stop reasons in wire order: the codecs send a reason as its index here (append only, never reorder)."""
 

@@ -133,6 +133,8 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
         "geofence": None
         if (g := cfg.safety.geofence) is None
         else {**g.model_dump(), "breaches": run.fence_breaches, "held": run.fence_holds},
+        # per watched vehicle: last and lowest reported voltage, when it went low and critical
+        "battery": run.battery.summary() if run.battery is not None else None,
     }
     return summary
 

@@ -44,6 +44,7 @@ from sim_backends.world import SimWorld
 
 from . import tracker_kernel
 from .arming import arm_vehicles
+from .battery import BatteryLimits, BatteryWatch
 from .clock import Clock, MonotonicClock, SimClock
 from .config import ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
 from .control import kernels as ugv_kernels
@@ -63,9 +64,11 @@ from .messages import (
     StopAck,
     StopCommand,
     StopReason,
+    Telemetry,
     VehicleMessage,
     WheelSpeedCommand,
 )
+from .persistence import Persistence
 from .rt_priority import SchedulingOutcome, apply_scheduling, process_thread_ids, restore_scheduling
 from .runlog import RunLog
 from .series import Column, SpillStore
@@ -289,8 +292,15 @@ class ExperimentRunner:
         self.fence_held: set[str] = set()  # followers whose reference is held at the fence's margin now
         self.fence_breaches: list[dict[str, Any]] = []  # vehicle, t_s, bound: for summary.json
         self.fence_holds: dict[str, int] = {}  # follower → times its reference began to be held
-        self.fence_confirm_s = gf.confirm_s if gf is not None else 0.0
-        self._outside_since: dict[str, float] = {}  # vehicle → first control tick of its current stay outside
+        self._outside = Persistence(gf.confirm_s if gf is not None else 0.0)  # vehicles outside, since when
+        # followers to be removed at the next control tick by the runner's own checks (battery), and why
+        self._removals: dict[str, StopReason] = {}
+        limits = {v.name: v.battery for v in cfg.vehicles if v.enabled and v.battery is not None}
+        self.battery = (
+            BatteryWatch({n: BatteryLimits(b.warn_v, b.critical_v, b.confirm_s) for n, b in limits.items()})
+            if limits
+            else None
+        )
         self.ref = uavc.UavReference((0.0, 0.0, 0.0))
         self.trajectory = LeaderTrajectory(cfg.trajectory, (leader.initial_pose.x_m, leader.initial_pose.y_m))
         body_ids = [v.rigid_body_id for v in cfg.vehicles if v.enabled]
@@ -600,15 +610,19 @@ class ExperimentRunner:
             dt = max(0.0, now - self._last_control_t)
         self._last_control_t = now
         self._repeat_stops(now)  # the stops of earlier control ticks (this one's are repeated from the next)
-        outside = self._fence_breaches(now, lead, pos) if self.fence is not None else ()
+        # the runner's own removals: followers outside the geofence, with a flat battery
+        removals: dict[str, StopReason] = self._removals
+        if self.fence is not None:
+            removals.update(dict.fromkeys(self._fence_breaches(now, lead, pos), "geofence"))
+        self._removals = {}
         decisions = self.coord.control_tick(
-            now, dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw), outside_fence=outside
+            now, dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw), removals=removals
         )
         for d in decisions:
             self._apply_decision(d, now)
-        for name in outside:  # with the FTCC off nobody removes it: stopped here all the same
+        for name, why in removals.items():  # with the FTCC off nobody removes them: stopped here all the same
             if name not in self.stop_sent:
-                self._stop(name, now, "geofence")
+                self._stop(name, now, why)
         self.active = self.coord.active_mask()
         self.slots = self.coord.slots_array()
 
@@ -735,36 +749,58 @@ class ExperimentRunner:
         fence = self.fence
         assert fence is not None
         x, y, z = lead.pos_m
-        why = self._confirmed_outside(self.leader_name, fence.breach(x, y, z), now)
-        if why is not None and self.landing_since is None and not self.aborted:
+        why = fence.breach(x, y, z)
+        confirmed = self._outside.update(self.leader_name, why is not None, now)
+        if confirmed and why is not None and self.landing_since is None and not self.aborted:
             self.log.event(now, "geofence_breach", self.leader_name, level=4, bound=why, x_m=x, y_m=y, z_m=z)
             self.fence_breaches.append({"vehicle": self.leader_name, "t_s": round(now, 6), "bound": why})
-            self.landing_since = now
-            self.landing_reason = ("geofence", f"landed: left the geofence ({why})")
+            self._land(now, "geofence", f"landed: left the geofence ({why})")
         out = []
         outside = fence.outside(pos)
-        for name in [n for n in self._outside_since if n != self.leader_name]:
-            if not outside[self.fnames.index(name)]:
-                self._confirmed_outside(name, None, now)  # back inside before it was acted on
+        for name in self._outside.pending():
+            if name != self.leader_name and not outside[self.fnames.index(str(name))]:
+                self._outside.update(name, False, now)  # back inside before it was acted on
         for j in np.flatnonzero(outside).tolist():
             name = self.fnames[j]
             if name in self.stop_sent or self.coord.status(name) == "removed":
                 continue
             px, py = float(pos[j, 0]), float(pos[j, 1])
-            bound = self._confirmed_outside(name, fence.breach(px, py), now)
-            if bound is not None:
+            bound = fence.breach(px, py)
+            if self._outside.update(name, True, now):
                 self.log.event(now, "geofence_breach", name, level=4, bound=bound, x_m=px, y_m=py)
                 self.fence_breaches.append({"vehicle": name, "t_s": round(now, 6), "bound": bound})
                 out.append(name)
         return out
 
-    def _confirmed_outside(self, name: str, why: str | None, now: float) -> str | None:
-        """``why`` once ``name`` has been outside for ``safety.geofence.confirm_s`` (None before, and inside)."""
-        if why is None:
-            self._outside_since.pop(name, None)
-            return None
-        since = self._outside_since.setdefault(name, now)
-        return why if now - since >= self.fence_confirm_s - 1e-9 else None
+    def _land(self, now: float, reason: StopReason, message: str) -> None:
+        """The leader lands where it is, from its altitude, at 0.3 m/s; then every vehicle stops
+        (``reason``, ``message``) and the run ends. A landing under way goes on as it is."""
+        if self.landing_since is None:
+            self.landing_since = now
+            self.landing_reason = (reason, message)
+
+    def _battery_report(self, msg: Telemetry, now: float) -> None:
+        """A vehicle's battery voltage against its limits (:mod:`ground_station.battery`): low →
+        a level-3 event; critical → level 4, and a follower removed at the next control tick, the
+        leader landed."""
+        assert self.battery is not None
+        for key, volts in msg.values:
+            if key != "battery_v":
+                continue
+            verdict = self.battery.observe(msg.vehicle, now, volts)
+            if verdict is None:
+                continue
+            lim = self.battery.limits[msg.vehicle]
+            if verdict == "low":
+                self.log.event(now, "battery_low", msg.vehicle, level=3, volts=volts, warn_v=lim.warn_v)
+                continue
+            self.log.event(
+                now, "battery_critical", msg.vehicle, level=4, volts=volts, critical_v=lim.critical_v
+            )
+            if msg.vehicle == self.leader_name:
+                self._land(now, "battery", f"landed: battery at {volts:.2f} V (critical {lim.critical_v:g} V)")
+            elif msg.vehicle in self.fnames and msg.vehicle not in self.stop_sent:
+                self._removals[msg.vehicle] = "battery"
 
     def _hold_at_fence(self, now: float, z_ref: np.ndarray) -> None:
         """Hold the followers' references inside the fence's soft box; an event when a follower's
@@ -787,7 +823,9 @@ class ExperimentRunner:
             info.pop(key, None)
         level = 3 if d.decision in ("reassign", "degrade", "hold", "abort") else 2
         self.log.event(d.t_s, "decision", d.vehicle, level=level, **info)
-        reasons: dict[str, StopReason] = {"link_loss": "link_loss", "mocap_loss": "mocap_loss", "geofence": "geofence"}
+        reasons: dict[str, StopReason] = {
+            "link_loss": "link_loss", "mocap_loss": "mocap_loss", "geofence": "geofence", "battery": "battery"
+        }
         for name, cause in d.removed.items():
             if name not in self.stop_sent:
                 self._stop(name, now, reasons.get(cause, "fault"))
@@ -1020,9 +1058,7 @@ class ExperimentRunner:
                 self._abort(now, "estop", "operator e-stop")
                 return
             if c.cmd == "land":
-                if self.landing_since is None:
-                    self.landing_since = now
-                    self.landing_reason = ("operator", "landed on operator request")
+                self._land(now, "operator", "landed on operator request")
             elif c.cmd == "pause":
                 self.coord.paused = True
             elif c.cmd == "resume":
@@ -1196,6 +1232,8 @@ class ExperimentRunner:
                 self._log(f"/reports/{msg.vehicle}", "gs.Report", now, report_payload(msg))
                 if isinstance(msg, StopAck):
                     self._stop_confirmed(msg, now)
+                elif supervise and isinstance(msg, Telemetry) and self.battery is not None:
+                    self._battery_report(msg, now)
                 if supervise and self.coord.on_message(msg, now) == "link_restored":
                     self.log.event(now, "link_restored", msg.vehicle, level=3)
 

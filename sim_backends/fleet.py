@@ -37,7 +37,7 @@ from ground_station.config import ExperimentConfig, UavVehicleConfig, load_confi
 from ground_station.rt_priority import apply_scheduling, process_thread_ids
 
 from .vehicle_links import VehiclePort, make_vehicle_port
-from .world import FddSimSpec, MocapSimSpec, ScheduledFault, SimVehicleSpec, SimWorld
+from .world import BatterySpec, FddSimSpec, MocapSimSpec, ScheduledFault, SimVehicleSpec, SimWorld
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +84,11 @@ def world_from_config(
         faults=tuple(ScheduledFault(f.t_s, f.vehicle, tuple(f.gamma)) for f in sim.faults if f.vehicle in mine),
         link_outages=tuple((o.vehicle, o.start_s, o.end_s) for o in sim.link_outages if o.vehicle in mine),
         miswired=tuple((w.vehicle, w.t_s, w.kind) for w in sim.miswired if w.vehicle in mine),
+        batteries=tuple(
+            BatterySpec(b.vehicle, b.start_v, b.drain_v_per_s, b.rate_hz, b.drop_at_s, b.drop_v)
+            for b in sim.batteries
+            if b.vehicle in mine
+        ),
         seed=cfg.seed,
         watchdog_s=sim.watchdog_s,
         require_arm=realtime,  # real-time vehicles start disarmed: the runner arms them after preflight

@@ -38,6 +38,7 @@ from ground_station.messages import (
     RigidBodyPose,
     StopAck,
     StopCommand,
+    Telemetry,
     Vec3,
     WheelSpeedCommand,
 )
@@ -104,6 +105,8 @@ class _Onboard:
     next_fault_t: float = -math.inf
     link_up: bool = True
     miswired: tuple[tuple[float, str], ...] = ()  # (from t_s, "swapped" or "reversed") wheel wiring faults
+    battery: BatterySpec | None = None
+    next_battery_t: float = -math.inf
 
 
 _TIME_EPS_S = 1e-9  # float tolerance of schedule comparisons (times are multiples of the physics step)
@@ -118,7 +121,26 @@ def next_on_grid(now_s: float, period_s: float) -> float:
     return (math.floor(now_s / period_s + 1e-6) + 1) * period_s
 
 
-_LATCHING = {"estop", "fault", "exit", "error", "link_loss", "geofence"}
+@dataclass(frozen=True, slots=True)
+class BatterySpec:
+    """A simulated battery: ``start_v`` falling by ``drain_v_per_s``, and by ``drop_v`` more from
+    ``drop_at_s`` on (a dead cell); reported every 1/``rate_hz`` s."""
+
+    vehicle: str
+    start_v: float
+    drain_v_per_s: float = 0.0
+    rate_hz: float = 2.0
+    drop_at_s: float | None = None
+    drop_v: float = 0.0
+
+    def volts(self, t_s: float) -> float:
+        v = self.start_v - self.drain_v_per_s * max(t_s, 0.0)
+        if self.drop_at_s is not None and t_s >= self.drop_at_s - _TIME_EPS_S:
+            v -= self.drop_v
+        return max(v, 0.0)
+
+
+_LATCHING = {"estop", "fault", "exit", "error", "link_loss", "geofence", "battery"}
 log = logging.getLogger(__name__)
 
 _NO_ROWS_3 = np.zeros((0, 3))
@@ -168,6 +190,7 @@ class SimWorld:
     faults: tuple[ScheduledFault, ...] = ()
     link_outages: tuple[tuple[str, float, float], ...] = ()  # (vehicle, start_s, end_s): radio cut
     miswired: tuple[tuple[str, float, str], ...] = ()  # (vehicle, t_s, "swapped"/"reversed"): from t_s on
+    batteries: tuple[BatterySpec, ...] = ()  # simulated batteries reported as Telemetry battery_v
     seed: int = 0
     watchdog_s: float = 0.5
     require_arm: bool = False  # vehicles start disarmed and need an ArmCommand (real-time fleet)
@@ -204,6 +227,8 @@ class SimWorld:
         }
         for name, t_s, kind in self.miswired:
             self.onboard[name].miswired += ((t_s, kind),)
+        for b in self.batteries:
+            self.onboard[b.vehicle].battery = b
         self._faults = sorted(self.faults, key=lambda f: f.t_s)
         self._fault_i = 0
         self._mocap_div = max(1, round(1.0 / (self.mocap.rate_hz * self.clock.step_s)))
@@ -322,6 +347,9 @@ class SimWorld:
                 ob.next_hb_t = next_on_grid(now, 1.0 / self.fdd.heartbeat_rate_hz)
             if now - ob.gamma_change_t >= self.fdd.detection_delay_s - _TIME_EPS_S:
                 ob.gamma_reported = ob.gamma_true
+            if ob.battery is not None and now >= ob.next_battery_t - _TIME_EPS_S:
+                port.send(Telemetry(s.name, now, (("battery_v", ob.battery.volts(now)),)))
+                ob.next_battery_t = next_on_grid(now, 1.0 / ob.battery.rate_hz)
             if now >= ob.next_fault_t - _TIME_EPS_S:
                 noisy = [
                     min(max(g + (self.rng.normal(0.0, self.fdd.noise_std) if g > 0 else 0.0), 0.0), 1.0)

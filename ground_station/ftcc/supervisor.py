@@ -14,7 +14,8 @@ Per vehicle, with g = the worst actuator's γ of a report (dimensionless)::
 
 plus ``hold`` (orthogonal: a short mocap dropout; the loop stops the UGV / hovers the UAV) and
 removal on link loss (no report or heartbeat for ``link_timeout_s``), mocap loss (rigid body
-not tracked for ``mocap_timeout_s``) or a geofence breach (the caller's ``outside_fence``).
+not tracked for ``mocap_timeout_s``) or the caller's own checks (``removals``: a geofence breach, a
+flat battery).
 
 *Bands* of g: nominal ``g ≤ nominal_gamma_max``, degraded in between, severe ``g ≥ gamma_hat``.
 *Hysteresis*: a sample counts against the confirmed band only if it lies beyond it by more than
@@ -26,7 +27,7 @@ worsening fault); a pending candidate band is kept while samples stay inside tha
 near γ̂ yields one decision, and an estimate still converging toward a severe value is not first
 declared "degraded" if it gets there within ``confirm_s``.
 
-*Team*: severe faults, link and mocap losses and geofence breaches of followers within one step give **one**
+*Team*: severe faults, link and mocap losses and the caller's removals of followers within one step give **one**
 ``reassign`` decision: the survivors take the library shape for their count, by optimal
 assignment. A stopped (removed) robot stays where it stopped, so the shape is turned about the
 leader by the smallest angle (steps of ``rotation_step_deg``; 1° steps when none of those is clear
@@ -40,7 +41,7 @@ gives an ``abort`` decision (paper Assumption 3 excludes it).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from numbers import Real
 from types import MappingProxyType
@@ -62,6 +63,7 @@ CAUSE_FAULT = "fault"
 CAUSE_LINK_LOSS = "link_loss"
 CAUSE_MOCAP_LOSS = "mocap_loss"
 CAUSE_GEOFENCE = "geofence"
+CAUSE_BATTERY = "battery"
 CAUSE_MOCAP_DROPOUT = "mocap_dropout"
 CAUSE_MOCAP_RESTORED = "mocap_restored"
 CAUSE_RECOVERED = "recovered"
@@ -525,7 +527,7 @@ def supervisor_step(
     shape_library: ShapeLibrary,
     cost: AssignmentCost = DEFAULT_ASSIGNMENT_COST,
     leader_path: Callable[[], ArrayLike] | None = None,
-    outside_fence: Collection[str] = (),
+    removals: Mapping[str, str] = MappingProxyType({}),
 ) -> tuple[SupervisorState, tuple[Decision, ...]]:
     """One supervisor tick at clock time ``now_s`` (s).
 
@@ -536,8 +538,9 @@ def supervisor_step(
     ``positions_xy_m``: followers' positions (2,) in m, for the assignment; ``leader_pose``:
     (x_m, y_m, heading_rad); ``cost``: assignment cost; ``leader_path``: called at a re-assignment
     for the leader's ground positions ahead (k, 2), from now (default: where it is);
-    ``outside_fence``: vehicles whose tracked position is outside the geofence this tick (removed,
-    cause ``geofence``, before anything else is judged). Returns the
+    ``removals``: vehicles the caller's own checks remove this tick, with the cause (``geofence``:
+    outside the geofence; ``battery``: below its critical voltage), before anything else is judged.
+    Returns the
     new state and the decisions of this tick (per-vehicle decisions by vehicle name, then
     ``abort``, then one ``reassign``). Once aborted, a ``reassign`` only drops the removed followers from the slot map.
     """
@@ -560,8 +563,8 @@ def supervisor_step(
         vs = vehicles[name]
         if vs.health == "removed":
             continue
-        if name in outside_fence:
-            remove(name, CAUSE_GEOFENCE, None)
+        if name in removals:
+            remove(name, removals[name], None)
             continue
         link_age = link_ages_s.get(name)
         if link_age is not None and link_age > s.link_timeout_s:

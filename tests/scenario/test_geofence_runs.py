@@ -134,7 +134,9 @@ def _glitch(runner: ExperimentRunner, body_id: int, at_s: float, xy: tuple[float
 
 
 def test_confirm_s_rides_out_a_one_frame_mocap_glitch(tmp_path: Path) -> None:
-    base = load_config(EXP / "paper_case1_severe.yaml", [*FAST, "duration_s=12"])
+    # the tracker's innovation gate would refuse the glitch itself (test_mocap_outliers): off here
+    no_gate = ["controller.estimator.gate_m=null", "controller.estimator.gate_deg=null"]
+    base = load_config(EXP / "paper_case1_severe.yaml", [*FAST, "duration_s=12", *no_gate])
     fence = GeofenceConfig(x_m=(-2.0, 2.0), y_m=(-2.0, 2.0), z_max_m=2.5, margin_m=0.2)
     results = {}
     for confirm_s in (0.0, 0.1):

@@ -122,18 +122,19 @@ def test_miswiring_only_ground_robots() -> None:
     }
 
 
-def test_the_supervisor_removes_a_follower_outside_the_fence_and_reassigns() -> None:
+def test_the_supervisor_removes_a_follower_it_is_told_to_and_reassigns() -> None:
     s = SupervisorSettings(leader="uav")
     lib = ShapeLibrary()
     state = initial_state(s, ["ugv1", "ugv2"], lib)
     positions = {"ugv1": np.array([-0.5, 0.6]), "ugv2": np.array([2.1, -0.4])}
-    state, dec = supervisor_step(s, state, 3.0, [], {}, {}, positions, (0.0, 0.0, 0.0), lib, outside_fence={"ugv2"})
+    out = {"ugv2": CAUSE_GEOFENCE}
+    state, dec = supervisor_step(s, state, 3.0, [], {}, {}, positions, (0.0, 0.0, 0.0), lib, removals=out)
     assert [d.decision for d in dec] == ["reassign"]
     assert dict(dec[0].removed) == {"ugv2": CAUSE_GEOFENCE} and dec[0].cause == CAUSE_GEOFENCE
     assert state.status("ugv2") == "removed" and state.vehicles["ugv2"].cause == CAUSE_GEOFENCE
     assert dict(state.slot_map) == {"ugv1": Slot(0.75, 90.0)}
     # a removed vehicle is not removed again
-    state, dec = supervisor_step(s, state, 3.02, [], {}, {}, positions, (0.0, 0.0, 0.0), lib, outside_fence={"ugv2"})
+    state, dec = supervisor_step(s, state, 3.02, [], {}, {}, positions, (0.0, 0.0, 0.0), lib, removals=out)
     assert dec == ()
 
 
