@@ -14,6 +14,9 @@ from ground_station.cli import main
 EXP = Path(__file__).resolve().parents[2] / "config" / "experiments"
 
 
+BATTERY = "{warn_v: 11.1, critical_v: 10.0}"
+
+
 @pytest.mark.slow
 @pytest.mark.network
 def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -33,11 +36,22 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path, capsys
             "simulation.faults=[{t_s: 7.0, vehicle: f2, gamma: [0.0, 0.9]}]",
             "--set",
             "outputs.figures=false",
+            # batteries reported over each protocol (MAVLink NAMED_VALUE_FLOAT, CAN FTCC_Telemetry, Zenoh)
+            *("--set", "simulation.batteries=[{vehicle: leader, start_v: 12.4, drain_v_per_s: 0.01},"
+              " {vehicle: f1, start_v: 11.5, drain_v_per_s: 0.05}, {vehicle: f2, start_v: 12.0}]"),
+            *[x for n in ("leader", "f1", "f2") for x in ("--set", f"vehicles.{n}.battery={BATTERY}")],
         ]
-    )
+    )  # fmt: skip
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["mode"] == "realtime"
+    # the voltages arrived over every link: f1's fell below its warning at 8 s (11.5 V − 0.05 V/s)
+    bat = s["battery"]
+    assert set(bat) == {"leader", "f1", "f2"} and bat["f2"]["min_v"] == pytest.approx(12.0, abs=1e-5)
+    # read to the end of the experiment (16 s) at least, the landing included at most
+    assert 12.4 - 0.01 * s["sim_time_s"] - 0.01 <= bat["leader"]["min_v"] <= 12.4 - 0.01 * 16
+    assert bat["f1"]["low_at_s"] == pytest.approx(8.0, abs=0.6) and bat["f1"]["critical_at_s"] is None
+    assert [e["vehicle"] for e in s["events"] if e["type"] == "battery_low"] == ["f1"]
     # the severe fault report crossed Zenoh, the decision was taken, the survivor re-assigned
     (d,) = [e for e in s["events"] if e.get("decision") == "reassign"]
     assert d["removed"] == {"f2": "fault"}
