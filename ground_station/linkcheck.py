@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from drivers.base import Transport
 
-from .messages import Heartbeat, VehicleMessage
+from .messages import Heartbeat, Telemetry, VehicleMessage
 
 
 @dataclass
@@ -25,11 +25,15 @@ class LinkWatch:
 
     heartbeats: int = 0
     reports: int = 0  # everything else (fault reports, telemetry, stop confirmations)
+    battery_v: float | None = None  # the latest battery voltage reported
 
     def add(self, msgs: Sequence[VehicleMessage]) -> None:
         beats = sum(isinstance(m, Heartbeat) for m in msgs)
         self.heartbeats += beats
         self.reports += len(msgs) - beats
+        for m in msgs:
+            if isinstance(m, Telemetry):
+                self.battery_v = next((v for k, v in m.values if k == "battery_v"), self.battery_v)
 
     @property
     def heard(self) -> bool:

@@ -212,6 +212,25 @@ def live_checks(
     for name, tr in runner.transports.items():
         ok, detail = verdict(tr, watches[name], window_s, now)
         checks.append(Check("link", name, ok, detail))
+    checks += battery_checks(cfg, {name: w.battery_v for name, w in watches.items()}, window_s)
+    return checks
+
+
+def battery_checks(cfg: ExperimentConfig, volts: dict[str, float | None], window_s: float) -> list[Check]:
+    """Each vehicle with ``battery`` limits: its last reported voltage at or above ``warn_v`` (a run
+    started on a battery already low would be cut short by it)."""
+    checks: list[Check] = []
+    for v in cfg.vehicles:
+        if v.battery is None or v.name not in volts:
+            continue
+        b, got = v.battery, volts[v.name]
+        if got is None:
+            checks.append(Check("battery", v.name, False, f"no voltage reported in {window_s:.1f} s"))
+        elif got < b.warn_v:
+            checks.append(Check("battery", v.name, False, f"{got:.2f} V, below its warning {b.warn_v:g} V: charge it"))
+        else:
+            limits = f"warning {b.warn_v:g} V, critical {b.critical_v:g} V"
+            checks.append(Check("battery", v.name, True, f"{got:.2f} V ({limits})"))
     return checks
 
 

@@ -15,7 +15,7 @@ import pytest
 from linkkit import free_port, write_key
 
 from ground_station.cli import main
-from ground_station.messages import Heartbeat, LinkCommand
+from ground_station.messages import Heartbeat, LinkCommand, Telemetry
 from sim_backends.vehicle_links import make_vehicle_port
 
 EXP = Path(__file__).resolve().parents[2] / "config" / "experiments" / "paper_case1_hil.yaml"
@@ -42,6 +42,8 @@ class Fleet:
                     port.send_raw(noise)
                 else:
                     port.send(Heartbeat(name, 0.0, 1))
+                if behaviour.startswith("battery="):  # and its battery voltage, as telemetry
+                    port.send(Telemetry(name, 0.0, (("battery_v", float(behaviour.split("=")[1])),)))
 
     def __enter__(self) -> Fleet:
         self._thread.start()
@@ -144,6 +146,34 @@ def test_probe_watches_the_mocap_rigid_bodies_too(urls: dict[str, str], capsys: 
     assert 80 < rate < 140
     assert not rows[("mocap", "f1")]["ok"] and rows[("mocap", "f1")]["detail"] == "rigid body 2 not seen"
     assert ("mocap", "f2") not in rows  # only the vehicles asked for
+    # where the leader stands: inside the lab's fence, but not on its mark (the path starts from there)
+    assert rows[("fence", "leader")] == {**rows[("fence", "leader")], "ok": True}
+    assert rows[("fence", "leader")]["detail"] == "at (0.00, 0.00, 0.50) m, inside"
+    start = rows[("start", "leader")]
+    assert not start["ok"] and start["detail"].startswith("0.72 m from its initial_pose (-0.5652, 0.4467) m (> 0.3 m)")
+    assert ("start", "f1") not in rows and ("fence", "f1") not in rows  # not seen: nothing to say where
+
+
+@pytest.mark.network
+def test_probe_reads_each_watched_battery(urls: dict[str, str], capsys: pytest.CaptureFixture[str]) -> None:
+    limits = "{warn_v: 11.1, critical_v: 10.5}"
+    with Fleet() as fleet:
+        fleet.add("leader", urls["leader"], "uav", 0, "battery=10.9")  # below its warning
+        fleet.add("f2", urls["f2"], "ugv", 2)  # says nothing of its battery
+        watch = ["--set", f"vehicles.leader.battery={limits}", "--set", f"vehicles.f2.battery={limits}"]
+        rc = main(_args(urls, "--vehicle", "leader", "--vehicle", "f2", "--no-mocap", "--json", *watch))
+    rows = {(r["check"], r["subject"]): r for r in json.loads(capsys.readouterr().out)}
+    assert rc == 1
+    assert rows[("link", "leader")]["ok"] and rows[("link", "f2")]["ok"]
+    assert rows[("battery", "leader")]["detail"] == "10.90 V, below its warning 11.1 V: charge it"
+    assert not rows[("battery", "leader")]["ok"]
+    assert rows[("battery", "f2")] == {**rows[("battery", "f2")], "ok": False, "detail": "no voltage reported in 1.5 s"}
+    # charged: GO
+    with Fleet() as fleet:
+        fleet.add("leader", urls["leader"], "uav", 0, "battery=12.3")
+        rc = main(_args(urls, "--vehicle", "leader", "--no-mocap", "--json", *watch[:2]))
+    rows = {(r["check"], r["subject"]): r for r in json.loads(capsys.readouterr().out)}
+    assert rc == 0 and rows[("battery", "leader")]["detail"] == "12.30 V (warning 11.1 V, critical 10.5 V)"
 
 
 def test_a_lockstep_experiment_has_nothing_to_probe(capsys: pytest.CaptureFixture[str]) -> None:
