@@ -266,6 +266,7 @@ _C_RING = _rgba(_FAULT_RING_RGBA)
 _C_REF = _rgba(_REFERENCE_RGBA)
 _C_SLOT = [_rgba((c[0], c[1], c[2], 0.55)) for c in _TRAIL_PALETTE]
 _C_TRAIL = [_rgba((c[0], c[1], c[2], 0.9)) for c in _TRAIL_PALETTE]
+_C_FENCE = _rgba((0.9, 0.2, 0.2, 0.7))
 _S_UGV = Vector3(x=0.26, y=0.22, z=0.10)
 _S_UAV = Vector3(x=0.30, y=0.30, z=0.04)
 _S_ROTOR = Vector3(x=0.14, y=0.14, z=0.01)
@@ -425,7 +426,20 @@ class LiveView:
         self._server_status_count = 0
         self._stopped = False
         self._warned_not_started = False
+        self._fence: list[Point3] | None = None  # the geofence's 12 edges, as point pairs
         self.stats = PublishStats()
+
+    def set_geofence(self, x_m: tuple[float, float], y_m: tuple[float, float], z_max_m: float) -> None:
+        """Draw the run's geofence (``safety.geofence``) in the scene: its box, floor to ceiling."""
+        (x0, x1), (y0, y1) = x_m, y_m
+        floor = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+        pts: list[Point3] = []
+        for z in (0.0, z_max_m):  # the floor's and the ceiling's four edges
+            for (ax, ay), (bx, by) in zip(floor, floor[1:] + floor[:1], strict=True):
+                pts += [Point3(x=ax, y=ay, z=z), Point3(x=bx, y=by, z=z)]
+        for ax, ay in floor:  # the four upright edges
+            pts += [Point3(x=ax, y=ay, z=0.0), Point3(x=ax, y=ay, z=z_max_m)]
+        self._fence = pts
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -729,6 +743,20 @@ class LiveView:
                     id="reference",
                     spheres=[SpherePrimitive(pose=_pose(ref), size=_S_REF, color=_C_REF)],
                     lines=lines,
+                )
+            )
+        if self._fence is not None:
+            ids.add("geofence")
+            entities.append(
+                SceneEntity(
+                    timestamp=ts,
+                    frame_id=WORLD_FRAME,
+                    id="geofence",
+                    lines=[
+                        LinePrimitive(
+                            type=LinePrimitiveLineType.LineList, thickness=0.01, points=self._fence, color=_C_FENCE
+                        )
+                    ],
                 )
             )
         deletions = [SceneEntityDeletion(timestamp=ts, id=i) for i in sorted(self._shown - ids)]

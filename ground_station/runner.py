@@ -289,6 +289,8 @@ class ExperimentRunner:
         self.aborted = False
         gf = cfg.safety.geofence
         self.fence = Geofence.from_config(gf) if gf is not None else None
+        if gf is not None and liveview is not None:
+            liveview.set_geofence(gf.x_m, gf.y_m, gf.z_max_m)
         self.fence_held: set[str] = set()  # followers whose reference is held at the fence's margin now
         self.fence_breaches: list[dict[str, Any]] = []  # vehicle, t_s, bound: for summary.json
         self.fence_holds: dict[str, int] = {}  # follower → times its reference began to be held

@@ -304,7 +304,8 @@ def test_client_follows_a_lockstep_run(tmp_path: Path) -> None:
         assert c.pump(lambda: len(c.subscriptions) >= 3, 5)
         time.sleep(0.3)
         with Pump(c):
-            summary = ExperimentRunner(load_config(CASE1, SHORT_RUN), tmp_path, liveview=lv).run()
+            fence = "safety.geofence={x_m: [-2, 2], y_m: [-2, 2], z_max_m: 2.5}"
+            summary = ExperimentRunner(load_config(CASE1, [*SHORT_RUN, fence]), tmp_path, liveview=lv).run()
             time.sleep(0.5)
     decisions = [e for e in summary["events"] if e["type"] == "decision"]
     assert decisions and decisions[0]["vehicle"] == "f2"
@@ -316,6 +317,9 @@ def test_client_follows_a_lockstep_run(tmp_path: Path) -> None:
     assert len(scenes) >= 3
     last = {e.id: e for s in scenes for e in s.entities}  # latest version of every entity
     assert {"vehicle/leader", "vehicle/f1", "vehicle/f2", "slot/f1", "reference", "trail/leader"} <= set(last)
+    (box,) = last["geofence"].lines  # the lab's fence: 12 edges, floor to ceiling
+    corners = {(p.x, p.y, p.z) for p in box.points}
+    assert len(box.points) == 24 and corners == {(x, y, z) for x in (-2, 2) for y in (-2, 2) for z in (0, 2.5)}
     assert last["vehicle/f2"].cubes[0].color.r > 0.8  # marked red after the fault
     assert "removed" in last["vehicle/f2"].texts[0].text
     plots = [c.decode(m) for m in c.of("/plot/f1")]
