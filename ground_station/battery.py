@@ -67,6 +67,11 @@ class BatteryWatch:
             return "low"
         return None
 
+    def forget(self, vehicle: str) -> None:
+        """Start ``vehicle`` afresh (its battery was changed: it rejoined the team)."""
+        self.state.pop(vehicle, None)
+        self._critical.pop(vehicle, None)
+
     def summary(self) -> dict[str, Any]:
         """Per vehicle: last and lowest voltage, when it went low and critical (None: never)."""
         return {

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import ConfigError, load_config
+from .control_channel import COMMANDS
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
@@ -362,8 +363,12 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--json", action="store_true", help="one JSON object per check (links: with their counters)")
     pb.set_defaults(func=_cmd_probe)
     c = sub.add_parser("ctl", help="operator commands to a running ground station (authenticated, 127.0.0.1)")
-    c.add_argument("command", choices=["estop", "land", "pause", "resume", "inject"])
-    c.add_argument("args", nargs="*", help="inject: VEHICLE G1,G2 (loss of effectiveness per actuator)")
+    c.add_argument("command", choices=list(COMMANDS))
+    c.add_argument(
+        "args",
+        nargs="*",
+        help="inject: VEHICLE G1,G2 (loss of effectiveness per actuator); rejoin: VEHICLE (a removed robot, back)",
+    )
     c.add_argument("--run", help="run directory of the ground station (default: the latest running one)")
     c.add_argument("--runs", default="runs", help="where to look for running ground stations")
     c.set_defaults(func=_cmd_ctl)

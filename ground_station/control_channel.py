@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-COMMANDS = ("estop", "land", "pause", "resume", "inject")
+COMMANDS = ("estop", "land", "pause", "resume", "inject", "rejoin")
 MAX_SKEW_NS = 5_000_000_000
 
 

@@ -125,7 +125,7 @@ class TeamCoordinator:
     # ------------------------------------------------------------------ FDD listener
     def on_message(self, msg: VehicleMessage, now_s: float) -> str | None:
         """Record a vehicle message. Returns ``"link_restored"`` when a vehicle removed for link loss
-        is heard again (it stays removed: the operator decides whether it may rejoin)."""
+        is heard again (it stays removed: the operator decides whether it may rejoin, ``ctl rejoin``)."""
         event = None
         if msg.vehicle in self.n_actuators:
             last = self.last_rx.get(msg.vehicle, self.t_start_s)
@@ -194,6 +194,25 @@ class TeamCoordinator:
             imp_active = self.active_mask()
             self.imp_state = collision.impedance_step(self.imp_state, follower_xy, imp_active, dt_s, self.imp_settings)
         return decisions
+
+    def readmit(
+        self, name: str, now_s: float, follower_xy: np.ndarray, leader_pose: tuple[float, float, float]
+    ) -> supervisor.Decision:
+        """Take the removed follower ``name`` back into the team (:func:`supervisor.readmit`); its
+        actuators start again from the last valid FDD report (the caller checked it was nominal)."""
+        positions = {n: follower_xy[j] for j, n in enumerate(self.followers)}
+        self.state, decision = supervisor.readmit(
+            self.settings,
+            self.state,
+            now_s,
+            name,
+            positions,
+            leader_pose,
+            self.shapes,
+            self.cost,
+            leader_path=lambda: self.leader_path_ahead(leader_pose[:2]),
+        )
+        return decision
 
     # ------------------------------------------------------------------ queries
     def status(self, name: str) -> str:

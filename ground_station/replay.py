@@ -41,18 +41,19 @@ from .config import ExperimentConfig, load_config_dict
 from .control_channel import OperatorCommand
 from .logread import LogEnd, LogReadError, LogScan
 from .messages import (
+    ArmAck,
     ArmCommand,
     Command,
     FaultReport,
     Heartbeat,
     LinkCommand,
+    LinkReport,
     MocapFrame,
     MotorPwmCommand,
     RigidBodyPose,
     StopAck,
     StopCommand,
     Telemetry,
-    VehicleMessage,
     WheelSpeedCommand,
 )
 
@@ -83,7 +84,7 @@ class _RecordedMocap(MocapSource):
 class _RecordedTransport(Transport):
     scheme = "recorded"
 
-    def __init__(self, vehicle: str, clock: ManualClock, reports: dict[int, list[VehicleMessage]]) -> None:
+    def __init__(self, vehicle: str, clock: ManualClock, reports: dict[int, list[LinkReport]]) -> None:
         super().__init__(DriverUrl.parse("recorded://" + vehicle), vehicle, DriverContext(clock))
         self.reports = reports
         self.clock = clock
@@ -93,7 +94,7 @@ class _RecordedTransport(Transport):
         if not isinstance(command, ArmCommand):  # a replay never arms; only the loop's commands count
             self.sent.append(command)
 
-    def _poll(self) -> list[VehicleMessage]:
+    def _poll(self) -> list[LinkReport]:
         return self.reports.pop(_ns(self.clock.now()), [])
 
 
@@ -102,7 +103,7 @@ class Recording:
     config: dict[str, Any]
     ticks: list[tuple[int, float]] = field(default_factory=list)
     frames: dict[int, MocapFrame] = field(default_factory=dict)
-    reports: dict[str, dict[int, list[VehicleMessage]]] = field(default_factory=lambda: defaultdict(dict))
+    reports: dict[str, dict[int, list[LinkReport]]] = field(default_factory=lambda: defaultdict(dict))
     commands: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
     events: list[dict[str, Any]] = field(default_factory=list)  # /events/structured, as recorded
     log_end: LogEnd | None = None  # how the log ended (complete, or cut off where the run died)
@@ -119,13 +120,15 @@ def _messages(path: Path, rec: Recording) -> Iterator[tuple[str, int, dict[str, 
     rec.log_end = scan.end
 
 
-def _report(vehicle: str, d: dict[str, Any]) -> VehicleMessage:
+def _report(vehicle: str, d: dict[str, Any]) -> LinkReport:
     if d["type"] == "fault":
         return FaultReport(vehicle, d["t_s"], tuple(d["gamma"]), d["seq"])
     if d["type"] == "heartbeat":
         return Heartbeat(vehicle, d["t_s"], d["seq"])
     if d["type"] == "stop_ack":
         return StopAck(vehicle, d["t_s"], d["reason"], d["seq"])
+    if d["type"] == "arm_ack":
+        return ArmAck(vehicle, d["t_s"], d["armed"], d["accepted"], d["seq"])
     return Telemetry(vehicle, d["t_s"], tuple((k, v) for k, v in d["values"]))
 
 

@@ -122,12 +122,14 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "gs.Report": {
         "type": "object",
         "properties": {
-            "type": {"type": "string", "description": "fault, heartbeat, telemetry or stop_ack"},
+            "type": {"type": "string", "description": "fault, heartbeat, telemetry, stop_ack or arm_ack"},
             "t_s": {"type": "number"},
             "seq": {"type": "integer"},
             "gamma": {"type": "array", "description": "fault: loss of effectiveness per actuator"},
             "values": {"type": "array", "description": "telemetry: [name, value] pairs"},
             "reason": {"type": "string", "description": "stop_ack: the reason of the stop confirmed"},
+            "armed": {"type": "boolean", "description": "arm_ack: the vehicle's arm state now"},
+            "accepted": {"type": "boolean", "description": "arm_ack: whether it did what was asked"},
         },
     },
 }

@@ -42,7 +42,7 @@ from sim_backends import kernels as sim_kernels
 from sim_backends.fleet import vehicle_ports, world_from_config
 from sim_backends.world import SimWorld
 
-from . import tracker_kernel
+from . import rejoin, tracker_kernel
 from .arming import arm_vehicles
 from .battery import BatteryLimits, BatteryWatch
 from .clock import Clock, MonotonicClock, SimClock
@@ -56,16 +56,17 @@ from .ftcc import kernels as ftcc_kernels
 from .gc_pauses import GcWatch
 from .geofence import Geofence
 from .messages import (
+    ArmAck,
     Command,
     FaultReport,
     Heartbeat,
+    LinkReport,
     MocapFrame,
     MotorPwmCommand,
     StopAck,
     StopCommand,
     StopReason,
     Telemetry,
-    VehicleMessage,
     WheelSpeedCommand,
 )
 from .persistence import Persistence
@@ -297,6 +298,8 @@ class ExperimentRunner:
         self._outside = Persistence(gf.confirm_s if gf is not None else 0.0)  # vehicles outside, since when
         # followers to be removed at the next control tick by the runner's own checks (battery), and why
         self._removals: dict[str, StopReason] = {}
+        self.rejoining: dict[str, tuple[float, float]] = {}  # follower → (rejoin asked, last arm request sent)
+        self._acks_logged: dict[str, ArmAck] = {}  # the arm answers already recorded, per vehicle
         limits = {v.name: v.battery for v in cfg.vehicles if v.enabled and v.battery is not None}
         self.battery = (
             BatteryWatch({n: BatteryLimits(b.warn_v, b.critical_v, b.confirm_s) for n, b in limits.items()})
@@ -612,6 +615,8 @@ class ExperimentRunner:
             dt = max(0.0, now - self._last_control_t)
         self._last_control_t = now
         self._repeat_stops(now)  # the stops of earlier control ticks (this one's are repeated from the next)
+        if self.rejoining:
+            rejoin.progress(self, now)  # the operator's rejoin requests: arm answers, resends
         # the runner's own removals: followers outside the geofence, with a flat battery
         removals: dict[str, StopReason] = self._removals
         if self.fence is not None:
@@ -1067,6 +1072,11 @@ class ExperimentRunner:
                 self.coord.paused = False
             elif c.cmd == "inject":
                 self._inject(now, c.args)
+            elif c.cmd == "rejoin":
+                if len(c.args) != 1:
+                    self.log.event(now, "rejoin_refused", level=3, reason=f"expected VEHICLE, got {list(c.args)}")
+                else:
+                    rejoin.request(self, c.args[0], now)
 
     def _inject(self, now: float, args: tuple[str, ...]) -> None:
         try:
@@ -1238,6 +1248,12 @@ class ExperimentRunner:
                     self._battery_report(msg, now)
                 if supervise and self.coord.on_message(msg, now) == "link_restored":
                     self.log.event(now, "link_restored", msg.vehicle, level=3)
+            ack = tr.arm_ack
+            if ack is not None and ack is not self._acks_logged.get(tr.vehicle):
+                # a vehicle's answer to an arm request in the loop (the operator's rejoin): recorded
+                # with the reports, so that a replay gets it at the same tick
+                self._acks_logged[tr.vehicle] = ack
+                self._log(f"/reports/{tr.vehicle}", "gs.Report", now, report_payload(ack))
 
     def run(self) -> dict[str, Any]:
         cfg = self.cfg
@@ -1404,13 +1420,15 @@ def mocap_payload(frame: MocapFrame) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def report_payload(msg: VehicleMessage) -> dict[str, Any]:
+def report_payload(msg: LinkReport) -> dict[str, Any]:
     if isinstance(msg, FaultReport):
         return {"type": "fault", "t_s": msg.t_s, "gamma": list(msg.gamma), "seq": msg.seq}
     if isinstance(msg, Heartbeat):
         return {"type": "heartbeat", "t_s": msg.t_s, "seq": msg.seq}
     if isinstance(msg, StopAck):
         return {"type": "stop_ack", "t_s": msg.t_s, "reason": msg.reason, "seq": msg.seq}
+    if isinstance(msg, ArmAck):
+        return {"type": "arm_ack", "t_s": msg.t_s, "armed": msg.armed, "accepted": msg.accepted, "seq": msg.seq}
     return {"type": "telemetry", "t_s": msg.t_s, "values": [list(kv) for kv in msg.values]}
 
 

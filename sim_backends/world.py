@@ -93,7 +93,8 @@ class _Onboard:
 
     last_cmd_t: float = -math.inf
     stopped: bool = False
-    latched: bool = False  # stop with reason estop/fault/exit/error latches until the run ends
+    latched: bool = False  # a stop with a latching reason: setpoints ignored until an arm request lifts it
+    latch_reason: str = ""  # that stop's reason (estop/exit/error: never lifted, the run is over for it)
     armed: bool = True  # False: setpoints are ignored (counted in ignored_disarmed)
     ignored_disarmed: int = 0
     gamma_true: tuple[float, ...] = ()
@@ -141,6 +142,7 @@ class BatterySpec:
 
 
 _LATCHING = {"estop", "fault", "exit", "error", "link_loss", "geofence", "battery"}
+_FINAL = {"estop", "exit", "error"}  # latched stops that no arm request lifts
 log = logging.getLogger(__name__)
 
 _NO_ROWS_3 = np.zeros((0, 3))
@@ -253,7 +255,8 @@ class SimWorld:
                     if not ob.stopped or not ob.latched:
                         log.info("vehicle %s: stop (%s) received at t=%.4f", s.name, cmd.reason, now)
                     ob.stopped = True
-                    ob.latched = ob.latched or cmd.reason in _LATCHING
+                    if cmd.reason in _LATCHING and not ob.latched:
+                        ob.latched, ob.latch_reason = True, cmd.reason
                     ob.armed = ob.armed and cmd.reason != "estop"  # an e-stop is a forced disarm
                     self._apply_stop(s)
                     assert port is not None
@@ -278,10 +281,15 @@ class SimWorld:
                 self._apply_stop(s)
 
     def _arm(self, s: SimVehicleSpec, ob: _Onboard, cmd: ArmCommand, now: float, port: LoopbackPort) -> None:
-        """Arm or disarm on request and answer with an ArmAck. Refused: arming after a latched stop
-        (the run is over for this vehicle), disarming a UAV in the air (it must land first). A request
-        for the state the vehicle is already in is accepted (requests are repeated until answered)."""
-        if cmd.armed == ob.armed:
+        """Arm or disarm on request and answer with an ArmAck. Arming lifts a latched stop (the
+        operator's ``rejoin``), but not an e-stop's or the end's (the run is over for this vehicle:
+        refused). Refused too: disarming a UAV in the air (it must land first). A request for the
+        state the vehicle is already in is accepted (requests are repeated until answered)."""
+        if cmd.armed and ob.latched and ob.latch_reason not in _FINAL:
+            # the operator takes the vehicle back (rejoin): its latched stop is lifted, it may drive again
+            ok = True
+            ob.latched, ob.latch_reason = False, ""
+        elif cmd.armed == ob.armed:
             ok = True
         elif cmd.armed:
             ok = not ob.latched

@@ -56,7 +56,7 @@ from .shapes import Shape, ShapeLibrary, Slot, path_clearances_m, rotated, slot_
 
 Health = Literal["nominal", "degraded", "removed"]
 Band = Literal["nominal", "degraded", "severe"]
-DecisionKind = Literal["degrade", "reassign", "recover", "hold", "resume", "abort"]
+DecisionKind = Literal["degrade", "reassign", "recover", "hold", "resume", "abort", "rejoin"]
 
 # Causes carried by decisions (the first three are also StopCommand reasons).
 CAUSE_FAULT = "fault"
@@ -67,6 +67,7 @@ CAUSE_BATTERY = "battery"
 CAUSE_MOCAP_DROPOUT = "mocap_dropout"
 CAUSE_MOCAP_RESTORED = "mocap_restored"
 CAUSE_RECOVERED = "recovered"
+CAUSE_REJOINED = "rejoined"
 
 # Rejection reasons of validate_report.
 REJECT_MALFORMED = "malformed"
@@ -515,6 +516,83 @@ def reassign(
     return MappingProxyType({name: shape[j] for name, j in result.slot_of.items()})
 
 
+def readmit(
+    settings: SupervisorSettings,
+    state: SupervisorState,
+    now_s: float,
+    vehicle: str,
+    positions_xy_m: Mapping[str, ArrayLike],
+    leader_pose: tuple[float, float, float],
+    shape_library: ShapeLibrary,
+    cost: AssignmentCost = DEFAULT_ASSIGNMENT_COST,
+    leader_path: Callable[[], ArrayLike] | None = None,
+) -> tuple[SupervisorState, Decision]:
+    """Take a removed follower back into the team (the operator's ``rejoin``, once the vehicle is
+    ready again): nominal, and the team — the survivors and it — re-assigned to the library shape
+    for its new size by optimal assignment, turned clear of the robots still stopped. Reports not
+    newer than its last one stay ignored. Returns the new state and a ``rejoin`` decision.
+
+    Raises :class:`ValueError` for a vehicle that is not a removed follower, or an aborted mission.
+    """
+    if vehicle not in state.followers:
+        raise ValueError(f"{vehicle!r} is not a follower")
+    vs = state.vehicles[vehicle]
+    if vs.health != "removed":
+        raise ValueError(f"{vehicle!r} is not removed (it is {vs.status})")
+    if state.aborted:
+        raise ValueError("the mission was aborted")
+    s = settings
+    vehicles = dict(state.vehicles)
+    vehicles[vehicle] = replace(
+        vs, health="nominal", gamma=0.0, cause=CAUSE_REJOINED, hold=False, candidate=None, changed_t_s=now_s
+    )
+    slot_map = _reassign_team(s, state, vehicles, positions_xy_m, leader_pose, shape_library, cost, leader_path)
+    new_state = _team_state(state, vehicles, slot_map, state.aborted)
+    return new_state, Decision(now_s, vehicle, "rejoin", None, CAUSE_REJOINED, slot_map)
+
+
+def _reassign_team(
+    s: SupervisorSettings,
+    state: SupervisorState,
+    vehicles: Mapping[str, VehicleState],
+    positions_xy_m: Mapping[str, ArrayLike],
+    leader_pose: tuple[float, float, float],
+    shape_library: ShapeLibrary,
+    cost: AssignmentCost,
+    leader_path: Callable[[], ArrayLike] | None,
+) -> Mapping[str, Slot]:
+    """The slot map of the followers not removed in ``vehicles``, turned clear of the removed ones."""
+    team = tuple(f for f in state.followers if vehicles[f].health != "removed")
+    stopped = [f for f in state.followers if vehicles[f].health == "removed"]
+    obstacles = [xy for f in stopped if (xy := _finite_xy(positions_xy_m.get(f))) is not None]
+    return reassign(
+        team,
+        state.slot_map,
+        positions_xy_m,
+        leader_pose,
+        shape_library,
+        cost,
+        np.array(obstacles).reshape(-1, 2),
+        leader_path() if leader_path is not None and obstacles else None,
+        s.obstacle_clearance_m or 0.0,
+        s.rotation_step_deg,
+        s.turn_cost_samples,
+    )
+
+
+def _team_state(
+    state: SupervisorState, vehicles: Mapping[str, VehicleState], slot_map: Mapping[str, Slot], aborted: bool
+) -> SupervisorState:
+    degraded = [v.gamma for v in vehicles.values() if v.health == "degraded"]
+    return SupervisorState(
+        vehicles=MappingProxyType(dict(vehicles)),
+        followers=state.followers,
+        slot_map=slot_map,
+        worst_gamma=float(max(degraded)) if degraded else 0.0,
+        aborted=aborted,
+    )
+
+
 def supervisor_step(
     settings: SupervisorSettings,
     state: SupervisorState,
@@ -613,21 +691,7 @@ def supervisor_step(
     if lost:
         survivors = tuple(f for f in state.followers if vehicles[f].health != "removed")
         if not aborted:
-            removed = [f for f in state.followers if vehicles[f].health == "removed"]
-            obstacles = [xy for f in removed if (xy := _finite_xy(positions_xy_m.get(f))) is not None]
-            slot_map = reassign(
-                survivors,
-                state.slot_map,
-                positions_xy_m,
-                leader_pose,
-                shape_library,
-                cost,
-                np.array(obstacles).reshape(-1, 2),
-                leader_path() if leader_path is not None and obstacles else None,
-                s.obstacle_clearance_m or 0.0,
-                s.rotation_step_deg,
-                s.turn_cost_samples,
-            )
+            slot_map = _reassign_team(s, state, vehicles, positions_xy_m, leader_pose, shape_library, cost, leader_path)
         else:
             slot_map = MappingProxyType({k: v for k, v in state.slot_map.items() if k in survivors})
         causes = sorted({removed_now[n][0] for n in lost})
@@ -644,12 +708,4 @@ def supervisor_step(
             )
         )
 
-    degraded = [v.gamma for v in vehicles.values() if v.health == "degraded"]
-    new_state = SupervisorState(
-        vehicles=MappingProxyType(vehicles),
-        followers=state.followers,
-        slot_map=slot_map,
-        worst_gamma=float(max(degraded)) if degraded else 0.0,
-        aborted=aborted,
-    )
-    return new_state, tuple(decisions)
+    return _team_state(state, vehicles, slot_map, aborted), tuple(decisions)

@@ -407,3 +407,26 @@ def test_an_orientation_blocked_at_the_end_of_the_path_is_worse_than_a_pass_by()
     got = clear_orientation(shape, path, 0.0, stopped, 0.5, 15.0)
     c = np.hypot(*(path + slot_xy(got[0]) - stopped[0]).T)
     assert c[-1] >= 0.5
+
+
+def test_readmit_takes_a_removed_follower_back_and_reassigns_the_team() -> None:
+    from ground_station.ftcc.supervisor import CAUSE_REJOINED, readmit
+
+    s = SupervisorSettings(leader="uav")
+    state = initial_state(s, ["ugv1", "ugv2"], LIB)
+    positions = {"ugv1": np.array([-0.5, 0.6]), "ugv2": np.array([-0.4, -0.7])}
+    with pytest.raises(ValueError, match="'ugv1' is not removed"):
+        readmit(s, state, 1.0, "ugv1", positions, LEADER_POSE, LIB)
+    with pytest.raises(ValueError, match="'uav' is not a follower"):
+        readmit(s, state, 1.0, "uav", positions, LEADER_POSE, LIB)
+    state, _ = supervisor_step(s, state, 2.0, [], {"ugv2": 6.0}, {}, positions, LEADER_POSE, LIB)
+    assert state.status("ugv2") == "removed" and dict(state.slot_map) == {"ugv1": Slot(0.75, 90.0)}
+    back, d = readmit(s, state, 9.0, "ugv2", positions, LEADER_POSE, LIB)
+    assert (d.decision, d.vehicle, d.cause, d.t_s) == ("rejoin", "ugv2", CAUSE_REJOINED, 9.0)
+    assert back.status("ugv2") == "nominal" and back.vehicles["ugv2"].changed_t_s == 9.0
+    # the library shape for two, optimally assigned: ugv1 (at +y) to 120°, ugv2 (at −y) to 240°
+    assert dict(back.slot_map) == {"ugv1": Slot(0.75, 120.0), "ugv2": Slot(0.75, 240.0)} == dict(d.slot_map)
+    assert back.survivors == ("ugv1", "ugv2") and state.status("ugv2") == "removed"  # pure: the old state stands
+    aborted, _ = supervisor_step(s, state, 10.0, [], {"uav": 6.0}, {}, positions, LEADER_POSE, LIB)
+    with pytest.raises(ValueError, match="aborted"):
+        readmit(s, aborted, 11.0, "ugv2", positions, LEADER_POSE, LIB)
