@@ -69,15 +69,14 @@ def request(runner: Any, name: str, now: float) -> None:
         readmit(runner, name, now)
         return
     runner.rejoining[name] = (now, -np.inf)
-    progress(runner, now)
+    _ask_to_arm(runner, name, now)  # forgets any earlier answer (the start's): only a new one counts
 
 
 def progress(runner: Any, now: float) -> None:
     """Each control tick: the arm requests of the robots rejoining, resent until answered; an
     answer armed → taken back; refused, or none within 3 s → ``rejoin_failed``."""
     for name, (t0, last_sent) in list(runner.rejoining.items()):
-        tr = runner.transports[name]
-        ack = tr.arm_ack if tr.arm_requested else None
+        ack = runner.transports[name].arm_ack  # None until the vehicle answers the latest request
         if ack is not None:
             del runner.rejoining[name]
             if ack.armed and ack.accepted:
@@ -90,13 +89,18 @@ def progress(runner: Any, now: float) -> None:
             runner.log.event(now, "rejoin_failed", name, level=3, reason=f"no answer within {ARM_TIMEOUT_S:g} s")
             continue
         if now - last_sent >= RESEND_S - 1e-9:
-            try:
-                tr.arm(True, now, runner._next_seq())
-            except (DriverError, OSError) as exc:
-                del runner.rejoining[name]
-                runner.log.event(now, "rejoin_failed", name, level=3, reason=f"arm request failed: {exc}")
-                continue
-            runner.rejoining[name] = (t0, now)
+            _ask_to_arm(runner, name, now)
+
+
+def _ask_to_arm(runner: Any, name: str, now: float) -> None:
+    t0, _ = runner.rejoining[name]
+    try:
+        runner.transports[name].arm(True, now, runner._next_seq())
+    except (DriverError, OSError) as exc:
+        del runner.rejoining[name]
+        runner.log.event(now, "rejoin_failed", name, level=3, reason=f"arm request failed: {exc}")
+        return
+    runner.rejoining[name] = (t0, now)
 
 
 def readmit(runner: Any, name: str, now: float) -> None:

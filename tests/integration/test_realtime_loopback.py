@@ -390,3 +390,74 @@ def test_paper_case1_in_real_time_over_a_serial_line_and_tcp(tmp_path: Path) -> 
     assert [e["type"] for e in s["events"] if e.get("vehicle") == "f2" and e["type"].startswith("link_")] == [
         "link_connected"
     ]
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_robots_whose_links_came_back_rejoin_over_can_and_zenoh(tmp_path: Path) -> None:
+    """f1 (CAN) and f2 (Zenoh) lose their radios for 6 s and are removed; once the links are back the
+    operator takes them back with ``ctl rejoin`` from a second terminal: each re-armed over its own
+    protocol and re-assigned, the team whole again."""
+    import json
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from ground_station.config import load_config
+    from ground_station.replay import replay
+    from ground_station.runner import ExperimentRunner
+
+    overrides = [
+        "duration_s=24",
+        "simulation.faults=[]",
+        "outputs.figures=false",
+        "simulation.link_outages=[{vehicle: f1, start_s: 4.0, end_s: 10.0}, {vehicle: f2, start_s: 4.0, end_s: 10.0}]",
+    ]
+    cfg = load_config(EXP / "paper_case1_hil.yaml", overrides)
+    runner = ExperimentRunner(cfg, tmp_path, config_path=EXP / "paper_case1_hil.yaml", overrides=overrides)
+    answers: list[str] = []
+
+    def events() -> list[dict[str, object]]:
+        path = tmp_path / "events.jsonl"
+        return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+
+    def operator() -> None:
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline and not any(
+            e.get("decision") == "reassign" and "f2" in (e.get("removed") or {}) for e in events()  # type: ignore[operator]
+        ):
+            time.sleep(0.1)
+        time.sleep(3.0)  # the links are back at 10 s (removed at ≈ 8.5 s)
+        for name in ("f1", "f2"):
+            answers.append(subprocess.run([sys.executable, "-m", "ground_station.cli", "ctl", "rejoin", name,
+                                           "--run", str(tmp_path)], capture_output=True, text=True).stdout)  # fmt: skip
+
+    th = threading.Thread(target=operator)
+    th.start()
+    summary = runner.run()
+    th.join()
+    assert all('"ok": true' in a for a in answers), answers
+    ev = summary["events"]
+    removed = {n: c for e in ev if e.get("decision") == "reassign" for n, c in e["removed"].items()}
+    assert removed == {"f1": "link_loss", "f2": "link_loss"}
+    asked = {e["vehicle"]: e["t_s"] for e in ev if e["type"] == "rejoin_requested"}
+    back = {e["vehicle"]: e for e in ev if e.get("decision") == "rejoin"}
+    assert set(asked) == set(back) == {"f1", "f2"}, [e for e in ev if "rejoin" in str(e.get("type"))]
+    for name in ("f1", "f2"):
+        assert 0 < back[name]["t_s"] - asked[name] < 0.5, (name, back[name], asked[name])  # re-armed over its link
+    assert back["f2"]["slot_map"] == {
+        "f1": {"distance_m": 0.75, "angle_deg": 120.0},
+        "f2": {"distance_m": 0.75, "angle_deg": 240.0},
+    }
+    assert summary["vehicles"]["f1"]["status"] == summary["vehicles"]["f2"]["status"] == "active"
+    assert not [e for e in ev if e["type"] in ("rejoin_refused", "rejoin_failed")]
+    # their removal's stops went out while the radios were silent: unconfirmed, said so; the end's confirmed
+    unconfirmed = [(e["vehicle"], e["t_s"] < 10.0) for e in ev if e["type"] == "stop_unconfirmed"]
+    assert sorted(unconfirmed) == [("f1", True), ("f2", True)], unconfirmed
+    assert all(summary["stops"][n]["confirmed"] >= 1 for n in ("leader", "f1", "f2")), summary["stops"]
+    for name in ("f1", "f2"):  # back in formation by the end (10 s after the rejoin)
+        f = summary["formation"][name]
+        assert f["max_error_m_last_window"] < 0.1, (name, f)
+    rep = replay(tmp_path, rate=None)
+    assert rep["identical"] and rep["first_differences"] == [], rep
