@@ -78,21 +78,21 @@ class Geofence:
     def outside(self, xy_m: np.ndarray) -> np.ndarray:
         """(n,) bool: which rows of ``xy_m`` (n, 2) are outside the hard box (NaN rows count as inside:
         a position never tracked is the mocap's business, not the fence's)."""
-        x, y = xy_m[:, 0], xy_m[:, 1]
-        with np.errstate(invalid="ignore"):
-            return (x < self.x_min_m) | (x > self.x_max_m) | (y < self.y_min_m) | (y > self.y_max_m)
+        from .control.kernels import outside_box  # compiled; imported when used (config checks need none)
+
+        out = np.empty(xy_m.shape[0], dtype=bool)
+        outside_box(
+            np.ascontiguousarray(xy_m, dtype=np.float64), self.x_min_m, self.x_max_m, self.y_min_m, self.y_max_m, out
+        )
+        return out
 
     def hold_inside(self, z_ref: np.ndarray) -> np.ndarray:
         """Hold MPC references ``z_ref`` (n, Np, 4: x, y, ẋ, ẏ) inside the soft box, in place: a
         position beyond it is moved onto its edge and the velocity along that axis set to 0 (the
         reference stands at the edge instead of pulling on). Returns (n,) bool: whose were moved."""
-        moved = np.zeros(z_ref.shape[0], dtype=bool)
+        from .control.kernels import hold_in_box
+
         m = self.margin_m
-        for axis, lo, hi in ((0, self.x_min_m + m, self.x_max_m - m), (1, self.y_min_m + m, self.y_max_m - m)):
-            p = z_ref[:, :, axis]
-            beyond = (p < lo) | (p > hi)
-            if beyond.any():
-                np.clip(p, lo, hi, out=p)
-                z_ref[:, :, axis + 2][beyond] = 0.0
-                moved |= beyond.any(axis=1)
+        moved = np.empty(z_ref.shape[0], dtype=bool)
+        hold_in_box(z_ref, self.x_min_m + m, self.x_max_m - m, self.y_min_m + m, self.y_max_m - m, moved)
         return moved

@@ -258,12 +258,43 @@ def formation_reference(  # pragma: no cover - compiled
             z_ref[j, i, 2], z_ref[j, i, 3] = vx, vy
 
 
+@njit(cache=True)
+def hold_in_box(  # pragma: no cover - compiled
+    z_ref: FloatArray, x_lo: float, x_hi: float, y_lo: float, y_hi: float, moved: np.ndarray
+) -> None:
+    """Hold MPC references ``z_ref`` (n, Np, 4: x, y, ẋ, ẏ) in the box, in place: a position beyond
+    it moved onto its edge and its velocity along that axis set to 0; ``moved`` (n,) bool out: whose
+    were (:meth:`ground_station.geofence.Geofence.hold_inside`)."""
+    for j in range(z_ref.shape[0]):
+        m = False
+        for i in range(z_ref.shape[1]):
+            for axis, lo, hi in ((0, x_lo, x_hi), (1, y_lo, y_hi)):
+                p = z_ref[j, i, axis]
+                if p < lo or p > hi:
+                    z_ref[j, i, axis] = lo if p < lo else hi
+                    z_ref[j, i, axis + 2] = 0.0
+                    m = True
+        moved[j] = m
+
+
+@njit(cache=True)
+def outside_box(  # pragma: no cover - compiled
+    xy: FloatArray, x_lo: float, x_hi: float, y_lo: float, y_hi: float, out: np.ndarray
+) -> None:
+    """``out`` (n,) bool: which rows of ``xy`` (n, 2) lie outside the box (NaN rows: inside)."""
+    for j in range(xy.shape[0]):
+        x, y = xy[j, 0], xy[j, 1]
+        out[j] = x < x_lo or x > x_hi or y < y_lo or y > y_hi
+
+
 def warm_up() -> None:
     """Call every kernel the control tick uses once, with the argument types the tick passes, so that
     numba compiles them (or loads them from its cache) before a run's loop, never inside it."""
     f1, f2 = np.zeros(1), np.zeros((1, 2))
     on = np.ones(1, dtype=np.bool_)
     formation_reference(np.zeros(2), np.zeros(2), 0.0, 0.0, f2, f2, f2, 0.02, np.empty((1, 2)), np.empty((1, 2, 4)))
+    hold_in_box(np.zeros((1, 2, 4)), -1.0, 1.0, -1.0, 1.0, np.empty(1, dtype=np.bool_))
+    outside_box(np.zeros((1, 2)), -1.0, 1.0, -1.0, 1.0, np.empty(1, dtype=np.bool_))
     fl_wheels_step(
         f1, f1, f2, on, 0.02, 0.05, np.ones(1), True, math.inf, np.ones(1), np.ones(1), np.ones(1), np.ones((1, 2)),
         np.empty((1, 2)), np.empty((1, 2)),
