@@ -828,7 +828,7 @@ class ExperimentRunner:
         info = d.to_dict()
         for key in ("type", "t_s", "vehicle"):
             info.pop(key, None)
-        level = 3 if d.decision in ("reassign", "degrade", "hold", "abort") else 2
+        level = 3 if d.decision in ("reassign", "degrade", "hold", "abort", "rejoin") else 2
         self.log.event(d.t_s, "decision", d.vehicle, level=level, **info)
         reasons: dict[str, StopReason] = {
             "link_loss": "link_loss", "mocap_loss": "mocap_loss", "geofence": "geofence", "battery": "battery"
