@@ -2,8 +2,8 @@
 
 Keys (no Enter needed): ``e`` or space = e-stop, ``l`` = land, ``p`` = pause, ``r`` = resume. They go
 into the runner's operator queue, the same path as ``ground-station ctl`` (polled every tick, e-stop
-first). The table shows per vehicle: link (alive / lost / silent), mocap age, status, γ, and the
-last command sent.
+first). The table shows per vehicle: link (alive / lost / silent), mocap age, status, γ, its battery
+(when batteries are watched) and the last command sent.
 """
 
 from __future__ import annotations
@@ -64,7 +64,10 @@ def status_table(runner: Any) -> Table:
     """One snapshot of the run for the operator (built from the runner's state; read-only)."""
     now = runner.clock.now()
     t = Table(title=f"{runner.cfg.experiment}  t = {now:6.2f} s   keys: \\[e]-stop \\[l]and \\[p]ause \\[r]esume")
-    for col in ("vehicle", "link", "mocap age", "status", "γ", "last command"):
+    cols = ["vehicle", "link", "mocap age", "status", "γ", "last command"]
+    if runner.battery is not None:
+        cols.insert(5, "battery")
+    for col in cols:
         t.add_column(col)
     ages = runner.tracker.ages(now)
     for v in runner.cfg.vehicles:
@@ -85,7 +88,23 @@ def status_table(runner: Any) -> Table:
         gamma = f"{vs.gamma:.2f}" if vs is not None else "—"
         cmd = runner.last_command.get(v.name, "—")
         style = "red" if status == "removed" else ("yellow" if status in ("degraded", "hold") else "")
-        t.add_row(v.name, link, age_s, f"[{style}]{status}[/{style}]" if style else status, gamma, cmd)
+        row = [v.name, link, age_s, f"[{style}]{status}[/{style}]" if style else status, gamma, cmd]
+        if runner.battery is not None:
+            row.insert(5, _battery_cell(runner.battery, v.name))
+        t.add_row(*row)
     paused = " · PAUSED" if runner.coord.paused else ""
     t.caption = f"overruns {runner.overruns} · ticks {len(runner.tick_ms)}{paused}"
     return t
+
+
+def _battery_cell(watch: Any, name: str) -> str:
+    """The vehicle's last reported voltage: yellow below its warning, red once critical."""
+    st, lim = watch.state.get(name), watch.limits.get(name)
+    if lim is None:
+        return ""
+    if st is None:
+        return "[yellow]no reading[/yellow]"
+    cell = f"{st.last_v:.2f} V"
+    if st.critical_at_s is not None:
+        return f"[red]{cell} critical[/red]"
+    return f"[yellow]{cell} low[/yellow]" if st.last_v < lim.warn_v else cell

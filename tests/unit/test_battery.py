@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
@@ -60,3 +61,35 @@ def test_the_config_refuses_a_battery_that_cannot_be_watched() -> None:
     assert dict(exc.value.issues) == {"simulation.batteries[0].vehicle": "no vehicle named 'f7'"}
     cfg = load_config(EXP / "paper_case1_severe.yaml", ["vehicles.f1.battery={warn_v: 11.1, critical_v: 10.5}"])
     assert cfg.vehicles[1].battery is not None and cfg.vehicles[1].battery.confirm_s == 1.0
+
+
+def test_the_operators_table_shows_each_battery(tmp_path: Path) -> None:
+    from rich.console import Console
+
+    from ground_station.console import status_table
+    from ground_station.runner import ExperimentRunner
+
+    limits = "{warn_v: 11.1, critical_v: 10.5, confirm_s: 0.0}"
+    cfg = load_config(
+        EXP / "paper_case1_severe.yaml",
+        [
+            "duration_s=6",
+            "outputs.figures=false",
+            "outputs.mcap=false",
+            "outputs.report=false",
+            f"vehicles.leader.battery={limits}",
+            f"vehicles.f1.battery={limits}",
+            f"vehicles.f2.battery={limits}",
+            "simulation.batteries=[{vehicle: leader, start_v: 12.4}, {vehicle: f1, start_v: 11.0}]",
+        ],
+    )
+    runner = ExperimentRunner(cfg, tmp_path)
+    runner.run()
+    con = Console(record=True, width=200, file=io.StringIO())
+    con.print(status_table(runner))
+    text = con.export_text()
+    rows = {line.split("│")[1].strip(): line for line in text.splitlines() if line.count("│") > 5}
+    assert "battery" in text.splitlines()[2]  # a column of its own
+    assert "12.40 V" in rows["leader"] and "low" not in rows["leader"]
+    assert "11.00 V low" in rows["f1"]
+    assert "no reading" in rows["f2"]  # watched, but it never reported a voltage
