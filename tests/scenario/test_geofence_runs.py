@@ -48,7 +48,7 @@ def test_a_robot_driving_off_is_stopped_at_the_fence_and_its_slot_taken(tmp_path
     f2 = summary["formation"]["f2"]
     assert abs(f2["final_distance_m"] - 0.75) < 0.02 and abs(f2["final_angle_deg"] - 90.0) < 2.0
     assert summary["geofence"]["breaches"] == [{"vehicle": "f1", "t_s": breach["t_s"], "bound": breach["bound"]}]
-    assert summary["geofence"]["x_m"] == [-2.0, 2.0] or tuple(summary["geofence"]["x_m"]) == (-2.0, 2.0)
+    assert tuple(summary["geofence"]["x_m"]) == (-2.0, 2.0) and summary["geofence"]["margin_m"] == 0.2
 
 
 def test_without_the_fence_the_same_robot_leaves_the_lab(tmp_path: Path) -> None:
