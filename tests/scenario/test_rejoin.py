@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from ground_station.config import load_config
 from ground_station.control_channel import OperatorCommand
@@ -39,9 +40,13 @@ def _events(summary: dict[str, Any], kind: str) -> list[dict[str, Any]]:
     return [e for e in summary["events"] if e["type"] == kind]
 
 
-def test_a_robot_whose_link_came_back_rejoins_the_team(tmp_path: Path) -> None:
+@pytest.mark.parametrize("codec", ["wire", "mavlink", "can"])
+def test_a_robot_whose_link_came_back_rejoins_the_team(tmp_path: Path, codec: str) -> None:
+    """Over each protocol's bytes (the loopback medium carries the real codecs): the stop, the arm
+    request that lifts it (MAVLink ``COMPONENT_ARM_DISARM`` and its ``COMMAND_ACK``, CAN ``FTCC_Arm``)."""
     schedule = {27.0: OperatorCommand("rejoin", ("f2",)), 33.0: OperatorCommand("rejoin", ("f2",))}
-    runner = _runner(tmp_path / "run", "paper_lost_heartbeat.yaml", OUTAGE, schedule)
+    link = f"vehicles.f2.transport=loopback://f2?codec={codec}"
+    runner = _runner(tmp_path / "run", "paper_lost_heartbeat.yaml", [*OUTAGE, link], schedule)
     summary = runner.run()
     (refused,) = _events(summary, "rejoin_refused")  # at 27 s it was still in the team
     assert refused["vehicle"] == "f2" and refused["reason"] == "not removed (it is nominal)"
