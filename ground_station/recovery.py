@@ -92,7 +92,8 @@ def recover_results(run_dir: Path) -> dict[str, Any]:
         summary["sim_time_s"] = round(rec.ticks[-1][1], 4)  # the last tick replayed
         summary["wall_time_s"] = summary["realtime_factor"] = None
         summary["links"] = summary["mocap"] = None
-        summary["stops"] = None  # the exit path's stops and confirmations are not replayed (see the events)
+        # summary["stops"]: the loop's stops and their confirmations, as replayed (the recorded StopAcks
+        # at their ticks); those of the exit path — a run that died after its loop — are not replayed
         summary["loop"] = {
             "rate_hz": cfg.controller.rate_hz,
             "inner_rate_hz": cfg.inner_rate_hz,
@@ -112,8 +113,8 @@ def recover_results(run_dir: Path) -> dict[str, Any]:
             "commands_differing": {v: c["differing"] for v, c in check["vehicles"].items() if c["differing"]},
             "timing_rows": len(tick_ms),
             "events_from": events_from,
-            "lost": "link and mocap counters, stop counts (the events keep the confirmations), wall time, "
-            "loop timing after the last spilled block",
+            "lost": "link and mocap counters, the exit path's stops (the events keep their confirmations), "
+            "wall time, loop timing after the last spilled block",
         }
         tick_list, late_list = tick_ms.tolist(), lateness_ms.tolist()
         summary = write_outputs(

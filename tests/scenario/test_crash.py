@@ -105,6 +105,10 @@ def test_results_rebuilt_from_a_whole_recording_equal_the_runs_own(
     for key in (*mission, "ftcc"):
         assert rebuilt[key] == own[key], key
     assert [e["decision"] for e in rebuilt["events"] if e.get("decision")] == ["reassign"]
+    # the loop's stops as replayed (f2's removal, confirmed 5 ms later); the run's own also counts the
+    # exit path's (one a vehicle), which a replay does not run
+    assert rebuilt["stops"] == {"f2": {"stops": 1, "confirmed": 1, "unconfirmed": 0, "max_after_s": 0.005}}
+    assert own["stops"]["f2"] == {**rebuilt["stops"]["f2"], "stops": 2, "confirmed": 2}
     assert rebuilt["recovered"]["log_complete"] and rebuilt["recovered"]["replay_identical"]
     assert (run / "report.html").exists()
     assert main(["recover", str(run)]) == 0  # a rebuilt summary may be rebuilt again
