@@ -109,14 +109,4 @@ def readmit(runner: Any, name: str, now: float) -> None:
     lead = runner._leader_estimate(now)
     d = runner.coord.readmit(name, now, pos, (lead.pos_m[0], lead.pos_m[1], lead.euler_rad[2]))
     runner._apply_decision(d, now)
-    for book in (runner.stop_sent, runner._stop_repeats, runner._stops_pending):
-        book.pop(name, None)
-    runner._outside.update(name, False, now)
-    if runner.battery is not None:
-        runner.battery.forget(name)
-    j = runner.fnames.index(name)
-    xi = runner.fl_state.xi_mps.copy()
-    xi[j] = 0.0
-    runner.fl_state = type(runner.fl_state)(xi)
-    runner.active = runner.coord.active_mask()
-    runner.slots = runner.coord.slots_array()
+    runner._rejoined(name, now)

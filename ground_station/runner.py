@@ -29,7 +29,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -56,6 +56,7 @@ from .ftcc import kernels as ftcc_kernels
 from .gc_pauses import GcWatch
 from .geofence import Geofence
 from .messages import (
+    STOP_REASONS,
     ArmAck,
     Command,
     FaultReport,
@@ -830,12 +831,9 @@ class ExperimentRunner:
             info.pop(key, None)
         level = 3 if d.decision in ("reassign", "degrade", "hold", "abort", "rejoin") else 2
         self.log.event(d.t_s, "decision", d.vehicle, level=level, **info)
-        reasons: dict[str, StopReason] = {
-            "link_loss": "link_loss", "mocap_loss": "mocap_loss", "geofence": "geofence", "battery": "battery"
-        }
         for name, cause in d.removed.items():
-            if name not in self.stop_sent:
-                self._stop(name, now, reasons.get(cause, "fault"))
+            if name not in self.stop_sent:  # a removal's cause is its stop's reason (fault, link_loss, …)
+                self._stop(name, now, cast(StopReason, cause) if cause in STOP_REASONS else "fault")
 
     def _abort(self, now: float, reason: StopReason, message: str) -> None:
         if not self.aborted:
@@ -1206,6 +1204,20 @@ class ExperimentRunner:
         if self.overruns <= 50:  # the first ones in full, then only counted (summary.loop)
             self.log.event(deadline, "overrun", level=3, late_ms=round(late_s * 1e3, 3), skipped_ticks=skipped)
 
+    def _rejoined(self, name: str, now: float) -> None:
+        """``name`` is back in the team (:func:`ground_station.rejoin.readmit`): its stops end, its
+        fence and battery records start afresh, its controller from rest."""
+        for book in (self.stop_sent, self._stop_repeats, self._stops_pending):
+            book.pop(name, None)
+        self._outside.update(name, False, now)
+        if self.battery is not None:
+            self.battery.forget(name)
+        xi = self.fl_state.xi_mps.copy()
+        xi[self.fnames.index(name)] = 0.0
+        self.fl_state = ugvc.FlState(xi)
+        self.active = self.coord.active_mask()
+        self.slots = self.coord.slots_array()
+
     def _mocap_outliers(self, now: float) -> None:
         """The tracker refused measurements (its innovation gate): a level-3 event per vehicle, at most
         one a second (``outliers``: refused since its previous event; ``total``)."""
@@ -1248,10 +1260,10 @@ class ExperimentRunner:
                     self._battery_report(msg, now)
                 if supervise and self.coord.on_message(msg, now) == "link_restored":
                     self.log.event(now, "link_restored", msg.vehicle, level=3)
-            ack = tr.arm_ack
+            ack = tr.arm_ack if tr.vehicle in self.rejoining else None
             if ack is not None and ack is not self._acks_logged.get(tr.vehicle):
-                # a vehicle's answer to an arm request in the loop (the operator's rejoin): recorded
-                # with the reports, so that a replay gets it at the same tick
+                # a vehicle's answer to the arm request of the operator's rejoin: recorded with the
+                # reports, so that a replay gets it at the same tick
                 self._acks_logged[tr.vehicle] = ack
                 self._log(f"/reports/{tr.vehicle}", "gs.Report", now, report_payload(ack))
 

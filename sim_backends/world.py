@@ -255,7 +255,8 @@ class SimWorld:
                     if not ob.stopped or not ob.latched:
                         log.info("vehicle %s: stop (%s) received at t=%.4f", s.name, cmd.reason, now)
                     ob.stopped = True
-                    if cmd.reason in _LATCHING and not ob.latched:
+                    # the first latching reason is kept, but a final one (e-stop, the end) always wins
+                    if cmd.reason in _LATCHING and (not ob.latched or cmd.reason in _FINAL):
                         ob.latched, ob.latch_reason = True, cmd.reason
                     ob.armed = ob.armed and cmd.reason != "estop"  # an e-stop is a forced disarm
                     self._apply_stop(s)

@@ -58,7 +58,8 @@ Health = Literal["nominal", "degraded", "removed"]
 Band = Literal["nominal", "degraded", "severe"]
 DecisionKind = Literal["degrade", "reassign", "recover", "hold", "resume", "abort", "rejoin"]
 
-# Causes carried by decisions (the first three are also StopCommand reasons).
+# Causes carried by decisions (those of a removal — fault, link and mocap loss, geofence, battery — are
+# also the StopCommand reasons of its stop).
 CAUSE_FAULT = "fault"
 CAUSE_LINK_LOSS = "link_loss"
 CAUSE_MOCAP_LOSS = "mocap_loss"

@@ -139,3 +139,24 @@ def test_an_estop_disarms_and_arming_after_a_latched_stop_is_refused(tmp_path: P
         assert _drive(lk, world, lambda: lk.ground.arm_ack is not None, send=False)
         ack = lk.ground.arm_ack
         assert ack is not None and not ack.accepted and not ack.armed and not lk.ground.armed
+
+
+def test_an_estop_after_a_removal_cannot_be_lifted_by_an_arm_request(tmp_path: Path) -> None:
+    """A robot removed for a fault (a stop an arm request may lift: the operator's rejoin), then
+    e-stopped: the e-stop's latch wins, and arming is refused."""
+    with open_link("loopback-wire", "ugv", tmp_path) as lk:
+        world = _world(lk)
+        lk.ground.arm(True)
+        assert _drive(lk, world, lambda: lk.ground.armed, send=False)
+        ob = world.onboard[VEHICLE]
+        lk.ground.send(StopCommand(VEHICLE, lk.clock.now(), "fault"))
+        assert _drive(lk, world, lambda: ob.latched, send=False)
+        assert ob.latch_reason == "fault"
+        lk.ground.send(StopCommand(VEHICLE, lk.clock.now(), "estop"))
+        assert _drive(lk, world, lambda: not ob.armed, send=False)
+        assert ob.latch_reason == "estop"
+        lk.ground.arm(True)
+        assert _drive(lk, world, lambda: lk.ground.arm_ack is not None, send=False)
+        ack = lk.ground.arm_ack
+        assert ack is not None and not ack.accepted and not ack.armed and ob.latched
+
