@@ -17,6 +17,12 @@
 Streams are cut into packets by :class:`drivers.mavlink_stream.MavlinkFramer` (CRC-checked, noise
 skipped byte by byte); writes never block the tick (see :mod:`drivers.mavlink_stream`).
 
+Several vehicles may name one endpoint (the same mode and address, or the same serial device) with
+different ``sysid=``: a fleet behind mavlink-router or MAVProxy on one UDP port, one TCP connection
+to a bridge, one telemetry radio. They share one socket or stream, each packet read going to the
+vehicle of its system id (:mod:`drivers.mavlink_endpoint`); ``udpin`` answers each vehicle at the
+address its own packets came from.
+
 Query options (all optional)::
 
     sysid=N           vehicle system id (default 1 + the vehicle's index in the config)
@@ -41,7 +47,6 @@ timestamp in µs of the run clock + the packet), readable by pymavlink's tlog re
 from __future__ import annotations
 
 import logging
-import socket
 import struct
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -59,23 +64,13 @@ from .background_io import BackgroundSaver, BackgroundWriter, acquire_shared, re
 from .base import DriverContext, DriverError, Liveness, Transport
 from .codec import CodecContext
 from .mavlink_codec import MavlinkCodec, SigningConfig, SigningTimestampStore, Uplink, load_key
-from .mavlink_stream import (
-    SIGNATURE_LEN,
-    ByteLink,
-    MavlinkFramer,
-    SerialLink,
-    TcpClientLink,
-    TcpServerLink,
-    baud_constant,
-    dialect_crc_extra,
-    read_packets,
-)
+from .mavlink_endpoint import MavlinkEndpoint, acquire, release
+from .mavlink_stream import SIGNATURE_LEN, baud_constant, dialect_crc_extra
 from .url import DriverUrl, DriverUrlError
 
 log = logging.getLogger(__name__)
 
 _TS = struct.Struct(">Q")
-MAX_DATAGRAM = 65535
 MODES = ("udpout", "udpin", "tcp", "tcpin", "serial")
 STREAM_MODES = ("tcp", "tcpin", "serial")
 DEFAULT_BAUD = 57600  # a telemetry radio's usual rate
@@ -154,7 +149,9 @@ class MavlinkOptions:
         baud = url.param_int("baud", DEFAULT_BAUD)
         if mode == "serial":
             if url.host or not url.path or url.path == "/":
-                raise DriverUrlError(f"{url.raw!r}: a serial URL names a device: mavlink+serial:///dev/ttyUSB0?baud=57600")
+                raise DriverUrlError(
+                    f"{url.raw!r}: a serial URL names a device: mavlink+serial:///dev/ttyUSB0?baud=57600"
+                )
             try:
                 baud_constant(baud)
             except ValueError as exc:
@@ -268,7 +265,6 @@ class MavlinkTransport(Transport):
 
     scheme = "mavlink+udpout"
     SIGNING_SAVE_PERIOD_S = 1.0
-    MAX_DATAGRAMS_PER_POLL = 512
 
     def __init__(self, url: DriverUrl, vehicle: str, ctx: DriverContext) -> None:
         super().__init__(url, vehicle, ctx)
@@ -282,9 +278,8 @@ class MavlinkTransport(Transport):
         self._store = SigningTimestampStore(self.options.signing_state if self.options.key else None)
         self.liveness = Liveness(f"mavlink[{vehicle}]", self.options.heartbeat_s, self.options.lost_after)
         self._saver = BackgroundSaver(self._store.save)
-        self._sock: socket.socket | None = None
-        self._stream: ByteLink | None = None
-        self._framer: MavlinkFramer | None = None
+        self._ep: MavlinkEndpoint | None = None
+        self._ep_error = ""
         self._stream_up = True  # as opened (open fails otherwise)
         self._down_since = 0.0
         self._peer: tuple[str, int] | None = None
@@ -304,13 +299,14 @@ class MavlinkTransport(Transport):
     def _open(self) -> None:
         o = self.options
         try:
-            if o.stream:
-                self._stream = self._open_stream()
-            else:
-                self._sock = self._open_datagram()
+            self._ep = acquire("gcs", o, o.sysid, self.vehicle, lambda: dialect_crc_extra(self.codec.mod))
         except BaseException:
             self._saver.close()  # _close is not called for a driver that did not open
             raise
+        self._stream_up = self._ep.connected  # tcpin: not until the vehicle connects
+        self._sync_stats()
+        if self._ep.connected_peer is not None:
+            self._peer = self._ep.connected_peer
         if self.ctx.run_dir is not None:
             self._tlog = TlogWriter(Path(self.ctx.run_dir) / "mavlink.tlog")
         now = self.ctx.clock.now()
@@ -319,46 +315,15 @@ class MavlinkTransport(Transport):
         self._next_save_s = now + self.SIGNING_SAVE_PERIOD_S
         self._heartbeat_if_due(now)
         log.info(
-            "mavlink[%s]: %s %s sysid %d profile %s%s",
+            "mavlink[%s]: %s %s sysid %d profile %s%s%s",
             self.vehicle,
             o.mode,
             o.where,
             o.sysid,
             self.codec.profile,
             " signed" if self.signed else " UNSIGNED",
+            f", sharing the endpoint with sysids {self._ep.members}" if self._ep.shared else "",
         )
-
-    def _open_datagram(self) -> socket.socket:
-        o = self.options
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.setblocking(False)
-            if o.mode == "udpout":
-                sock.connect((o.host, o.port))
-                self._peer = (o.host, o.port)
-            else:
-                sock.bind((o.host, o.port))
-        except OSError as exc:
-            sock.close()
-            raise DriverError(f"mavlink[{self.vehicle}]: cannot open {o.mode} {o.host}:{o.port}: {exc}") from exc
-        return sock
-
-    def _open_stream(self) -> ByteLink:
-        o = self.options
-        name = f"mavlink[{self.vehicle}] {o.mode} {o.where}"
-        link: ByteLink
-        if o.mode == "tcp":
-            link = TcpClientLink(
-                name, self.stats, o.host, o.port, connect_timeout_s=o.connect_timeout_s, reconnect_s=o.reconnect_s
-            )
-        elif o.mode == "tcpin":
-            link = TcpServerLink(name, self.stats, o.host, o.port)
-        else:
-            link = SerialLink(name, self.stats, o.path, o.baud, rtscts=o.rtscts, reconnect_s=o.reconnect_s)
-        link.open()
-        self._stream_up = link.connected  # tcpin: not until the vehicle connects
-        self._framer = MavlinkFramer(dialect_crc_extra(self.codec.mod))
-        return link
 
     def _close(self) -> None:
         try:
@@ -366,15 +331,36 @@ class MavlinkTransport(Transport):
             if self.signed:
                 self._store.save(self.codec.signing_timestamp)
         finally:
-            if self._sock is not None:
-                self._sock.close()
-                self._sock = None
-            if self._stream is not None:
-                self._stream.close()
-                self._stream = None
+            if self._ep is not None:
+                release(self._ep, self.options.sysid)
+                self._ep = None
             if self._tlog is not None:
                 self._tlog.close()
                 self._tlog = None
+
+    @property
+    def endpoint(self) -> MavlinkEndpoint | None:
+        """The socket or stream this link uses, shared with the other vehicles on the same endpoint."""
+        return self._ep
+
+    def shared_link(self) -> dict[str, object] | None:
+        """For ``summary.json``'s ``links``: the endpoint's key, vehicles and what it could not deliver
+        (None on an endpoint of its own)."""
+        ep = self._ep
+        if ep is None or not ep.shared:
+            return None
+        return {"endpoint": ep.key, "sysids": list(ep.members), "foreign_packets": dict(ep.foreign),
+                "malformed": ep.malformed}  # fmt: skip
+
+    def _sync_stats(self) -> None:
+        """The connection's state, from the endpoint (its counters are the connection's, not ours)."""
+        ep = self._ep
+        if ep is None:
+            return
+        st, es = self.stats, ep.stats
+        st.connected, st.disconnects, st.reconnects = es.connected, es.disconnects, es.reconnects
+        if es.last_error != self._ep_error:
+            self._ep_error = st.last_error = es.last_error
 
     # ------------------------------------------------------------------ I/O
 
@@ -383,26 +369,15 @@ class MavlinkTransport(Transport):
             now = self.ctx.clock.now()
             for p in packets:
                 self._tlog.write(now, p)
-        if self._stream is not None:
-            return self._stream.write(packets)
-        sock = self._sock
-        if sock is None:
+        if self._ep is None:
             return False
-        data = b"".join(packets)
-        try:
-            if self.options.mode == "udpout":
-                sock.send(data)
-            elif self._peer is None:
-                self.stats.dropped += 1
-                self.stats.last_error = "udpin: no datagram from the vehicle yet, nowhere to send"
-                return False
-            else:
-                sock.sendto(data, self._peer)
-        except OSError as exc:  # full buffer, or ICMP port unreachable reported on a connected socket
-            self.stats.dropped += 1
-            self.stats.last_error = f"send: {exc}"
-            return False
-        return True
+        why = self._ep.send(b"".join(packets), self._peer)
+        if why is None:
+            return True
+        self._sync_stats()
+        self.stats.dropped += 1
+        self.stats.last_error = f"{self.options.mode}: {why}"
+        return False
 
     def _send(self, command: LinkCommand) -> None:
         try:
@@ -413,19 +388,11 @@ class MavlinkTransport(Transport):
 
     def send_raw(self, data: bytes) -> None:
         """Send bytes as they are (fault injection in tests; not logged to the tlog)."""
-        if self._stream is not None:
-            self._stream.write([data])
-            return
-        sock = self._sock
-        if sock is None:
+        if self._ep is None:
             raise DriverError(f"mavlink[{self.vehicle}]: send_raw on a closed link")
-        try:
-            if self.options.mode == "udpout":
-                sock.send(data)
-            elif self._peer is not None:
-                sock.sendto(data, self._peer)
-        except OSError as exc:
-            self.stats.last_error = f"send_raw: {exc}"
+        why = self._ep.send(data, self._peer)
+        if why is not None and self._peer is not None:
+            self.stats.last_error = f"send_raw: {why}"
 
     def send_pose(self, t_s: float, pose: RigidBodyPose) -> None:
         """Forward the vehicle's mocap pose as ATT_POS_MOCAP (converted to NED, see the codec)."""
@@ -439,13 +406,28 @@ class MavlinkTransport(Transport):
             self._next_heartbeat_s = now + self.options.heartbeat_s
 
     def _poll(self) -> list[LinkReport]:
-        now = self.ctx.clock.now()
-        if self._stream is not None:
-            out = self._read_stream(self._stream, now)
-        elif self._sock is not None:
-            out = self._read_datagrams(self._sock, now)
-        else:
+        ep = self._ep
+        if ep is None:
             return []
+        now = self.ctx.clock.now()
+        out: list[LinkReport] = []
+        got = ep.take(self.options.sysid)
+        self._sync_stats()
+        if ep.link is not None:
+            if ep.connected != self._stream_up:
+                self._stream_changed(now)
+            errors = [e for r in got for e in r.errors]
+            if errors:
+                self._count_errors(errors)
+            data = b"".join(r.data for r in got)
+            if data:
+                out = self._handle_uplink(self.codec.decode_uplink(data), now)
+        else:
+            for r in got:
+                up = self.codec.decode_uplink(r.data)
+                out.extend(self._handle_uplink(up, now))
+                if (up.reports or up.acks or up.ignored) and not up.errors and self.options.mode == "udpin":
+                    self._peer = r.addr  # only a valid (signed, when signing) packet moves the return address
         self._heartbeat_if_due(now)
         self.liveness.update(now)
         if self.signed and now >= self._next_save_s:
@@ -455,21 +437,12 @@ class MavlinkTransport(Transport):
             self._tlog.flush()
         return out
 
-    def _read_stream(self, link: ByteLink, now: float) -> list[LinkReport]:
-        assert self._framer is not None
-        packets, errors = read_packets(link, self._framer)
-        if link.connected != self._stream_up:
-            self._stream_changed(link, now)
-        if errors:
-            self._count_errors(errors)
-        return self._handle_uplink(self.codec.decode_uplink(b"".join(packets)), now) if packets else []
-
-    def _stream_changed(self, link: ByteLink, now: float) -> None:
+    def _stream_changed(self, now: float) -> None:
         """The connection went down (the vehicle is lost at once, as on CAN) or came up (our heartbeat
         goes at once); a ``link_lost`` / ``link_reconnected`` (``link_connected``: tcpin's first) event."""
-        self._stream_up = link.connected
+        up = self._stream_up = self._ep is not None and self._ep.connected
         mode = self.options.mode
-        if not link.connected:
+        if not up:
             self._down_since = now
             self.liveness.update(now, present=False)
             if self.ctx.events is not None:
@@ -484,22 +457,6 @@ class MavlinkTransport(Transport):
         else:
             self.ctx.events(now, "link_reconnected", self.vehicle, level=3, transport=f"mavlink+{mode}",
                             down_s=round(now - self._down_since, 3))  # fmt: skip
-
-    def _read_datagrams(self, sock: socket.socket, now: float) -> list[LinkReport]:
-        out: list[LinkReport] = []
-        for _ in range(self.MAX_DATAGRAMS_PER_POLL):
-            try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:  # e.g. ECONNREFUSED from an earlier send while the vehicle was down
-                self.stats.last_error = f"recv: {exc}"
-                continue
-            up = self.codec.decode_uplink(data)
-            out.extend(self._handle_uplink(up, now))
-            if (up.reports or up.acks or up.ignored) and not up.errors and self.options.mode == "udpin":
-                self._peer = addr
-        return out
 
     def _count_errors(self, errors: list[str]) -> None:
         self.stats.decode_errors += len(errors)
@@ -525,14 +482,14 @@ class MavlinkTransport(Transport):
     @property
     def noise_bytes(self) -> int:
         """TCP/serial: bytes skipped between packets (noise, cut packets; many: a wrong baud rate)."""
-        return self._framer.skipped_bytes if self._framer is not None else 0
+        return self._ep.noise_bytes if self._ep is not None else 0
 
     # ------------------------------------------------------------------ liveness
 
     def link_alive(self, now_s: float) -> bool:
         """True while the vehicle's heartbeats keep arriving (lost after ``lost_after`` missed ones) and,
         on TCP or a serial line, while the connection is up."""
-        if self._stream is not None and not self._stream.connected:
+        if self._ep is not None and not self._ep.connected:
             return False
         return self.liveness.alive(now_s)
 

@@ -245,6 +245,8 @@ class Downlink:
     errors: list[str] = field(default_factory=list)
     ignored: int = 0
     packets: list[bytes] = field(default_factory=list)
+    others: int = 0
+    """Packets for another vehicle of a shared endpoint (``decode_downlink(..., shared=True)``)."""
 
 
 @dataclass(slots=True)
@@ -523,8 +525,10 @@ class MavlinkCodec(Codec):
             return WheelSpeedCommand(v, msg.time_boot_ms * 1e-3, right, left)
         return None
 
-    def decode_downlink(self, data: bytes) -> Downlink:
-        """Everything a vehicle can use from one datagram (commands, ground heartbeats)."""
+    def decode_downlink(self, data: bytes, *, shared: bool = False) -> Downlink:
+        """Everything a vehicle can use from one datagram (commands, ground heartbeats). ``shared``: the
+        vehicle is one of several behind one endpoint, so packets for another system id are theirs
+        (counted in ``others``), not errors."""
         parsed = self.parse(data)
         out = Downlink(errors=parsed.errors, packets=parsed.packets)
         for msg in parsed.messages:
@@ -533,7 +537,10 @@ class MavlinkCodec(Codec):
                 continue
             target = getattr(msg, "target_system", None)
             if target is not None and target not in (0, self.sysid):
-                out.errors.append(f"mavlink: packet for sysid {target}, this vehicle is {self.sysid}")
+                if shared:
+                    out.others += 1
+                else:
+                    out.errors.append(f"mavlink: packet for sysid {target}, this vehicle is {self.sysid}")
                 continue
             if msg.get_type() == "HEARTBEAT":
                 out.gcs_heartbeats += 1

@@ -39,7 +39,6 @@ FloatArray = npt.NDArray[np.float64]
 __all__ = ["UnicycleBackend", "wrap_angle"]
 
 
-
 def wrap_angle(a: npt.ArrayLike) -> FloatArray:
     """Wrap angles (rad, any shape) to [−π, π)."""
     arr = np.asarray(a, dtype=np.float64)

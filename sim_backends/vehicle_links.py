@@ -32,7 +32,6 @@ carries one; otherwise the port's ``clock`` at receipt (0.0 without a clock).
 from __future__ import annotations
 
 import logging
-import socket
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -46,15 +45,8 @@ from drivers.codec import CodecContext, DecodeError, WireCodec
 from drivers.loopback import LoopbackMedium, LoopbackPort
 from drivers.mavlink import Liveness, MavlinkOptions
 from drivers.mavlink_codec import Downlink, SigningTimestampStore
-from drivers.mavlink_stream import (
-    ByteLink,
-    MavlinkFramer,
-    PtyLink,
-    TcpClientLink,
-    TcpServerLink,
-    dialect_crc_extra,
-    read_packets,
-)
+from drivers.mavlink_endpoint import MavlinkEndpoint, acquire, release, split_packets
+from drivers.mavlink_stream import dialect_crc_extra
 from drivers.registry import make_codec
 from drivers.url import DriverUrl, DriverUrlError
 from drivers.zenoh_link import (
@@ -80,7 +72,6 @@ from ground_station.messages import (
 
 log = logging.getLogger(__name__)
 
-MAX_DATAGRAM = 65535
 MAX_PER_RECEIVE = 4096
 
 
@@ -144,78 +135,48 @@ class MavlinkVehiclePort:
         self.ignored = 0
         self.gcs_heartbeats = 0
         self.latest_pose: tuple[float, RigidBodyPose] | None = None
-        self._sock: socket.socket | None = None
-        self._stream: ByteLink | None = None
         self._peer: tuple[str, int] | None = None
-        self._connected = False
-        if o.stream:
-            name = f"mavlink vehicle {vehicle} {o.mode} {o.where}"
-            link: ByteLink
-            if o.mode == "tcp":
-                link = TcpServerLink(name, self.stats, o.host, o.port)
-            elif o.mode == "tcpin":
-                link = TcpClientLink(name, self.stats, o.host, o.port, wait_for_peer=True, reconnect_s=0.2)
-            else:
-                link = PtyLink(name, self.stats, o.path)
-            link.open()
-            self._stream = link
-            self._framer = MavlinkFramer(dialect_crc_extra(self.codec.mod))
-            return
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.setblocking(False)
-            if o.mode == "udpout":  # the ground station sends to us: we listen
-                sock.bind((o.host, o.port))
-            else:
-                sock.connect((o.host, o.port))
-                self._peer = (o.host, o.port)
-                self._connected = True
-        except OSError as exc:
-            sock.close()
-            raise DriverError(f"mavlink vehicle {vehicle}: cannot open {o.host}:{o.port}: {exc}") from exc
-        self._sock = sock
+        self._ep: MavlinkEndpoint | None = acquire(
+            "vehicle", o, o.sysid, f"vehicle {vehicle}", lambda: dialect_crc_extra(self.codec.mod)
+        )
+        self._peer = self._ep.connected_peer
+
+    @property
+    def endpoint(self) -> MavlinkEndpoint:
+        """The socket or stream of this vehicle's end (shared with the vehicles behind the same endpoint)."""
+        if self._ep is None:
+            raise DriverError(f"mavlink vehicle {self.vehicle}: the port is closed")
+        return self._ep
 
     def _tx(self, data: bytes) -> bool:
-        if self._stream is not None:
-            return self._stream.write([data])
-        sock = self._sock
-        if sock is None:
+        ep = self._ep
+        if ep is None:
             raise DriverError(f"mavlink vehicle {self.vehicle}: send on a closed port")
-        try:
-            if self._connected:
-                sock.send(data)
-            elif self._peer is not None:
-                sock.sendto(data, self._peer)
-            else:
-                self.stats.dropped += 1
-                self.stats.last_error = "no datagram from the ground station yet, nowhere to send"
-                return False
-        except OSError as exc:
-            self.stats.dropped += 1
-            self.stats.last_error = f"send: {exc}"
-            return False
-        return True
+        why = ep.send(data, self._peer)
+        if why is None:
+            return True
+        self.stats.dropped += 1
+        self.stats.last_error = why
+        return False
 
     def receive(self) -> list[LinkCommand]:
         out: list[LinkCommand] = []
+        ep = self._ep
+        if ep is None:
+            return out
         now = _now(self.clock)
-        if self._stream is not None:
-            packets, errors = read_packets(self._stream, self._framer)
-            if errors:
-                self._count_errors(errors)
-            for p in packets:  # each packet on its own, as a datagram is (a bad one spoils no other)
-                self._handle(self.codec.decode_downlink(p), now, out, None)
-        elif self._sock is not None:
-            sock = self._sock
-            for _ in range(MAX_PER_RECEIVE):
-                try:
-                    data, addr = sock.recvfrom(MAX_DATAGRAM)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError as exc:
-                    self.stats.last_error = f"recv: {exc}"
-                    continue
-                self._handle(self.codec.decode_downlink(data), now, out, addr)
+        shared = ep.shared
+        got = ep.take(self.options.sysid)
+        st, es = self.stats, ep.stats
+        st.connected, st.disconnects, st.reconnects = es.connected, es.disconnects, es.reconnects
+        for r in got:
+            if r.errors:
+                self._count_errors(r.errors)
+            if r.addr is None:  # a stream: each packet on its own, as a datagram is (a bad one spoils no other)
+                for _, p in split_packets(r.data)[0]:
+                    self._handle(self.codec.decode_downlink(p, shared=shared), now, out, None)
+            else:
+                self._handle(self.codec.decode_downlink(r.data, shared=shared), now, out, r.addr)
         self.stats.received += len(out)
         return out
 
@@ -228,7 +189,7 @@ class MavlinkVehiclePort:
         if down.errors:
             self._count_errors(down.errors)
             return
-        if addr is not None and not self._connected and (down.commands or down.gcs_heartbeats):
+        if addr is not None and (down.commands or down.gcs_heartbeats):
             self._peer = addr  # only a valid (signed, when signing) packet moves the return address
         self.ignored += down.ignored
         if down.poses:
@@ -254,18 +215,14 @@ class MavlinkVehiclePort:
         return self.gs_liveness.alive(now_s)
 
     def close(self) -> None:
-        sock, self._sock = self._sock, None
-        stream, self._stream = self._stream, None
-        if sock is None and stream is None:
+        ep, self._ep = self._ep, None
+        if ep is None:
             return
         try:
             if self.codec.signing_enabled:
                 self._store.save(self.codec.signing_timestamp)
         finally:
-            if sock is not None:
-                sock.close()
-            if stream is not None:
-                stream.close()
+            release(ep, self.options.sysid)
 
 
 # ------------------------------------------------------------------------------------------ CAN

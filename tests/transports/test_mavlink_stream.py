@@ -322,7 +322,8 @@ def test_a_slow_line_drops_whole_packets_and_stays_framed(tmp_path: Path) -> Non
         def drained() -> bool:
             got.extend(vehicle.receive())
             tr.poll()
-            return bool(tr._stream.queued_bytes == 0)
+            ep = tr.endpoint
+            return ep is not None and ep.link is not None and ep.link.queued_bytes == 0
 
         assert wait_until(drained, timeout=5.0)
         lk.settle(0.05)
@@ -331,7 +332,7 @@ def test_a_slow_line_drops_whole_packets_and_stays_framed(tmp_path: Path) -> Non
         assert len(wheels) + tr.stats.dropped >= 3000 and len(wheels) > 50
         seqs = [round(c.right_radps * 1000) for c in wheels]
         assert seqs == sorted(seqs)  # in order, none duplicated
-        assert vehicle.stats.decode_errors == 0 and vehicle._framer.skipped_bytes == 0
+        assert vehicle.stats.decode_errors == 0 and vehicle.endpoint.noise_bytes == 0
     finally:
         lk.close()
 
@@ -369,7 +370,7 @@ def test_a_flooding_vehicle_cannot_hold_a_poll(tmp_path: Path) -> None:
         n = 3 * mavlink_stream.MAX_READ_PER_POLL // len(beat) + 100
         sent = 0
         while sent < n:  # straight into the socket: the OS takes it (loopback buffers are large)
-            lk.vehicle._stream._sock.sendall(beat * min(1000, n - sent))  # type: ignore[attr-defined]
+            lk.vehicle.endpoint.link._sock.sendall(beat * min(1000, n - sent))  # type: ignore[attr-defined]
             sent += min(1000, n - sent)
         time.sleep(0.2)
         per_poll = []
