@@ -401,8 +401,12 @@ class MavlinkTransport(Transport):
         self._transmit([self.codec.pack_gcs(self.codec.pose_message(t_s, pose))])
 
     def _heartbeat_if_due(self, now: float) -> None:
+        """Our heartbeat once a period; on a shared endpoint only its lowest system id's link sends it
+        (a heartbeat names no target: every vehicle there hears it, as from a GCS on one link)."""
         if now + 1e-9 >= self._next_heartbeat_s:
-            self._transmit([self.codec.gcs_heartbeat()])
+            ep = self._ep
+            if ep is None or not ep.shared or self.options.sysid == ep.members[0]:
+                self._transmit([self.codec.gcs_heartbeat()])
             self._next_heartbeat_s = now + self.options.heartbeat_s
 
     def _poll(self) -> list[LinkReport]:

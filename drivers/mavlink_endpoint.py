@@ -215,12 +215,7 @@ class MavlinkEndpoint:
             return box
 
     def _deliver(self, packets: list[tuple[int, bytes]], addr: Address | None) -> None:
-        """Packets (in order) to their members: by source sysid on the ground station, to all on a vehicle."""
-        if self.side == "vehicle":
-            data = b"".join(p for _, p in packets)
-            for box in self._inbox.values():
-                box.append(Received(data, addr))
-            return
+        """A shared ground-station endpoint's packets (in order) to the vehicles of their system ids."""
         groups: dict[int, list[bytes]] = {}
         for sysid, p in packets:
             if sysid in self._inbox:
@@ -229,10 +224,6 @@ class MavlinkEndpoint:
                 self.foreign[sysid] = self.foreign.get(sysid, 0) + 1
         for sysid, ps in groups.items():
             self._inbox[sysid].append(Received(b"".join(ps), addr))
-
-    def _sole(self) -> list[Received] | None:
-        """The one member's inbox when there is exactly one (it gets everything, as a dedicated link)."""
-        return next(iter(self._inbox.values())) if len(self._inbox) == 1 else None
 
     def _pump_datagrams(self, sock: socket.socket) -> None:
         for _ in range(MAX_DATAGRAMS_PER_PUMP):
@@ -243,9 +234,9 @@ class MavlinkEndpoint:
             except OSError as exc:  # e.g. ECONNREFUSED from an earlier send while the peer was down
                 self.stats.last_error = f"recv: {exc}"
                 continue
-            sole = self._sole()
-            if sole is not None:
-                sole.append(Received(data, addr))
+            if self.side == "vehicle" or len(self._inbox) == 1:  # as it came, to each
+                for box in self._inbox.values():
+                    box.append(Received(data, addr))
                 continue
             packets, rest = split_packets(data)
             if rest:
@@ -257,10 +248,12 @@ class MavlinkEndpoint:
     def _pump_stream(self, link: ByteLink) -> None:
         assert self.framer is not None
         packets, errors = read_packets(link, self.framer)
-        sole = self._sole()
-        if sole is not None:
-            if packets or errors:
-                sole.append(Received(b"".join(packets), None, errors))
+        if not (packets or errors):
+            return
+        if self.side == "vehicle" or len(self._inbox) == 1:  # as it came, to each (noise included)
+            data = b"".join(packets)
+            for box in self._inbox.values():
+                box.append(Received(data, None, list(errors)))
             return
         if errors:
             self.malformed += len(errors)

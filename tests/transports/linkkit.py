@@ -9,7 +9,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,7 @@ from sim_backends.vehicle_links import VehiclePort, make_vehicle_port
 
 VEHICLE = "v1"
 INDEX = 0
+NEIGHBOUR = "v2"
 
 TRANSPORTS = (
     "loopback-wire",
@@ -50,6 +51,9 @@ TRANSPORTS = (
     "mavlink-tcp",
     "mavlink-tcpin",
     "mavlink-serial",
+    "mavlink-shared-udpin",
+    "mavlink-shared-tcp",
+    "mavlink-shared-serial",
     "can-socketcand",
     "can-virtual",
     "zenoh-peer",
@@ -60,12 +64,17 @@ NETWORK = {
     "mavlink-signed",
     "mavlink-tcp",
     "mavlink-tcpin",
+    "mavlink-shared-udpin",
+    "mavlink-shared-tcp",
     "can-socketcand",
     "zenoh-peer",
 }
-STREAMS = {"mavlink-tcp", "mavlink-tcpin", "mavlink-serial"}
+SHARED = {f"mavlink-shared-{m}": f"mavlink-{m}" for m in ("udpin", "tcp", "serial")}
+"""One endpoint, two vehicles: the link under test (sysid 1) and a neighbour (sysid 2) whose traffic
+runs through the same socket or stream on both sides all the while (:class:`Neighbour`)."""
+STREAMS = {"mavlink-tcp", "mavlink-tcpin", "mavlink-serial", "mavlink-shared-tcp", "mavlink-shared-serial"}
 """Byte streams: noise sent back to back is one run of skipped bytes (one error)."""
-VEHICLE_FIRST = {"mavlink-tcp", "mavlink-serial"}
+VEHICLE_FIRST = {"mavlink-tcp", "mavlink-serial", "mavlink-shared-tcp", "mavlink-shared-serial"}
 """The vehicle end is made first: it listens (TCP) or makes the serial device (a pseudo-terminal)."""
 STOP_REASONS: tuple[StopReason, ...] = (
     "exit",
@@ -110,6 +119,35 @@ def write_key(path: Path, key: bytes | None = None) -> Path:
 
 
 @dataclass
+class Neighbour:
+    """The other vehicle of a shared endpoint: each pump it sends a heartbeat up and a command down,
+    and everything either end gets must be its own."""
+
+    ground: Transport
+    vehicle: VehiclePort
+    got_commands: list[LinkCommand] = field(default_factory=list)
+    got_reports: list[VehicleMessage] = field(default_factory=list)
+    n: int = 0
+
+    def pump(self, t_s: float) -> None:
+        self.n += 1
+        self.vehicle.send(Heartbeat(NEIGHBOUR, t_s, self.n))
+        if self.got_reports:  # udpin: the ground station answers once it has heard the vehicle
+            kind = self.ground.ctx.codec.kind if self.ground.ctx.codec is not None else "ugv"
+            cmd = MotorPwmCommand(NEIGHBOUR, t_s, (0.03,) * 4, self.n) if kind == "uav" else None
+            self.ground.send(cmd or WheelSpeedCommand(NEIGHBOUR, t_s, 0.5, -0.5, self.n))
+        self.got_commands.extend(self.vehicle.receive())
+        self.got_reports.extend(self.ground.poll())
+        assert all(m.vehicle == NEIGHBOUR for m in [*self.got_commands, *self.got_reports])
+
+    def close(self) -> None:
+        try:
+            self.vehicle.close()
+        finally:
+            self.ground.close()
+
+
+@dataclass
 class Link:
     name: str
     kind: str
@@ -120,14 +158,25 @@ class Link:
     run_dir: Path
     medium: LoopbackMedium | None = None
     broker: SocketcandBroker | None = None
+    neighbour: Neighbour | None = None
     got_commands: list[LinkCommand] = field(default_factory=list)
     got_reports: list[VehicleMessage] = field(default_factory=list)
 
     # ---------------------------------------------------------------- pumping
 
     def pump(self) -> None:
+        if self.neighbour is not None and self.ground.is_open:
+            self.neighbour.pump(self.clock.now())
         self.got_commands.extend(self.vehicle.receive())
         self.got_reports.extend(self.ground.poll())
+
+    @property
+    def errors_up(self) -> int:
+        """Bad input the ground side counted: its decode errors and, on a shared endpoint, what the
+        endpoint could not give to any vehicle (malformed bytes, packets of unknown system ids)."""
+        ep = getattr(self.ground, "endpoint", None)
+        extra = ep.malformed + sum(ep.foreign.values()) if ep is not None and ep.shared else 0
+        return self.ground.stats.decode_errors + extra
 
     def wait_commands(self, n: int, timeout: float = 3.0) -> list[LinkCommand]:
         assert wait_until(lambda: len(self.got_commands) >= n, timeout, each=self.pump), (
@@ -171,7 +220,11 @@ class Link:
         try:
             self.vehicle.close()
         finally:
-            self.ground.close()
+            try:
+                self.ground.close()
+            finally:
+                if self.neighbour is not None:
+                    self.neighbour.close()
 
     # ---------------------------------------------------------------- fault injection
 
@@ -195,7 +248,7 @@ class Link:
             v.send_raw(b"\xfd\x09\x00garbage!")
             v.send_raw(b"not mavlink at all")
             v.send_raw(foreign_report("mavlink", self.kind))
-            return 2 if self.name in STREAMS else 3
+            return 2 if self.name in STREAMS else 3  # shared: 2 malformed + 1 foreign at the endpoint
         if self.name.startswith("can"):
             node = INDEX + 1
             v.send_raw(CanFrame(ID_FAULT | node, b"\x01"))  # wrong DLC
@@ -258,21 +311,24 @@ def build_link(name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | 
     run_dir.mkdir(exist_ok=True)
     medium: LoopbackMedium | None = None
     extra = query
+    base = SHARED.get(name, name)
+    if name in SHARED:
+        extra = f"sysid=1&{extra}"
     if name.startswith("loopback-"):
         medium = LoopbackMedium()
         url = f"loopback://{VEHICLE}?codec={name.split('-', 1)[1]}"
-    elif name == "mavlink-udpout":
+    elif base == "mavlink-udpout":
         url = f"mavlink+udpout://127.0.0.1:{free_port()}?{extra}"
-    elif name == "mavlink-udpin":
+    elif base == "mavlink-udpin":
         url = f"mavlink+udpin://127.0.0.1:{free_port()}?{extra}"
     elif name == "mavlink-signed":
         key = write_key(tmp_path / "link.key")
         url = f"mavlink+udpout://127.0.0.1:{free_port()}?key_file={key}&{extra}"
-    elif name == "mavlink-tcp":
+    elif base == "mavlink-tcp":
         url = f"mavlink+tcp://127.0.0.1:{free_port(socket.SOCK_STREAM)}?{extra}"
-    elif name == "mavlink-tcpin":
+    elif base == "mavlink-tcpin":
         url = f"mavlink+tcpin://127.0.0.1:{free_port(socket.SOCK_STREAM)}?{extra}"
-    elif name == "mavlink-serial":
+    elif base == "mavlink-serial":
         url = f"mavlink+serial://{tmp_path / 'ttyV1'}?baud=115200&{extra}"
     elif name == "can-socketcand":
         assert broker is not None
@@ -300,7 +356,27 @@ def build_link(name: str, kind: str, tmp_path: Path, broker: SocketcandBroker | 
         except BaseException:
             ground.close()
             raise
-    return Link(name, kind, url, ground, vehicle, clock, run_dir, medium, broker)
+    neighbour = None
+    if name in SHARED:
+        try:
+            neighbour = _neighbour(url.replace("sysid=1&", "sysid=2&"), kind, ctx, name in VEHICLE_FIRST)
+        except BaseException:
+            vehicle.close()
+            ground.close()
+            raise
+    return Link(name, kind, url, ground, vehicle, clock, run_dir, medium, broker, neighbour)
+
+
+def _neighbour(url: str, kind: str, ctx: DriverContext, vehicle_first: bool) -> Neighbour:
+    """The second vehicle of ``url``'s endpoint (both ends join the endpoints the link opened)."""
+    nctx = replace(ctx, codec=CodecContext(NEIGHBOUR, kind, INDEX + 1))
+    ground = make_transport(url, NEIGHBOUR, nctx)
+    if vehicle_first:
+        vehicle = make_vehicle_port(url, NEIGHBOUR, kind, INDEX + 1, clock=ctx.clock)
+    ground.open()
+    if not vehicle_first:
+        vehicle = make_vehicle_port(url, NEIGHBOUR, kind, INDEX + 1, clock=ctx.clock)
+    return Neighbour(ground, vehicle)
 
 
 @contextmanager

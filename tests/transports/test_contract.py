@@ -1,6 +1,7 @@
 """One contract, every transport: loopback × {wire, mavlink, can}, MAVLink over UDP (udpout, udpin,
-signed), CAN (socketcand through the user-space broker, python-can virtual) and Zenoh peer ↔ peer,
-all on 127.0.0.1."""
+signed), TCP (both ways), a serial line and one endpoint shared by two vehicles (UDP, TCP, serial),
+CAN (socketcand through the user-space broker, python-can virtual) and Zenoh peer ↔ peer, all on
+127.0.0.1."""
 
 from __future__ import annotations
 
@@ -40,6 +41,8 @@ def link(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Link]:
     broker = request.getfixturevalue("broker") if name == "can-socketcand" else None
     with open_link(name, kind, tmp_path, broker) as lk:
         yield lk
+        if lk.neighbour is not None:  # the other vehicle's traffic ran through the same endpoint all along
+            assert lk.neighbour.got_reports and lk.neighbour.got_commands, f"{name}: the neighbour heard nothing"
 
 
 def test_every_command_round_trips_in_order(link: Link) -> None:
@@ -78,7 +81,7 @@ def test_a_burst_keeps_its_order(link: Link) -> None:
 
 
 def test_malformed_and_foreign_input_is_counted_not_raised(link: Link) -> None:
-    g0 = link.ground.stats.decode_errors + link.ignored_up
+    g0 = link.errors_up + link.ignored_up
     v0 = link.vehicle.stats.decode_errors + link.ignored_down
     n_up = link.inject_uplink()
     n_down = link.inject_downlink()
@@ -89,9 +92,9 @@ def test_malformed_and_foreign_input_is_counted_not_raised(link: Link) -> None:
     cmds = link.wait_commands(1)
     assert [c.reason for c in cmds if isinstance(c, StopCommand)] == ["estop"]
     link.settle(0.05)
-    assert link.ground.stats.decode_errors + link.ignored_up - g0 >= n_up
+    assert link.errors_up + link.ignored_up - g0 >= n_up
     assert link.vehicle.stats.decode_errors + link.ignored_down - v0 >= n_down
-    assert link.ground.stats.decode_errors > 0 and link.vehicle.stats.decode_errors > 0
+    assert link.errors_up > 0 and link.vehicle.stats.decode_errors > 0
     assert not link.got_commands and not link.got_reports  # nothing forged got through
 
 
