@@ -280,6 +280,7 @@ class MavlinkTransport(Transport):
         self._saver = BackgroundSaver(self._store.save)
         self._ep: MavlinkEndpoint | None = None
         self._ep_error = ""
+        self._shared_last: dict[str, object] | None = None
         self._stream_up = True  # as opened (open fails otherwise)
         self._down_since = 0.0
         self._peer: tuple[str, int] | None = None
@@ -332,6 +333,7 @@ class MavlinkTransport(Transport):
                 self._store.save(self.codec.signing_timestamp)
         finally:
             if self._ep is not None:
+                self._shared_last = self.shared_link()  # for the summary, written after the links close
                 release(self._ep, self.options.sysid)
                 self._ep = None
             if self._tlog is not None:
@@ -347,7 +349,9 @@ class MavlinkTransport(Transport):
         """For ``summary.json``'s ``links``: the endpoint's key, vehicles and what it could not deliver
         (None on an endpoint of its own)."""
         ep = self._ep
-        if ep is None or not ep.shared:
+        if ep is None:
+            return self._shared_last
+        if not ep.shared:
             return None
         return {"endpoint": ep.key, "sysids": list(ep.members), "foreign_packets": dict(ep.foreign),
                 "malformed": ep.malformed}  # fmt: skip
@@ -401,11 +405,10 @@ class MavlinkTransport(Transport):
         self._transmit([self.codec.pack_gcs(self.codec.pose_message(t_s, pose))])
 
     def _heartbeat_if_due(self, now: float) -> None:
-        """Our heartbeat once a period; on a shared endpoint only its lowest system id's link sends it
-        (a heartbeat names no target: every vehicle there hears it, as from a GCS on one link)."""
+        """Our heartbeat once a period; on a shared endpoint once for each place it goes
+        (:meth:`drivers.mavlink_endpoint.MavlinkEndpoint.heartbeat_duty`)."""
         if now + 1e-9 >= self._next_heartbeat_s:
-            ep = self._ep
-            if ep is None or not ep.shared or self.options.sysid == ep.members[0]:
+            if self._ep is None or self._ep.heartbeat_duty(self.options.sysid):
                 self._transmit([self.codec.gcs_heartbeat()])
             self._next_heartbeat_s = now + self.options.heartbeat_s
 
@@ -430,8 +433,9 @@ class MavlinkTransport(Transport):
             for r in got:
                 up = self.codec.decode_uplink(r.data)
                 out.extend(self._handle_uplink(up, now))
-                if (up.reports or up.acks or up.ignored) and not up.errors and self.options.mode == "udpin":
-                    self._peer = r.addr  # only a valid (signed, when signing) packet moves the return address
+                valid = (up.reports or up.acks or up.ignored) and not up.errors
+                if valid and r.addr is not None and self.options.mode == "udpin":
+                    self._peer = ep.peers[self.options.sysid] = r.addr  # only a valid (signed) packet moves it
         self._heartbeat_if_due(now)
         self.liveness.update(now)
         if self.signed and now >= self._next_save_s:

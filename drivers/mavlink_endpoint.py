@@ -65,7 +65,7 @@ def link_options(o: MavlinkOptions) -> tuple[tuple[str, object], ...]:
         ("rtscts", o.rtscts),
         ("reconnect_s", o.reconnect_s),
         ("connect_timeout_s", o.connect_timeout_s),
-        ("key", "set" if o.key is None else o.key.hex()),
+        ("key", None if o.key is None else o.key.hex()),
     )
 
 
@@ -118,6 +118,8 @@ class MavlinkEndpoint:
         self.framer: MavlinkFramer | None = None
         self.foreign: dict[int, int] = {}
         self.malformed = 0
+        self.peers: dict[int, Address] = {}
+        """Where each member's vehicle was last heard from (a bound socket's return addresses)."""
         self._inbox: dict[int, list[Received]] = {}
         self._lock = threading.Lock()
         self.users = 0
@@ -190,6 +192,18 @@ class MavlinkEndpoint:
 
     def remove(self, sysid: int) -> None:
         self._inbox.pop(sysid, None)
+        self.peers.pop(sysid, None)
+
+    def heartbeat_duty(self, sysid: int) -> bool:
+        """Whether ``sysid``'s link sends the ground station's heartbeat: a heartbeat names no target, so
+        one a period for each place they go (the connected address, the stream; on a bound socket, each
+        address vehicles were heard from), by the lowest system id sending there."""
+        if len(self._inbox) == 1:
+            return True
+        if self.link is not None or self.connected_peer is not None:
+            return sysid == min(self._inbox)
+        mine = self.peers.get(sysid)
+        return mine is None or not any(s < sysid and a == mine for s, a in self.peers.items())
 
     @property
     def connected(self) -> bool:

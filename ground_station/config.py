@@ -25,7 +25,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from drivers.registry import check_scheme
-from drivers.url import DriverUrlError
+from drivers.url import DriverUrl, DriverUrlError
 
 from .params import QuadrotorParams, UnicycleParams
 
@@ -649,6 +649,35 @@ def command_rate_hz(cfg: ExperimentConfig, v: VehicleConfig) -> float:
     return cfg.inner_rate_hz if v.kind == "uav" else cfg.controller.rate_hz
 
 
+def mavlink_endpoints(cfg: ExperimentConfig) -> dict[str, list[int]]:
+    """Enabled vehicles (indices) by the MAVLink endpoint their transport names
+    (``drivers.mavlink_endpoint.endpoint_key``); URLs that do not parse are left out (reported elsewhere)."""
+    from drivers.mavlink import MavlinkOptions
+    from drivers.mavlink_endpoint import endpoint_key
+
+    out: dict[str, list[int]] = {}
+    for i, v in enumerate(cfg.vehicles):
+        if not (v.enabled and v.transport.startswith("mavlink+")):
+            continue
+        try:
+            o = MavlinkOptions.from_url(_without_key(DriverUrl.parse(v.transport)), i)
+        except (DriverUrlError, ValueError):
+            continue
+        out.setdefault(endpoint_key(o), []).append(i)
+    return out
+
+
+def _without_key(url: DriverUrl) -> DriverUrl:
+    """``url`` without its signing key options (a key file may be made after the config is checked)."""
+    keys = ("key", "key_file", "signing_state")
+    return dataclasses.replace(url, query=tuple(q for q in url.query if q[0] not in keys))
+
+
+def _key_of(raw_url: str) -> tuple[str | None, str | None]:
+    u = DriverUrl.parse(raw_url)
+    return u.param("key_file"), u.param("key")
+
+
 def serial_line_load(cfg: ExperimentConfig, i: int) -> float:
     """The share of vehicle ``i``'s serial line (``mavlink+serial``) its traffic takes: setpoints
     (:func:`command_rate_hz`), forwarded poses (at the control rate), heartbeats
@@ -660,24 +689,83 @@ def serial_line_load(cfg: ExperimentConfig, i: int) -> float:
     return serial_load(v.transport, v.kind, i, command_rate_hz(cfg, v), poses_hz)
 
 
-def _serial_budget(cfg: ExperimentConfig, i: int) -> list[tuple[str, str]]:
-    """A serial line must carry the vehicle's traffic with headroom (``drivers.mavlink.SERIAL_MAX_LOAD``)."""
+def _serial_budget(cfg: ExperimentConfig, line: list[int]) -> list[tuple[str, str]]:
+    """A serial line must carry its vehicles' traffic with headroom (``drivers.mavlink.SERIAL_MAX_LOAD``);
+    vehicles sharing one line (one radio) share its budget."""
     from drivers.mavlink import SERIAL_MAX_LOAD
 
-    v = cfg.vehicles[i]
     try:
-        load = serial_line_load(cfg, i)
+        loads = [serial_line_load(cfg, i) for i in line]
     except (DriverUrlError, ValueError) as exc:
-        return [(f"vehicles[{i}].transport", str(exc))]
-    if load <= SERIAL_MAX_LOAD:
+        return [(f"vehicles[{line[0]}].transport", str(exc))]
+    if sum(loads) <= SERIAL_MAX_LOAD:
         return []
-    return [
-        (
-            f"vehicles[{i}].transport",
-            f"the serial line is too slow: {v.name}'s commands at {command_rate_hz(cfg, v):g} Hz need "
-            f"{100 * load:.0f} % of it (at most {100 * SERIAL_MAX_LOAD:.0f} %); raise baud= or lower the rate",
-        )
-    ]
+    parts = [f"{cfg.vehicles[i].name}'s commands at {command_rate_hz(cfg, cfg.vehicles[i]):g} Hz" for i in line]
+    total = f"{100 * sum(loads):.0f} %"
+    if len(line) == 1:
+        what = f"the serial line is too slow: {parts[0]} need {total} of it"
+    else:
+        shares = " + ".join(f"{p} {100 * x:.0f} %" for p, x in zip(parts, loads, strict=True))
+        names = ", ".join(cfg.vehicles[i].name for i in line)
+        what = f"the serial line shared by {names} is too slow: {shares} need {total} of it"
+    why = f"{what} (at most {100 * SERIAL_MAX_LOAD:.0f} %); raise baud= or lower the rate"
+    return [(f"vehicles[{line[-1]}].transport", why)]
+
+
+def _shared_endpoints(cfg: ExperimentConfig) -> list[tuple[str, str]]:
+    """Vehicles behind one MAVLink endpoint (``drivers.mavlink_endpoint``): distinct system ids, the
+    same way of opening it and one signing key, no message that names no target (forwarded poses, the
+    ``bridge`` profile), and, for simulated vehicles that bind the endpoint, one fleet process."""
+    from drivers.mavlink import MavlinkOptions
+    from drivers.mavlink_codec import resolve_profile
+    from drivers.mavlink_endpoint import link_options
+
+    issues: list[tuple[str, str]] = []
+    groups = {n: g for g, group in enumerate(cfg.realtime.fleet_groups) for n in group}
+    for key, members in mavlink_endpoints(cfg).items():
+        if len(members) < 2:
+            continue
+        names = ", ".join(cfg.vehicles[i].name for i in members)
+        urls = [_without_key(DriverUrl.parse(cfg.vehicles[i].transport)) for i in members]
+        first, first_key = MavlinkOptions.from_url(urls[0], members[0]), _key_of(cfg.vehicles[members[0]].transport)
+        sysids: dict[int, str] = {}
+        for i, url in zip(members, urls, strict=True):
+            v = cfg.vehicles[i]
+            path = f"vehicles[{i}].transport"
+            o = MavlinkOptions.from_url(url, i)
+            if o.sysid in sysids:
+                issues.append((path, f"sysid {o.sysid} is also {sysids[o.sysid]}'s on {key} (shared by {names})"))
+            sysids.setdefault(o.sysid, v.name)
+            diff = [f"{k}=" for (k, a), (_, b) in zip(link_options(o), link_options(first), strict=True) if a != b]
+            if _key_of(v.transport) != first_key:
+                diff.append("one signing key (key_file= or key=)")
+            if diff:
+                issues.append((path, f"{key} is shared by {names}: they must agree on {', '.join(diff)}"))
+            if v.forward_mocap:
+                issues.append(
+                    (
+                        f"vehicles[{i}].forward_mocap",
+                        f"ATT_POS_MOCAP names no target system: on {key}, shared by {names}, every vehicle "
+                        f"would take {v.name}'s pose; give {v.name} a link of its own",
+                    )
+                )
+            try:
+                bridge = resolve_profile(v.kind, o.profile) == "bridge"
+            except ValueError:
+                bridge = False  # reported with the transport
+            if bridge:
+                why = f"profile=bridge (HIL_ACTUATOR_CONTROLS) names no target system: not on {key}, shared by {names}"
+                issues.append((path, why))
+        binds = first.mode in ("udpout", "tcp", "tcpin", "serial")  # the simulated vehicles' end is one socket
+        if binds and len({groups.get(cfg.vehicles[i].name) for i in members}) > 1:
+            issues.append(
+                (
+                    f"vehicles[{members[-1]}].transport",
+                    f"simulated vehicles behind {key} ({names}) share one end: put them in the same "
+                    "realtime.fleet_groups entry",
+                )
+            )
+    return issues
 
 
 def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
@@ -699,7 +787,11 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             )
         bodies.setdefault(v.rigid_body_id, i)
         try:
-            check_scheme("transport", v.transport)
+            url = check_scheme("transport", v.transport)
+            if url.scheme.startswith("mavlink+"):
+                from drivers.mavlink import MavlinkOptions
+
+                MavlinkOptions.from_url(_without_key(url), i)
         except DriverUrlError as exc:
             issues.append((f"vehicles[{i}].transport", str(exc)))
     try:
@@ -725,8 +817,10 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             issues.append((f"vehicles[{i}].forward_mocap", f"{scheme} cannot carry poses (mavlink or zenoh can)"))
         if cfg.mode == "realtime" and scheme == "loopback":
             issues.append((f"vehicles[{i}].transport", "loopback:// works only in lockstep; use mavlink/can/zenoh"))
-        if scheme == "mavlink+serial":
-            issues += _serial_budget(cfg, i)
+    for key, members in mavlink_endpoints(cfg).items():
+        if key.startswith("serial:"):
+            issues += _serial_budget(cfg, members)
+    issues += _shared_endpoints(cfg)
     issues += _unsafe_starts(cfg)
     f = cfg.formation
     if f.leader not in names:

@@ -57,6 +57,13 @@ def _why_not(tr: Transport) -> list[str]:
         why.append(f"{noise} bytes of noise (a wrong baud rate, or not MAVLink on this port)")
     elif other_errors > 0:
         why.append(f"{other_errors} undecodable ({st.last_error})")
+    shared_link = getattr(tr, "shared_link", None)
+    shared = shared_link() if shared_link is not None else None
+    if shared and shared["foreign_packets"]:
+        heard = ", ".join(f"{k} ({n} packets)" for k, n in sorted(shared["foreign_packets"].items()))
+        why.append(f"sysids {heard} heard on {shared['endpoint']}, which no vehicle there has (check the URL's sysid=)")
+    if shared and shared["malformed"]:
+        why.append(f"{shared['malformed']} malformed datagrams or noise runs on {shared['endpoint']}")
     ignored = int(getattr(tr, "ignored", 0))
     if ignored:
         why.append(f"{ignored} messages ignored (meant for others, or not used)")

@@ -28,7 +28,7 @@ from typing import IO, Any
 
 from drivers.url import DriverUrl
 
-from .config import ExperimentConfig, UavVehicleConfig, serial_line_load
+from .config import ExperimentConfig, UavVehicleConfig, mavlink_endpoints, serial_line_load
 from .linkcheck import LinkWatch, verdict
 
 LOCK_DIR = Path(os.environ.get("FTCC_LOCK_DIR", "/tmp/ftcc-ground-station-locks"))
@@ -54,6 +54,11 @@ def table(checks: Sequence[Check], title: str = "PREFLIGHT") -> str:
         lines.append(f"{c.check:<{w1}}  {c.subject:<{w2}}  {'GO   ' if c.ok else 'NO-GO'}  {c.detail}")
     lines.append(f"{title}: GO" if go(checks) else f"{title}: NO-GO")
     return "\n".join(lines)
+
+
+ENDPOINT_IDS = ("serial:", "tcp:", "udp:")
+"""Identities of MAVLink endpoints, which several vehicles may share (the config checks how:
+``ground_station.config``, ``drivers.mavlink_endpoint``); the other identities are one vehicle's."""
 
 
 def identities(cfg: ExperimentConfig) -> dict[str, list[str]]:
@@ -123,10 +128,11 @@ def static_checks(cfg: ExperimentConfig, locks: IdLocks | None) -> list[Check]:
     for name, idents in ids.items():
         problems = []
         for ident in idents:
-            if ident in seen:
+            shared = ident.startswith(ENDPOINT_IDS) and ident in seen  # one MAVLink endpoint, several vehicles
+            if ident in seen and not shared:
                 problems.append(f"{ident} also used by {seen[ident]}")
             seen.setdefault(ident, name)
-            if locks is not None:
+            if locks is not None and not shared:
                 why = locks.acquire(ident)
                 if why is not None:
                     problems.append(f"{ident} {why}")
@@ -146,11 +152,15 @@ def static_checks(cfg: ExperimentConfig, locks: IdLocks | None) -> list[Check]:
             )
     from drivers.mavlink import DEFAULT_BAUD, SERIAL_MAX_LOAD
 
-    for i, v in enumerate(cfg.vehicles):
-        if v.enabled and v.transport.startswith("mavlink+serial:"):
-            load = serial_line_load(cfg, i)  # the config was refused before if it cannot be computed
-            baud = DriverUrl.parse(v.transport).param_int("baud", DEFAULT_BAUD)
-            checks.append(Check("line", v.name, load <= SERIAL_MAX_LOAD, f"serial at {baud} baud: {load:.0%} in use"))
+    for key, line in mavlink_endpoints(cfg).items():
+        if not key.startswith("serial:"):
+            continue
+        load = sum(serial_line_load(cfg, i) for i in line)  # the config was refused before if it cannot be computed
+        baud = DriverUrl.parse(cfg.vehicles[line[0]].transport).param_int("baud", DEFAULT_BAUD)
+        whose = "" if len(line) == 1 else f" (shared by {', '.join(cfg.vehicles[i].name for i in line)})"
+        for i in line:
+            detail = f"serial at {baud} baud: {load:.0%} in use{whose}"
+            checks.append(Check("line", cfg.vehicles[i].name, load <= SERIAL_MAX_LOAD, detail))
     return checks
 
 

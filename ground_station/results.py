@@ -117,16 +117,14 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "scheduling": run.scheduling.as_dict() if run.scheduling is not None else None,
             "gc": run.gc_watch.summary() if run.gc_watch is not None else None,
         },
-        "links": {name: tr.stats.as_dict() for name, tr in run.transports.items()},
+        "links": {name: _link_stats(tr) for name, tr in run.transports.items()},
         # per vehicle: stops sent (first sends, not repeats), confirmed by the vehicle (StopAck), reported
         # unconfirmed when their repeats ended, and the slowest confirmation
         "stops": run.stop_confirmations,
         "mocap": {
             **run.mocap.stats.as_dict(),
             # per vehicle: measurements refused by the tracker's innovation gate (swapped or ghost markers)
-            "outliers": {
-                name: int(run.tracker.rejected[run.tracker.index[b]]) for name, b in run.body_of.items()
-            },
+            "outliers": {name: int(run.tracker.rejected[run.tracker.index[b]]) for name, b in run.body_of.items()},
         },
         "write_failures": run.write_failures,  # run files a background writer could not write
         # the box, who left it (when, across which bound), whose reference was held at its margin (how often)
@@ -137,6 +135,17 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
         "battery": run.battery.summary() if run.battery is not None else None,
     }
     return summary
+
+
+def _link_stats(tr: Any) -> dict[str, Any]:
+    """A link's counters, and for one of several vehicles behind a MAVLink endpoint the endpoint's
+    (its key, system ids, and what it could not hand to any of them)."""
+    out: dict[str, Any] = dict(tr.stats.as_dict())
+    shared_link = getattr(tr, "shared_link", None)
+    shared = shared_link() if shared_link is not None else None
+    if shared:
+        out["shared"] = {**shared, "foreign_packets": {str(k): n for k, n in shared["foreign_packets"].items()}}
+    return out
 
 
 def _mean_between(t: np.ndarray, v: np.ndarray, t0: float, t1: float) -> float | None:

@@ -802,9 +802,7 @@ class ExperimentRunner:
             if verdict == "low":
                 self.log.event(now, "battery_low", msg.vehicle, level=3, volts=volts, warn_v=lim.warn_v)
                 continue
-            self.log.event(
-                now, "battery_critical", msg.vehicle, level=4, volts=volts, critical_v=lim.critical_v
-            )
+            self.log.event(now, "battery_critical", msg.vehicle, level=4, volts=volts, critical_v=lim.critical_v)
             if msg.vehicle == self.leader_name:
                 self._land(now, "battery", f"landed: battery at {volts:.2f} V (critical {lim.critical_v:g} V)")
             elif msg.vehicle in self.fnames and msg.vehicle not in self.stop_sent:

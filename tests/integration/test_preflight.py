@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from ground_station.config import load_config
+from ground_station.config import ConfigError, load_config
 from ground_station.preflight import IdLocks, static_checks
 from ground_station.runner import ExperimentRunner, PreflightRefused
 
@@ -77,10 +77,13 @@ def test_stale_mocap_stream_is_a_no_go(tmp_path: Path) -> None:
 
 
 def test_duplicated_vehicle_id_is_a_no_go() -> None:
-    cfg = load_config(HIL, ["vehicles.f1.transport=mavlink+udpout://127.0.0.1:14661?sysid=1"])
+    cfg = load_config(HIL, ["vehicles.f1.transport=mavlink+udpout://127.0.0.1:14662?sysid=1"])
     checks = {(c.check, c.subject): c for c in static_checks(cfg, None)}
     assert not checks[("ids", "f1")].ok
-    assert "udp:127.0.0.1:14661 also used by leader" in checks[("ids", "f1")].detail
+    assert "mavlink-sysid:1 also used by leader" in checks[("ids", "f1")].detail
+    # on the leader's own endpoint the config refuses it before any check
+    with pytest.raises(ConfigError, match=r"sysid 1 is also leader's on udpout:127.0.0.1:14661"):
+        load_config(HIL, ["vehicles.f1.transport=mavlink+udpout://127.0.0.1:14661?sysid=1"])
 
 
 def test_serial_and_tcp_links_have_their_own_identities_and_a_line_row() -> None:
@@ -97,10 +100,24 @@ def test_serial_and_tcp_links_have_their_own_identities_and_a_line_row() -> None
     assert checks[("line", "leader")].ok and checks[("line", "leader")].detail == "serial at 921600 baud: 15% in use"
     assert checks[("line", "f1")].ok and checks[("line", "f1")].detail == "serial at 57600 baud: 48% in use"
     assert ("line", "f2") not in checks
-    # one serial port is one vehicle's (the link locks it)
-    same = load_config(HIL, [*sets[:2], "vehicles.f2.transport=mavlink+serial:///dev/ttyUSB1?baud=57600&sysid=3"])
-    ids = {c.subject: c for c in static_checks(same, None) if c.check == "ids"}
-    assert not ids["f2"].ok and "serial:/dev/ttyUSB1 also used by f1" in ids["f2"].detail
+    # two followers on one radio share its line: refused at 57600 baud (96 %), fine at 115200 (48 %)
+    one_radio = "vehicles.f2.transport=mavlink+serial:///dev/ttyUSB1?baud=57600&sysid=3"
+    with pytest.raises(ConfigError) as err:
+        load_config(HIL, [*sets[:2], one_radio, "realtime.fleet_groups=[[f1, f2]]"])
+    assert (
+        "the serial line shared by f1, f2 is too slow: f1's commands at 50 Hz 48 % + f2's commands at 50 Hz 48 % "
+        "need 96 % of it (at most 80 %)"
+    ) in str(err.value)
+    fast = [s.replace("57600", "115200") for s in [sets[1], one_radio]]
+    same = load_config(HIL, [sets[0], *fast, "realtime.fleet_groups=[[f1, f2]]"])
+    checks = {(c.check, c.subject): c for c in static_checks(same, None)}
+    assert checks[("ids", "f1")].ok and checks[("ids", "f2")].ok
+    for n in ("f1", "f2"):
+        assert checks[("line", n)].ok
+        assert checks[("line", n)].detail == "serial at 115200 baud: 48% in use (shared by f1, f2)"
+    # their simulated ends are one pseudo-terminal: one fleet process
+    with pytest.raises(ConfigError, match=r"share one end: put them in the same realtime.fleet_groups entry"):
+        load_config(HIL, [sets[0], *fast])
 
 
 def test_another_ground_station_on_the_same_ids_is_a_no_go(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -425,7 +425,8 @@ def test_robots_whose_links_came_back_rejoin_over_can_and_zenoh(tmp_path: Path) 
     def operator() -> None:
         deadline = time.monotonic() + 40
         while time.monotonic() < deadline and not any(
-            e.get("decision") == "reassign" and "f2" in (e.get("removed") or {}) for e in events()  # type: ignore[operator]
+            e.get("decision") == "reassign" and "f2" in (e.get("removed") or {})
+            for e in events()  # type: ignore[operator]
         ):
             time.sleep(0.1)
         time.sleep(3.0)  # the links are back at 10 s (removed at ≈ 8.5 s)

@@ -271,6 +271,7 @@ def test_a_lost_connection_is_reported_never_blocks_and_comes_back(name: str, tm
         assert tr.stats.dropped - dropped0 >= 30
         # the vehicle comes back at the same address
         lk.vehicle = vehicle = make_vehicle_port(lk.url, VEHICLE, "ugv", 0, clock=lk.clock)
+
         def both() -> None:  # (tcpin: the vehicle end dials in from its own polls)
             tr.poll()
             vehicle.receive()
@@ -319,6 +320,7 @@ def test_a_slow_line_drops_whole_packets_and_stays_framed(tmp_path: Path) -> Non
         assert took[-10] < 0.005, f"a send took {took[-10] * 1e3:.1f} ms on a full line"
         assert tr.stats.dropped > 0 and "queue full" in tr.stats.last_error
         got: list[Any] = []
+
         def drained() -> bool:
             got.extend(vehicle.receive())
             tr.poll()
