@@ -280,7 +280,7 @@ class MavlinkTransport(Transport):
         self._saver = BackgroundSaver(self._store.save)
         self._ep: MavlinkEndpoint | None = None
         self._ep_error = ""
-        self._shared_last: dict[str, object] | None = None
+        self._last_ep: MavlinkEndpoint | None = None
         self._stream_up = True  # as opened (open fails otherwise)
         self._down_since = 0.0
         self._peer: tuple[str, int] | None = None
@@ -333,7 +333,7 @@ class MavlinkTransport(Transport):
                 self._store.save(self.codec.signing_timestamp)
         finally:
             if self._ep is not None:
-                self._shared_last = self.shared_link()  # for the summary, written after the links close
+                self._last_ep = self._ep  # for the summary, written after the links close
                 release(self._ep, self.options.sysid)
                 self._ep = None
             if self._tlog is not None:
@@ -348,12 +348,10 @@ class MavlinkTransport(Transport):
     def shared_link(self) -> dict[str, object] | None:
         """For ``summary.json``'s ``links``: the endpoint's key, vehicles and what it could not deliver
         (None on an endpoint of its own)."""
-        ep = self._ep
-        if ep is None:
-            return self._shared_last
-        if not ep.shared:
+        ep = self._ep or self._last_ep
+        if ep is None or len(ep.joined) < 2:
             return None
-        return {"endpoint": ep.key, "sysids": list(ep.members), "foreign_packets": dict(ep.foreign),
+        return {"endpoint": ep.key, "sysids": sorted(ep.joined), "foreign_packets": dict(ep.foreign),
                 "malformed": ep.malformed}  # fmt: skip
 
     def _sync_stats(self) -> None:

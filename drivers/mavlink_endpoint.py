@@ -118,6 +118,8 @@ class MavlinkEndpoint:
         self.framer: MavlinkFramer | None = None
         self.foreign: dict[int, int] = {}
         self.malformed = 0
+        self.joined: list[int] = []
+        """Every system id that was ever a member (what a run's summary reports, after the links closed)."""
         self.peers: dict[int, Address] = {}
         """Where each member's vehicle was last heard from (a bound socket's return addresses)."""
         self._inbox: dict[int, list[Received]] = {}
@@ -189,6 +191,8 @@ class MavlinkEndpoint:
         if sysid in self._inbox:
             raise DriverError(f"{who}: sysid {sysid} is already a vehicle on {self.key}")
         self._inbox[sysid] = []
+        if sysid not in self.joined:
+            self.joined.append(sysid)
 
     def remove(self, sysid: int) -> None:
         self._inbox.pop(sysid, None)

@@ -462,3 +462,76 @@ def test_robots_whose_links_came_back_rejoin_over_can_and_zenoh(tmp_path: Path) 
         assert f["max_error_m_last_window"] < 0.1, (name, f)
     rep = replay(tmp_path, rate=None)
     assert rep["identical"] and rep["first_differences"] == [], rep
+
+
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.parametrize("mode", ["udpin", "tcp"])
+def test_two_robots_behind_one_mavlink_endpoint_and_one_of_them_rejoins(mode: str, tmp_path: Path) -> None:
+    """f1 and f2 behind one MAVLink endpoint (``udpin``: one UDP port, the fleet answering from one
+    address as mavlink-router does; ``tcp``: one connection to a bridge): f1's radio is cut for 6 s
+    and it is removed while f2 drives on over the same endpoint; the operator takes f1 back with
+    ``ctl rejoin`` (re-armed over MAVLink: COMMAND_LONG and its COMMAND_ACK through the endpoint)."""
+    import json
+    import socket
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from ground_station.config import load_config
+    from ground_station.replay import replay
+    from ground_station.runner import ExperimentRunner
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM if mode == "tcp" else socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    overrides = [
+        f"vehicles[1].transport=mavlink+{mode}://127.0.0.1:{port}?sysid=2",
+        f"vehicles[2].transport=mavlink+{mode}://127.0.0.1:{port}?sysid=3",
+        "realtime.fleet_groups=[[f1, f2]]",
+        "duration_s=24",
+        "simulation.faults=[]",
+        "outputs.figures=false",
+        "simulation.link_outages=[{vehicle: f1, start_s: 4.0, end_s: 10.0}]",
+    ]
+    cfg = load_config(EXP / "paper_case1_hil.yaml", overrides)
+    runner = ExperimentRunner(cfg, tmp_path, config_path=EXP / "paper_case1_hil.yaml", overrides=overrides)
+    answers: list[str] = []
+
+    def events() -> list[dict[str, object]]:
+        path = tmp_path / "events.jsonl"
+        return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+
+    def operator() -> None:
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline and not any(e.get("decision") == "reassign" for e in events()):
+            time.sleep(0.1)
+        time.sleep(3.0)  # the link is back at 10 s (removed at ≈ 8.5 s)
+        answers.append(subprocess.run([sys.executable, "-m", "ground_station.cli", "ctl", "rejoin", "f1",
+                                       "--run", str(tmp_path)], capture_output=True, text=True).stdout)  # fmt: skip
+
+    th = threading.Thread(target=operator)
+    th.start()
+    summary = runner.run()
+    th.join()
+    assert all('"ok": true' in a for a in answers) and answers, answers
+    ev = summary["events"]
+    removed = {n: c for e in ev if e.get("decision") == "reassign" for n, c in e["removed"].items()}
+    assert removed == {"f1": "link_loss"}  # f2, on the same endpoint, was never lost
+    assert not [e for e in ev if e.get("vehicle") == "f2" and e["type"] in ("link_lost", "vehicle_lost")]
+    (asked,) = [e["t_s"] for e in ev if e["type"] == "rejoin_requested"]
+    (back,) = [e for e in ev if e.get("decision") == "rejoin"]
+    assert back["vehicle"] == "f1" and 0 < back["t_s"] - asked < 0.5, (back, asked)
+    assert summary["vehicles"]["f1"]["status"] == summary["vehicles"]["f2"]["status"] == "active"
+    for name in ("f1", "f2"):
+        link = summary["links"][name]
+        assert link["decode_errors"] == 0 and link["received"] > 50 and link["sent"] > 400, (name, link)
+        assert link["shared"] == {"endpoint": f"{mode}:127.0.0.1:{port}", "sysids": [2, 3],
+                                  "foreign_packets": {}, "malformed": 0}, (name, link)  # fmt: skip
+        f = summary["formation"][name]  # both in their slots at the end (f2 came back from 90° to 240°)
+        assert abs(f["final_distance_m"] - 0.75) < 0.02 and abs(f["final_angle_deg"] - f["slot"]["angle_deg"]) < 3, f
+        assert summary["stops"][name]["confirmed"] >= 1, summary["stops"]
+    assert summary["formation"]["f1"]["max_error_m_last_window"] < 0.1, summary["formation"]
+    rep = replay(tmp_path, rate=None)
+    assert rep["identical"] and rep["first_differences"] == [], rep

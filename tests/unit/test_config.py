@@ -140,3 +140,38 @@ def test_a_serial_line_too_slow_for_the_commands_is_refused() -> None:
     assert cfg.vehicles[0].transport.endswith("baud=921600")
     bad = issues_of(["vehicles[1].transport=mavlink+serial:///dev/ttyUSB1?baud=12345"])
     assert any(p == "vehicles[1].transport" and "baud rate 12345" in w for p, w in bad)
+
+
+def test_vehicles_behind_one_mavlink_endpoint_are_checked_together(tmp_path: Path) -> None:
+    """Several vehicles may share a MAVLink endpoint (a router's port, one radio), with distinct
+    system ids, one way of opening it, one signing key, and no message that names no target."""
+    ep = "mavlink+udpin://127.0.0.1:14550"
+    ok = load_config(PAPER, [f"vehicles[1].transport={ep}?sysid=2", f"vehicles[2].transport={ep}?sysid=3"])
+    assert ok.vehicles[1].transport.endswith("sysid=2")
+    key = tmp_path / "k.key"
+    cases = {
+        "sysid": ([f"vehicles[2].transport={ep}?sysid=2"], "vehicles[2].transport",
+                  "sysid 2 is also f1's on udpin:127.0.0.1:14550 (shared by f1, f2)"),
+        "dialect": ([f"vehicles[2].transport={ep}?sysid=3&dialect=ardupilotmega"], "vehicles[2].transport",
+                    "udpin:127.0.0.1:14550 is shared by f1, f2: they must agree on dialect="),
+        "key": ([f"vehicles[2].transport={ep}?sysid=3&key_file={key}"], "vehicles[2].transport",
+                "they must agree on one signing key (key_file= or key=)"),
+        "bridge": ([f"vehicles[2].transport={ep}?sysid=3&profile=bridge"], "vehicles[2].transport",
+                   "profile=bridge (HIL_ACTUATOR_CONTROLS) names no target system: not on udpin:127.0.0.1:14550"),
+        "poses": (["vehicles[2].forward_mocap=true", f"vehicles[2].transport={ep}?sysid=3"],
+                  "vehicles[2].forward_mocap",
+                  "ATT_POS_MOCAP names no target system: on udpin:127.0.0.1:14550, shared by f1, f2, every vehicle "
+                  "would take f2's pose; give f2 a link of its own"),
+    }  # fmt: skip
+    for name, (sets, path, why) in cases.items():
+        issues = issues_of([f"vehicles[1].transport={ep}?sysid=2", *sets])
+        assert any(p == path and why in w for p, w in issues), (name, issues)
+    # the fleet's end of a bound endpoint is one socket: one fleet process (udpin's vehicles each dial in)
+    udpout = "mavlink+udpout://127.0.0.1:14551"
+    apart = "realtime.fleet_groups=[[f1], [f2]]"
+    issues = issues_of([f"vehicles[1].transport={udpout}?sysid=2", f"vehicles[2].transport={udpout}?sysid=3", apart])
+    assert any("share one end: put them in the same realtime.fleet_groups entry" in w for _, w in issues), issues
+    load_config(PAPER, [f"vehicles[1].transport={ep}?sysid=2", f"vehicles[2].transport={ep}?sysid=3", apart])
+    # a bad MAVLink URL is named at once (not only a serial one's)
+    issues = issues_of(["vehicles[1].transport=mavlink+udpin://127.0.0.1"])
+    assert any(p == "vehicles[1].transport" and "needs a port" in w for p, w in issues), issues
