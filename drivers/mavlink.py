@@ -347,12 +347,13 @@ class MavlinkTransport(Transport):
 
     def shared_link(self) -> dict[str, object] | None:
         """For ``summary.json``'s ``links``: the endpoint's key, vehicles and what it could not deliver
-        (None on an endpoint of its own)."""
+        (strangers' packets, malformed bytes, reads dropped for a link that did not poll: ``overflow``);
+        None on an endpoint of its own."""
         ep = self._ep or self._last_ep
         if ep is None or len(ep.joined) < 2:
             return None
         return {"endpoint": ep.key, "sysids": sorted(ep.joined), "foreign_packets": dict(ep.foreign),
-                "malformed": ep.malformed}  # fmt: skip
+                "malformed": ep.malformed, "overflow": ep.overflow}  # fmt: skip
 
     def _sync_stats(self) -> None:
         """The connection's state, from the endpoint (its counters are the connection's, not ours)."""

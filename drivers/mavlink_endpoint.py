@@ -49,6 +49,9 @@ if TYPE_CHECKING:
 
 MAX_DATAGRAM = 65535
 MAX_DATAGRAMS_PER_PUMP = 512 * 8
+MAX_INBOX = 1024
+"""Reads kept for a member that has not taken them; beyond, the oldest are dropped (counted in
+``MavlinkEndpoint.overflow``): a link that stops polling never makes the endpoint grow."""
 Address = tuple[str, int]
 
 
@@ -118,6 +121,7 @@ class MavlinkEndpoint:
         self.framer: MavlinkFramer | None = None
         self.foreign: dict[int, int] = {}
         self.malformed = 0
+        self.overflow = 0
         self.joined: list[int] = []
         """Every system id that was ever a member (what a run's summary reports, after the links closed)."""
         self.peers: dict[int, Address] = {}
@@ -232,6 +236,12 @@ class MavlinkEndpoint:
             self._inbox[sysid] = []
             return box
 
+    def _put(self, box: list[Received], item: Received) -> None:
+        if len(box) >= MAX_INBOX:
+            del box[0]
+            self.overflow += 1
+        box.append(item)
+
     def _deliver(self, packets: list[tuple[int, bytes]], addr: Address | None) -> None:
         """A shared ground-station endpoint's packets (in order) to the vehicles of their system ids."""
         groups: dict[int, list[bytes]] = {}
@@ -241,7 +251,7 @@ class MavlinkEndpoint:
             else:
                 self.foreign[sysid] = self.foreign.get(sysid, 0) + 1
         for sysid, ps in groups.items():
-            self._inbox[sysid].append(Received(b"".join(ps), addr))
+            self._put(self._inbox[sysid], Received(b"".join(ps), addr))
 
     def _pump_datagrams(self, sock: socket.socket) -> None:
         for _ in range(MAX_DATAGRAMS_PER_PUMP):
@@ -254,7 +264,7 @@ class MavlinkEndpoint:
                 continue
             if self.side == "vehicle" or len(self._inbox) == 1:  # as it came, to each
                 for box in self._inbox.values():
-                    box.append(Received(data, addr))
+                    self._put(box, Received(data, addr))
                 continue
             packets, rest = split_packets(data)
             if rest:
@@ -271,7 +281,7 @@ class MavlinkEndpoint:
         if self.side == "vehicle" or len(self._inbox) == 1:  # as it came, to each (noise included)
             data = b"".join(packets)
             for box in self._inbox.values():
-                box.append(Received(data, None, list(errors)))
+                self._put(box, Received(data, None, list(errors)))
             return
         if errors:
             self.malformed += len(errors)

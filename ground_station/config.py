@@ -319,6 +319,8 @@ class SimulationConfig(_Frozen):
     fdd: FddSimConfig = FddSimConfig()
     faults: list[FaultEvent] = Field(default_factory=list)
     link_outages: list[Outage] = Field(default_factory=list)
+    """Radio cuts (both ways): nothing the vehicle sends reaches the ground station, and what arrives
+    for it meanwhile is lost (never delivered after the cut)."""
     miswired: list[MiswiredWheels] = Field(default_factory=list)
     batteries: list[BatterySim] = Field(default_factory=list)
     watchdog_s: PosF = 0.5

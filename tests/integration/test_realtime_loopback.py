@@ -528,7 +528,7 @@ def test_two_robots_behind_one_mavlink_endpoint_and_one_of_them_rejoins(mode: st
         link = summary["links"][name]
         assert link["decode_errors"] == 0 and link["received"] > 50 and link["sent"] > 400, (name, link)
         assert link["shared"] == {"endpoint": f"{mode}:127.0.0.1:{port}", "sysids": [2, 3],
-                                  "foreign_packets": {}, "malformed": 0}, (name, link)  # fmt: skip
+                                  "foreign_packets": {}, "malformed": 0, "overflow": 0}, (name, link)  # fmt: skip
         f = summary["formation"][name]  # both in their slots at the end (f2 came back from 90° to 240°)
         assert abs(f["final_distance_m"] - 0.75) < 0.02 and abs(f["final_angle_deg"] - f["slot"]["angle_deg"]) < 3, f
         assert summary["stops"][name]["confirmed"] >= 1, summary["stops"]

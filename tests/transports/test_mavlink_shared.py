@@ -3,6 +3,7 @@ mavlink-router on one UDP port, one TCP connection, one radio. On 127.0.0.1 only
 
 from __future__ import annotations
 
+import itertools
 import socket
 from collections.abc import Iterator
 from pathlib import Path
@@ -113,7 +114,7 @@ def test_one_udp_port_for_two_vehicles_each_gets_its_own(fleet: Any) -> None:
     assert [type(c) for c in v1.got] == [WheelSpeedCommand] and [type(c) for c in v2.got] == [StopCommand]
     assert l1.stats.decode_errors == l2.stats.decode_errors == 0
     assert l1.shared_link() == {"endpoint": f"udpin:127.0.0.1:{fleet[3]}", "sysids": [1, 2],
-                                "foreign_packets": {}, "malformed": 0}  # fmt: skip
+                                "foreign_packets": {}, "malformed": 0, "overflow": 0}  # fmt: skip
     # one ground-station heartbeat a period to each vehicle's address (a heartbeat names no vehicle;
     # behind one router's address it would go once: the contract tests' shared links)
     h1, h2 = v1.heartbeats, v2.heartbeats
@@ -222,6 +223,64 @@ def test_simulated_vehicles_behind_one_endpoint_share_their_end_too(mode: str, t
         assert all(m.vehicle == n for n in names for m in ups[n])
         assert all(v.stats.decode_errors == 0 for v in vehicles)
         assert all(tr.stats.decode_errors == 0 for tr in links)
+    finally:
+        for tr in links:
+            tr.close()
+        for v in vehicles:
+            v.close()
+
+
+def test_a_member_that_stops_taking_never_makes_the_endpoint_grow(fleet: Any) -> None:
+    from drivers import mavlink_endpoint
+
+    _, (l1, l2), (v1, v2), _ = fleet
+    n = mavlink_endpoint.MAX_INBOX + 300
+    got: list[Any] = []
+    for batch in range(0, n, 50):  # in batches the socket buffer holds; f1 polls between them, f2 never
+        for _ in range(batch, min(n, batch + 50)):
+            v2.send(Heartbeat("f2", 0.0, 0))
+        v1.send(Heartbeat("f1", 0.0, 0))  # after f2's: once f1 has it, f2's batch was read too
+        k = len(got)
+        assert wait_until(lambda: len(got) > k, each=lambda: got.extend(l1.poll()))  # noqa: B023
+    assert l1.endpoint.overflow == n - mavlink_endpoint.MAX_INBOX
+    seqs = [m.seq for m in l2.poll() if isinstance(m, Heartbeat)]  # MAVLink's packet sequence, mod 256
+    assert len(seqs) == mavlink_endpoint.MAX_INBOX and seqs[-1] == (n - 1) % 256  # the newest kept, in order
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
+
+
+def test_a_shared_tcp_connection_lost_and_back_is_each_vehicles_event(tmp_path: Path) -> None:
+    """One TCP connection carries f1 and f2: when it breaks both are lost at once (``link_lost``), the
+    link reconnects by itself, both say ``link_reconnected``, and traffic flows again to each."""
+    clock = SimClock(0.001)
+    url = f"mavlink+tcp://127.0.0.1:{free_port(socket.SOCK_STREAM)}?reconnect_s=0.05&"
+    events: list[tuple[str, str]] = []
+    vehicles = [make_vehicle_port(f"{url}sysid={i + 1}", n, "ugv", i, clock=clock) for i, n in enumerate(("f1", "f2"))]
+    links: list[Any] = []
+    try:
+        for i, n in enumerate(("f1", "f2")):
+            ctx = DriverContext(clock=clock, run_dir=tmp_path, codec=CodecContext(n, "ugv", i),
+                                events=lambda t, typ, v, **kw: events.append((typ, v)))  # fmt: skip
+            links.append(make_transport(f"{url}sysid={i + 1}", n, ctx))
+            links[-1].open()
+        ups: dict[str, list[Any]] = {"f1": [], "f2": []}
+
+        def pump() -> None:
+            for n, v, tr in zip(("f1", "f2"), vehicles, links, strict=True):
+                v.send(Heartbeat(n, clock.now(), 1))
+                v.receive()
+                ups[n] += tr.poll()
+
+        assert wait_until(lambda: ups["f1"] and ups["f2"], each=pump)
+        ep: Any = vehicles[0]
+        ep.endpoint.link._lost("test: the bridge dropped the connection")
+        assert wait_until(lambda: sum(t == "link_lost" for t, _ in events) == 2, each=pump)
+        assert wait_until(lambda: sum(t == "link_reconnected" for t, _ in events) == 2, each=pump)
+        assert sorted(events) == [("link_lost", "f1"), ("link_lost", "f2"),
+                                  ("link_reconnected", "f1"), ("link_reconnected", "f2")]  # fmt: skip
+        assert all(tr.stats.disconnects == 1 and tr.stats.reconnects == 1 for tr in links)
+        ups = {"f1": [], "f2": []}
+        assert wait_until(lambda: ups["f1"] and ups["f2"], each=pump)
+        assert all(m.vehicle == n for n in ("f1", "f2") for m in ups[n])
     finally:
         for tr in links:
             tr.close()

@@ -5,6 +5,7 @@
     python -m tools.bench.breakdown                                   # paper Case 1 (60 s)
     python -m tools.bench.breakdown config/experiments/hexagon_nominal.yaml
     python -m tools.bench.breakdown --team 50 --duration 10           # a generated 1 + 50 team
+    python -m tools.bench.breakdown config/experiments/hexagon_hil.yaml --realtime --duration 60
 
 Each named part (the simulator's ``SimWorld.advance``, the runner's tick and control tick, the MPC, the
 coordinator, the log, …) is wrapped to add up its **thread CPU time** (``time.thread_time``, which other
@@ -12,6 +13,12 @@ processes on a loaded machine do not inflate, unlike wall time) and its call cou
 indentation shows the nesting), so a parent's time includes its children's. The wrappers cost ≈ 1 µs a
 call, a few per cent of the total; results and figures are not written (``outputs.figures/report=false``).
 The last line sets the total beside the budget of the issue's lockstep target (``--target-rtf``).
+
+*max* is the longest single call of a part (CPU time). ``--realtime`` runs a real-time config as the
+operator would (its simulated fleet spawned, the real transports; the simulator rows stay empty, the
+fleet runs in its own processes, and the transports' ``send`` is timed instead of loopback's): which
+part the slowest ticks of a real-time run spend their time in, or whether they are spread over all of
+them (the machine's, not one part's).
 """
 
 from __future__ import annotations
@@ -29,8 +36,9 @@ REPO: Final = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG: Final = REPO / "config" / "experiments" / "paper_case1_severe.yaml"
 
 
-def _parts() -> list[tuple[int, Any, str, str]]:
+def _parts(realtime: bool = False) -> list[tuple[int, Any, str, str]]:
     """(depth, owner, attribute, label) of every part timed, in display order."""
+    from drivers.base import Transport
     from drivers.loopback import LoopbackTransport
     from ground_station import coordinator, estimation, results, runlog, runner
     from ground_station.control import ugv
@@ -52,18 +60,26 @@ def _parts() -> list[tuple[int, Any, str, str]]:
         (1, runner.uavc, "inner_step", "leader inner loop (SMC)"),
         (1, estimation.PoseTracker, "update", "pose tracker"),
         (1, R, "_drain_reports", "reports from the links"),
-        (1, LoopbackTransport, "send", "commands encoded and sent"),
+        (1, Transport if realtime else LoopbackTransport, "send", "commands encoded and sent"),
         (1, R, "_record", "series for results and figures, after the commands"),
         (1, runlog.RunLog, "log", "log records (JSON + MCAP), every one"),
         (1, runlog.RunLog, "pose", "log: foxglove poses"),
     ]
 
 
-def measure(cfg: Any) -> tuple[float, float, list[tuple[int, str, float, int]]]:
-    """Run ``cfg``; (simulated s, total CPU s of the loop, [(depth, label, CPU s, calls)])."""
+Row = tuple[int, str, float, int, float]
+"""(depth, label, CPU s, calls, longest call's CPU s)"""
+
+
+def measure(
+    cfg: Any, realtime: bool = False, config_path: Path | None = None, overrides: list[str] | None = None
+) -> tuple[float, float, list[Row]]:
+    """Run ``cfg`` (loaded from ``config_path`` with ``overrides``: a real-time run's fleet loads it
+    too); (simulated s, total CPU s of the loop, rows)."""
     from ground_station.runner import ExperimentRunner
 
     acc: dict[str, float] = collections.defaultdict(float)
+    most: dict[str, float] = collections.defaultdict(float)
     cnt: collections.Counter[str] = collections.Counter()
     restore: list[tuple[Any, str, Any]] = []
 
@@ -76,18 +92,21 @@ def measure(cfg: Any) -> tuple[float, float, list[tuple[int, str, float, int]]]:
             try:
                 return f(*a, **k)
             finally:
-                acc[label] += tt() - t0
+                dt = tt() - t0
+                acc[label] += dt
                 cnt[label] += 1
+                if dt > most[label]:
+                    most[label] = dt
 
         restore.append((owner, name, owner.__dict__.get(name)))  # None: inherited, deleted afterwards
         setattr(owner, name, timed)
 
-    parts = _parts()
+    parts = _parts(realtime)
     for _, owner, name, label in parts:
         wrap(owner, name, label)
     try:
         with tempfile.TemporaryDirectory() as d:
-            runner = ExperimentRunner(cfg, Path(d))
+            runner = ExperimentRunner(cfg, Path(d), config_path=config_path, overrides=overrides or [])
             t0 = time.thread_time()
             runner.run()
             total = time.thread_time() - t0 - acc[parts[0][3]]
@@ -97,18 +116,19 @@ def measure(cfg: Any) -> tuple[float, float, list[tuple[int, str, float, int]]]:
                 delattr(owner, name)
             else:
                 setattr(owner, name, f)
-    rows = [(depth, label, acc[label], cnt[label]) for depth, _, _, label in parts[1:]]
+    rows = [(depth, label, acc[label], cnt[label], most[label]) for depth, _, _, label in parts[1:]]
     return float(cfg.duration_s), total, rows
 
 
-def render(sim_s: float, total: float, rows: list[tuple[int, str, float, int]], label: str, target: float) -> str:
+def render(sim_s: float, total: float, rows: list[Row], label: str, target: float) -> str:
     out = [f"### Where the time goes: {label}", ""]
-    out.append("| part | CPU [s] | share | calls | per call [µs] |")
-    out.append("|---|---:|---:|---:|---:|")
-    for depth, name, t, n in rows:
+    out.append("| part | CPU [s] | share | calls | per call [µs] | max [ms] |")
+    out.append("|---|---:|---:|---:|---:|---:|")
+    for depth, name, t, n, top in rows:
         indent = "&nbsp;&nbsp;" * depth
         per = f"{t / n * 1e6:.1f}" if n else "–"
-        out.append(f"| {indent}{name} | {t:.3f} | {t / total * 100:.0f} % | {n} | {per} |")
+        mx = f"{top * 1e3:.3f}" if n else "–"
+        out.append(f"| {indent}{name} | {t:.3f} | {t / total * 100:.0f} % | {n} | {per} | {mx} |")
     out.append("")
     budget = sim_s / target
     out.append(
@@ -126,6 +146,7 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     p.add_argument("--team", type=int, default=0, help="a generated 1 + N team instead of a config file")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the config's)")
     p.add_argument("--target-rtf", type=float, default=50.0)
+    p.add_argument("--realtime", action="store_true", help="run the config in real time (its fleet spawned)")
     args = p.parse_args(argv)
     from ground_station.config import load_config
 
@@ -140,7 +161,13 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
             sets.append(f"duration_s={args.duration}")
         cfg = load_config(args.config, sets)
         label = f"{cfg.experiment} ({cfg.duration_s:g} s)"
-    sim_s, total, rows = measure(cfg)
+    if args.realtime:
+        if args.team:
+            p.error("--realtime runs a config file (its fleet), not a generated team")
+        sets.append("mode=realtime")
+        cfg = load_config(args.config, sets)
+        label = f"{cfg.experiment} in real time ({cfg.duration_s:g} s)"
+    sim_s, total, rows = measure(cfg, args.realtime, args.config, sets)
     print(render(sim_s, total, rows, label, args.target_rtf), file=out)
     return 0
 
