@@ -246,10 +246,10 @@ class SimWorld:
 
     def _receive(self, now: float) -> None:
         for s, port, ob in self._vehicle_ends:
-            if port is not None and not ob.link_up:
-                port.receive()  # the radio is cut: what arrives meanwhile is lost, never delivered late
-                continue
-            for cmd in port.receive() if port is not None else ():
+            got = port.receive() if port is not None else []
+            if not ob.link_up:
+                got = []  # the radio is cut: what arrives meanwhile is lost, never delivered after the cut
+            for cmd in got:
                 ob.last_cmd_t = now
                 if isinstance(cmd, ArmCommand):
                     assert port is not None
