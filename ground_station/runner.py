@@ -20,6 +20,7 @@ from __future__ import annotations
 import heapq
 import logging
 import math
+import resource
 import signal
 import subprocess
 import sys
@@ -174,6 +175,23 @@ def clamp_command(cmd: Command, limits: dict[str, tuple[float, float]]) -> Comma
 
         return WheelSpeedCommand(cmd.vehicle, cmd.t_s, c(r), c(lft), cmd.seq)
     return cmd
+
+
+def _usage_since(ru0: resource.struct_rusage | None) -> dict[str, float]:
+    """What the loop thread's ``getrusage`` counted since ``ru0`` (None: lockstep, nothing): system
+    CPU time [ms] (the kernel's share of the tick: syscalls, page faults, network work done in its
+    context), minor and major page faults, voluntary waits (the interpreter lock, a blocking call)
+    and involuntary preemptions."""
+    if ru0 is None:
+        return {}
+    ru = resource.getrusage(resource.RUSAGE_THREAD)
+    return {
+        "sys_ms": round((ru.ru_stime - ru0.ru_stime) * 1e3, 3),
+        "minor_faults": ru.ru_minflt - ru0.ru_minflt,
+        "major_faults": ru.ru_majflt - ru0.ru_majflt,
+        "waits": ru.ru_nvcsw - ru0.ru_nvcsw,
+        "preempted": ru.ru_nivcsw - ru0.ru_nivcsw,
+    }
 
 
 class ExperimentRunner:
@@ -333,7 +351,7 @@ class ExperimentRunner:
         self.tick_total_ms = self.timing.column()  # the whole tick, the logging after the commands included
         # the 10 longest ticks (total ms, CPU ms of the loop thread, k, t): CPU ≪ wall means the thread
         # waited (preempted, the interpreter lock, I/O), CPU ≈ wall that the tick had that much work
-        self._slowest: list[tuple[float, float, int, float]] = [(-1.0, 0.0, -1, 0.0)] * 10
+        self._slowest: list[tuple[float, float, int, float, dict[str, float]]] = [(-1.0, 0.0, -1, 0.0, {})] * 10
         # Inside a tick, log records wait here until every command is out (then they are written):
         # the commands never wait for the log. None outside a tick (records are written at once).
         self._deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame | Command]] | None = None
@@ -1189,10 +1207,13 @@ class ExperimentRunner:
                 reported = k
 
     def slowest_ticks(self) -> list[dict[str, Any]]:
-        """The longest ticks of the run, longest first: wall and loop-thread CPU time, control tick or not."""
+        """The longest ticks of the run, longest first: wall and loop-thread CPU time, control tick or
+        not; in real time also the loop thread's system time, page faults and the times it was
+        preempted or waited during the tick (:func:`_usage_since`)."""
         return [
             {"k": k, "t_s": round(t, 4), "ms": round(ms, 3), "cpu_ms": round(cpu, 3), "control": k % self.multiple == 0}
-            for ms, cpu, k, t in sorted(self._slowest, reverse=True)
+            | usage
+            for ms, cpu, k, t, usage in sorted(self._slowest, reverse=True)
             if k >= 0
         ]
 
@@ -1339,6 +1360,7 @@ class ExperimentRunner:
                 now = self.clock.now()
                 w0 = self.wall.now()
                 cpu0 = time.thread_time()
+                ru0 = None if self.lockstep else resource.getrusage(resource.RUSAGE_THREAD)
                 self._tick_started = (k, w0)
                 self._last_tick_start = now
                 self._operator(now)
@@ -1352,7 +1374,7 @@ class ExperimentRunner:
                 self.tick_total_ms.append(total_ms)
                 if total_ms > self._slowest[0][0]:
                     cpu_ms = (time.thread_time() - cpu0) * 1e3
-                    heapq.heapreplace(self._slowest, (total_ms, cpu_ms, k, now))
+                    heapq.heapreplace(self._slowest, (total_ms, cpu_ms, k, now, _usage_since(ru0)))
                 if frame is not None and not self.lockstep:
                     # end to end: the datagram's arrival (stamped by the driver) → this tick's commands sent
                     self.e2e_ms.append((out_clock - frame.t_s) * 1e3)
