@@ -987,8 +987,12 @@ class ExperimentRunner:
             self._commands_out = (self.wall.now(), self.clock.now())
             # Reports (FDD, heartbeats, acks) after the commands: decoding them is off the path from
             # a mocap frame to its commands; what they change (supervisor, liveness) acts from the
-            # next tick on, the next control tick for the supervisor's decisions.
-            self._drain_reports(now)
+            # next tick on, the next control tick for the supervisor's decisions. Not in a control
+            # tick (when there are others): it is the heaviest, and the vehicles' 10 Hz reports came in
+            # it (a real-time control tick with them: 3.5–4.3 ms of CPU, the run's slowest); read one
+            # tick later, they reach the supervisor at the same control tick.
+            if self.multiple == 1 or k % self.multiple:
+                self._drain_reports(now)
         finally:
             self._deferred = None
             log_ = self.log.log
