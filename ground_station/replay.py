@@ -265,7 +265,9 @@ class Rerun:
 
 
 @contextmanager
-def rerun(rec: Recording, cfg: ExperimentConfig, view: Any = None, rate: float | None = 1.0) -> Iterator[Rerun]:
+def rerun(
+    rec: Recording, cfg: ExperimentConfig, view: Any = None, rate: float | None = 1.0
+) -> Iterator[Rerun]:
     """Drive an :class:`ExperimentRunner` (in a temporary directory) through the recorded ticks with the
     recorded inputs; yields it after the last tick, its series readable (:meth:`Series.finish`)."""
     from .runner import ExperimentRunner

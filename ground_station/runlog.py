@@ -475,7 +475,9 @@ class RunLog:
         self.run_dir = run_dir
         self.events: list[dict[str, Any]] = []
         self.sink = sink  # e.g. the live view: every event, as it happens
-        self._events_file = open_writer(run_dir / "events.jsonl", "wb", text=True, flush_s=0.05, background=background)
+        self._events_file = open_writer(
+            run_dir / "events.jsonl", "wb", text=True, flush_s=0.05, background=background
+        )
         self._file: BackgroundWriter | DirectWriter | None = None
         self._writer: McapWriter | None = None
         self._schemas: dict[str, int] = {}

@@ -39,6 +39,7 @@ FloatArray = npt.NDArray[np.float64]
 __all__ = ["UnicycleBackend", "wrap_angle"]
 
 
+
 def wrap_angle(a: npt.ArrayLike) -> FloatArray:
     """Wrap angles (rad, any shape) to [−π, π)."""
     arr = np.asarray(a, dtype=np.float64)

@@ -104,19 +104,8 @@ def _gram(  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _step_dirs(  # pragma: no cover - compiled
-    acols: IntArray,
-    avals: FloatArray,
-    gcols: IntArray,
-    gvals: FloatArray,
-    aga: FloatArray,
-    p: int,
-    psign: float,
-    wrows: IntArray,
-    wsign: FloatArray,
-    k: int,
-    z: FloatArray,
-    r: FloatArray,
-    mw: FloatArray,
+    acols: IntArray, avals: FloatArray, gcols: IntArray, gvals: FloatArray, aga: FloatArray, p: int,
+    psign: float, wrows: IntArray, wsign: FloatArray, k: int, z: FloatArray, r: FloatArray, mw: FloatArray,
 ) -> None:
     """Primal direction z = H⁻¹(n_p − N r) and dual direction r = (NᵀH⁻¹N)⁻¹ NᵀH⁻¹ n_p, N = working set.
 
@@ -180,18 +169,8 @@ def _step_dirs(  # pragma: no cover - compiled
 
 @njit(cache=True)
 def solve_one(  # pragma: no cover - compiled
-    acols: IntArray,
-    avals: FloatArray,
-    gcols: IntArray,
-    gvals: FloatArray,
-    aga: FloatArray,
-    x0: FloatArray,
-    lo: FloatArray,
-    hi: FloatArray,
-    max_iter: int,
-    x: FloatArray,
-    y: FloatArray,
-    ws: Workspace,
+    acols: IntArray, avals: FloatArray, gcols: IntArray, gvals: FloatArray, aga: FloatArray, x0: FloatArray,
+    lo: FloatArray, hi: FloatArray, max_iter: int, x: FloatArray, y: FloatArray, ws: Workspace,
 ) -> tuple[int, int]:
     """One problem: from the unconstrained minimiser ``x0`` = −H⁻¹q, rows ``acols``/``avals`` of A and
     ``gcols``/``gvals`` of G = A H⁻¹ (padded-sparse), ``aga`` = A H⁻¹ Aᵀ (m, m) if precomputed
@@ -307,20 +286,9 @@ def padded(dense: FloatArray) -> tuple[IntArray, FloatArray]:
 
 @njit(cache=True)
 def solve_blocks(  # pragma: no cover - compiled
-    hinv: FloatArray,
-    acols: IntArray,
-    avals: FloatArray,
-    gcols: IntArray,
-    gvals: FloatArray,
-    aga: FloatArray,
-    q: FloatArray,
-    lo: FloatArray,
-    hi: FloatArray,
-    max_iter: int,
-    x: FloatArray,
-    y: FloatArray,
-    status: IntArray,
-    iters: IntArray,
+    hinv: FloatArray, acols: IntArray, avals: FloatArray, gcols: IntArray, gvals: FloatArray, aga: FloatArray,
+    q: FloatArray, lo: FloatArray, hi: FloatArray, max_iter: int, x: FloatArray, y: FloatArray,
+    status: IntArray, iters: IntArray,
 ) -> None:
     """Solve every block sharing H and A: ``q`` (B, n), ``lo``/``hi`` (B, m) in; ``x`` (B, n), ``y``
     (B, m), ``status`` (B,) (:data:`SOLVED`, :data:`INFEASIBLE`, :data:`MAX_ITER`) and ``iters`` (B,)

@@ -13,6 +13,7 @@ robot, :func:`fl_wheels_step` for the whole team in one call. These are the only
 those laws; the Python functions of :mod:`ground_station.control.ugv` call them.
 """
 
+
 from __future__ import annotations
 
 import math
@@ -150,14 +151,7 @@ def formation_tick(  # pragma: no cover - compiled
 
 @njit(cache=True)
 def fl_one(  # pragma: no cover - compiled
-    xi: float,
-    phi: float,
-    u0: float,
-    u1: float,
-    dt: float,
-    xi_min: float,
-    vmax: float,
-    allow_reverse: bool,
+    xi: float, phi: float, u0: float, u1: float, dt: float, xi_min: float, vmax: float, allow_reverse: bool,
     omega_max: float,
 ) -> tuple[float, float]:
     """Dynamic compensator (paper Eq. 11) of one robot: ``(v, ω)``; see :func:`ugv.fl_step`.
@@ -204,21 +198,9 @@ def wheels_one(  # pragma: no cover - compiled
 
 @njit(cache=True)
 def fl_wheels_step(  # pragma: no cover - compiled
-    xi: FloatArray,
-    phi: FloatArray,
-    u: FloatArray,
-    active: np.ndarray,
-    dt: float,
-    xi_min: float,
-    vmax: FloatArray,
-    allow_reverse: bool,
-    omega_max: float,
-    r: FloatArray,
-    h: FloatArray,
-    wmax: FloatArray,
-    eff: FloatArray,
-    wheels: FloatArray,
-    twist: FloatArray,
+    xi: FloatArray, phi: FloatArray, u: FloatArray, active: np.ndarray, dt: float, xi_min: float,
+    vmax: FloatArray, allow_reverse: bool, omega_max: float, r: FloatArray, h: FloatArray, wmax: FloatArray,
+    eff: FloatArray, wheels: FloatArray, twist: FloatArray,
 ) -> None:
     """FL then wheels for every robot: ``wheels`` (n, 2) [right, left] and the ``twist`` (n, 2)
     [v, ω] the wheels achieve (with effectiveness ``eff`` (n, 2)); inactive robots get zeros."""
@@ -236,16 +218,8 @@ def fl_wheels_step(  # pragma: no cover - compiled
 
 @njit(cache=True)
 def fl_batch(  # pragma: no cover - compiled
-    xi: FloatArray,
-    phi: FloatArray,
-    u: FloatArray,
-    dt: float,
-    xi_min: float,
-    vmax: FloatArray,
-    allow_reverse: bool,
-    omega_max: float,
-    v: FloatArray,
-    om: FloatArray,
+    xi: FloatArray, phi: FloatArray, u: FloatArray, dt: float, xi_min: float, vmax: FloatArray,
+    allow_reverse: bool, omega_max: float, v: FloatArray, om: FloatArray,
 ) -> None:
     """:func:`fl_one` for every robot into ``v``, ``om`` (n,)."""
     for j in range(xi.shape[0]):
@@ -254,14 +228,8 @@ def fl_batch(  # pragma: no cover - compiled
 
 @njit(cache=True)
 def wheels_batch(  # pragma: no cover - compiled
-    v: FloatArray,
-    om: FloatArray,
-    r: FloatArray,
-    h: FloatArray,
-    wmax: FloatArray,
-    eff: FloatArray,
-    wr: FloatArray,
-    wl: FloatArray,
+    v: FloatArray, om: FloatArray, r: FloatArray, h: FloatArray, wmax: FloatArray, eff: FloatArray,
+    wr: FloatArray, wl: FloatArray,
 ) -> None:
     """:func:`wheels_one` for every robot into ``wr``, ``wl`` (n,)."""
     for j in range(v.shape[0]):
@@ -270,16 +238,8 @@ def wheels_batch(  # pragma: no cover - compiled
 
 @njit(cache=True)
 def formation_reference(  # pragma: no cover - compiled
-    leader_xy: FloatArray,
-    leader_vxy: FloatArray,
-    yaw: float,
-    yaw_rate: float,
-    slots: FloatArray,
-    d_off: FloatArray,
-    d_rate: FloatArray,
-    dt: float,
-    slot_pos: FloatArray,
-    z_ref: FloatArray,
+    leader_xy: FloatArray, leader_vxy: FloatArray, yaw: float, yaw_rate: float, slots: FloatArray,
+    d_off: FloatArray, d_rate: FloatArray, dt: float, slot_pos: FloatArray, z_ref: FloatArray,
 ) -> None:
     """Each follower's slot and MPC reference from the leader's ground-projected pose (leader–follower
     formation, paper Eq. 10): ``slots`` (n, 2) [distance_m, angle_rad from the leader's heading],

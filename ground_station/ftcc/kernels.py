@@ -31,20 +31,9 @@ def _finite2(a: FloatArray, i: int) -> bool:  # pragma: no cover - compiled
 
 @njit(cache=True)
 def cbf_rows(  # pragma: no cover - compiled
-    p: FloatArray,
-    v: FloatArray,
-    active: BoolArray,
-    pi: IntArray,
-    pj: IntArray,
-    braking: float,
-    activation: float,
-    d_safe: float,
-    k_in: float,
-    kappa: float,
-    ci: FloatArray,
-    cj: FloatArray,
-    b: FloatArray,
-    h: FloatArray,
+    p: FloatArray, v: FloatArray, active: BoolArray, pi: IntArray, pj: IntArray, braking: float,
+    activation: float, d_safe: float, k_in: float, kappa: float,
+    ci: FloatArray, cj: FloatArray, b: FloatArray, h: FloatArray,
 ) -> None:
     """Pair rows ``ciᵀu_i + cjᵀu_j ≤ b`` of every pair (pi[k], pj[k]) and its barrier value ``h``
     (``inf`` for an unconstrained pair); see :meth:`CbfFilter.constraints` for the law."""
@@ -103,16 +92,8 @@ def _clean(x: float, inf_as: float) -> float:  # pragma: no cover - compiled
 
 @njit(cache=True)
 def cbf_nominal(  # pragma: no cover - compiled
-    u_nom: FloatArray,
-    active: BoolArray,
-    pi: IntArray,
-    pj: IntArray,
-    accel_max: float,
-    ci: FloatArray,
-    cj: FloatArray,
-    b: FloatArray,
-    u0: FloatArray,
-    passthrough: FloatArray,
+    u_nom: FloatArray, active: BoolArray, pi: IntArray, pj: IntArray, accel_max: float,
+    ci: FloatArray, cj: FloatArray, b: FloatArray, u0: FloatArray, passthrough: FloatArray,
 ) -> bool:
     """``u0``: the nominal input of the active robots, NaN → 0, clipped to ±``accel_max`` (0 for the
     others); ``passthrough``: the nominal input with every non-finite entry → 0. True when ``u0`` meets
@@ -132,16 +113,8 @@ def cbf_nominal(  # pragma: no cover - compiled
 
 @njit(cache=True)
 def deadlock_bookkeeping(  # pragma: no cover - compiled
-    vel: FloatArray,
-    u: FloatArray,
-    out: FloatArray,
-    u_nom: FloatArray,
-    active: BoolArray,
-    detour: BoolArray,
-    stuck: IntArray,
-    detour_held: IntArray,
-    escape_ticks: IntArray,
-    escape_sign: FloatArray,
+    vel: FloatArray, u: FloatArray, out: FloatArray, u_nom: FloatArray, active: BoolArray,
+    detour: BoolArray, stuck: IntArray, detour_held: IntArray, escape_ticks: IntArray, escape_sign: FloatArray,
     limit_ticks: float,
 ) -> bool:
     """After the CBF filter (``out``): count the ticks each robot was held (almost) still against its
@@ -195,16 +168,8 @@ def warm_up() -> None:
 
 @njit(cache=True)
 def cbf_qp(  # pragma: no cover - compiled
-    u0: FloatArray,
-    active: BoolArray,
-    pi: IntArray,
-    pj: IntArray,
-    ci: FloatArray,
-    cj: FloatArray,
-    b: FloatArray,
-    accel_max: float,
-    max_iter: int,
-    out: FloatArray,
+    u0: FloatArray, active: BoolArray, pi: IntArray, pj: IntArray, ci: FloatArray, cj: FloatArray, b: FloatArray,
+    accel_max: float, max_iter: int, out: FloatArray,
 ) -> tuple[int, int]:
     """The CBF filter's QP, exactly: min ½‖u − u0‖² over the active robots' inputs subject to every
     constrained pair row (``b`` finite) and the box ±``accel_max`` (:func:`dense_qp.solve_one` with

@@ -21,7 +21,9 @@ def slot_goals(coord: TeamCoordinator) -> np.ndarray:
     return slots[:, :1] * np.stack([np.cos(slots[:, 1]), np.sin(slots[:, 1])], axis=1)
 
 
-def simulate(coord: TeamCoordinator, pos: np.ndarray, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def simulate(
+    coord: TeamCoordinator, pos: np.ndarray, seconds: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Double integrators (the feedback-linearised robots) under a PD input toward their slots (the
     MPC's part), through the coordinator's filter; the removed ones stand still. Returns the
     positions over time (k, n, 2), the goals (n, 2) and the active mask."""

@@ -33,9 +33,8 @@ def test_a_signalled_run_stops_every_vehicle_and_writes_its_outputs(tmp_path: Pa
     run = tmp_path / "run"
     cmd = [sys.executable, "-m", "ground_station.cli", "run", str(EXP / "paper_case1_severe.yaml"), "--out", str(run),
            "-q", "--set", "outputs.figures=false", "--set", "outputs.report=false"]  # fmt: skip
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_default_signals
-    )
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_signals)
     try:
         deadline = time.monotonic() + 120.0
         log = run / "log.mcap"

@@ -159,3 +159,4 @@ def test_an_estop_after_a_removal_cannot_be_lifted_by_an_arm_request(tmp_path: P
         assert _drive(lk, world, lambda: lk.ground.arm_ack is not None, send=False)
         ack = lk.ground.arm_ack
         assert ack is not None and not ack.accepted and not ack.armed and ob.latched
+

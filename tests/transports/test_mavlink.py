@@ -81,6 +81,7 @@ def test_stop_maps_to_a_defined_autopilot_command() -> None:
     assert command_of(ugv, "exit") == (m.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
 
 
+
 @pytest.mark.parametrize(("kind", "reason"), [("uav", "exit"), ("uav", "estop"), ("uav", "hold"), ("ugv", "fault")])
 def test_a_repeated_stop_counts_its_retransmissions_in_confirmation(kind: str, reason: Any) -> None:
     codec = MavlinkCodec(CodecContext(VEHICLE, kind, 0))

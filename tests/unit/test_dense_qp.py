@@ -54,16 +54,8 @@ def test_random_qps_meet_the_optimality_conditions_and_match_osqp(seed: int) -> 
     for b in range(3):  # and the same optimum as a tight OSQP solve
         solver = osqp.OSQP()
         solver.setup(
-            sp.csc_matrix(np.triu(h)),
-            q[b],
-            sp.csc_matrix(a),
-            lo[b],
-            hi[b],
-            verbose=False,
-            eps_abs=1e-11,
-            eps_rel=1e-11,
-            max_iter=500000,
-            polishing=True,
+            sp.csc_matrix(np.triu(h)), q[b], sp.csc_matrix(a), lo[b], hi[b],
+            verbose=False, eps_abs=1e-11, eps_rel=1e-11, max_iter=500000, polishing=True,
         )
         res = solver.solve(raise_error=False)
         np.testing.assert_allclose(x[b], res.x, atol=1e-6)
