@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -15,6 +16,46 @@ EXP = Path(__file__).resolve().parents[2] / "config" / "experiments"
 
 
 BATTERY = "{warn_v: 11.1, critical_v: 10.0}"
+
+
+def _run_and_rejoin(overrides: list[str], run_dir: Path, names: tuple[str, ...]) -> tuple[dict[str, Any], list[str]]:
+    """Run paper_case1_hil with ``overrides`` in real time while an operator, from a second process,
+    waits for the last of ``names`` to be removed, then 3 s more (their links back at 10 s), and asks
+    ``ctl rejoin`` for each; (the run's summary, the operator's answers)."""
+    import json
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from ground_station.config import load_config
+    from ground_station.runner import ExperimentRunner
+
+    cfg = load_config(EXP / "paper_case1_hil.yaml", overrides)
+    runner = ExperimentRunner(cfg, run_dir, config_path=EXP / "paper_case1_hil.yaml", overrides=overrides)
+    answers: list[str] = []
+
+    def removed() -> bool:
+        path = run_dir / "events.jsonl"
+        events = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+        return any(e.get("decision") == "reassign" and names[-1] in (e.get("removed") or {}) for e in events)
+
+    def operator() -> None:
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline and not removed():
+            time.sleep(0.1)
+        time.sleep(3.0)  # the links are back at 10 s (removed at ≈ 8.5 s)
+        for name in names:
+            answers.append(subprocess.run([sys.executable, "-m", "ground_station.cli", "ctl", "rejoin", name,
+                                           "--run", str(run_dir)], capture_output=True, text=True).stdout)  # fmt: skip
+
+    th = threading.Thread(target=operator)
+    th.start()
+    try:
+        summary = runner.run()
+    finally:
+        th.join()
+    return summary, answers
 
 
 @pytest.mark.slow
@@ -398,15 +439,7 @@ def test_robots_whose_links_came_back_rejoin_over_can_and_zenoh(tmp_path: Path) 
     """f1 (CAN) and f2 (Zenoh) lose their radios for 6 s and are removed; once the links are back the
     operator takes them back with ``ctl rejoin`` from a second terminal: each re-armed over its own
     protocol and re-assigned, the team whole again."""
-    import json
-    import subprocess
-    import sys
-    import threading
-    import time
-
-    from ground_station.config import load_config
     from ground_station.replay import replay
-    from ground_station.runner import ExperimentRunner
 
     overrides = [
         "duration_s=24",
@@ -414,30 +447,7 @@ def test_robots_whose_links_came_back_rejoin_over_can_and_zenoh(tmp_path: Path) 
         "outputs.figures=false",
         "simulation.link_outages=[{vehicle: f1, start_s: 4.0, end_s: 10.0}, {vehicle: f2, start_s: 4.0, end_s: 10.0}]",
     ]
-    cfg = load_config(EXP / "paper_case1_hil.yaml", overrides)
-    runner = ExperimentRunner(cfg, tmp_path, config_path=EXP / "paper_case1_hil.yaml", overrides=overrides)
-    answers: list[str] = []
-
-    def events() -> list[dict[str, object]]:
-        path = tmp_path / "events.jsonl"
-        return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
-
-    def operator() -> None:
-        deadline = time.monotonic() + 40
-        while time.monotonic() < deadline and not any(
-            e.get("decision") == "reassign" and "f2" in (e.get("removed") or {})
-            for e in events()  # type: ignore[operator]
-        ):
-            time.sleep(0.1)
-        time.sleep(3.0)  # the links are back at 10 s (removed at ≈ 8.5 s)
-        for name in ("f1", "f2"):
-            answers.append(subprocess.run([sys.executable, "-m", "ground_station.cli", "ctl", "rejoin", name,
-                                           "--run", str(tmp_path)], capture_output=True, text=True).stdout)  # fmt: skip
-
-    th = threading.Thread(target=operator)
-    th.start()
-    summary = runner.run()
-    th.join()
+    summary, answers = _run_and_rejoin(overrides, tmp_path, ("f1", "f2"))
     assert all('"ok": true' in a for a in answers), answers
     ev = summary["events"]
     removed = {n: c for e in ev if e.get("decision") == "reassign" for n, c in e["removed"].items()}
@@ -472,16 +482,9 @@ def test_two_robots_behind_one_mavlink_endpoint_and_one_of_them_rejoins(mode: st
     address as mavlink-router does; ``tcp``: one connection to a bridge): f1's radio is cut for 6 s
     and it is removed while f2 drives on over the same endpoint; the operator takes f1 back with
     ``ctl rejoin`` (re-armed over MAVLink: COMMAND_LONG and its COMMAND_ACK through the endpoint)."""
-    import json
     import socket
-    import subprocess
-    import sys
-    import threading
-    import time
 
-    from ground_station.config import load_config
     from ground_station.replay import replay
-    from ground_station.runner import ExperimentRunner
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM if mode == "tcp" else socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -495,26 +498,7 @@ def test_two_robots_behind_one_mavlink_endpoint_and_one_of_them_rejoins(mode: st
         "outputs.figures=false",
         "simulation.link_outages=[{vehicle: f1, start_s: 4.0, end_s: 10.0}]",
     ]
-    cfg = load_config(EXP / "paper_case1_hil.yaml", overrides)
-    runner = ExperimentRunner(cfg, tmp_path, config_path=EXP / "paper_case1_hil.yaml", overrides=overrides)
-    answers: list[str] = []
-
-    def events() -> list[dict[str, object]]:
-        path = tmp_path / "events.jsonl"
-        return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
-
-    def operator() -> None:
-        deadline = time.monotonic() + 40
-        while time.monotonic() < deadline and not any(e.get("decision") == "reassign" for e in events()):
-            time.sleep(0.1)
-        time.sleep(3.0)  # the link is back at 10 s (removed at ≈ 8.5 s)
-        answers.append(subprocess.run([sys.executable, "-m", "ground_station.cli", "ctl", "rejoin", "f1",
-                                       "--run", str(tmp_path)], capture_output=True, text=True).stdout)  # fmt: skip
-
-    th = threading.Thread(target=operator)
-    th.start()
-    summary = runner.run()
-    th.join()
+    summary, answers = _run_and_rejoin(overrides, tmp_path, ("f1",))
     assert all('"ok": true' in a for a in answers) and answers, answers
     ev = summary["events"]
     removed = {n: c for e in ev if e.get("decision") == "reassign" for n, c in e["removed"].items()}
