@@ -231,6 +231,15 @@ SERIAL_MAX_LOAD = 0.8
 retransmitted stops, the arm requests, and a radio's own framing)."""
 
 
+KEY_PARAMS = ("key", "key_file", "signing_state")
+
+
+def without_key(url: DriverUrl) -> DriverUrl:
+    """``url`` without its signing options, for what can be told from it before the key is read (a
+    key file may be made after the config is checked)."""
+    return replace(url, query=tuple(q for q in url.query if q[0] not in KEY_PARAMS))
+
+
 def serial_load(raw_url: str, kind: str, index: int, command_rate_hz: float, pose_rate_hz: float = 0.0) -> float:
     """The share of a ``mavlink+serial`` line that the ground station's traffic to the vehicle takes:
     its setpoints at ``command_rate_hz``, forwarded poses at ``pose_rate_hz`` and heartbeats, as the
@@ -240,10 +249,8 @@ def serial_load(raw_url: str, kind: str, index: int, command_rate_hz: float, pos
     url = DriverUrl.parse(raw_url)
     if url.scheme != "mavlink+serial":
         raise DriverUrlError(f"{raw_url!r}: not a mavlink+serial URL")
-    key_params = ("key", "key_file", "signing_state")
-    signed = any(k in key_params for k, _ in url.query)
-    # the key itself is not needed for sizes (nor read here: it may be made after the config is checked)
-    o = MavlinkOptions.from_url(replace(url, query=tuple(q for q in url.query if q[0] not in key_params)), index)
+    signed = any(k in KEY_PARAMS for k, _ in url.query)
+    o = MavlinkOptions.from_url(without_key(url), index)  # sizes need no key
     codec = o.make_codec(CodecContext("budget", kind, index))
     sig = SIGNATURE_LEN if signed else 0
     if kind == "uav":
@@ -283,7 +290,6 @@ class MavlinkTransport(Transport):
         self._last_ep: MavlinkEndpoint | None = None
         self._stream_up = True  # as opened (open fails otherwise)
         self._down_since = 0.0
-        self._peer: tuple[str, int] | None = None
         self._tlog: TlogWriter | None = None
         self._next_heartbeat_s = 0.0
         self._next_save_s = 0.0
@@ -306,8 +312,6 @@ class MavlinkTransport(Transport):
             raise
         self._stream_up = self._ep.connected  # tcpin: not until the vehicle connects
         self._sync_stats()
-        if self._ep.connected_peer is not None:
-            self._peer = self._ep.connected_peer
         if self.ctx.run_dir is not None:
             self._tlog = TlogWriter(Path(self.ctx.run_dir) / "mavlink.tlog")
         now = self.ctx.clock.now()
@@ -374,7 +378,7 @@ class MavlinkTransport(Transport):
                 self._tlog.write(now, p)
         if self._ep is None:
             return False
-        why = self._ep.send(b"".join(packets), self._peer)
+        why = self._ep.send(b"".join(packets), self.options.sysid)
         if why is None:
             return True
         self._sync_stats()
@@ -393,8 +397,8 @@ class MavlinkTransport(Transport):
         """Send bytes as they are (fault injection in tests; not logged to the tlog)."""
         if self._ep is None:
             raise DriverError(f"mavlink[{self.vehicle}]: send_raw on a closed link")
-        why = self._ep.send(data, self._peer)
-        if why is not None and self._peer is not None:
+        why = self._ep.send(data, self.options.sysid)
+        if why is not None:
             self.stats.last_error = f"send_raw: {why}"
 
     def send_pose(self, t_s: float, pose: RigidBodyPose) -> None:
@@ -432,9 +436,8 @@ class MavlinkTransport(Transport):
             for r in got:
                 up = self.codec.decode_uplink(r.data)
                 out.extend(self._handle_uplink(up, now))
-                valid = (up.reports or up.acks or up.ignored) and not up.errors
-                if valid and r.addr is not None and self.options.mode == "udpin":
-                    self._peer = ep.peers[self.options.sysid] = r.addr  # only a valid (signed) packet moves it
+                if (up.reports or up.acks or up.ignored) and not up.errors and r.addr is not None:
+                    ep.heard(self.options.sysid, r.addr)  # only a valid (signed) packet moves the return address
         self._heartbeat_if_due(now)
         self.liveness.update(now)
         if self.signed and now >= self._next_save_s:

@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     from .mavlink import MavlinkOptions
 
 MAX_DATAGRAM = 65535
-MAX_DATAGRAMS_PER_PUMP = 512 * 8
+MAX_DATAGRAMS_PER_PUMP = 4096
 MAX_INBOX = 1024
 """Reads kept for a member that has not taken them; beyond, the oldest are dropped (counted in
 ``MavlinkEndpoint.overflow``): a link that stops polling never makes the endpoint grow."""
@@ -291,14 +291,21 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------ writing
 
-    def send(self, data: bytes, peer: Address | None) -> str | None:
-        """Send one datagram (to ``peer``, or the connected address) or stream write; None, or why it
-        was not sent."""
+    def heard(self, sysid: int, addr: Address) -> None:
+        """A valid (signed, when signing) packet of ``sysid``'s came from ``addr``: answer it there (a
+        bound socket; a connected one has its one peer)."""
+        if self.connected_peer is None:
+            self.peers[sysid] = addr
+
+    def send(self, data: bytes, sysid: int) -> str | None:
+        """Send one datagram for member ``sysid`` (to the connected address, or where it was last heard
+        from) or write it to the stream; None, or why it was not sent."""
         if self.link is not None:
             return None if self.link.write([data]) else (self.stats.last_error or "not sent")
         sock = self.sock
         if sock is None:
             return "the endpoint is closed"
+        peer = self.peers.get(sysid)
         try:
             if self.connected_peer is not None:
                 sock.send(data)

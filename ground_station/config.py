@@ -654,7 +654,7 @@ def command_rate_hz(cfg: ExperimentConfig, v: VehicleConfig) -> float:
 def mavlink_endpoints(cfg: ExperimentConfig) -> dict[str, list[int]]:
     """Enabled vehicles (indices) by the MAVLink endpoint their transport names
     (``drivers.mavlink_endpoint.endpoint_key``); URLs that do not parse are left out (reported elsewhere)."""
-    from drivers.mavlink import MavlinkOptions
+    from drivers.mavlink import MavlinkOptions, without_key
     from drivers.mavlink_endpoint import endpoint_key
 
     out: dict[str, list[int]] = {}
@@ -662,17 +662,11 @@ def mavlink_endpoints(cfg: ExperimentConfig) -> dict[str, list[int]]:
         if not (v.enabled and v.transport.startswith("mavlink+")):
             continue
         try:
-            o = MavlinkOptions.from_url(_without_key(DriverUrl.parse(v.transport)), i)
+            o = MavlinkOptions.from_url(without_key(DriverUrl.parse(v.transport)), i)
         except (DriverUrlError, ValueError):
             continue
         out.setdefault(endpoint_key(o), []).append(i)
     return out
-
-
-def _without_key(url: DriverUrl) -> DriverUrl:
-    """``url`` without its signing key options (a key file may be made after the config is checked)."""
-    keys = ("key", "key_file", "signing_state")
-    return dataclasses.replace(url, query=tuple(q for q in url.query if q[0] not in keys))
 
 
 def _key_of(raw_url: str) -> tuple[str | None, str | None]:
@@ -717,8 +711,8 @@ def _serial_budget(cfg: ExperimentConfig, line: list[int]) -> list[tuple[str, st
 def _shared_endpoints(cfg: ExperimentConfig) -> list[tuple[str, str]]:
     """Vehicles behind one MAVLink endpoint (``drivers.mavlink_endpoint``): distinct system ids, the
     same way of opening it and one signing key, no message that names no target (forwarded poses, the
-    ``bridge`` profile), and, for simulated vehicles that bind the endpoint, one fleet process."""
-    from drivers.mavlink import MavlinkOptions
+    ``bridge`` profile), and, for simulated vehicles (but behind ``udpin``), one fleet process."""
+    from drivers.mavlink import MavlinkOptions, without_key
     from drivers.mavlink_codec import resolve_profile
     from drivers.mavlink_endpoint import link_options
 
@@ -728,13 +722,12 @@ def _shared_endpoints(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         if len(members) < 2:
             continue
         names = ", ".join(cfg.vehicles[i].name for i in members)
-        urls = [_without_key(DriverUrl.parse(cfg.vehicles[i].transport)) for i in members]
-        first, first_key = MavlinkOptions.from_url(urls[0], members[0]), _key_of(cfg.vehicles[members[0]].transport)
+        opts = [MavlinkOptions.from_url(without_key(DriverUrl.parse(cfg.vehicles[i].transport)), i) for i in members]
+        first, first_key = opts[0], _key_of(cfg.vehicles[members[0]].transport)
         sysids: dict[int, str] = {}
-        for i, url in zip(members, urls, strict=True):
+        for i, o in zip(members, opts, strict=True):
             v = cfg.vehicles[i]
             path = f"vehicles[{i}].transport"
-            o = MavlinkOptions.from_url(url, i)
             if o.sysid in sysids:
                 issues.append((path, f"sysid {o.sysid} is also {sysids[o.sysid]}'s on {key} (shared by {names})"))
             sysids.setdefault(o.sysid, v.name)
@@ -758,8 +751,10 @@ def _shared_endpoints(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             if bridge:
                 why = f"profile=bridge (HIL_ACTUATOR_CONTROLS) names no target system: not on {key}, shared by {names}"
                 issues.append((path, why))
-        binds = first.mode in ("udpout", "tcp", "tcpin", "serial")  # the simulated vehicles' end is one socket
-        if binds and len({groups.get(cfg.vehicles[i].name) for i in members}) > 1:
+        # the simulated vehicles' end is one socket, connection or terminal per process; only udpin's
+        # ground station answers each of several (its vehicles dial in from their own sockets)
+        one_end = first.mode != "udpin"
+        if one_end and len({groups.get(cfg.vehicles[i].name) for i in members}) > 1:
             issues.append(
                 (
                     f"vehicles[{members[-1]}].transport",
@@ -791,9 +786,9 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         try:
             url = check_scheme("transport", v.transport)
             if url.scheme.startswith("mavlink+"):
-                from drivers.mavlink import MavlinkOptions
+                from drivers.mavlink import MavlinkOptions, without_key
 
-                MavlinkOptions.from_url(_without_key(url), i)
+                MavlinkOptions.from_url(without_key(url), i)
         except DriverUrlError as exc:
             issues.append((f"vehicles[{i}].transport", str(exc)))
     try:

@@ -135,11 +135,9 @@ class MavlinkVehiclePort:
         self.ignored = 0
         self.gcs_heartbeats = 0
         self.latest_pose: tuple[float, RigidBodyPose] | None = None
-        self._peer: tuple[str, int] | None = None
         self._ep: MavlinkEndpoint | None = acquire(
             "vehicle", o, o.sysid, f"vehicle {vehicle}", lambda: dialect_crc_extra(self.codec.mod)
         )
-        self._peer = self._ep.connected_peer
 
     @property
     def endpoint(self) -> MavlinkEndpoint:
@@ -152,7 +150,7 @@ class MavlinkVehiclePort:
         ep = self._ep
         if ep is None:
             raise DriverError(f"mavlink vehicle {self.vehicle}: send on a closed port")
-        why = ep.send(data, self._peer)
+        why = ep.send(data, self.options.sysid)
         if why is None:
             return True
         self.stats.dropped += 1
@@ -189,8 +187,8 @@ class MavlinkVehiclePort:
         if down.errors:
             self._count_errors(down.errors)
             return
-        if addr is not None and (down.commands or down.gcs_heartbeats):
-            self._peer = addr  # only a valid (signed, when signing) packet moves the return address
+        if addr is not None and self._ep is not None and (down.commands or down.gcs_heartbeats):
+            self._ep.heard(self.options.sysid, addr)  # only a valid (signed, when signing) packet moves it
         self.ignored += down.ignored
         if down.poses:
             self.latest_pose = down.poses[-1]

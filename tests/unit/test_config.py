@@ -166,7 +166,7 @@ def test_vehicles_behind_one_mavlink_endpoint_are_checked_together(tmp_path: Pat
     for name, (sets, path, why) in cases.items():
         issues = issues_of([f"vehicles[1].transport={ep}?sysid=2", *sets])
         assert any(p == path and why in w for p, w in issues), (name, issues)
-    # the fleet's end of a bound endpoint is one socket: one fleet process (udpin's vehicles each dial in)
+    # the fleet's end of the endpoint is one socket: one fleet process (udpin's vehicles each dial in)
     udpout = "mavlink+udpout://127.0.0.1:14551"
     apart = "realtime.fleet_groups=[[f1], [f2]]"
     issues = issues_of([f"vehicles[1].transport={udpout}?sysid=2", f"vehicles[2].transport={udpout}?sysid=3", apart])

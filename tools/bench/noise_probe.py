@@ -15,7 +15,8 @@ tick that is slow by the same amounts, at a similar rate, is the machine's noise
 slower than anything the probe saw is the program's.
 
 ``--touch-kib N`` also allocates N KiB each iteration, zero-fills (touches) and frees it, as a
-tick's numpy arrays and buffers do: whether touching fresh memory is where the machine is slow.
+tick's numpy arrays and buffers do (the allocator may hand back the same pages each time, so this
+is memory traffic and allocator work, not necessarily new pages).
 
 The work's size is picked once at the start to take ``--work-us`` (default 300 µs, a 1 + 6 control
 tick's order) on this machine, so the figures scale to the loop's.
@@ -98,7 +99,7 @@ def run(duration_s: float, rate_hz: float, work_us: float, fifo: int | None, tou
         c0 = time.thread_time()
         _work(n)
         if touch_kib:
-            bytearray(touch_kib * 1024)  # fresh memory, zero-filled (touched) and freed, as a tick's arrays are
+            bytearray(touch_kib * 1024)  # allocated, zero-filled (touched) and freed, as a tick's arrays are
         cpus.append(time.thread_time() - c0)
         walls.append(time.perf_counter() - w0)
         k += 1
@@ -128,7 +129,7 @@ def render(r: dict[str, Any]) -> str:
     rows = [
         f"noise probe: {r['iterations']} iterations of fixed work ({r['work_rounds']} rounds) at "
         f"{r['rate_hz']:g} Hz for {r['duration_s']:g} s, {r['scheduling']}"
-        + (f", {r['touch_kib']} KiB of fresh memory touched each" if r["touch_kib"] else "")
+        + (f", {r['touch_kib']} KiB allocated and zero-filled each" if r["touch_kib"] else "")
         + f"; machine steal {r['steal_ms']} ms",
         "",
         "| per iteration | p50 [ms] | p99 [ms] | max [ms] | > p50 + 1 ms | > p50 + 2 ms | > p50 + 5 ms |",
