@@ -29,8 +29,10 @@ import json
 import logging
 import math
 import struct
+import sys
 import zlib
 from array import array
+from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
 from json.encoder import c_make_encoder, encode_basestring_ascii  # type: ignore[attr-defined]
 from pathlib import Path
@@ -148,13 +150,15 @@ INDEX_SPILL_NAME = "log.mcap.chunk-index"
 LIBRARY = "ftcc-ground-station"
 
 # Message record: opcode (1), record length (8), channel id (2), sequence (4), log time (8), publish time (8).
-_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_pack_message_header = struct.Struct("<BQHIQQ").pack
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8
 # Chunk record up to its records: opcode, length, start, end, uncompressed size, crc, compression "" (u32 0), size.
 _CHUNK_HEADER = struct.Struct("<BQQQQIIQ")
 _CHUNK_FIELDS = 8 + 8 + 8 + 4 + 4 + 8
 # Message index record up to its entries: opcode, length, channel id, entries length.
 _INDEX_HEADER = struct.Struct("<BQHI")
+# A message index's entries are little-endian u64: array("Q") holds native ones, swapped on a big-endian machine.
+_BIG_ENDIAN = sys.byteorder == "big"
 
 
 class McapWriter:
@@ -199,10 +203,11 @@ class McapWriter:
         self._chunk_size = chunk_size
         self._offset = 0  # bytes written to the stream so far
         self._buf = bytearray()  # records of the chunk in progress
-        self._index: dict[int, list[int]] = {}  # channel id → [log time, offset in chunk, ...]
-        self._chunk_messages = 0
-        self._chunk_start_ns = 0
-        self._chunk_end_ns = 0
+        # The chunk in progress's messages: per channel (in the order of its first message in the chunk)
+        # [log time [ns], offset in the chunk, ...], and every message's log time [ns]. The chunk's start,
+        # end and message counts are taken from them when it is completed, not kept up per message.
+        self._index: defaultdict[int, list[int]] = defaultdict(list)
+        self._times: list[int] = []
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         # chunk indexes for the summary, packed (a long run writes thousands of chunks): per chunk
@@ -250,52 +255,47 @@ class McapWriter:
     def add_message(self, channel_id: int, log_time_ns: int, data: bytes, publish_time_ns: int) -> None:
         """Append one message record to the chunk in progress (times in ns); complete the chunk when full."""
         buf = self._buf
-        idx = self._index.get(channel_id)
-        if idx is None:
-            idx = self._index[channel_id] = []
+        idx = self._index[channel_id]
         idx.append(log_time_ns)
         idx.append(len(buf))
-        buf += _MESSAGE_HEADER.pack(0x05, _MESSAGE_FIELDS + len(data), channel_id, 0, log_time_ns, publish_time_ns)
+        self._times.append(log_time_ns)
+        buf += _pack_message_header(0x05, _MESSAGE_FIELDS + len(data), channel_id, 0, log_time_ns, publish_time_ns)
         buf += data
-        if self._chunk_messages == 0:
-            self._chunk_start_ns = self._chunk_end_ns = log_time_ns
-        elif log_time_ns < self._chunk_start_ns:
-            self._chunk_start_ns = log_time_ns
-        elif log_time_ns > self._chunk_end_ns:
-            self._chunk_end_ns = log_time_ns
-        self._chunk_messages += 1
-        self._counts[channel_id] += 1
         if len(buf) >= self._chunk_size:
             self.flush_chunk()
 
     def flush_chunk(self) -> None:
         """Complete the chunk in progress (if it holds a message): chunk, message indexes, flushed to the OS."""
-        if self._chunk_messages == 0:
+        index = self._index
+        if not index:
             return
-        data = bytes(self._buf)
-        start, end = self._chunk_start_ns, self._chunk_end_ns
-        chunk = (
-            _CHUNK_HEADER.pack(0x06, _CHUNK_FIELDS + len(data), start, end, len(data), zlib.crc32(data), 0, len(data))
-            + data
-        )
+        data = self._buf
         chunk_offset = self._offset
-        index_offset = chunk_offset + len(chunk)
-        offsets: dict[int, int] = {}
-        parts = [chunk]
-        pos = index_offset
-        for channel_id, entries in self._index.items():
-            record = _INDEX_HEADER.pack(0x07, 2 + 4 + 8 * len(entries), channel_id, 8 * len(entries))
-            record += struct.pack(f"<{len(entries)}Q", *entries)
-            offsets[channel_id] = pos
+        chunk_length = _CHUNK_HEADER.size + len(data)
+        pos = chunk_offset + chunk_length  # where the next message index record starts
+        parts: list[bytes | bytearray] = [b"", data]  # the chunk's header, once its times are known
+        # its chunk index: start, end, chunk offset, chunk length, index length, data size, n, n × (channel, offset)
+        entry = [0, 0, chunk_offset, chunk_length, 0, len(data), len(index)]
+        times = self._times
+        counts = self._counts
+        for channel_id, entries in index.items():
+            ints = array("Q", entries)
+            if _BIG_ENDIAN:
+                ints.byteswap()
+            record = _INDEX_HEADER.pack(0x07, 2 + 4 + 8 * len(entries), channel_id, 8 * len(entries)) + ints.tobytes()
+            entry += (channel_id, pos)
             pos += len(record)
             parts.append(record)
-        blob = b"".join(parts)
-        self._write(blob)
+            counts[channel_id] += len(entries) >> 1
+        start = entry[0] = min(times)
+        end = entry[1] = max(times)
+        entry[4] = pos - chunk_offset - chunk_length
+        parts[0] = _CHUNK_HEADER.pack(
+            0x06, _CHUNK_FIELDS + len(data), start, end, len(data), zlib.crc32(data), 0, len(data)
+        )
+        self._write(b"".join(parts))
         self._stream.flush()
         packed = self._chunk_index
-        entry = [start, end, chunk_offset, len(chunk), len(blob) - len(chunk), len(data), len(offsets)]
-        for channel_id, offset in offsets.items():
-            entry += (channel_id, offset)
         packed.extend(entry)  # one call: the packed index never holds half an entry
         if self._spill is not None and len(packed) >= self._spill_entries:
             self._spill_index()
@@ -304,10 +304,10 @@ class McapWriter:
             self._start_ns, self._end_ns = start, end
         else:
             self._start_ns, self._end_ns = min(self._start_ns, start), max(self._end_ns, end)
-        self.message_count += self._chunk_messages
+        self.message_count += len(times)
         self._buf = bytearray()
-        self._index = {}
-        self._chunk_messages = 0
+        self._index = defaultdict(list)
+        self._times = []
 
     def _spill_index(self) -> None:
         """Hand the gathered chunk indexes to the spill file: a batch is its length (u64), then its integers."""
@@ -475,9 +475,7 @@ class RunLog:
         self.run_dir = run_dir
         self.events: list[dict[str, Any]] = []
         self.sink = sink  # e.g. the live view: every event, as it happens
-        self._events_file = open_writer(
-            run_dir / "events.jsonl", "wb", text=True, flush_s=0.05, background=background
-        )
+        self._events_file = open_writer(run_dir / "events.jsonl", "wb", text=True, flush_s=0.05, background=background)
         self._file: BackgroundWriter | DirectWriter | None = None
         self._writer: McapWriter | None = None
         self._schemas: dict[str, int] = {}
