@@ -489,55 +489,68 @@ class RunLog:
             )
             self._writer.start(profile="", library=LIBRARY)
 
-    def _channel(self, topic: str, schema: str) -> int:
+    def channel(self, topic: str, schema: str) -> int:
+        """The id of ``topic``'s channel, registered (with ``schema``, a key of :data:`SCHEMAS`) the first
+        time: what :meth:`write` takes, for a caller that logs a topic often to look it up once. Without
+        ``log.mcap``, the id it would have had there."""
         ch = self._channels.get(topic)
         if ch is not None:
             return ch
-        assert self._writer is not None
-        sid = self._schemas.get(schema)
-        if sid is None:
-            sid = self._writer.register_schema(
-                name=schema, encoding="jsonschema", data=json.dumps(SCHEMAS[schema]).encode()
-            )
-            self._schemas[schema] = sid
-        ch = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        if self._writer is None:
+            ch = len(self._channels) + 1
+        else:
+            sid = self._schemas.get(schema)
+            if sid is None:
+                sid = self._writer.register_schema(
+                    name=schema, encoding="jsonschema", data=json.dumps(SCHEMAS[schema]).encode()
+                )
+                self._schemas[schema] = sid
+            ch = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         self._channels[topic] = ch
         return ch
 
     def declare(self, channels: Iterable[tuple[str, str]]) -> None:
         """Register (topic, schema) channels now, before the loop: a channel's first message otherwise
         registers it (and its schema) inside a tick, ≈ 1 ms each on this machine."""
-        if self._writer is not None:
-            for topic, schema in channels:
-                self._channel(topic, schema)
+        for topic, schema in channels:
+            self.channel(topic, schema)
 
     def log(self, topic: str, schema: str, t_s: float, payload: dict[str, Any]) -> None:
         """Log ``payload`` (JSON-able) on ``topic`` with schema ``schema`` (a key of :data:`SCHEMAS`) at ``t_s`` [s]."""
-        self.log_bytes(topic, schema, t_s, json_bytes(payload))
+        self.write(self.channel(topic, schema), t_s, payload)
 
     def log_bytes(self, topic: str, schema: str, t_s: float, data: bytes) -> None:
         """Log an already encoded JSON message ``data`` on ``topic`` at ``t_s`` [s]."""
+        self.write_bytes(self.channel(topic, schema), t_s, data)
+
+    def write(self, channel: int, t_s: float, payload: dict[str, Any]) -> None:
+        """Log ``payload`` (JSON-able) on ``channel`` (:meth:`channel`) at ``t_s`` [s]."""
+        self.write_bytes(channel, t_s, json_bytes(payload))
+
+    def write_bytes(self, channel: int, t_s: float, data: bytes) -> None:
+        """Log an already encoded JSON message ``data`` on ``channel`` (:meth:`channel`) at ``t_s`` [s]."""
         writer = self._writer
         if writer is None:
             return
-        ch = self._channels.get(topic)
-        if ch is None:
-            ch = self._channel(topic, schema)
         ns = round(t_s * 1e9) if t_s > 0.0 else 0  # log time [ns], never negative
-        writer.add_message(ch, ns, data, ns)
+        writer.add_message(channel, ns, data, ns)
         self.messages += 1
 
     def pose(self, vehicle: str, t_s: float, pos: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> None:
-        """Log a ``foxglove.PoseInFrame`` of ``vehicle`` in frame ``world`` at ``t_s`` [s].
+        """Log a ``foxglove.PoseInFrame`` of ``vehicle`` in frame ``world`` at ``t_s`` [s] (on ``/pose/<vehicle>``).
 
         :param pos: position (x, y, z) [m].
         :param quat_xyzw: orientation, unit quaternion body → world, scalar last.
         """
-        if self._writer is None:
-            return
         topic = self._pose_topics.get(vehicle)
         if topic is None:
             topic = self._pose_topics[vehicle] = f"/pose/{vehicle}"
+        self.write_pose(self.channel(topic, "foxglove.PoseInFrame"), t_s, pos, quat_xyzw)
+
+    def write_pose(self, channel: int, t_s: float, pos: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> None:
+        """:meth:`pose` on ``channel`` (:meth:`channel` of ``/pose/<vehicle>``)."""
+        if self._writer is None:
+            return
         x, y, z = pos
         qx, qy, qz, qw = quat_xyzw
         data = json_bytes(
@@ -547,7 +560,7 @@ class RunLog:
                 "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}},
             }
         )
-        self.log_bytes(topic, "foxglove.PoseInFrame", t_s, data)
+        self.write_bytes(channel, t_s, data)
 
     def event(self, t_s: float, type_: str, vehicle: str = "", level: int = 2, **fields: Any) -> dict[str, Any]:
         """Record an event (decision, fault, warning): journal, MCAP and the in-memory list."""

@@ -96,6 +96,24 @@ def wrap_deg(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def min_separation_m(xy: list[list[float]]) -> float:
+    """The smallest distance between two of the points ``xy`` (at least two rows x, y [m]).
+
+    The same float as the smallest off-diagonal entry of ``np.linalg.norm(p[:, None] - p[None], axis=2)``
+    (each distance √(dx² + dy²), its sum and root rounded once; √ is monotonic, so the root of the
+    smallest square), NaN if a coordinate is NaN (numpy's ``min``); without numpy's per-call cost
+    (1 + 6 robots: ≈ 4 µs instead of ≈ 30 µs).
+    """
+    squares = []
+    for i, (xi, yi) in enumerate(xy):
+        for xj, yj in xy[i + 1 :]:
+            dx, dy = xi - xj, yi - yj
+            squares.append(dx * dx + dy * dy)
+    if math.isnan(sum(squares)):  # a NaN square (squares are never negative: no inf − inf here)
+        return math.nan
+    return math.sqrt(min(squares))
+
+
 class Series:
     """Time series recorded at the control rate for the summary and the figures.
 
@@ -142,6 +160,19 @@ class CommandLimits:
     pwm_min: float = math.inf
     pwm_max: float = -math.inf
     wheel_abs_max: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class _TickChannels:
+    """The log channels (:meth:`RunLog.channel` ids) of the records every tick or control tick writes,
+    looked up once (see :meth:`ExperimentRunner._make_tick_channels`)."""
+
+    tick: int  # /tick
+    mocap: int  # /mocap
+    leader_reference: int  # /reference/<leader>
+    followers: list[tuple[int, int]]  # per follower (ExperimentRunner.fnames): /formation/<f>, /reference/<f>
+    estimate: int  # /estimate
+    poses: list[tuple[int, int]]  # per vehicle of ExperimentRunner.body_of: /pose/<vehicle>, its rigid body
 
 
 def command_limits(cfg: ExperimentConfig) -> dict[str, tuple[float, float]]:
@@ -341,7 +372,10 @@ class ExperimentRunner:
         self._outlier_event_t: dict[str, float] = {}  # vehicle → when its last outlier event was logged
         self._outliers_logged = np.zeros(len(body_ids), dtype=np.int64)  # tracker.rejected at that event
         self.series = Series(run_dir, background=not self.lockstep)
-        self._fcols: list[tuple[Column, ...]] | None = None  # see _follower_columns
+        self._record_cols: tuple[tuple[Column, ...], list[tuple[Column, ...]]] | None = None  # see _record_columns
+        # Log channel ids (RunLog.channel), looked up once: the ticks' records', and per vehicle its commands'
+        self._tick_channels: _TickChannels | None = None
+        self._command_channels: dict[str, int] = {}
         self.limits_seen = CommandLimits()
         # Per-tick figures: columns of their own spill store, kept in the run directory (``timing.f64``,
         # the format of ``series.f64``; read after :meth:`run`, e.g. by the benchmarks): a long real-time
@@ -354,7 +388,7 @@ class ExperimentRunner:
         self._slowest: list[tuple[float, float, int, float, dict[str, float]]] = [(-1.0, 0.0, -1, 0.0, {})] * 10
         # Inside a tick, log records wait here until every command is out (then they are written):
         # the commands never wait for the log. None outside a tick (records are written at once).
-        self._deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame | Command]] | None = None
+        self._deferred: list[tuple[int, float, dict[str, Any] | MocapFrame | Command]] | None = None
         self._pending_record: tuple[Any, ...] | None = None
         self._commands_out: tuple[float, float] = (0.0, 0.0)  # (wall, clock) time the last command left
         self.lateness_ms = self.timing.column()  # real time: tick start − the time it was due
@@ -455,7 +489,7 @@ class ExperimentRunner:
         if not self.shadow:
             tr.send(cmd)
         if self._deferred is not None:  # inside a tick: accounted for and logged once its commands are out
-            self._deferred.append(("", "", cmd.t_s, cmd))
+            self._deferred.append((0, cmd.t_s, cmd))
         else:
             self._account(cmd)
 
@@ -467,19 +501,25 @@ class ExperimentRunner:
         if isinstance(cmd, MotorPwmCommand):
             self.limits_seen.pwm_min = min(self.limits_seen.pwm_min, *cmd.pwm)
             self.limits_seen.pwm_max = max(self.limits_seen.pwm_max, *cmd.pwm)
-            self._log(f"/command/{cmd.vehicle}", "gs.MotorPwm", t, {"t_s": t, "pwm": list(cmd.pwm)})
+            self._log(self._command_channel(cmd), t, {"t_s": t, "pwm": list(cmd.pwm)})
         elif isinstance(cmd, WheelSpeedCommand):
             m = max(abs(cmd.right_radps), abs(cmd.left_radps))
             self.limits_seen.wheel_abs_max[cmd.vehicle] = max(self.limits_seen.wheel_abs_max.get(cmd.vehicle, 0.0), m)
             self._log(
-                f"/command/{cmd.vehicle}",
-                "gs.WheelSpeed",
-                t,
-                {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps},
+                self._command_channel(cmd), t, {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps}
             )
         else:
             # a topic of its own: an MCAP channel has one schema (/command/<vehicle> has the setpoints')
-            self._log(f"/stop/{cmd.vehicle}", "gs.Stop", t, {"t_s": t, "reason": cmd.reason, "repeat": cmd.repeat})
+            ch = self.log.channel(f"/stop/{cmd.vehicle}", "gs.Stop")
+            self._log(ch, t, {"t_s": t, "reason": cmd.reason, "repeat": cmd.repeat})
+
+    def _command_channel(self, cmd: MotorPwmCommand | WheelSpeedCommand) -> int:
+        """The log channel of ``/command/<vehicle>`` (looked up once per vehicle)."""
+        ch = self._command_channels.get(cmd.vehicle)
+        if ch is None:
+            schema = "gs.MotorPwm" if isinstance(cmd, MotorPwmCommand) else "gs.WheelSpeed"
+            ch = self._command_channels[cmd.vehicle] = self.log.channel(f"/command/{cmd.vehicle}", schema)
+        return ch
 
     def _log_channels(self) -> list[tuple[str, str]]:
         """The (topic, schema) of every record a tick writes, registered before the first tick."""
@@ -494,12 +534,29 @@ class ExperimentRunner:
         out += [(f"/pose/{name}", "foxglove.PoseInFrame") for name in self.body_of]
         return out
 
-    def _log(self, topic: str, schema: str, t_s: float, payload: dict[str, Any]) -> None:
-        """Log a record now, or, inside a tick, once the tick's commands are out (see :meth:`_tick`)."""
+    def _log(self, channel: int, t_s: float, payload: dict[str, Any]) -> None:
+        """Log a record on ``channel`` (:meth:`RunLog.channel`) now, or, inside a tick, once the tick's
+        commands are out (see :meth:`_tick`)."""
         if self._deferred is None:
-            self.log.log(topic, schema, t_s, payload)
+            self.log.write(channel, t_s, payload)
         else:
-            self._deferred.append((topic, schema, t_s, payload))
+            self._deferred.append((channel, t_s, payload))
+
+    def _make_tick_channels(self) -> _TickChannels:
+        """:attr:`_tick_channels`, looked up at the first tick (every one is declared before the loop:
+        see :meth:`_log_channels`)."""
+        ch = self.log.channel
+        self._tick_channels = _TickChannels(
+            tick=ch("/tick", "gs.Tick"),
+            mocap=ch("/mocap", "gs.MocapFrame"),
+            leader_reference=ch(f"/reference/{self.leader_name}", "gs.Reference"),
+            followers=[
+                (ch(f"/formation/{f}", "gs.Formation"), ch(f"/reference/{f}", "gs.Reference")) for f in self.fnames
+            ],
+            estimate=ch("/estimate", "gs.Estimates"),
+            poses=[(ch(f"/pose/{name}", "foxglove.PoseInFrame"), body) for name, body in self.body_of.items()],
+        )
+        return self._tick_channels
 
     def stop_all(self, reason: StopReason, now: float | None = None) -> None:
         """Send stop/land to every vehicle (each transport separately, so one failure cannot block the
@@ -868,82 +925,71 @@ class ExperimentRunner:
         wheels: np.ndarray,
     ) -> None:
         s = self.series
+        log = self.log
+        write = log.write
+        channels = self._tick_channels or self._make_tick_channels()
+        (c_lpos, c_lspeed, c_lref), fcols = self._record_columns()
         s.t.append(now)
-        lname = self.leader_name
-        s.of(s.pos, lname, 3).append(lead.pos_m)
-        s.of(s.speed, lname).append(math.hypot(lead.vel_mps[0], lead.vel_mps[1]))
-        s.of(s.ref, lname, 3).append(ref.pos_m)
+        c_lpos.append(lead.pos_m)
+        c_lspeed.append(math.hypot(lead.vel_mps[0], lead.vel_mps[1]))
+        c_lref.append(ref.pos_m)
         s.pwm.append(self.uav_state.pwm)
-        yaw = lead.euler_rad[2]
+        lead_yaw = lead.euler_rad[2]
         est_payload: dict[str, Any] = {
             self.leader_name: {"pos_m": lead.pos_m, "vel_mps": lead.vel_mps, "euler_rad": lead.euler_rad}
         }
-        self.log.log(
-            f"/reference/{self.leader_name}",
-            "gs.Reference",
-            now,
-            {"t_s": now, "pos_m": list(ref.pos_m), "vel_mps": list(ref.vel_mps)},
-        )
-        n = len(self.fnames)
-        if n:
+        write(channels.leader_reference, now, {"t_s": now, "pos_m": list(ref.pos_m), "vel_mps": list(ref.vel_mps)})
+        if self.fnames:
             # every follower at once (numpy), then plain floats for the columns and the log records
             px, py = pos[:, 0], pos[:, 1]
             dx, dy = px - lead.pos_m[0], py - lead.pos_m[1]
             dist = np.hypot(dx, dy).tolist()
-            ang = (wrap_deg(np.degrees(np.arctan2(dy, dx) - yaw)) % 360.0).tolist()
+            ang = (wrap_deg(np.degrees(np.arctan2(dy, dx) - lead_yaw)) % 360.0).tolist()
             err = np.hypot(px - slot_pos[:, 0], py - slot_pos[:, 1]).tolist()
             speed = np.hypot(vel[:, 0], vel[:, 1]).tolist()
-            pxs, pys, vxs, vys = px.tolist(), py.tolist(), vel[:, 0].tolist(), vel[:, 1].tolist()
-            sxs, sys_ = slot_pos[:, 0].tolist(), slot_pos[:, 1].tolist()
-            wr, wl = wheels[:, 0].tolist(), wheels[:, 1].tolist()
-            cols = self._follower_columns()
-            for j, name in enumerate(self.fnames):
-                c_pos, c_speed, c_dist, c_ang, c_err, c_wheels, c_ref = cols[j]
-                p = (pxs[j], pys[j], 0.0)
+            xy, vxy, slot_xy = pos.tolist(), vel.tolist(), slot_pos.tolist()
+            rows = zip(self.fnames, fcols, channels.followers, xy, vxy, slot_xy, wheels.tolist(), strict=True)
+            for j, (name, cols, (ch_formation, ch_reference), (x, y), (vx, vy), (sx, sy), (wr, wl)) in enumerate(rows):
+                c_pos, c_speed, c_dist, c_ang, c_err, c_wheels, c_ref = cols
+                p = (x, y, 0.0)
                 c_pos.append(p)
                 c_speed.append(speed[j])
                 c_dist.append(dist[j])
                 c_ang.append(ang[j])
                 c_err.append(err[j])
-                c_wheels.append((wr[j], wl[j]))
-                c_ref.append((sxs[j], sys_[j], 0.0))
-                est_payload[name] = {"pos_m": p, "vel_mps": (vxs[j], vys[j], 0.0)}
-                self.log.log(
-                    f"/formation/{name}",
-                    "gs.Formation",
-                    now,
-                    {"t_s": now, "distance_m": dist[j], "angle_deg": ang[j], "slot_error_m": err[j]},
-                )
-                self.log.log(
-                    f"/reference/{name}",
-                    "gs.Reference",
-                    now,
-                    {"t_s": now, "pos_m": (sxs[j], sys_[j], 0.0), "vel_mps": (0.0, 0.0, 0.0)},
-                )
-        # closest approach of any two active ground robots (all ground robots if fewer are active)
-        if len(self.fnames) >= 2:
-            d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
-            d[np.eye(len(self.fnames), dtype=bool)] = np.inf
-            s.min_sep.append(float(d.min()))
-        self.log.log("/estimate", "gs.Estimates", now, {"t_s": now, "vehicles": est_payload})
+                c_wheels.append((wr, wl))
+                slot = (sx, sy, 0.0)
+                c_ref.append(slot)
+                est_payload[name] = {"pos_m": p, "vel_mps": (vx, vy, 0.0)}
+                formation = {"t_s": now, "distance_m": dist[j], "angle_deg": ang[j], "slot_error_m": err[j]}
+                write(ch_formation, now, formation)
+                write(ch_reference, now, {"t_s": now, "pos_m": slot, "vel_mps": (0.0, 0.0, 0.0)})
+            # closest approach of any two active ground robots (all ground robots if fewer are active)
+            if len(xy) >= 2:
+                s.min_sep.append(min_separation_m(xy))
+        write(channels.estimate, now, {"t_s": now, "vehicles": est_payload})
         if self.liveview is not None:
             self._publish_live(now, lead, ref, pos, vel, slot_pos, wheels)
-        rows, index = self.tracker.x.tolist(), self.tracker.index  # what estimate() gives, all at once
-        for name, body in self.body_of.items():
-            x = rows[index[body]]
-            self.log.pose(name, now, (x[0], x[1], x[2]), _euler_to_quat(x[3], x[4], x[5]))
+        states, index = self.tracker.x.tolist(), self.tracker.index  # what estimate() gives, all at once
+        for ch, body in channels.poses:
+            x, y, z, roll, pitch, yaw = states[index[body]]
+            log.write_pose(ch, now, (x, y, z), _euler_to_quat(roll, pitch, yaw))
 
-    def _follower_columns(self) -> list[tuple[Column, ...]]:
-        """Per follower, its series columns in the order :meth:`_record` fills them (made once)."""
-        if self._fcols is None:
+    def _record_columns(self) -> tuple[tuple[Column, ...], list[tuple[Column, ...]]]:
+        """The series columns :meth:`_record` fills, in its order (made once): the leader's, then per
+        follower its own."""
+        if self._record_cols is None:
             s = self.series
-            self._fcols = []
+            lname = self.leader_name
+            lead = (s.of(s.pos, lname, 3), s.of(s.speed, lname), s.of(s.ref, lname, 3))
+            followers = []
             for name in self.fnames:
                 cols: tuple[Column, ...] = (s.of(s.pos, name, 3), s.of(s.speed, name), s.of(s.form_dist, name))
                 cols += (s.of(s.form_angle, name), s.of(s.slot_err, name), s.of(s.wheels, name, 2))
                 cols += (s.of(s.ref, name, 3),)
-                self._fcols.append(cols)
-        return self._fcols
+                followers.append(cols)
+            self._record_cols = (lead, followers)
+        return self._record_cols
 
     def _tick(self, k: int, now: float) -> MocapFrame | None:
         """Everything one tick does after its time has come: mocap, controllers, commands, then reports.
@@ -959,10 +1005,11 @@ class ExperimentRunner:
             self._write_failed(now)
             if self.aborted:
                 return None
-        deferred: list[tuple[str, str, float, dict[str, Any] | MocapFrame | Command]] = []
+        deferred: list[tuple[int, float, dict[str, Any] | MocapFrame | Command]] = []
         self._deferred = deferred
+        channels = self._tick_channels or self._make_tick_channels()
         try:
-            deferred.append(("/tick", "gs.Tick", now, {"k": k, "t_s": now}))
+            deferred.append((channels.tick, now, {"k": k, "t_s": now}))
             frame = self.mocap.latest()
             if frame is not None:
                 if self.by_name:
@@ -970,7 +1017,7 @@ class ExperimentRunner:
                 self.tracker.update(frame)
                 if self.tracker.last_rejected:
                     self._mocap_outliers(now)
-                deferred.append(("/mocap", "gs.MocapFrame", now, frame))  # encoded after the commands
+                deferred.append((channels.mocap, now, frame))  # encoded after the commands
                 if self.forward and k % self.multiple == 0 and not self.shadow:
                     self._forward_mocap(now, frame)
             if not self.tracker.all_seen():
@@ -995,12 +1042,12 @@ class ExperimentRunner:
                 self._drain_reports(now)
         finally:
             self._deferred = None
-            log_ = self.log.log
-            for topic, schema, t_s, payload in deferred:
-                if isinstance(payload, MocapFrame):
-                    log_(topic, schema, t_s, mocap_payload(payload))
-                elif isinstance(payload, dict):
-                    log_(topic, schema, t_s, payload)
+            write = self.log.write
+            for channel, t_s, payload in deferred:
+                if isinstance(payload, dict):
+                    write(channel, t_s, payload)
+                elif isinstance(payload, MocapFrame):
+                    write(channel, t_s, mocap_payload(payload))
                 else:  # a command the tick sent, in its place among the records
                     self._account(payload)
             rec, self._pending_record = self._pending_record, None
@@ -1276,7 +1323,7 @@ class ExperimentRunner:
             if not tr.is_open:
                 continue
             for msg in tr.poll():
-                self._log(f"/reports/{msg.vehicle}", "gs.Report", now, report_payload(msg))
+                self._log(self.log.channel(f"/reports/{msg.vehicle}", "gs.Report"), now, report_payload(msg))
                 if isinstance(msg, StopAck):
                     self._stop_confirmed(msg, now)
                 elif supervise and isinstance(msg, Telemetry) and self.battery is not None:
@@ -1288,7 +1335,7 @@ class ExperimentRunner:
                 # a vehicle's answer to the arm request of the operator's rejoin: recorded with the
                 # reports, so that a replay gets it at the same tick
                 self._acks_logged[tr.vehicle] = ack
-                self._log(f"/reports/{tr.vehicle}", "gs.Report", now, report_payload(ack))
+                self._log(self.log.channel(f"/reports/{tr.vehicle}", "gs.Report"), now, report_payload(ack))
 
     def run(self) -> dict[str, Any]:
         cfg = self.cfg

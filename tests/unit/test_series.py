@@ -110,17 +110,18 @@ def test_a_control_tick_cut_inside_its_recording_leaves_every_series_aligned(tmp
         ["duration_s=12", "outputs.figures=false", "outputs.report=false", "outputs.mcap=false"],
     )
     runner = ExperimentRunner(cfg, tmp_path)
-    log_ = runner.log.log
+    write = runner.log.write
+    f1 = runner.log.channel("/formation/f1", "gs.Formation")
     hits = {"n": 0}
 
-    def log_then_interrupt(topic: str, *a: object, **k: object) -> None:
-        log_(topic, *a, **k)  # type: ignore[arg-type]
-        if topic == "/formation/f1" and runner.clock.now() >= 10.0:
+    def write_then_interrupt(channel: int, *a: object, **k: object) -> None:
+        write(channel, *a, **k)  # type: ignore[arg-type]
+        if channel == f1 and runner.clock.now() >= 10.0:
             hits["n"] += 1
             if hits["n"] == 1:
                 raise KeyboardInterrupt  # after f1's columns, before f2's
 
-    runner.log.log = log_then_interrupt  # type: ignore[method-assign]
+    runner.log.write = write_then_interrupt  # type: ignore[method-assign]
     with pytest.raises(KeyboardInterrupt):
         runner.run()
     summary = json.loads((tmp_path / "summary.json").read_text())
