@@ -116,3 +116,71 @@ def test_chunk_index_spill_writes_the_same_file_with_bounded_memory(tmp_path) ->
         assert summary is not None and len(summary.chunk_indexes) > 100
         ks = [int(m.data[6:-1]) for _, _, m in reader.iter_messages(log_time_order=True)]
     assert ks == list(range(3000))
+
+
+def test_chunk_times_and_counts_come_from_its_messages_in_any_order(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A chunk's start and end are its messages' earliest and latest log times, whatever their order;
+    the statistics count every channel's messages (kept per chunk, not per message)."""
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    from ground_station.runlog import McapWriter
+
+    times = [50, 20, 90, 10, 70, 30, 95, 5, 60, 40, 80]
+    with open(tmp_path / "t.mcap", "wb") as f:
+        w = McapWriter(f, chunk_size=4 * 40)  # ≈ 4 messages a chunk
+        w.start(profile="", library="test")
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        chans = [w.register_channel(f"/t{i}", "json", sid) for i in range(3)]
+        for k, ns in enumerate(times):
+            w.add_message(chans[k % 2], ns, b'{"k": %d}' % k, ns)  # /t2: no message
+        w.finish()
+    with open(tmp_path / "t.mcap", "rb") as fh:
+        chunks = [r for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) > 2
+    seen = []
+    for c in chunks:
+        inner = [r for r in breakup_chunk(c, validate_crc=True) if isinstance(r, Message)]
+        ts = [m.log_time for m in inner]
+        assert (c.message_start_time, c.message_end_time) == (min(ts), max(ts))
+        seen += ts
+    assert seen == times
+    with open(tmp_path / "t.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert [(c.message_start_time, c.message_end_time) for c in summary.chunk_indexes] == [
+        (c.message_start_time, c.message_end_time) for c in chunks
+    ]
+    stats = summary.statistics
+    assert stats.message_count == len(times) and stats.chunk_count == len(chunks)
+    assert stats.channel_message_counts == {chans[0]: 6, chans[1]: 5}
+    assert (stats.message_start_time, stats.message_end_time) == (min(times), max(times))
+
+
+def test_channel_ids_are_looked_up_once_and_write_logs_what_log_does(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """``RunLog.channel`` gives a topic's id (registered the first time, ids as ``log.mcap`` numbers
+    them, also without it); ``write`` / ``write_pose`` on it write the bytes ``log`` / ``pose`` write."""
+    from ground_station.runlog import RunLog
+
+    def run(d, by_channel: bool) -> bytes:  # type: ignore[no-untyped-def]
+        d.mkdir()
+        log = RunLog(d, background=False)
+        for k in range(400):
+            t = 0.005 * k
+            payload = {"t_s": t, "distance_m": 0.1 * k, "angle_deg": float(k), "slot_error_m": 1e-7 * k}
+            if by_channel:
+                log.write(log.channel("/formation/f1", "gs.Formation"), t, payload)
+                log.write_pose(log.channel("/pose/f1", "foxglove.PoseInFrame"), t, (t, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+            else:
+                log.log("/formation/f1", "gs.Formation", t, payload)
+                log.pose("f1", t, (t, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        log.close()
+        return (d / "log.mcap").read_bytes()
+
+    assert run(tmp_path / "a", True) == run(tmp_path / "b", False)
+    log = RunLog(tmp_path, mcap=False, background=False)
+    ids = [log.channel(t, "gs.Tick") for t in ("/a", "/b", "/a")]
+    assert ids == [1, 2, 1]
+    log.write(ids[0], 1.0, {"k": 1, "t_s": 1.0})  # nothing to write to: ignored
+    log.close()

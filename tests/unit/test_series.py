@@ -133,3 +133,12 @@ def test_a_control_tick_cut_inside_its_recording_leaves_every_series_aligned(tmp
     lengths = {len(c) for c in s.store.columns if len(c)}
     assert len(lengths) == 1, lengths  # f1's extra row dropped: all aligned
     assert np.asarray(s.t)[-1] < 10.0
+
+
+def test_a_block_of_rows_of_the_wrong_width_is_refused_when_spilled(tmp_path: Path) -> None:
+    store = series.SpillStore(tmp_path / "series.f64", background=False)
+    col = store.column(2)
+    with pytest.raises(ValueError, match="rows of width 2"):
+        for i in range(2 * series.BLOCK_ROWS):
+            col.append((float(i), 1.0) if i != 5 else (1.0, 2.0, 3.0))
+    store.finish()
