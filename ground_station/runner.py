@@ -489,29 +489,30 @@ class ExperimentRunner:
         if not self.shadow:
             tr.send(cmd)
         if self._deferred is not None:  # inside a tick: accounted for and logged once its commands are out
-            self._deferred.append((0, cmd.t_s, cmd))
+            self._deferred.append((0, cmd.t_s, cmd))  # its channel: _account's
         else:
             self._account(cmd)
 
     def _account(self, cmd: Command) -> None:
-        """A sent command: the extremes seen, the status line and its log record."""
+        """A sent command: the extremes seen, the status line and its log record, written at once (it
+        runs outside a tick or once the tick's commands are out: see :meth:`_send`)."""
         if self.show_status:
             self.last_command[cmd.vehicle] = _describe(cmd)
         t = cmd.t_s
+        seen = self.limits_seen
         if isinstance(cmd, MotorPwmCommand):
-            self.limits_seen.pwm_min = min(self.limits_seen.pwm_min, *cmd.pwm)
-            self.limits_seen.pwm_max = max(self.limits_seen.pwm_max, *cmd.pwm)
-            self._log(self._command_channel(cmd), t, {"t_s": t, "pwm": list(cmd.pwm)})
+            seen.pwm_min = min(seen.pwm_min, *cmd.pwm)
+            seen.pwm_max = max(seen.pwm_max, *cmd.pwm)
+            self.log.write(self._command_channel(cmd), t, {"t_s": t, "pwm": list(cmd.pwm)})
         elif isinstance(cmd, WheelSpeedCommand):
             m = max(abs(cmd.right_radps), abs(cmd.left_radps))
-            self.limits_seen.wheel_abs_max[cmd.vehicle] = max(self.limits_seen.wheel_abs_max.get(cmd.vehicle, 0.0), m)
-            self._log(
-                self._command_channel(cmd), t, {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps}
-            )
+            seen.wheel_abs_max[cmd.vehicle] = max(seen.wheel_abs_max.get(cmd.vehicle, 0.0), m)
+            payload = {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps}
+            self.log.write(self._command_channel(cmd), t, payload)
         else:
             # a topic of its own: an MCAP channel has one schema (/command/<vehicle> has the setpoints')
             ch = self.log.channel(f"/stop/{cmd.vehicle}", "gs.Stop")
-            self._log(ch, t, {"t_s": t, "reason": cmd.reason, "repeat": cmd.repeat})
+            self.log.write(ch, t, {"t_s": t, "reason": cmd.reason, "repeat": cmd.repeat})
 
     def _command_channel(self, cmd: MotorPwmCommand | WheelSpeedCommand) -> int:
         """The log channel of ``/command/<vehicle>`` (looked up once per vehicle)."""
