@@ -545,22 +545,17 @@ class RunLog:
         topic = self._pose_topics.get(vehicle)
         if topic is None:
             topic = self._pose_topics[vehicle] = f"/pose/{vehicle}"
-        self.write_pose(self.channel(topic, "foxglove.PoseInFrame"), t_s, pos, quat_xyzw)
+        self.write_poses(t_s, [(self.channel(topic, "foxglove.PoseInFrame"), pos, quat_xyzw)])
 
-    def write_pose(self, channel: int, t_s: float, pos: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> None:
-        """:meth:`pose` on ``channel`` (:meth:`channel` of ``/pose/<vehicle>``)."""
+    def write_poses(self, t_s: float, poses: Iterable[tuple[int, tuple[float, ...], tuple[float, ...]]]) -> None:
+        """:meth:`pose` of several vehicles at ``t_s`` [s]: per pose its channel (:meth:`channel` of
+        ``/pose/<vehicle>``), position and orientation."""
         if self._writer is None:
             return
-        x, y, z = pos
-        qx, qy, qz, qw = quat_xyzw
-        data = json_bytes(
-            {
-                "timestamp": _stamp(t_s),
-                "frame_id": "world",
-                "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}},
-            }
-        )
-        self.write_bytes(channel, t_s, data)
+        stamp = _stamp(t_s)
+        for channel, (x, y, z), (qx, qy, qz, qw) in poses:
+            pose = {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+            self.write_bytes(channel, t_s, json_bytes({"timestamp": stamp, "frame_id": "world", "pose": pose}))
 
     def event(self, t_s: float, type_: str, vehicle: str = "", level: int = 2, **fields: Any) -> dict[str, Any]:
         """Record an event (decision, fault, warning): journal, MCAP and the in-memory list."""

@@ -926,8 +926,7 @@ class ExperimentRunner:
         wheels: np.ndarray,
     ) -> None:
         s = self.series
-        log = self.log
-        write = log.write
+        write = self.log.write
         channels = self._tick_channels or self._make_tick_channels()
         (c_lpos, c_lspeed, c_lref), fcols = self._record_columns()
         s.t.append(now)
@@ -972,9 +971,11 @@ class ExperimentRunner:
         if self.liveview is not None:
             self._publish_live(now, lead, ref, pos, vel, slot_pos, wheels)
         states, index = self.tracker.x.tolist(), self.tracker.index  # what estimate() gives, all at once
+        poses = []
         for ch, body in channels.poses:
             x, y, z, roll, pitch, yaw = states[index[body]]
-            log.write_pose(ch, now, (x, y, z), _euler_to_quat(roll, pitch, yaw))
+            poses.append((ch, (x, y, z), _euler_to_quat(roll, pitch, yaw)))
+        self.log.write_poses(now, poses)
 
     def _record_columns(self) -> tuple[tuple[Column, ...], list[tuple[Column, ...]]]:
         """The series columns :meth:`_record` fills, in its order (made once): the leader's, then per

@@ -160,21 +160,29 @@ def test_chunk_times_and_counts_come_from_its_messages_in_any_order(tmp_path) ->
 
 def test_channel_ids_are_looked_up_once_and_write_logs_what_log_does(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """``RunLog.channel`` gives a topic's id (registered the first time, ids as ``log.mcap`` numbers
-    them, also without it); ``write`` / ``write_pose`` on it write the bytes ``log`` / ``pose`` write."""
+    them, also without it); ``write`` / ``write_poses`` on declared channels write the bytes ``log`` /
+    ``pose`` write."""
     from ground_station.runlog import RunLog
 
     def run(d, by_channel: bool) -> bytes:  # type: ignore[no-untyped-def]
         d.mkdir()
         log = RunLog(d, background=False)
+        log.declare(
+            [("/formation/f1", "gs.Formation")] + [(f"/pose/{v}", "foxglove.PoseInFrame") for v in ("f1", "f2")]
+        )
         for k in range(400):
             t = 0.005 * k
             payload = {"t_s": t, "distance_m": 0.1 * k, "angle_deg": float(k), "slot_error_m": 1e-7 * k}
             if by_channel:
                 log.write(log.channel("/formation/f1", "gs.Formation"), t, payload)
-                log.write_pose(log.channel("/pose/f1", "foxglove.PoseInFrame"), t, (t, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+                f1, f2 = (log.channel(f"/pose/{v}", "foxglove.PoseInFrame") for v in ("f1", "f2"))
+                log.write_poses(
+                    t, [(f1, (t, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0)), (f2, (-t, 2.0, 0.0), (0.0, 0.0, 0.6, 0.8))]
+                )
             else:
                 log.log("/formation/f1", "gs.Formation", t, payload)
                 log.pose("f1", t, (t, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+                log.pose("f2", t, (-t, 2.0, 0.0), (0.0, 0.0, 0.6, 0.8))
         log.close()
         return (d / "log.mcap").read_bytes()
 
