@@ -1007,9 +1007,9 @@ class ExperimentRunner:
             self._write_failed(now)
             if self.aborted:
                 return None
+        channels = self._tick_channels or self._make_tick_channels()
         deferred: list[tuple[int, float, dict[str, Any] | MocapFrame | Command]] = []
         self._deferred = deferred
-        channels = self._tick_channels or self._make_tick_channels()
         try:
             deferred.append((channels.tick, now, {"k": k, "t_s": now}))
             frame = self.mocap.latest()
