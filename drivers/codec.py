@@ -79,6 +79,13 @@ _MAGIC = b"GS"
 WIRE_VERSION = 1
 _PWM = struct.Struct("<4f")
 _WHEEL = struct.Struct("<2f")
+# The setpoints sent every tick, encoded in one pack of the whole datagram (header and body) and decoded
+# in one unpack once its first four bytes (magic, version, type) and its length say what it is; every
+# other datagram takes the general path (``_split``), which would decode these the same way.
+_PWM_MSG = struct.Struct("<2sBBId4f")
+_WHEEL_MSG = struct.Struct("<2sBBId2f")
+_PWM_LEAD = _MAGIC + bytes((WIRE_VERSION, 1))
+_WHEEL_LEAD = _MAGIC + bytes((WIRE_VERSION, 2))
 
 
 class WireCodec(Codec):
@@ -99,14 +106,23 @@ class WireCodec(Codec):
 
     def encode_command(self, cmd: LinkCommand) -> bytes:
         if isinstance(cmd, MotorPwmCommand):
-            return self._hdr(1, cmd.seq, cmd.t_s) + _PWM.pack(*cmd.pwm)
+            return _PWM_MSG.pack(_MAGIC, WIRE_VERSION, 1, cmd.seq & 0xFFFFFFFF, cmd.t_s, *cmd.pwm)
         if isinstance(cmd, WheelSpeedCommand):
-            return self._hdr(2, cmd.seq, cmd.t_s) + _WHEEL.pack(cmd.right_radps, cmd.left_radps)
+            return _WHEEL_MSG.pack(
+                _MAGIC, WIRE_VERSION, 2, cmd.seq & 0xFFFFFFFF, cmd.t_s, cmd.right_radps, cmd.left_radps
+            )
         if isinstance(cmd, ArmCommand):
             return self._hdr(4, cmd.seq, cmd.t_s) + bytes([1 if cmd.armed else 0])
         return self._hdr(3, cmd.seq, cmd.t_s) + bytes([STOP_REASONS.index(cmd.reason)])
 
     def decode_command(self, data: bytes) -> LinkCommand:
+        size = len(data)
+        if size == _PWM_MSG.size and data[:4] == _PWM_LEAD:
+            _, _, _, seq, t_s, p0, p1, p2, p3 = _PWM_MSG.unpack(data)
+            return MotorPwmCommand(self.ctx.vehicle, t_s, (p0, p1, p2, p3), seq)
+        if size == _WHEEL_MSG.size and data[:4] == _WHEEL_LEAD:
+            _, _, _, seq, t_s, r, lft = _WHEEL_MSG.unpack(data)
+            return WheelSpeedCommand(self.ctx.vehicle, t_s, r, lft, seq)
         typ, seq, t_s, body = self._split(data)
         v = self.ctx.vehicle
         if typ == 1 and len(body) == _PWM.size:

@@ -29,6 +29,24 @@ class _Channel:
     up_dropped: int = 0
     connected: bool = True  # False simulates a cut link (both directions lose datagrams)
 
+    def send_down(self, data: bytes) -> None:
+        """Queue a datagram for the vehicle (lost while the link is cut; the oldest is dropped when full)."""
+        if not self.connected:
+            self.down_dropped += 1
+            return
+        if len(self.down) == self.down.maxlen:
+            self.down_dropped += 1
+        self.down.append(data)
+
+    def send_up(self, data: bytes) -> None:
+        """Queue a datagram for the ground station (lost while the link is cut; the oldest is dropped when full)."""
+        if not self.connected:
+            self.up_dropped += 1
+            return
+        if len(self.up) == self.up.maxlen:
+            self.up_dropped += 1
+        self.up.append(data)
+
 
 class LoopbackMedium:
     """Named bidirectional datagram channels, one per vehicle."""
@@ -46,22 +64,10 @@ class LoopbackMedium:
         self.channel(name).connected = connected
 
     def push_down(self, name: str, data: bytes) -> None:
-        ch = self.channel(name)
-        if not ch.connected:
-            ch.down_dropped += 1
-            return
-        if len(ch.down) == ch.down.maxlen:
-            ch.down_dropped += 1
-        ch.down.append(data)
+        self.channel(name).send_down(data)
 
     def push_up(self, name: str, data: bytes) -> None:
-        ch = self.channel(name)
-        if not ch.connected:
-            ch.up_dropped += 1
-            return
-        if len(ch.up) == ch.up.maxlen:
-            ch.up_dropped += 1
-        ch.up.append(data)
+        self.channel(name).send_up(data)
 
     @staticmethod
     def drain(q: deque[bytes]) -> list[bytes]:
@@ -88,15 +94,16 @@ class LoopbackTransport(Transport):
         self.medium: LoopbackMedium = ctx.medium
         self.channel_name = url.host or vehicle
         self.codec = _codec_for(url, ctx.codec)
+        self._channel = self.medium.channel(self.channel_name)  # a medium keeps its channels
 
     def _send(self, command: LinkCommand) -> None:
-        self.medium.push_down(self.channel_name, self.codec.encode_command(command))
+        self._channel.send_down(self.codec.encode_command(command))
 
     def _poll(self) -> list[LinkReport]:
-        out: list[LinkReport] = []
-        up = self.medium.channel(self.channel_name).up
+        up = self._channel.up
         if not up:  # most ticks: nothing came (a lockstep tick polls every link)
-            return out
+            return []
+        out: list[LinkReport] = []
         for data in LoopbackMedium.drain(up):
             try:
                 out.append(self.codec.decode_report(data))
@@ -114,12 +121,13 @@ class LoopbackPort:
         self.channel_name = channel_name
         self.codec = codec
         self.stats = LinkStats()
+        self._channel = medium.channel(channel_name)  # a medium keeps its channels
 
     def receive(self) -> list[LinkCommand]:
+        down = self._channel.down
+        if not down:  # most ticks for most vehicles: nothing came
+            return []
         out: list[LinkCommand] = []
-        down = self.medium.channel(self.channel_name).down
-        if not down:
-            return out
         for data in LoopbackMedium.drain(down):
             try:
                 out.append(self.codec.decode_command(data))
@@ -130,5 +138,5 @@ class LoopbackPort:
         return out
 
     def send(self, msg: LinkReport) -> None:
-        self.medium.push_up(self.channel_name, self.codec.encode_report(msg))
+        self._channel.send_up(self.codec.encode_report(msg))
         self.stats.sent += 1

@@ -170,7 +170,9 @@ def mocap_sample(  # pragma: no cover - compiled
     ground_pose: FloatArray,
     ugv_rows: np.ndarray,
     noise_pos: FloatArray,
+    pos_sigma: float,
     noise_rot: FloatArray,
+    rot_sigma: float,
     pos_out: FloatArray,
     quat_out: FloatArray,
 ) -> None:
@@ -178,9 +180,11 @@ def mocap_sample(  # pragma: no cover - compiled
     (n, 3) [m] and ``quat_out`` (n, 4) (x, y, z, w), rows in spec order.
 
     ``quad_state`` (n_uav, 16) and ``ground_pose`` (n_ugv, 3: x, y, heading) are the backends' states,
-    ``uav_rows``/``ugv_rows`` the spec row of each backend row. ``noise_pos`` (n, 3) [m] is added to
-    the positions and ``noise_rot`` (n, 3) [rad] turns each orientation by that rotation vector
-    (right-multiplied, renormalised); a zero-row array skips either.
+    ``uav_rows``/``ugv_rows`` the spec row of each backend row. ``noise_pos`` (n, 3) are standard normal
+    draws: ``pos_sigma`` [m] times each is added to the positions; ``noise_rot`` (n, 3) likewise, times
+    ``rot_sigma`` [rad], turns each orientation by that rotation vector (right-multiplied, renormalised);
+    a zero-row array skips either. (σ·z is the number ``Generator.normal(0, σ)`` returns for the same
+    standard normal z: numpy computes 0 + σ·z.)
     """
     for k in range(uav_rows.shape[0]):
         r = uav_rows[k]
@@ -199,12 +203,12 @@ def mocap_sample(  # pragma: no cover - compiled
         quat_out[r, 2], quat_out[r, 3] = math.sin(0.5 * ground_pose[k, 2]), math.cos(0.5 * ground_pose[k, 2])
     if noise_pos.shape[0]:
         for r in range(pos_out.shape[0]):
-            pos_out[r, 0] += noise_pos[r, 0]
-            pos_out[r, 1] += noise_pos[r, 1]
-            pos_out[r, 2] += noise_pos[r, 2]
+            pos_out[r, 0] += pos_sigma * noise_pos[r, 0]
+            pos_out[r, 1] += pos_sigma * noise_pos[r, 1]
+            pos_out[r, 2] += pos_sigma * noise_pos[r, 2]
     if noise_rot.shape[0]:
         for r in range(quat_out.shape[0]):
-            rx, ry, rz = noise_rot[r, 0], noise_rot[r, 1], noise_rot[r, 2]
+            rx, ry, rz = rot_sigma * noise_rot[r, 0], rot_sigma * noise_rot[r, 1], rot_sigma * noise_rot[r, 2]
             ang = math.sqrt(rx * rx + ry * ry + rz * rz)
             half = 0.5 * ang
             s = math.sin(half) / ang if ang > 1e-12 else 0.5
@@ -226,5 +230,5 @@ def warm_up() -> None:
     unicycle_arcs(np.zeros((1, 3)), np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)), 0.005,
                   np.zeros(1), np.zeros(1))  # fmt: skip
     rows = np.zeros(1, dtype=np.intp)
-    mocap_sample(np.zeros((1, 16)), rows, np.zeros((1, 3)), rows, np.zeros((1, 3)), np.zeros((0, 3)),
+    mocap_sample(np.zeros((1, 16)), rows, np.zeros((1, 3)), rows, np.zeros((1, 3)), 1.0, np.zeros((0, 3)), 1.0,
                  np.zeros((1, 3)), np.zeros((1, 4)))  # fmt: skip

@@ -232,6 +232,8 @@ class QuadrotorBackend:
             np.broadcast_to(np.asarray(level0, dtype=np.float64), (self.n, 4)), params.pwm_min, params.pwm_max
         )
         self._u: FloatArray = self._x[:, _MOT].copy()
+        # _u's buffer, flat (row i at 4 i): a command is written through it, ≈ 3× cheaper than a numpy row
+        self._u_flat = self._u.data.cast("B").cast("d")
 
         p = params
         k = p.k_thrust_n
@@ -347,7 +349,8 @@ class QuadrotorBackend:
         for value in pwm:
             v = float(value)
             out.append(lo if v != v or v < lo else hi if v > hi else v)  # v != v: NaN
-        self._u[i] = out
+        u, k = self._u_flat, 4 * i  # i < 0 counts from the end, as in self._u[i]
+        u[k], u[k + 1], u[k + 2], u[k + 3] = out
 
     # ------------------------------------------------------------------ dynamics
 

@@ -39,7 +39,6 @@ FloatArray = npt.NDArray[np.float64]
 __all__ = ["UnicycleBackend", "wrap_angle"]
 
 
-
 def wrap_angle(a: npt.ArrayLike) -> FloatArray:
     """Wrap angles (rad, any shape) to [−π, π)."""
     arr = np.asarray(a, dtype=np.float64)
@@ -102,6 +101,10 @@ class UnicycleBackend:
         self.gamma: FloatArray = np.zeros((n, 2))
         self.t_s: float = 0.0
         self._use_scalar = n <= self.scalar_max_n  # the code path, chosen once
+        # the buffers of wheel_cmd (flat: robot i at 2 i) and wheel_speed_max_radps, for set_wheels: plain
+        # indexing, ≈ 3× cheaper than numpy's (the arrays are never replaced, only written in place)
+        self._cmd_flat = self.wheel_cmd.data.cast("B").cast("d")
+        self._wmax = self.wheel_speed_max_radps.data.cast("B").cast("d")
         # per robot (r/2 [m], r/(2h) [1]) for the compiled path
         self._geom: FloatArray = np.array(
             [(0.5 * p.wheel_radius_m, p.wheel_radius_m / (2.0 * p.half_track_m)) for p in plist], dtype=np.float64
@@ -116,14 +119,15 @@ class UnicycleBackend:
 
     def set_wheels(self, i: int, right_radps: float, left_radps: float) -> None:
         """Command robot ``i``'s wheel speeds (rad/s); each is clamped to ±wheel_speed_max, NaN → 0."""
-        wmax = float(self.wheel_speed_max_radps[i])
+        wmax = self._wmax[i]
         out = []
         for value in (right_radps, left_radps):
             w = float(value)
             if not math.isfinite(w):  # NaN → 0; ±inf → 0 too (never trust a non-finite command)
                 w = 0.0
             out.append(-wmax if w < -wmax else wmax if w > wmax else w)
-        self.wheel_cmd[i] = out
+        cmd, k = self._cmd_flat, 2 * i  # i < 0 counts from the end, as in self.wheel_cmd[i]
+        cmd[k], cmd[k + 1] = out
 
     def set_all_wheels(self, wheels_radps: npt.ArrayLike) -> None:
         """Command all robots at once: ``wheels_radps`` ``(n, 2)`` ``[right, left]`` (rad/s), clamped."""

@@ -34,12 +34,10 @@ from ground_station.messages import (
     Heartbeat,
     MocapFrame,
     MotorPwmCommand,
-    Quat,
     RigidBodyPose,
     StopAck,
     StopCommand,
     Telemetry,
-    Vec3,
     WheelSpeedCommand,
 )
 from ground_station.params import QuadrotorParams, UnicycleParams
@@ -111,6 +109,9 @@ class _Onboard:
 
 
 _TIME_EPS_S = 1e-9  # float tolerance of schedule comparisons (times are multiples of the physics step)
+# How much earlier than its next event the on-board schedule is looked at: far above _TIME_EPS_S and the
+# rounding of the event times (≈ 1e-14 s), far below the physics step.
+_DUE_MARGIN_S = 1e-6
 
 
 def next_on_grid(now_s: float, period_s: float) -> float:
@@ -153,33 +154,74 @@ _NO_ROWS_16 = np.zeros((0, 16))
 _MOCAP_SCALAR_MAX_N = 1_000_000
 
 
-def _pose_builder() -> Callable[[int, Vec3, Quat, bool, float, str], RigidBodyPose]:
-    """A constructor of :class:`RigidBodyPose` ≈ 3× cheaper than calling the class (≈ 1 µs against ≈ 3 µs).
+FrameBuilder = Callable[
+    [float, int, float, list[int], list[list[float]], list[list[float]], list[bool], list[str]], MocapFrame
+]
+"""``(t_s, frame_number, latency_s, body ids, positions, quaternions, tracking flags, names) -> frame``"""
+
+
+def _slot_setters(cls: type, expected: tuple[str, ...]) -> tuple[Callable[[object, object], None], ...] | None:
+    """The slot setters of the fields of the frozen dataclass ``cls``, in order, if its fields are still
+    exactly ``expected`` and it has no ``__post_init__``; otherwise None (the class must be called)."""
+    if tuple(f.name for f in fields(cls)) != expected or hasattr(cls, "__post_init__"):
+        return None
+    return tuple(getattr(cls, n).__set__ for n in expected)
+
+
+def _frame_builder() -> FrameBuilder:
+    """A builder of a :class:`MocapFrame` and its :class:`RigidBodyPose` bodies from the sampled rows (the
+    bodies' mean error 0), ≈ 2× cheaper than calling the classes (≈ 0.5 µs a body against ≈ 1 µs).
 
     A frozen dataclass sets each field through ``object.__setattr__``; this sets the slots directly.
-    It is used only if the class still has exactly the expected fields and no ``__post_init__``
-    (otherwise the class itself is returned), and the result compares equal to the class's own.
+    It does so only if both classes still have exactly the expected fields and no ``__post_init__``
+    (otherwise it calls the classes), and the result compares equal to the classes' own.
     """
-    expected = ("body_id", "pos_m", "quat_xyzw", "tracking_valid", "mean_error_m", "name")
-    if tuple(f.name for f in fields(RigidBodyPose)) != expected or hasattr(RigidBodyPose, "__post_init__"):
-        return RigidBodyPose
-    s_id, s_pos, s_quat, s_valid, s_err, s_name = (getattr(RigidBodyPose, n).__set__ for n in expected)
+    pose_slots = _slot_setters(
+        RigidBodyPose, ("body_id", "pos_m", "quat_xyzw", "tracking_valid", "mean_error_m", "name")
+    )
+    frame_slots = _slot_setters(MocapFrame, ("t_s", "frame_number", "bodies", "latency_s"))
+    if pose_slots is None or frame_slots is None:
+
+        def build_by_classes(
+            t_s: float, number: int, latency_s: float, ids: list[int], pos: list[list[float]],
+            quat: list[list[float]], valid: list[bool], names: list[str],
+        ) -> MocapFrame:  # fmt: skip
+            bodies = tuple(
+                RigidBodyPose(b, (p[0], p[1], p[2]), (q[0], q[1], q[2], q[3]), ok, 0.0, name)
+                for b, p, q, ok, name in zip(ids, pos, quat, valid, names, strict=True)
+            )
+            return MocapFrame(t_s, number, bodies, latency_s)
+
+        return build_by_classes
+    s_id, s_pos, s_quat, s_valid, s_err, s_name = pose_slots
+    s_t, s_number, s_bodies, s_latency = frame_slots
     new = object.__new__
 
-    def build(body_id: int, pos_m: Vec3, quat_xyzw: Quat, valid: bool, err_m: float, name: str) -> RigidBodyPose:
-        pose: RigidBodyPose = new(RigidBodyPose)
-        s_id(pose, body_id)
-        s_pos(pose, pos_m)
-        s_quat(pose, quat_xyzw)
-        s_valid(pose, valid)
-        s_err(pose, err_m)
-        s_name(pose, name)
-        return pose
+    def build(
+        t_s: float, number: int, latency_s: float, ids: list[int], pos: list[list[float]],
+        quat: list[list[float]], valid: list[bool], names: list[str],
+    ) -> MocapFrame:  # fmt: skip
+        bodies = []
+        for b, p, q, ok, name in zip(ids, pos, quat, valid, names, strict=True):
+            pose = new(RigidBodyPose)
+            s_id(pose, b)
+            s_pos(pose, (p[0], p[1], p[2]))
+            s_quat(pose, (q[0], q[1], q[2], q[3]))
+            s_valid(pose, ok)
+            s_err(pose, 0.0)
+            s_name(pose, name)
+            bodies.append(pose)
+        frame = new(MocapFrame)
+        s_t(frame, t_s)
+        s_number(frame, number)
+        s_bodies(frame, tuple(bodies))
+        s_latency(frame, latency_s)
+        return frame
 
     return build
 
 
-_make_pose = _pose_builder()
+_make_frame = _frame_builder()
 
 
 @dataclass
@@ -233,6 +275,7 @@ class SimWorld:
             self.onboard[b.vehicle].battery = b
         self._faults = sorted(self.faults, key=lambda f: f.t_s)
         self._fault_i = 0
+        self._fdd_due_t = -math.inf  # see _fdd_and_heartbeats
         self._mocap_div = max(1, round(1.0 / (self.mocap.rate_hz * self.clock.step_s)))
         self._frame_no = 0
         self._body_ids = np.array([s.body_id for s in self.specs])
@@ -244,10 +287,23 @@ class SimWorld:
         """(spec, port, on-board state) of every vehicle, in spec order."""
         return [(s, self.ports.get(s.name), self.onboard[s.name]) for s in self.specs]
 
+    @cached_property
+    def _command_ends(self) -> list[tuple[SimVehicleSpec, LoopbackPort | None, _Onboard, int | None, int | None]]:
+        """:attr:`_vehicle_ends` with each vehicle's row in its backend: (…, UGV row, UAV row), the row
+        None for the other kind (and for a vehicle whose backend is missing): its setpoints are ignored."""
+        ground_row = self.ugv_index if self.ground is not None else {}
+        quad_row = self.uav_index if self.quad is not None else {}
+        return [
+            (s, port, ob, ground_row.get(s.name) if s.kind == "ugv" else None,
+             quad_row.get(s.name) if s.kind == "uav" else None)
+            for s, port, ob in self._vehicle_ends
+        ]  # fmt: skip
+
     def _receive(self, now: float) -> None:
-        for s, port, ob in self._vehicle_ends:
+        ground, quad, watchdog_s = self.ground, self.quad, self.watchdog_s
+        for s, port, ob, ugv_row, uav_row in self._command_ends:
             got = port.receive() if port is not None else []
-            if not ob.link_up:
+            if got and not ob.link_up:
                 got = []  # the radio is cut: what arrives meanwhile is lost, never delivered after the cut
             for cmd in got:
                 ob.last_cmd_t = now
@@ -269,18 +325,18 @@ class SimWorld:
                     continue
                 elif not ob.armed:
                     ob.ignored_disarmed += 1
-                elif isinstance(cmd, WheelSpeedCommand) and s.kind == "ugv" and self.ground is not None:
+                elif isinstance(cmd, WheelSpeedCommand) and ugv_row is not None and ground is not None:
                     ob.stopped = False
                     right, left = cmd.right_radps, cmd.left_radps
                     for t_s, kind in ob.miswired:
                         if now + _TIME_EPS_S >= t_s:
                             right, left = (left, right) if kind == "swapped" else (-right, -left)
-                    self.ground.set_wheels(self.ugv_index[s.name], right, left)
-                elif isinstance(cmd, MotorPwmCommand) and s.kind == "uav" and self.quad is not None:
+                    ground.set_wheels(ugv_row, right, left)
+                elif isinstance(cmd, MotorPwmCommand) and uav_row is not None and quad is not None:
                     ob.stopped = False
-                    self.quad.set_pwm(self.uav_index[s.name], cmd.pwm)
+                    quad.set_pwm(uav_row, cmd.pwm)
             # watchdog: a real vehicle stops by itself when its commands stop arriving
-            if not ob.stopped and now - ob.last_cmd_t > self.watchdog_s and ob.last_cmd_t > -math.inf:
+            if not ob.stopped and now - ob.last_cmd_t > watchdog_s and ob.last_cmd_t > -math.inf:
                 ob.stopped = True
                 self._apply_stop(s)
 
@@ -340,6 +396,14 @@ class SimWorld:
             quad.set_pwm(i, tuple(f / p.k_thrust_n for f in (f1, f2, f3, f4)))
 
     def _fdd_and_heartbeats(self, now: float) -> None:
+        """Apply the scheduled faults whose time has come; each vehicle with a link sends its due heartbeat,
+        battery telemetry and FDD report (γ reported once the detection delay has passed, with noise).
+
+        Most ticks nothing is due: before :attr:`_fdd_due_t` (taken after every pass, reset by a fault
+        injection and a link change) it returns at once.
+        """
+        if now < self._fdd_due_t:
+            return
         while self._fault_i < len(self._faults) and self._faults[self._fault_i].t_s <= now + 1e-12:
             f = self._faults[self._fault_i]
             self._fault_i += 1
@@ -348,9 +412,7 @@ class SimWorld:
             ob.gamma_change_t = now
             if f.vehicle in self.ugv_index and self.ground is not None:
                 self.ground.set_loss(self.ugv_index[f.vehicle], f.gamma[0], f.gamma[1])
-        for s in self.specs:
-            ob = self.onboard[s.name]
-            port = self.ports.get(s.name)
+        for s, port, ob in self._vehicle_ends:
             if port is None or not ob.link_up:
                 continue
             if now >= ob.next_hb_t - _TIME_EPS_S:
@@ -370,15 +432,35 @@ class SimWorld:
                 port.send(FaultReport(s.name, now, tuple(noisy), ob.fault_seq))
                 ob.fault_seq += 1
                 ob.next_fault_t = next_on_grid(now, 1.0 / self.fdd.report_rate_hz)
+        self._fdd_due_t = self._fdd_next_due()
+
+    def _fdd_next_due(self) -> float:
+        """A time before which :meth:`_fdd_and_heartbeats` has nothing to do: the earliest of the next
+        scheduled fault, and of each linked vehicle's next heartbeat, battery telemetry, FDD report and
+        (while its γ has not been reported) the end of its detection delay, less :data:`_DUE_MARGIN_S`
+        (so a pass at that time makes each of its own comparisons as ever). A vehicle whose link is cut
+        sends nothing until :meth:`set_link` restores it."""
+        t = self._faults[self._fault_i].t_s if self._fault_i < len(self._faults) else math.inf
+        for _, port, ob in self._vehicle_ends:
+            if port is None or not ob.link_up:
+                continue
+            t = min(t, ob.next_hb_t, ob.next_fault_t)
+            if ob.battery is not None:
+                t = min(t, ob.next_battery_t)
+            if ob.gamma_reported is not ob.gamma_true:
+                t = min(t, ob.gamma_change_t + self.fdd.detection_delay_s)
+        return t - _DUE_MARGIN_S
 
     def inject_fault(self, vehicle: str, gamma: tuple[float, ...]) -> None:
         """Apply a loss of effectiveness now (operator fault injection in experiments)."""
         now = self.clock.now()
         self._faults.insert(self._fault_i, ScheduledFault(now, vehicle, gamma))
+        self._fdd_due_t = -math.inf
 
     def set_link(self, vehicle: str, up: bool) -> None:
         """Cut or restore a vehicle's radio (both directions), for link-loss experiments."""
         self.onboard[vehicle].link_up = up
+        self._fdd_due_t = -math.inf  # a restored link's messages may be due
         port = self.ports.get(vehicle)
         medium = getattr(port, "medium", None)
         if medium is not None:  # loopback: the medium itself drops the datagrams
@@ -468,14 +550,18 @@ class SimWorld:
         rng = self.rng
         if n <= _MOCAP_SCALAR_MAX_N:
             uav_rows, ugv_rows = self._spec_row_arrays
-            pa, qa = np.empty((n, 3)), np.empty((n, 4))
+            draws, z_pos, pos_sigma, z_rot, rot_sigma, pa, qa = self._mocap_buffers
+            if draws is not None:
+                rng.standard_normal(out=draws)
             mocap_sample(
                 self.quad.state if self.quad is not None else _NO_ROWS_16,
                 uav_rows,
                 self.ground.pose if self.ground is not None else _NO_ROWS_3,
                 ugv_rows,
-                rng.normal(0.0, m.noise_pos_m, size=(n, 3)) if m.noise_pos_m > 0 else _NO_ROWS_3,
-                rng.normal(0.0, m.noise_rot_rad, size=(n, 3)) if m.noise_rot_rad > 0 else _NO_ROWS_3,
+                z_pos,
+                pos_sigma,
+                z_rot,
+                rot_sigma,
                 pa,
                 qa,
             )
@@ -496,15 +582,34 @@ class SimWorld:
                 for k, b in enumerate(body_ids):
                     if b == body:
                         valid[k] = False
-        make = _make_pose
-        bodies = tuple(
-            make(b, (p[0], p[1], p[2]), (q[0], q[1], q[2], q[3]), ok, 0.0, s.name)
-            for b, p, q, ok, s in zip(body_ids, pos, quat, valid, self.specs, strict=True)
-        )
         self._frame_no += 1
         self.frames_sampled += 1
         # The frame is captured at t and reaches the ground station latency_s later.
-        self._pending.append(MocapFrame(t + m.latency_s, self._frame_no, bodies, m.latency_s))
+        self._pending.append(
+            _make_frame(t + m.latency_s, self._frame_no, m.latency_s, body_ids, pos, quat, valid, self._names)
+        )
+
+    @cached_property
+    def _mocap_buffers(
+        self,
+    ) -> tuple[np.ndarray | None, np.ndarray, float, np.ndarray, float, np.ndarray, np.ndarray]:
+        """The compiled sampler's arguments, reused by every frame: ``(draws, position noise, its σ,
+        rotation noise, its σ, positions out, quaternions out)``. ``draws`` (None without noise) takes a
+        frame's standard normal draws in one call: the position noise rows, then the rotation noise rows
+        (each only when enabled: the order and shape of the draws as ever), of which the noise arrays
+        are views (zero-row arrays when off). The outputs are read out with ``tolist``, so their reuse
+        is safe."""
+        n, m = len(self.specs), self.mocap
+        on_pos, on_rot = m.noise_pos_m > 0, m.noise_rot_rad > 0
+        draws = np.empty((on_pos + on_rot, n, 3)) if on_pos or on_rot else None
+        z_pos = draws[0] if draws is not None and on_pos else _NO_ROWS_3
+        z_rot = draws[-1] if draws is not None and on_rot else _NO_ROWS_3
+        return draws, z_pos, float(m.noise_pos_m), z_rot, float(m.noise_rot_rad), np.empty((n, 3)), np.empty((n, 4))
+
+    @cached_property
+    def _names(self) -> list[str]:
+        """Vehicle names in spec order."""
+        return [s.name for s in self.specs]
 
     @cached_property
     def _mocap_body_ids(self) -> list[int]:
