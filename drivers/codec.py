@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import struct
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from typing import ClassVar
 
 from ground_station.messages import (
@@ -30,6 +31,56 @@ from ground_station.messages import (
 
 class DecodeError(ValueError):
     """Bytes that are not a valid message of the protocol; the text says why."""
+
+
+def slot_setters(cls: type, expected: tuple[str, ...]) -> tuple[Callable[[object, object], None], ...] | None:
+    """The slot setters of the fields of the frozen slotted message class ``cls``, in order, if its fields
+    are still exactly ``expected`` and it has no ``__post_init__``; otherwise None (call the class).
+
+    A frozen dataclass's ``__init__`` sets each field through ``object.__setattr__``; an instance made by
+    ``object.__new__(cls)`` with every slot set by these (≈ 2× cheaper) compares equal to the class's
+    own. For the messages built at every tick (setpoints here, mocap frames in :mod:`sim_backends.world`).
+    """
+    if tuple(f.name for f in fields(cls)) != expected or hasattr(cls, "__post_init__"):
+        return None
+    return tuple(getattr(cls, n).__set__ for n in expected)
+
+
+def _setpoint_builders() -> tuple[
+    Callable[[str, float, tuple[float, float, float, float], int], MotorPwmCommand],
+    Callable[[str, float, float, float, int], WheelSpeedCommand],
+]:
+    """Constructors of :class:`MotorPwmCommand` and :class:`WheelSpeedCommand` by :func:`slot_setters`
+    (the classes themselves if they changed)."""
+    pwm_slots = slot_setters(MotorPwmCommand, ("vehicle", "t_s", "pwm", "seq"))
+    wheel_slots = slot_setters(WheelSpeedCommand, ("vehicle", "t_s", "right_radps", "left_radps", "seq"))
+    if pwm_slots is None or wheel_slots is None:
+        return MotorPwmCommand, WheelSpeedCommand
+    p_vehicle, p_t, p_pwm, p_seq = pwm_slots
+    w_vehicle, w_t, w_right, w_left, w_seq = wheel_slots
+    new = object.__new__
+
+    def pwm(vehicle: str, t_s: float, values: tuple[float, float, float, float], seq: int) -> MotorPwmCommand:
+        cmd: MotorPwmCommand = new(MotorPwmCommand)
+        p_vehicle(cmd, vehicle)
+        p_t(cmd, t_s)
+        p_pwm(cmd, values)
+        p_seq(cmd, seq)
+        return cmd
+
+    def wheels(vehicle: str, t_s: float, right: float, left: float, seq: int) -> WheelSpeedCommand:
+        cmd: WheelSpeedCommand = new(WheelSpeedCommand)
+        w_vehicle(cmd, vehicle)
+        w_t(cmd, t_s)
+        w_right(cmd, right)
+        w_left(cmd, left)
+        w_seq(cmd, seq)
+        return cmd
+
+    return pwm, wheels
+
+
+_make_pwm, _make_wheels = _setpoint_builders()
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,10 +170,10 @@ class WireCodec(Codec):
         size = len(data)
         if size == _PWM_MSG.size and data[:4] == _PWM_LEAD:
             _, _, _, seq, t_s, p0, p1, p2, p3 = _PWM_MSG.unpack(data)
-            return MotorPwmCommand(self.ctx.vehicle, t_s, (p0, p1, p2, p3), seq)
+            return _make_pwm(self.ctx.vehicle, t_s, (p0, p1, p2, p3), seq)
         if size == _WHEEL_MSG.size and data[:4] == _WHEEL_LEAD:
             _, _, _, seq, t_s, r, lft = _WHEEL_MSG.unpack(data)
-            return WheelSpeedCommand(self.ctx.vehicle, t_s, r, lft, seq)
+            return _make_wheels(self.ctx.vehicle, t_s, r, lft, seq)
         typ, seq, t_s, body = self._split(data)
         v = self.ctx.vehicle
         if typ == 1 and len(body) == _PWM.size:

@@ -128,13 +128,14 @@ class LoopbackPort:
         if not down:  # most ticks for most vehicles: nothing came
             return []
         out: list[LinkCommand] = []
-        for data in LoopbackMedium.drain(down):
+        decode, stats = self.codec.decode_command, self.stats
+        while down:  # everything queued (decoding queues nothing)
             try:
-                out.append(self.codec.decode_command(data))
-                self.stats.received += 1
+                out.append(decode(down.popleft()))
+                stats.received += 1
             except DecodeError as exc:
-                self.stats.decode_errors += 1
-                self.stats.last_error = str(exc)
+                stats.decode_errors += 1
+                stats.last_error = str(exc)
         return out
 
     def send(self, msg: LinkReport) -> None:

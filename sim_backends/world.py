@@ -19,12 +19,13 @@ import logging
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Literal
 
 import numpy as np
 
+from drivers.codec import slot_setters
 from drivers.loopback import LoopbackPort
 from ground_station.clock import SimClock
 from ground_station.messages import (
@@ -160,26 +161,17 @@ FrameBuilder = Callable[
 """``(t_s, frame_number, latency_s, body ids, positions, quaternions, tracking flags, names) -> frame``"""
 
 
-def _slot_setters(cls: type, expected: tuple[str, ...]) -> tuple[Callable[[object, object], None], ...] | None:
-    """The slot setters of the fields of the frozen dataclass ``cls``, in order, if its fields are still
-    exactly ``expected`` and it has no ``__post_init__``; otherwise None (the class must be called)."""
-    if tuple(f.name for f in fields(cls)) != expected or hasattr(cls, "__post_init__"):
-        return None
-    return tuple(getattr(cls, n).__set__ for n in expected)
-
-
 def _frame_builder() -> FrameBuilder:
     """A builder of a :class:`MocapFrame` and its :class:`RigidBodyPose` bodies from the sampled rows (the
     bodies' mean error 0), ≈ 2× cheaper than calling the classes (≈ 0.5 µs a body against ≈ 1 µs).
 
-    A frozen dataclass sets each field through ``object.__setattr__``; this sets the slots directly.
-    It does so only if both classes still have exactly the expected fields and no ``__post_init__``
-    (otherwise it calls the classes), and the result compares equal to the classes' own.
+    The slots are set directly (:func:`drivers.codec.slot_setters`) while both classes still have the
+    expected fields and no ``__post_init__``; otherwise the classes are called.
     """
-    pose_slots = _slot_setters(
+    pose_slots = slot_setters(
         RigidBodyPose, ("body_id", "pos_m", "quat_xyzw", "tracking_valid", "mean_error_m", "name")
     )
-    frame_slots = _slot_setters(MocapFrame, ("t_s", "frame_number", "bodies", "latency_s"))
+    frame_slots = slot_setters(MocapFrame, ("t_s", "frame_number", "bodies", "latency_s"))
     if pose_slots is None or frame_slots is None:
 
         def build_by_classes(
@@ -486,7 +478,7 @@ class SimWorld:
         dt = self.clock.step_s
         div = self._mocap_div
         quad, ground = self.quad, self.ground
-        landing = quad is not None and any(self.onboard[s.name].stopped for s in self.uavs)
+        landing = quad is not None and any(ob.stopped for ob in self._uav_onboard)
         left = n_steps
         while left > 0:
             k = min(left, div - self.clock.ticks % div)  # steps up to the next mocap sample (or the end)
@@ -503,6 +495,11 @@ class SimWorld:
             left -= k
             if self.clock.ticks % div == 0:
                 self._sample_mocap()
+
+    @cached_property
+    def _uav_onboard(self) -> list[_Onboard]:
+        """The UAVs' on-board states, in backend order."""
+        return [self.onboard[s.name] for s in self.uavs]
 
     @cached_property
     def _spec_row_arrays(self) -> tuple[np.ndarray, np.ndarray]:

@@ -7,6 +7,7 @@ import pytest
 
 import sim_backends.world as world_mod
 from ground_station.clock import SimClock
+from ground_station.messages import MocapFrame, RigidBodyPose
 from sim_backends.fleet import world_from_config
 from tools.bench.teams import team_config
 
@@ -39,3 +40,19 @@ def test_compiled_and_numpy_samplers_give_the_same_frames(n_followers: int, monk
         np.testing.assert_allclose(np.linalg.norm(fa[:, 4:8], axis=1), 1.0, atol=1e-12)  # unit quaternions
     # the frames move: the robots drive, the leader climbs (not one frame repeated)
     assert np.abs(a[-1][:, 1:4] - a[0][:, 1:4]).max() > 0.05
+
+
+def test_frames_built_by_slots_equal_the_classes_own() -> None:
+    pos, quat = [[0.5, -1.0, 2.0], [0.0, 0.25, 0.0]], [[0.0, 0.0, 0.6, 0.8], [1.0, 0.0, 0.0, 0.0]]
+    frame = world_mod._make_frame(1.25, 7, 0.004, [3, 9], pos, quat, [True, False], ["a", "b"])
+    expected = MocapFrame(
+        1.25,
+        7,
+        (
+            RigidBodyPose(3, (0.5, -1.0, 2.0), (0.0, 0.0, 0.6, 0.8), True, 0.0, "a"),
+            RigidBodyPose(9, (0.0, 0.25, 0.0), (1.0, 0.0, 0.0, 0.0), False, 0.0, "b"),
+        ),
+        0.004,
+    )
+    assert frame == expected and repr(frame) == repr(expected) and hash(frame) == hash(expected)
+    assert type(frame) is MocapFrame and all(type(b) is RigidBodyPose for b in frame.bodies)

@@ -36,6 +36,20 @@ def test_commands_round_trip(cmd: object) -> None:
 
 
 @pytest.mark.parametrize(
+    "cmd",
+    [MotorPwmCommand("f1", 1.5, (0.0625, 0.5, -0.25, 3.0), 2**32 - 1), WheelSpeedCommand("f1", -2.25, 3.5, -4.0, 0)],
+)
+def test_setpoints_decode_to_equal_messages(cmd: MotorPwmCommand | WheelSpeedCommand) -> None:
+    """The setpoints' one-unpack path (built by slot setters) gives the message itself (f32-exact values)."""
+    out = CODEC.decode_command(CODEC.encode_command(cmd))
+    assert type(out) is type(cmd) and out == cmd and repr(out) == repr(cmd) and hash(out) == hash(cmd)
+    data = CODEC.encode_command(cmd)
+    for bad in (data[:-1], data + b"\0", data[:3] + bytes([3]) + data[4:]):  # the general path refuses these
+        with pytest.raises(DecodeError):
+            CODEC.decode_command(bad)
+
+
+@pytest.mark.parametrize(
     "msg",
     [FaultReport("f1", 1.0, (0.0, 0.375), 3), Heartbeat("f1", 2.0, 4), Telemetry("f1", 3.0, (("battery_v", 11.1),))],
 )

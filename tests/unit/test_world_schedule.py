@@ -78,3 +78,26 @@ def test_next_on_grid() -> None:
     assert next_on_grid(-0.05, 0.1) == pytest.approx(0.0)
     assert next_on_grid(-2.346, 1.0) == pytest.approx(-2.0)
     assert _on_grid(next_on_grid(24.815, 0.1), 0.1)
+
+
+def test_a_restored_link_and_an_injected_fault_are_served_at_once() -> None:
+    """The on-board schedule is looked at again as soon as a link comes back (what fell due meanwhile
+    is sent then) and as soon as a fault is injected (reported after its detection delay)."""
+    port = _Recorder()
+    clock = SimClock(0.001)
+    spec = SimVehicleSpec("v", "ugv", 1, (0.0, 0.0, 0.0, 0.0), ugv=UnicycleParams())
+    world = SimWorld(
+        [spec], {"v": port}, clock, MocapSimSpec(200.0, 0.0, 0.0, 0.0, 0.0), link_outages=(("v", 1.2, 1.75),)
+    )
+    while clock.now() < 2.0 - 1e-9:
+        world.advance(5)
+    world.inject_fault("v", (0.0, 0.5))
+    while clock.now() < 3.0 - 1e-9:
+        world.advance(5)
+    reports = [m for m in port.sent if isinstance(m, FaultReport)]
+    times = [m.t_s for m in reports]
+    assert not [t for t in times if 1.2 - 1e-9 <= t < 1.75 - 1e-9]  # nothing while the radio is cut
+    assert min(t for t in times if t > 1.2) == pytest.approx(1.75, abs=1e-9)  # the overdue report, at once
+    assert [m.t_s for m in port.sent if isinstance(m, Heartbeat)] == pytest.approx([0.0, 1.0, 2.0], abs=1e-9)
+    first = next(m for m in reports if max(m.gamma) > 0.25)
+    assert first.t_s == pytest.approx(2.5, abs=1e-9)  # injected at t = 2.0, the detection delay is 0.5 s
