@@ -173,11 +173,10 @@ def mocap_sample(  # pragma: no cover - compiled
     pos_sigma: float,
     noise_rot: FloatArray,
     rot_sigma: float,
-    pos_out: FloatArray,
-    quat_out: FloatArray,
+    out: FloatArray,
 ) -> None:
-    """Every vehicle's pose as the simulated mocap sees it: true pose plus noise, into ``pos_out``
-    (n, 3) [m] and ``quat_out`` (n, 4) (x, y, z, w), rows in spec order.
+    """Every vehicle's pose as the simulated mocap sees it: true pose plus noise, into ``out`` (n, 7):
+    position [m] in columns 0–2, quaternion (x, y, z, w) in 3–6, rows in spec order.
 
     ``quad_state`` (n_uav, 16) and ``ground_pose`` (n_ugv, 3: x, y, heading) are the backends' states,
     ``uav_rows``/``ugv_rows`` the spec row of each backend row. ``noise_pos`` (n, 3) are standard normal
@@ -188,38 +187,38 @@ def mocap_sample(  # pragma: no cover - compiled
     """
     for k in range(uav_rows.shape[0]):
         r = uav_rows[k]
-        pos_out[r, 0], pos_out[r, 1], pos_out[r, 2] = quad_state[k, 0], quad_state[k, 1], quad_state[k, 2]
+        out[r, 0], out[r, 1], out[r, 2] = quad_state[k, 0], quad_state[k, 1], quad_state[k, 2]
         hr, hp, hy = 0.5 * quad_state[k, 6], 0.5 * quad_state[k, 7], 0.5 * quad_state[k, 8]
         cr, cp, cy = math.cos(hr), math.cos(hp), math.cos(hy)
         sr, sp, sy = math.sin(hr), math.sin(hp), math.sin(hy)
-        quat_out[r, 0] = sr * cp * cy - cr * sp * sy
-        quat_out[r, 1] = cr * sp * cy + sr * cp * sy
-        quat_out[r, 2] = cr * cp * sy - sr * sp * cy
-        quat_out[r, 3] = cr * cp * cy + sr * sp * sy
+        out[r, 3] = sr * cp * cy - cr * sp * sy
+        out[r, 4] = cr * sp * cy + sr * cp * sy
+        out[r, 5] = cr * cp * sy - sr * sp * cy
+        out[r, 6] = cr * cp * cy + sr * sp * sy
     for k in range(ugv_rows.shape[0]):
         r = ugv_rows[k]
-        pos_out[r, 0], pos_out[r, 1], pos_out[r, 2] = ground_pose[k, 0], ground_pose[k, 1], 0.0
-        quat_out[r, 0], quat_out[r, 1] = 0.0, 0.0
-        quat_out[r, 2], quat_out[r, 3] = math.sin(0.5 * ground_pose[k, 2]), math.cos(0.5 * ground_pose[k, 2])
+        out[r, 0], out[r, 1], out[r, 2] = ground_pose[k, 0], ground_pose[k, 1], 0.0
+        out[r, 3], out[r, 4] = 0.0, 0.0
+        out[r, 5], out[r, 6] = math.sin(0.5 * ground_pose[k, 2]), math.cos(0.5 * ground_pose[k, 2])
     if noise_pos.shape[0]:
-        for r in range(pos_out.shape[0]):
-            pos_out[r, 0] += pos_sigma * noise_pos[r, 0]
-            pos_out[r, 1] += pos_sigma * noise_pos[r, 1]
-            pos_out[r, 2] += pos_sigma * noise_pos[r, 2]
+        for r in range(out.shape[0]):
+            out[r, 0] += pos_sigma * noise_pos[r, 0]
+            out[r, 1] += pos_sigma * noise_pos[r, 1]
+            out[r, 2] += pos_sigma * noise_pos[r, 2]
     if noise_rot.shape[0]:
-        for r in range(quat_out.shape[0]):
+        for r in range(out.shape[0]):
             rx, ry, rz = rot_sigma * noise_rot[r, 0], rot_sigma * noise_rot[r, 1], rot_sigma * noise_rot[r, 2]
             ang = math.sqrt(rx * rx + ry * ry + rz * rz)
             half = 0.5 * ang
             s = math.sin(half) / ang if ang > 1e-12 else 0.5
             x2, y2, z2, w2 = rx * s, ry * s, rz * s, math.cos(half)
-            x1, y1, z1, w1 = quat_out[r, 0], quat_out[r, 1], quat_out[r, 2], quat_out[r, 3]
+            x1, y1, z1, w1 = out[r, 3], out[r, 4], out[r, 5], out[r, 6]
             x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
             y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
             z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
             w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
             norm = math.sqrt(x * x + y * y + z * z + w * w)
-            quat_out[r, 0], quat_out[r, 1], quat_out[r, 2], quat_out[r, 3] = x / norm, y / norm, z / norm, w / norm
+            out[r, 3], out[r, 4], out[r, 5], out[r, 6] = x / norm, y / norm, z / norm, w / norm
 
 
 def warm_up() -> None:
@@ -231,4 +230,4 @@ def warm_up() -> None:
                   np.zeros(1), np.zeros(1))  # fmt: skip
     rows = np.zeros(1, dtype=np.intp)
     mocap_sample(np.zeros((1, 16)), rows, np.zeros((1, 3)), rows, np.zeros((1, 3)), 1.0, np.zeros((0, 3)), 1.0,
-                 np.zeros((1, 3)), np.zeros((1, 4)))  # fmt: skip
+                 np.zeros((1, 7)))  # fmt: skip

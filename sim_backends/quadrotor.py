@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -233,7 +233,7 @@ class QuadrotorBackend:
         )
         self._u: FloatArray = self._x[:, _MOT].copy()
         # _u's buffer, flat (row i at 4 i): a command is written through it, ≈ 3× cheaper than a numpy row
-        self._u_flat = self._u.data.cast("B").cast("d")
+        self._u_flat = cast("memoryview[float]", self._u.reshape(-1).data)
 
         p = params
         k = p.k_thrust_n

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import ClassVar
+from typing import ClassVar, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -103,8 +103,8 @@ class UnicycleBackend:
         self._use_scalar = n <= self.scalar_max_n  # the code path, chosen once
         # the buffers of wheel_cmd (flat: robot i at 2 i) and wheel_speed_max_radps, for set_wheels: plain
         # indexing, ≈ 3× cheaper than numpy's (the arrays are never replaced, only written in place)
-        self._cmd_flat = self.wheel_cmd.data.cast("B").cast("d")
-        self._wmax = self.wheel_speed_max_radps.data.cast("B").cast("d")
+        self._cmd_flat = cast("memoryview[float]", self.wheel_cmd.reshape(-1).data)
+        self._wmax = cast("memoryview[float]", self.wheel_speed_max_radps.data)
         # per robot (r/2 [m], r/(2h) [1]) for the compiled path
         self._geom: FloatArray = np.array(
             [(0.5 * p.wheel_radius_m, p.wheel_radius_m / (2.0 * p.half_track_m)) for p in plist], dtype=np.float64

@@ -155,10 +155,9 @@ _NO_ROWS_16 = np.zeros((0, 16))
 _MOCAP_SCALAR_MAX_N = 1_000_000
 
 
-FrameBuilder = Callable[
-    [float, int, float, list[int], list[list[float]], list[list[float]], list[bool], list[str]], MocapFrame
-]
-"""``(t_s, frame_number, latency_s, body ids, positions, quaternions, tracking flags, names) -> frame``"""
+FrameBuilder = Callable[[float, int, float, list[int], list[list[float]], list[bool], list[str]], MocapFrame]
+"""``(t_s, frame_number, latency_s, body ids, poses, tracking flags, names) -> frame``; a pose row is the
+position then the quaternion (x, y, z, w)."""
 
 
 def _frame_builder() -> FrameBuilder:
@@ -175,12 +174,12 @@ def _frame_builder() -> FrameBuilder:
     if pose_slots is None or frame_slots is None:
 
         def build_by_classes(
-            t_s: float, number: int, latency_s: float, ids: list[int], pos: list[list[float]],
-            quat: list[list[float]], valid: list[bool], names: list[str],
+            t_s: float, number: int, latency_s: float, ids: list[int], poses: list[list[float]], valid: list[bool],
+            names: list[str],
         ) -> MocapFrame:  # fmt: skip
             bodies = tuple(
-                RigidBodyPose(b, (p[0], p[1], p[2]), (q[0], q[1], q[2], q[3]), ok, 0.0, name)
-                for b, p, q, ok, name in zip(ids, pos, quat, valid, names, strict=True)
+                RigidBodyPose(b, (p[0], p[1], p[2]), (p[3], p[4], p[5], p[6]), ok, 0.0, name)
+                for b, p, ok, name in zip(ids, poses, valid, names, strict=True)
             )
             return MocapFrame(t_s, number, bodies, latency_s)
 
@@ -190,15 +189,15 @@ def _frame_builder() -> FrameBuilder:
     new = object.__new__
 
     def build(
-        t_s: float, number: int, latency_s: float, ids: list[int], pos: list[list[float]],
-        quat: list[list[float]], valid: list[bool], names: list[str],
+        t_s: float, number: int, latency_s: float, ids: list[int], poses: list[list[float]], valid: list[bool],
+        names: list[str],
     ) -> MocapFrame:  # fmt: skip
         bodies = []
-        for b, p, q, ok, name in zip(ids, pos, quat, valid, names, strict=True):
+        for b, p, ok, name in zip(ids, poses, valid, names, strict=True):
             pose = new(RigidBodyPose)
             s_id(pose, b)
             s_pos(pose, (p[0], p[1], p[2]))
-            s_quat(pose, (q[0], q[1], q[2], q[3]))
+            s_quat(pose, (p[3], p[4], p[5], p[6]))
             s_valid(pose, ok)
             s_err(pose, 0.0)
             s_name(pose, name)
@@ -539,7 +538,8 @@ class SimWorld:
 
         The random draws are, in order and shape, position noise ``(n, 3)``, rotation noise ``(n, 3)``
         and dropout uniforms ``(n,)`` (each only when enabled), so a seed gives the same stream as
-        ever. Small teams perturb and build the frame with plain floats, large ones with numpy.
+        ever. Small teams perturb with the compiled sampler (both noises drawn as standard normals in one
+        call, the same stream: see :attr:`_mocap_buffers`), large ones with numpy.
         """
         t = self.clock.now()
         n = len(self.specs)
@@ -547,7 +547,7 @@ class SimWorld:
         rng = self.rng
         if n <= _MOCAP_SCALAR_MAX_N:
             uav_rows, ugv_rows = self._spec_row_arrays
-            draws, z_pos, pos_sigma, z_rot, rot_sigma, pa, qa = self._mocap_buffers
+            draws, z_pos, pos_sigma, z_rot, rot_sigma, out = self._mocap_buffers
             if draws is not None:
                 rng.standard_normal(out=draws)
             mocap_sample(
@@ -559,17 +559,16 @@ class SimWorld:
                 pos_sigma,
                 z_rot,
                 rot_sigma,
-                pa,
-                qa,
+                out,
             )
-            pos, quat = pa.tolist(), qa.tolist()
+            poses = out.tolist()
         else:
             pa, qa = self.true_poses()
             if m.noise_pos_m > 0:
                 pa = pa + rng.normal(0.0, m.noise_pos_m, size=(n, 3))
             if m.noise_rot_rad > 0:
                 qa = _perturb(qa, rng.normal(0.0, m.noise_rot_rad, size=(n, 3)))
-            pos, quat = pa.tolist(), qa.tolist()
+            poses = np.concatenate((pa, qa), axis=1).tolist()
         valid = [True] * n
         if m.dropout_prob > 0:
             valid = (rng.random(n) >= m.dropout_prob).tolist()
@@ -583,25 +582,22 @@ class SimWorld:
         self.frames_sampled += 1
         # The frame is captured at t and reaches the ground station latency_s later.
         self._pending.append(
-            _make_frame(t + m.latency_s, self._frame_no, m.latency_s, body_ids, pos, quat, valid, self._names)
+            _make_frame(t + m.latency_s, self._frame_no, m.latency_s, body_ids, poses, valid, self._names)
         )
 
     @cached_property
-    def _mocap_buffers(
-        self,
-    ) -> tuple[np.ndarray | None, np.ndarray, float, np.ndarray, float, np.ndarray, np.ndarray]:
+    def _mocap_buffers(self) -> tuple[np.ndarray | None, np.ndarray, float, np.ndarray, float, np.ndarray]:
         """The compiled sampler's arguments, reused by every frame: ``(draws, position noise, its σ,
-        rotation noise, its σ, positions out, quaternions out)``. ``draws`` (None without noise) takes a
-        frame's standard normal draws in one call: the position noise rows, then the rotation noise rows
-        (each only when enabled: the order and shape of the draws as ever), of which the noise arrays
-        are views (zero-row arrays when off). The outputs are read out with ``tolist``, so their reuse
-        is safe."""
+        rotation noise, its σ, poses out)``. ``draws`` (None without noise) takes a frame's standard normal
+        draws in one call: the position noise rows, then the rotation noise rows (each only when enabled:
+        the order and shape of the draws as ever), of which the noise arrays are views (zero-row arrays
+        when off). The poses (n, 7) are read out with ``tolist``, so their reuse is safe."""
         n, m = len(self.specs), self.mocap
         on_pos, on_rot = m.noise_pos_m > 0, m.noise_rot_rad > 0
         draws = np.empty((on_pos + on_rot, n, 3)) if on_pos or on_rot else None
         z_pos = draws[0] if draws is not None and on_pos else _NO_ROWS_3
         z_rot = draws[-1] if draws is not None and on_rot else _NO_ROWS_3
-        return draws, z_pos, float(m.noise_pos_m), z_rot, float(m.noise_rot_rad), np.empty((n, 3)), np.empty((n, 4))
+        return draws, z_pos, float(m.noise_pos_m), z_rot, float(m.noise_rot_rad), np.empty((n, 7))
 
     @cached_property
     def _names(self) -> list[str]:

@@ -43,8 +43,8 @@ def test_compiled_and_numpy_samplers_give_the_same_frames(n_followers: int, monk
 
 
 def test_frames_built_by_slots_equal_the_classes_own() -> None:
-    pos, quat = [[0.5, -1.0, 2.0], [0.0, 0.25, 0.0]], [[0.0, 0.0, 0.6, 0.8], [1.0, 0.0, 0.0, 0.0]]
-    frame = world_mod._make_frame(1.25, 7, 0.004, [3, 9], pos, quat, [True, False], ["a", "b"])
+    poses = [[0.5, -1.0, 2.0, 0.0, 0.0, 0.6, 0.8], [0.0, 0.25, 0.0, 1.0, 0.0, 0.0, 0.0]]
+    frame = world_mod._make_frame(1.25, 7, 0.004, [3, 9], poses, [True, False], ["a", "b"])
     expected = MocapFrame(
         1.25,
         7,
