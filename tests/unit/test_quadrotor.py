@@ -348,3 +348,16 @@ def test_step_n_equals_repeated_step() -> None:
         a.step_n(0.0, 3)
     with pytest.raises(ValueError):
         a.step_n(DT, -1)
+
+
+def test_set_pwm_writes_one_row_and_counts_negative_indices_from_the_end() -> None:
+    p = QuadrotorParams()
+    quad = QuadrotorBackend(p, np.zeros((3, 3)), np.zeros(3))
+    quad.set_pwm(-1, (p.pwm_max * 2, p.pwm_min - 1.0, math.nan, 0.5 * (p.pwm_min + p.pwm_max)))
+    np.testing.assert_array_equal(quad.pwm_cmd[:2], np.full((2, 4), p.pwm_min))
+    np.testing.assert_array_equal(quad.pwm_cmd[2], [p.pwm_max, p.pwm_min, p.pwm_min, 0.5 * (p.pwm_min + p.pwm_max)])
+    with pytest.raises(IndexError):
+        quad.set_pwm(3, (p.pwm_min,) * 4)
+    empty = QuadrotorBackend(p, np.zeros((0, 3)), np.zeros(0))  # an empty team is still a team
+    empty.step_n(0.001, 5)
+    assert empty.state.shape == (0, 16)

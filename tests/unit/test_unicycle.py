@@ -183,3 +183,15 @@ def test_scalar_and_vectorised_paths_agree() -> None:
     a, b = sims
     np.testing.assert_allclose(a.pose, b.pose, atol=1e-12)
     assert np.all(a.pose[:, 2] >= -math.pi) and np.all(a.pose[:, 2] < math.pi)
+
+
+def test_set_wheels_writes_one_row_and_counts_negative_indices_from_the_end() -> None:
+    sim = UnicycleBackend(UnicycleParams(wheel_speed_max_radps=10.0), np.zeros((3, 3)))
+    sim.set_wheels(-1, 20.0, -3.0)
+    sim.set_wheels(0, math.nan, math.inf)
+    np.testing.assert_array_equal(sim.wheel_cmd, [[0.0, 0.0], [0.0, 0.0], [10.0, -3.0]])
+    with pytest.raises(IndexError):
+        sim.set_wheels(3, 1.0, 1.0)
+    empty = UnicycleBackend([], np.zeros((0, 3)))  # an empty team is still a team
+    empty.step_n(0.001, 5)
+    assert empty.pose.shape == (0, 3)
