@@ -123,6 +123,17 @@ class ImpedanceState:
         object.__setattr__(self, "offset_rate_mps", r)
 
     @classmethod
+    def _taking(cls, offset_m: FloatArray, offset_rate_mps: FloatArray) -> ImpedanceState:
+        """The state of two new (n, 2) float64 arrays that nobody else holds (a step's outputs): made
+        read-only in place instead of checked and copied (the constructor's checks cost microseconds)."""
+        offset_m.setflags(write=False)
+        offset_rate_mps.setflags(write=False)
+        out = object.__new__(cls)
+        object.__setattr__(out, "offset_m", offset_m)
+        object.__setattr__(out, "offset_rate_mps", offset_rate_mps)
+        return out
+
+    @classmethod
     def zeros(cls, n: int) -> ImpedanceState:
         return cls(np.zeros((n, 2)), np.zeros((n, 2)))
 
@@ -173,18 +184,21 @@ def impedance_step(
     is held constant over the step. ``|δ|`` is limited to ``max_offset_m`` (the outward rate is
     then removed).
     """
-    p = _xy(positions_xy_m, state.n, "positions_xy_m")
+    n = state.n
+    p = np.ascontiguousarray(_xy(positions_xy_m, n, "positions_xy_m"))
     if not (math.isfinite(dt_s) and dt_s >= 0):
         raise ValueError(f"dt_s must be finite and >= 0, got {dt_s!r}")
-    act = _mask(active, state.n) & np.all(np.isfinite(p), axis=1)
-    f = repulsive_forces(p, settings)
     # dt to 0.1 ms for the cached discretisation: a real-time run's steps (its real elapsed times)
     # all differ, and each new value cost a matrix exponential in the tick (≈ 0.1 ms). The virtual
     # offset then integrates a step up to 50 µs off (none at 50 Hz, whose 20 ms is a whole multiple).
     ad, bd = _zoh(settings.mass_kg, settings.damping_nspm, settings.stiffness_npm, round(float(dt_s), 4))
-    d1, r1 = np.empty((state.n, 2)), np.empty((state.n, 2))
-    kernels.impedance_offsets(state.offset_m, state.offset_rate_mps, f, act, ad, bd, settings.max_offset_m, d1, r1)
-    return ImpedanceState(d1, r1)
+    d1, r1 = np.empty((n, 2)), np.empty((n, 2))
+    s = settings
+    kernels.impedance_tick(
+        p, state.offset_m, state.offset_rate_mps, _mask(active, n), ad, bd,
+        float(s.radius_m), float(s.gain_n), float(s.max_force_n), float(s.max_offset_m), d1, r1,
+    )  # fmt: skip
+    return ImpedanceState._taking(d1, r1)
 
 
 # --------------------------------------------------------------------------- CBF safety filter
@@ -282,6 +296,25 @@ class CbfFilter:
         pi, pj = np.triu_indices(n, k=1)
         self._pi, self._pj = pi.astype(np.intp), pj.astype(np.intp)
         n_pairs = pi.shape[0]
+        s = self.settings
+        # the barrier's constants, as kernels.cbf_rows takes them (after the pairs)
+        self._row_params = (
+            float(s.braking_accel_mps2),
+            float(s.activation_distance_m),
+            float(s.safety_distance_m + s.margin_m),
+            float(s.inside_slope_per_s),
+            float(s.kappa_per_s),
+        )
+        # one filter call's working arrays: active robots, pair rows (ci, cj, b, h), nominal inputs (u0, passthrough)
+        self._scratch = (
+            np.empty(n, dtype=np.bool_),
+            np.empty((n_pairs, 2)),
+            np.empty((n_pairs, 2)),
+            np.empty(n_pairs),
+            np.empty(n_pairs),
+            np.empty((n, 2)),
+            np.empty((n, 2)),
+        )
         # Pattern: pair row k has entries at columns 2i, 2i+1, 2j, 2j+1; then a 2n identity.
         rows = np.concatenate([np.repeat(np.arange(n_pairs), 4), n_pairs + np.arange(2 * n)])
         cols = np.concatenate(
@@ -296,7 +329,6 @@ class CbfFilter:
         inf = np.full(n_pairs, np.inf)
         box = np.full(2 * n, self.settings.accel_max_mps2)
         self._solver = osqp.OSQP()
-        s = self.settings
         self._solver.setup(
             p,
             np.zeros(2 * n),
@@ -316,15 +348,13 @@ class CbfFilter:
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Pair rows ``-nᵀu_i + nᵀu_j ≤ b``: coefficients for u_i (P, 2), for u_j (P, 2), b (P,)
         in m/s², and the barrier values h (P,) in m/s (``inf`` for unconstrained pairs)."""
-        s = self.settings
         n_pairs = self._pi.shape[0]
         ci, cj = np.empty((n_pairs, 2)), np.empty((n_pairs, 2))
         b, h = np.empty(n_pairs), np.empty(n_pairs)
         c = np.ascontiguousarray
         kernels.cbf_rows(
             c(positions_xy_m, dtype=np.float64), c(velocities_xy_mps, dtype=np.float64), c(active, dtype=np.bool_),
-            self._pi, self._pj, float(s.braking_accel_mps2), float(s.activation_distance_m),
-            float(s.safety_distance_m + s.margin_m), float(s.inside_slope_per_s), float(s.kappa_per_s), ci, cj, b, h,
+            self._pi, self._pj, *self._row_params, ci, cj, b, h,
         )  # fmt: skip
         return ci, cj, b, h
 
@@ -354,22 +384,21 @@ class CbfFilter:
         """
         n = self.n_robots
         s = self.settings
-        p = _xy(positions_xy_m, n, "positions_xy_m")
-        v = _xy(velocities_xy_mps, n, "velocities_xy_mps")
-        u_nom = _xy(u_nominal_mps2, n, "u_nominal_mps2")
-        finite_state = np.isfinite(p).all(axis=1) & np.isfinite(v).all(axis=1)
-        act = _mask(active, n) & finite_state
-        ci, cj, b, _ = self.constraints(p, v, act)
-        u0, passthrough = np.empty((n, 2)), np.empty((n, 2))
-        meets = kernels.cbf_nominal(
-            np.ascontiguousarray(u_nom), act, self._pi, self._pj, float(s.accel_max_mps2), ci, cj, b, u0, passthrough
-        )
-        if meets:
+        c = np.ascontiguousarray
+        p = c(_xy(positions_xy_m, n, "positions_xy_m"))
+        v = c(_xy(velocities_xy_mps, n, "velocities_xy_mps"))
+        u_nom = c(_xy(u_nominal_mps2, n, "u_nominal_mps2"))
+        act, ci, cj, b, h, u0, passthrough = self._scratch  # all overwritten below
+        exact: FloatArray = np.empty((n, 2))
+        if kernels.cbf_exact(
+            p, v, u_nom, _mask(active, n), self._pi, self._pj, *self._row_params, float(s.accel_max_mps2),
+            act, ci, cj, b, h, u0, passthrough, exact,
+        ):  # fmt: skip
             # The box projection of the nominal input meets every pair row: it minimises ½‖u − u_nom‖²
             # over the box, so over the smaller feasible set too — the QP's exact optimum, no OSQP call.
             self.last_status = "solved"
             self.exact_count += 1
-            return np.where(act[:, None], u0, passthrough)
+            return exact
         if s.solver == "active_set":
             x_as = np.empty((n, 2))
             status, iters = kernels.cbf_qp(

@@ -2,11 +2,12 @@
 
 :func:`cbf_rows` is the only implementation of the CBF pair rows (:meth:`CbfFilter.constraints`);
 :func:`cbf_nominal` prepares the nominal input and tells whether it already meets every row (then it
-is the QP's optimum and no solver runs); :func:`cbf_qp` solves the filter's QP exactly otherwise.
+is the QP's optimum and no solver runs); :func:`cbf_qp` solves the filter's QP exactly otherwise;
+:func:`cbf_exact` does the rows and the nominal check of one :meth:`CbfFilter.filter` call.
 :func:`repulsion` and :func:`impedance_offsets` are the paper's impedance scheme (repulsive forces, the
-exact ZOH step of the offsets); they replaced numpy code that did the same operations in the same
-order (bit-identical on 3000 random cases of 1–7 robots, and paper Case 1's log byte-identical).
-One call each per control tick, whatever the team size.
+exact ZOH step of the offsets; :func:`impedance_tick` does both for one control tick); they replaced
+numpy code that did the same operations in the same order (bit-identical on 3000 random cases of
+1–7 robots, and paper Case 1's log byte-identical). One call per control tick, whatever the team size.
 """
 
 from __future__ import annotations
@@ -112,6 +113,45 @@ def cbf_nominal(  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def cbf_exact(  # pragma: no cover - compiled
+    p: FloatArray,
+    v: FloatArray,
+    u_nom: FloatArray,
+    active: BoolArray,
+    pi: IntArray,
+    pj: IntArray,
+    braking: float,
+    activation: float,
+    d_safe: float,
+    k_in: float,
+    kappa: float,
+    accel_max: float,
+    act: BoolArray,
+    ci: FloatArray,
+    cj: FloatArray,
+    b: FloatArray,
+    h: FloatArray,
+    u0: FloatArray,
+    passthrough: FloatArray,
+    out: FloatArray,
+) -> bool:
+    """A filter call up to its QP: ``act`` (n,) the robots that are ``active`` and have a finite position
+    and velocity, the pair rows of them (:func:`cbf_rows`), the nominal input (:func:`cbf_nominal`).
+    True when that input meets every row; then ``out`` (n, 2) is the filter's answer (``u0`` for the
+    robots in ``act``, ``passthrough`` for the others)."""
+    n = p.shape[0]
+    for i in range(n):
+        act[i] = active[i] and _finite2(p, i) and _finite2(v, i)
+    cbf_rows(p, v, act, pi, pj, braking, activation, d_safe, k_in, kappa, ci, cj, b, h)
+    if not cbf_nominal(u_nom, act, pi, pj, accel_max, ci, cj, b, u0, passthrough):
+        return False
+    for i in range(n):
+        src = u0 if act[i] else passthrough
+        out[i, 0], out[i, 1] = src[i, 0], src[i, 1]
+    return True
+
+
+@njit(cache=True)
 def deadlock_bookkeeping(  # pragma: no cover - compiled
     vel: FloatArray, u: FloatArray, out: FloatArray, u_nom: FloatArray, active: BoolArray,
     detour: BoolArray, stuck: IntArray, detour_held: IntArray, escape_ticks: IntArray, escape_sign: FloatArray,
@@ -157,13 +197,17 @@ def warm_up() -> None:
     cbf_rows(p, p, act, pi, pj, 1.0, 1.5, 0.5, 2.0, 1.0, ci, cj, b, h)
     cbf_nominal(p, act, pi, pj, 1.0, ci, cj, b, np.empty((2, 2)), np.empty((2, 2)))
     cbf_qp(p, act, pi, pj, ci, cj, b, 1.0, 10, np.empty((2, 2)))
+    u0, passthrough, out = np.empty((2, 2)), np.empty((2, 2)), np.empty((2, 2))
+    cbf_exact(p, p, p, act, pi, pj, 1.0, 1.5, 0.5, 2.0, 1.0, 1.0, act.copy(), ci, cj, b, h, u0, passthrough, out)
     ticks = np.zeros(2, dtype=np.intp)
     deadlock_bookkeeping(p, p, p, p, act, act, ticks, ticks.copy(), ticks.copy(), np.zeros(2), 25.0)
     f = np.empty((2, 2))
     repulsion(p, 1.0, 1.0, 1.0, f)
     frozen = p.copy()
     frozen.setflags(write=False)  # the impedance state's offsets are read-only arrays
-    impedance_offsets(frozen, frozen, f, act, np.eye(2), np.zeros(2), 1.0, np.empty((2, 2)), np.empty((2, 2)))
+    d1, r1 = np.empty((2, 2)), np.empty((2, 2))
+    impedance_offsets(frozen, frozen, f, act, np.eye(2), np.zeros(2), 1.0, d1, r1)
+    impedance_tick(p, frozen, frozen, act, np.eye(2), np.zeros(2), 1.0, 1.0, 1.0, 1.0, d1, r1)
 
 
 @njit(cache=True)
@@ -263,6 +307,33 @@ def repulsion(  # pragma: no cover - compiled
                 fy += m * uy
         out[i, 0] = fx
         out[i, 1] = fy
+
+
+@njit(cache=True)
+def impedance_tick(  # pragma: no cover - compiled
+    p: FloatArray,
+    d0: FloatArray,
+    r0: FloatArray,
+    active: BoolArray,
+    ad: FloatArray,
+    bd: FloatArray,
+    radius: float,
+    gain: float,
+    max_force: float,
+    max_offset: float,
+    d1: FloatArray,
+    r1: FloatArray,
+) -> None:
+    """One control tick of the impedance scheme (:func:`ground_station.ftcc.collision.impedance_step`):
+    the repulsive forces among the robots at ``p`` (n, 2) [m] (:func:`repulsion`), then one step of the
+    offsets (:func:`impedance_offsets`) of the robots that are ``active`` and at a finite position."""
+    n = p.shape[0]
+    f = np.empty((n, 2))
+    repulsion(p, radius, gain, max_force, f)
+    act = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        act[i] = active[i] and _finite2(p, i)
+    impedance_offsets(d0, r0, f, act, ad, bd, max_offset, d1, r1)
 
 
 @njit(cache=True)

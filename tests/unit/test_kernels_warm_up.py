@@ -44,6 +44,8 @@ def test_no_kernel_is_compiled_inside_the_loop(which: str) -> None:
         assert before["ground_station.tracker_kernel.track"] == 1
         assert before["sim_backends.kernels.mocap_sample"] == 1
         assert before["ground_station.ftcc.kernels.impedance_offsets"] == 1
+        assert before["ground_station.ftcc.kernels.impedance_tick"] == 1
+        assert before["ground_station.ftcc.kernels.cbf_exact"] == 1
         runner.run()
         after = {name: len(f.signatures) for name, f in dispatchers().items()}
     assert after == before  # no new specialisation: nothing compiled while the loop ran
