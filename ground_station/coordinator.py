@@ -17,7 +17,7 @@ All state is frozen objects from :mod:`ground_station.ftcc`, replaced each tick.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -57,6 +57,7 @@ class TeamCoordinator:
         f = cfg.ftcc
         self.enabled = f.enabled
         self.followers = list(follower_names)
+        self._follower_set = frozenset(self.followers)
         self.leader = leader_name
         self.settings: supervisor.SupervisorSettings = settings_from_dict(
             supervisor.SupervisorSettings, f.supervisor, "ftcc.supervisor", supervisor.SupervisorSettings()
@@ -79,7 +80,8 @@ class TeamCoordinator:
         if self.settings.obstacle_clearance_m is None:
             self.settings = replace(self.settings, obstacle_clearance_m=self._slot_clearance_m(cbf_settings))
         self.state = supervisor.initial_state(self.settings, self.followers, self.shapes, initial)
-        self._cached_for: object = None
+        self._cached_for: object = None  # the supervisor state of _cached
+        self._cached_key: tuple[object, list[str]] = (None, [])  # its slot map and the followers' statuses
         self._cached: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=bool), np.zeros((0, 2)))
         self.cost: Any = f.assignment_cost
         lead = cfg.vehicle(leader_name)
@@ -139,9 +141,11 @@ class TeamCoordinator:
             self.queue.append(msg)
         return event
 
-    def link_ages(self, now_s: float) -> dict[str, float]:
-        """Seconds since each vehicle was last heard from (the start of the loop counts as heard)."""
-        return {v: now_s - self.last_rx.get(v, self.t_start_s) for v in self.n_actuators}
+    def link_ages(self, now_s: float, among: Collection[str] | None = None) -> dict[str, float]:
+        """Seconds since each vehicle (of ``among``; default: all) was last heard from (the start of
+        the loop counts as heard)."""
+        last, t0 = self.last_rx, self.t_start_s
+        return {v: now_s - last.get(v, t0) for v in self.n_actuators if among is None or v in among}
 
     # ------------------------------------------------------------------ tick
     def control_tick(
@@ -171,16 +175,15 @@ class TeamCoordinator:
                 self.actuator_gamma[rep.vehicle] = rep.gamma
             for why, k in screened.rejected.items():
                 self.counters.rejected[why] = self.counters.rejected.get(why, 0) + k
-            positions = {n: follower_xy[j] for j, n in enumerate(self.followers)}
-            ages = {n: a for n, a in mocap_ages_s.items() if n in self.followers}
+            followers = self._follower_set
             self.state, decisions = supervisor.supervisor_step(
                 self.settings,
                 self.state,
                 now_s,
                 screened.valid,
-                {n: a for n, a in self.link_ages(now_s).items() if n in self.followers},
-                ages,
-                positions,
+                self.link_ages(now_s, followers),
+                {n: a for n, a in mocap_ages_s.items() if n in followers},
+                dict(zip(self.followers, follower_xy, strict=False)),  # (2,) rows of follower_xy
                 leader_pose,
                 self.shapes,
                 self.cost,
@@ -191,7 +194,7 @@ class TeamCoordinator:
         if not self.paused:
             self.rp_state = replanner.step(self.rp_state, self.state.worst_gamma, dt_s, self.rp_settings)
         if self.followers and self.cfg.ftcc.collision.impedance:  # off: the offsets stay zero, nothing to step
-            imp_active = self.active_mask()
+            imp_active = self._of_state()[0]  # read only
             self.imp_state = collision.impedance_step(self.imp_state, follower_xy, imp_active, dt_s, self.imp_settings)
         return decisions
 
@@ -221,16 +224,21 @@ class TeamCoordinator:
         return "nominal"
 
     def _of_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """(active mask, slots array) of the current supervisor state, computed once per state."""
-        if self._cached_for is not self.state:
-            active = np.array([self.status(n) not in ("removed", "hold") for n in self.followers], dtype=bool)
-            slots = np.zeros((len(self.followers), 2))
-            for j, n in enumerate(self.followers):
-                s = self.state.slot_map.get(n)
-                if s is not None:
-                    slots[j] = (s.distance_m, math.radians(s.angle_deg))
-            self._cached = (active, slots)
-            self._cached_for = self.state
+        """(active mask, slots array) of the current supervisor state; computed again only when the
+        slot map or a follower's status changed (a new state object is mostly a report's sample)."""
+        state = self.state
+        if self._cached_for is not state:
+            statuses = [self.status(n) for n in self.followers]
+            if self._cached_key[0] is not state.slot_map or self._cached_key[1] != statuses:
+                active = np.array([s not in ("removed", "hold") for s in statuses], dtype=bool)
+                slots = np.zeros((len(self.followers), 2))
+                for j, n in enumerate(self.followers):
+                    s = state.slot_map.get(n)
+                    if s is not None:
+                        slots[j] = (s.distance_m, math.radians(s.angle_deg))
+                self._cached = (active, slots)
+                self._cached_key = (state.slot_map, statuses)
+            self._cached_for = state
         return self._cached
 
     def active_mask(self) -> np.ndarray:
@@ -266,15 +274,10 @@ class TeamCoordinator:
             r = traj.at(s)
             return r.pos_m, r.vel_mps, r.acc_mps2
 
-        pos, vel, acc = replanner.reference(self.rp_state, ref_fn, self.rp_settings)
+        pos, vel, acc = replanner.reference_values(self.rp_state, ref_fn, self.rp_settings)
         if self.paused:
-            vel, acc = np.zeros(3), np.zeros(3)
-        return ReferenceSample(
-            (float(pos[0]), float(pos[1]), float(pos[2])),
-            (float(vel[0]), float(vel[1]), float(vel[2])),
-            (float(acc[0]), float(acc[1]), float(acc[2])),
-            traj.yaw_rad,
-        )
+            vel = acc = (0.0, 0.0, 0.0)
+        return ReferenceSample(pos, vel, acc, traj.yaw_rad)
 
     def wheel_effectiveness(self) -> np.ndarray:
         """(n, 2) [right, left] effectiveness 1 − γ of each follower's wheels, for the wheel allocation.
@@ -289,14 +292,14 @@ class TeamCoordinator:
         out = np.ones((len(self.followers), 2))
         if not self.enabled:
             return out
-        s = self.settings
+        healthy, floor = self.settings.nominal_gamma_max, 1.0 - self.settings.gamma_hat
         for j, name in enumerate(self.followers):
             g = self.actuator_gamma.get(name)
-            if g is None or len(g) != 2 or self.status(name) == "removed":
+            if g is None or len(g) != 2 or not (g[0] > healthy or g[1] > healthy) or self.status(name) == "removed":
                 continue
             for w in range(2):
-                if g[w] > s.nominal_gamma_max:
-                    out[j, w] = max(1.0 - g[w], 1.0 - s.gamma_hat)
+                if g[w] > healthy:
+                    out[j, w] = max(1.0 - g[w], floor)
         return out
 
     def follower_offsets(self) -> tuple[np.ndarray, np.ndarray]:
@@ -331,17 +334,19 @@ class TeamCoordinator:
         """
         if self.cbf is None:
             return u
-        active = self.active_mask()
+        active = self._of_state()[0]  # read only
         limit = float(self.DEADLOCK_S * self.cfg.controller.rate_hz)
-        u_nom = u.copy()
+        u = np.ascontiguousarray(u)
+        u_nom = u  # the escapes' inputs go into a copy
         if self._escape_work:  # a robot is due to escape, or escaping (as the last bookkeeping found)
+            u_nom = u.copy()
             start = (self._stuck_ticks >= limit) & (self._escape_ticks == 0)
             self._escapes(pos, vel, u, u_nom, active, start)
         out = self.cbf.filter(pos, vel, u_nom, active)
         # a robot held still against its input counts towards an escape; a detour held still again (by a
         # moving robot, or in a corner) ends, and the next one around the same obstacle takes the other side
         self._escape_work = kernels.deadlock_bookkeeping(
-            np.ascontiguousarray(vel), np.ascontiguousarray(u), out, u_nom, active, self._detour,
+            np.ascontiguousarray(vel), u, out, u_nom, active, self._detour,
             self._stuck_ticks, self._detour_held, self._escape_ticks, self._escape_sign, limit,
         )  # fmt: skip
         return out

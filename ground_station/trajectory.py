@@ -17,7 +17,7 @@ from __future__ import annotations
 import bisect
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -30,17 +30,20 @@ Vec = np.ndarray
 class _Line:
     p0: tuple[float, float]
     p1: tuple[float, float]
+    length: float = field(init=False, repr=False, compare=False)
+    tangent: tuple[float, float] = field(init=False, repr=False, compare=False)  # unit; (1, 0) if length 0
 
-    @property
-    def length(self) -> float:
-        return math.hypot(self.p1[0] - self.p0[0], self.p1[1] - self.p0[1])
+    def __post_init__(self) -> None:
+        L = math.hypot(self.p1[0] - self.p0[0], self.p1[1] - self.p0[1])
+        t = (1.0, 0.0) if L <= 0 else ((self.p1[0] - self.p0[0]) / L, (self.p1[1] - self.p0[1]) / L)
+        object.__setattr__(self, "length", L)
+        object.__setattr__(self, "tangent", t)
 
     def at(self, d: float) -> tuple[tuple[float, float], tuple[float, float], float]:
         """Point at arc length d, unit tangent, signed curvature."""
-        L = self.length
-        if L <= 0:
+        if self.length <= 0:
             return self.p0, (1.0, 0.0), 0.0
-        tx, ty = (self.p1[0] - self.p0[0]) / L, (self.p1[1] - self.p0[1]) / L
+        tx, ty = self.tangent
         return (self.p0[0] + tx * d, self.p0[1] + ty * d), (tx, ty), 0.0
 
 

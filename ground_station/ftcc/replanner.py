@@ -97,13 +97,27 @@ def step(
     return ReplannerState(s_path_s=state.s_path_s + ds, gamma=gamma)
 
 
+Vec3 = tuple[float, float, float]
+
+
 def reference(
     state: ReplannerState,
     ref_fn: RefFn,
     settings: ReplannerSettings = DEFAULT_REPLANNER_SETTINGS,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The re-planned reference ``(pos_m (3,), vel_mps (3,), acc_mps2 (3,))`` at ``state``."""
-    pos, vel, acc = ([float(x) for x in a] for a in ref_fn(state.s_path_s))  # 3-vectors: plain floats
+    pos, vel, acc = reference_values(state, ref_fn, settings)
+    return np.array(pos), np.array(vel), np.array(acc)
+
+
+def reference_values(
+    state: ReplannerState,
+    ref_fn: RefFn,
+    settings: ReplannerSettings = DEFAULT_REPLANNER_SETTINGS,
+) -> tuple[Vec3, Vec3, Vec3]:
+    """:func:`reference` as three tuples of floats (m, m/s, m/s²), for a caller that wants plain
+    floats: 3-vectors, whose numpy arrays cost more than the arithmetic."""
+    pos, vel, acc = ([float(x) for x in a] for a in ref_fn(state.s_path_s))
     if not len(pos) == len(vel) == len(acc) == 3:
         raise ValueError(f"ref_fn must give three 3-vectors, got lengths {len(pos)}, {len(vel)}, {len(acc)}")
     k = 1.0 - state.gamma
@@ -112,7 +126,7 @@ def reference(
     else:
         kp = kv = ka = (k, k, 1.0)
     return (
-        np.array([pos[0] * kp[0], pos[1] * kp[1], pos[2] * kp[2]]),
-        np.array([vel[0] * kv[0], vel[1] * kv[1], vel[2] * kv[2]]),
-        np.array([acc[0] * ka[0], acc[1] * ka[1], acc[2] * ka[2]]),
+        (pos[0] * kp[0], pos[1] * kp[1], pos[2] * kp[2]),
+        (vel[0] * kv[0], vel[1] * kv[1], vel[2] * kv[2]),
+        (acc[0] * ka[0], acc[1] * ka[1], acc[2] * ka[2]),
     )

@@ -149,6 +149,9 @@ class ScreenResult:
     rejected: Mapping[str, int]
 
 
+_NOTHING_SCREENED = ScreenResult((), MappingProxyType({}))  # most control ticks: no report came in
+
+
 def screen_reports(
     reports: Iterable[object],
     known_vehicles: Mapping[str, int],
@@ -167,6 +170,8 @@ def screen_reports(
             valid.append(r)
         else:
             counts[why] = counts.get(why, 0) + 1
+    if not valid and not counts:
+        return _NOTHING_SCREENED
     return ScreenResult(tuple(valid), MappingProxyType(counts))
 
 
@@ -270,6 +275,19 @@ class VehicleState:
         if self.health == "removed":
             return "removed"
         return "hold" if self.hold else self.health
+
+    def _sampled(self, candidate: Candidate | None, last_report_t_s: float) -> VehicleState:
+        """This state with a new ``candidate`` and ``last_report_t_s`` (a report's sample; the
+        constructor, as ``dataclasses.replace`` costs microseconds)."""
+        return VehicleState(
+            health=self.health,
+            gamma=self.gamma,
+            cause=self.cause,
+            hold=self.hold,
+            candidate=candidate,
+            last_report_t_s=last_report_t_s,
+            changed_t_s=self.changed_t_s,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -387,15 +405,15 @@ def _observe(vs: VehicleState, g: float, t_s: float, s: SupervisorSettings) -> t
     """Feed one report's sample (γ ``g`` at ``t_s``); returns the new vehicle state (its
     ``last_report_t_s`` = ``t_s``) and the confirmed candidate, if any."""
     if not _outside_confirmed(g, vs, s):
-        return replace(vs, candidate=None, last_report_t_s=t_s), None
+        return vs._sampled(None, t_s), None
     c = vs.candidate
     if c is None or not _in_widened(g, c.band, s):
         c = Candidate(band=_raw_band(g, s), since_s=t_s, last_s=t_s, gamma_sum=g, count=1)
     else:
         c = Candidate(band=c.band, since_s=c.since_s, last_s=t_s, gamma_sum=c.gamma_sum + g, count=c.count + 1)
     if c.last_s - c.since_s >= s.confirm_s - 1e-9:
-        return replace(vs, candidate=None, last_report_t_s=t_s), c
-    return replace(vs, candidate=c, last_report_t_s=t_s), None
+        return vs._sampled(None, t_s), c
+    return vs._sampled(c, t_s), None
 
 
 # --------------------------------------------------------------------------- the step
@@ -584,14 +602,30 @@ def _reassign_team(
 def _team_state(
     state: SupervisorState, vehicles: Mapping[str, VehicleState], slot_map: Mapping[str, Slot], aborted: bool
 ) -> SupervisorState:
+    """The team state of ``vehicles``, ``slot_map`` and ``aborted``: ``state`` itself when that is what
+    it holds (every vehicle state the same object; most control ticks), else a new one."""
     degraded = [v.gamma for v in vehicles.values() if v.health == "degraded"]
+    worst_gamma = float(max(degraded)) if degraded else 0.0
+    old = state.vehicles
+    if (
+        slot_map is state.slot_map
+        and aborted == state.aborted
+        and worst_gamma == state.worst_gamma
+        and len(vehicles) == len(old)
+        and all(vehicles.get(k) is v for k, v in old.items())
+    ):
+        return state
     return SupervisorState(
         vehicles=MappingProxyType(dict(vehicles)),
         followers=state.followers,
         slot_map=slot_map,
-        worst_gamma=float(max(degraded)) if degraded else 0.0,
+        worst_gamma=worst_gamma,
         aborted=aborted,
     )
+
+
+def _report_order(r: FaultReport) -> tuple[float, int]:
+    return r.t_s, r.seq
 
 
 def supervisor_step(
@@ -620,8 +654,9 @@ def supervisor_step(
     ``removals``: vehicles the caller's own checks remove this tick, with the cause (``geofence``:
     outside the geofence; ``battery``: below its critical voltage), before anything else is judged.
     Returns the
-    new state and the decisions of this tick (per-vehicle decisions by vehicle name, then
-    ``abort``, then one ``reassign``). Once aborted, a ``reassign`` only drops the removed followers from the slot map.
+    new state (``state`` itself when nothing changed) and the decisions of this tick (per-vehicle
+    decisions by vehicle name, then ``abort``, then one ``reassign``). Once aborted, a ``reassign``
+    only drops the removed followers from the slot map.
     """
     s = settings
     vehicles = dict(state.vehicles)
@@ -660,7 +695,7 @@ def supervisor_step(
             elif mocap_age <= s.mocap_hold_s and vs.hold:
                 vs = replace(vs, hold=False, cause=CAUSE_MOCAP_RESTORED, changed_t_s=now_s)
                 decisions.append(Decision(now_s, name, "resume", None, CAUSE_MOCAP_RESTORED, state.slot_map))
-        for r in sorted(by_vehicle.get(name, ()), key=lambda r: (r.t_s, r.seq)):
+        for r in sorted(by_vehicle.get(name, ()), key=_report_order):
             if r.t_s <= vs.last_report_t_s:
                 continue
             vs, confirmed = _observe(vs, float(max(r.gamma)), float(r.t_s), s)  # sets last_report_t_s
@@ -688,7 +723,7 @@ def supervisor_step(
         decisions.append(
             Decision(now_s, s.leader, "abort", leader_gamma, cause, slot_map, MappingProxyType({s.leader: cause}))
         )
-    lost = sorted(n for n in removed_now if n in state.followers)
+    lost = sorted(n for n in removed_now if n in state.followers) if removed_now else []
     if lost:
         survivors = tuple(f for f in state.followers if vehicles[f].health != "removed")
         if not aborted:
