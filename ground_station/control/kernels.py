@@ -197,21 +197,33 @@ def wheels_one(  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _effectiveness(e: float) -> float:  # pragma: no cover - compiled
+    """A wheel's known effectiveness taken within [1e-3, 1] (as ``np.clip``: NaN stays NaN)."""
+    if e < 1e-3:
+        return 1e-3
+    if e > 1.0:
+        return 1.0
+    return e
+
+
+@njit(cache=True)
 def fl_wheels_step(  # pragma: no cover - compiled
     xi: FloatArray, phi: FloatArray, u: FloatArray, active: np.ndarray, dt: float, xi_min: float,
     vmax: FloatArray, allow_reverse: bool, omega_max: float, r: FloatArray, h: FloatArray, wmax: FloatArray,
     eff: FloatArray, wheels: FloatArray, twist: FloatArray,
 ) -> None:
     """FL then wheels for every robot: ``wheels`` (n, 2) [right, left] and the ``twist`` (n, 2)
-    [v, ω] the wheels achieve (with effectiveness ``eff`` (n, 2)); inactive robots get zeros."""
+    [v, ω] the wheels achieve (with effectiveness ``eff`` (n, 2), each taken within [1e-3, 1]);
+    inactive robots get zeros."""
     for j in range(xi.shape[0]):
         if not active[j]:
             wheels[j, 0] = wheels[j, 1] = twist[j, 0] = twist[j, 1] = 0.0
             continue
+        e_r, e_l = _effectiveness(eff[j, 0]), _effectiveness(eff[j, 1])
         v, om = fl_one(xi[j], phi[j], u[j, 0], u[j, 1], dt, xi_min, vmax[j], allow_reverse, omega_max)
-        wr, wl = wheels_one(v, om, r[j], h[j], wmax[j], eff[j, 0], eff[j, 1])
+        wr, wl = wheels_one(v, om, r[j], h[j], wmax[j], e_r, e_l)
         wheels[j, 0], wheels[j, 1] = wr, wl
-        ar, al = wr * eff[j, 0], wl * eff[j, 1]
+        ar, al = wr * e_r, wl * e_l
         twist[j, 0] = r[j] * (ar + al) * 0.5
         twist[j, 1] = r[j] * (ar - al) / (2.0 * h[j])
 

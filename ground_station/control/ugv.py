@@ -310,6 +310,12 @@ class FormationMpc:
         self._robots: IntArray = np.arange(n_max)  # robots in the current OSQP problem
         self._all_robots: IntArray = np.arange(n_max)
         self._use_active_set = s.solver == "active_set" and not rebuild_each_tick
+        # kernels.formation_tick's arguments that never change: the QP's maps and rows, the limits
+        self._tick_consts = (
+            self._q_from_z, self._q_from_ref, self._hinv, *self._rows,
+            float(s.u_max_mps2), float(s.v_max_mps), float(s.dt_s), _SANE_LIMIT, int(s.active_set_max_iter),
+        )  # fmt: skip
+        self._tick_scratch = (np.empty(n_max, dtype=np.int64), np.empty(n_max, dtype=np.int64))  # status, iterations
         self.setups: int = 0
         if self._use_active_set:  # compile (or load from numba's cache) now, never inside the loop
             self._solve_active_set(np.zeros((1, 4)), np.zeros((1, np_, 4)), np.ones(1, dtype=bool))
@@ -334,20 +340,15 @@ class FormationMpc:
 
     def _solve_active_set(self, z: FloatArray, ref: FloatArray, act: BoolArray) -> FloatArray:
         """:meth:`solve` with the exact active-set method: one compiled call for the whole team."""
-        s = self.settings
         m = z.shape[0]
         zc = np.ascontiguousarray(z)
         ref_flat = np.ascontiguousarray(ref.reshape(m, -1))
-        u_seq = np.empty((self.n_max, s.control_horizon, 2))
+        u_seq = np.empty((self.n_max, self.settings.control_horizon, 2))
         braking = np.empty(m, dtype=bool)
-        status = np.empty(m, dtype=np.int64)
-        iters = np.empty(m, dtype=np.int64)
+        status, iters = self._tick_scratch  # per robot, overwritten (the kernel's first m entries)
         t0 = time.perf_counter()
         total, n_act, n_brake, n_failed, worst = kernels.formation_tick(
-            zc, ref_flat, np.ascontiguousarray(act), self._q_from_z, self._q_from_ref, self._hinv, *self._rows,
-            float(s.u_max_mps2), float(s.v_max_mps), float(s.dt_s), _SANE_LIMIT,
-            int(s.active_set_max_iter),
-            u_seq, braking, status, iters,
+            zc, ref_flat, np.ascontiguousarray(act), *self._tick_consts, u_seq, braking, status, iters,
         )  # fmt: skip
         run_time = time.perf_counter() - t0
         if n_brake:
@@ -664,6 +665,9 @@ def fl_step(
     return v, omega, FlState(v.copy())
 
 
+_DEFAULT_FL = FlSettings()
+
+
 # =========================================================================== wheels
 
 
@@ -679,19 +683,21 @@ def _param_arrays(
     return r, h, wmax
 
 
-_PARAM_CACHE: dict[int, tuple[object, int, tuple[FloatArray, FloatArray, FloatArray]]] = {}
+_TickParams = tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+_PARAM_CACHE: dict[int, tuple[object, int, _TickParams]] = {}
 
 
-def _param_arrays_cached(
-    params: UnicycleParams | Sequence[UnicycleParams], n: int
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """:func:`_param_arrays`, kept for immutable ``params`` (one set or a tuple: the runner's, every tick)."""
+def _param_arrays_cached(params: UnicycleParams | Sequence[UnicycleParams], n: int) -> _TickParams:
+    """:func:`_param_arrays` and the wheels' speed limit r · ω_max (m/s) of each robot; kept for
+    immutable ``params`` (one set or a tuple: the runner's, every tick)."""
     if not isinstance(params, (tuple, UnicycleParams)):
-        return _param_arrays(params, n)
+        r, h, wmax = _param_arrays(params, n)
+        return r, h, wmax, r * wmax
     hit = _PARAM_CACHE.get(id(params))
     if hit is not None and hit[0] is params and hit[1] == n:
         return hit[2]
-    arrays = _param_arrays(params, n)  # not marked read-only: numba would compile another variant
+    r, h, wmax = _param_arrays(params, n)
+    arrays = (r, h, wmax, r * wmax)  # not marked read-only: numba would compile another variant
     if len(_PARAM_CACHE) >= 32:
         _PARAM_CACHE.clear()
     _PARAM_CACHE[id(params)] = (params, n, arrays)  # the entry holds params: its id is not reused
@@ -782,7 +788,7 @@ def ugv_control_step(
     dynamic extension does not wind up while the wheels saturate. A robot whose MPC input was the
     braking fallback (``info.braking``) still goes through FL and wheel scaling.
     """
-    fls = fl if fl is not None else FlSettings()
+    fls = fl if fl is not None else _DEFAULT_FL
     pos = np.asarray(pos_m, dtype=np.float64).reshape(-1, 2)
     vel = np.asarray(vel_mps, dtype=np.float64).reshape(-1, 2)
     phi = np.asarray(heading_rad, dtype=np.float64).reshape(-1)
@@ -790,22 +796,21 @@ def ugv_control_step(
     if vel.shape != (n, 2) or phi.shape != (n,):
         raise ValueError(f"pos (n, 2), vel (n, 2), heading (n,) must agree: {pos.shape}, {vel.shape}, {phi.shape}")
     act = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
-    r, h, wmax = _param_arrays_cached(params, n)
-    vmax = r * wmax if fls.v_max_mps is None else np.full(n, fls.v_max_mps)
+    r, h, wmax, v_wheels = _param_arrays_cached(params, n)
+    vmax = v_wheels if fls.v_max_mps is None else np.full(n, fls.v_max_mps)
 
     z0 = np.concatenate([pos, vel], axis=1)
     u = mpc.solve(z0, z_ref, act)
     if u_filter is not None:
         u = np.asarray(u_filter(u), dtype=np.float64).reshape(n, 2)
-    eff = np.ones((n, 2))
-    if effectiveness is not None:
-        eff = np.clip(np.asarray(effectiveness, dtype=np.float64).reshape(n, 2), 1e-3, 1)
+    eff = np.ones((n, 2)) if effectiveness is None else np.asarray(effectiveness, dtype=np.float64).reshape(n, 2)
     wheels, twist = np.empty((n, 2)), np.empty((n, 2))
     kernels.fl_wheels_step(
         np.ascontiguousarray(fl_state.xi_mps, dtype=np.float64), np.ascontiguousarray(phi),
         np.ascontiguousarray(u), np.ascontiguousarray(act), float(mpc.settings.dt_s), float(fls.xi_min_mps),
         np.ascontiguousarray(vmax, dtype=np.float64), bool(fls.allow_reverse),
-        math.inf if fls.omega_max_radps is None else float(fls.omega_max_radps), r, h, wmax, eff, wheels, twist,
+        math.inf if fls.omega_max_radps is None else float(fls.omega_max_radps), r, h, wmax,
+        np.ascontiguousarray(eff), wheels, twist,  # the kernel takes each effectiveness within [1e-3, 1]
     )  # fmt: skip
     return UgvControlOutput(
         wheels_radps=wheels,
