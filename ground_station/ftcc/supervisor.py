@@ -606,15 +606,14 @@ def _team_state(
     it holds (every vehicle state the same object; most control ticks), else a new one."""
     degraded = [v.gamma for v in vehicles.values() if v.health == "degraded"]
     worst_gamma = float(max(degraded)) if degraded else 0.0
-    old = state.vehicles
-    if (
-        slot_map is state.slot_map
-        and aborted == state.aborted
-        and worst_gamma == state.worst_gamma
-        and len(vehicles) == len(old)
-        and all(vehicles.get(k) is v for k, v in old.items())
-    ):
-        return state
+    if slot_map is state.slot_map and aborted == state.aborted and worst_gamma == state.worst_gamma:
+        old = state.vehicles
+        if len(vehicles) == len(old):
+            for k, v in old.items():
+                if vehicles.get(k) is not v:
+                    break
+            else:
+                return state
     return SupervisorState(
         vehicles=MappingProxyType(dict(vehicles)),
         followers=state.followers,
@@ -663,9 +662,11 @@ def supervisor_step(
     decisions: list[Decision] = []
     removed_now: dict[str, tuple[str, float | None]] = {}
 
-    by_vehicle: dict[str, list[FaultReport]] = {}
+    by_vehicle: dict[str, list[FaultReport]] = {}  # each vehicle's reports in time order
     for r in valid_reports:
         by_vehicle.setdefault(r.vehicle, []).append(r)
+    for reports in by_vehicle.values():
+        reports.sort(key=_report_order)
 
     def remove(name: str, cause: str, gamma: float | None) -> None:
         vehicles[name] = replace(
@@ -695,7 +696,7 @@ def supervisor_step(
             elif mocap_age <= s.mocap_hold_s and vs.hold:
                 vs = replace(vs, hold=False, cause=CAUSE_MOCAP_RESTORED, changed_t_s=now_s)
                 decisions.append(Decision(now_s, name, "resume", None, CAUSE_MOCAP_RESTORED, state.slot_map))
-        for r in sorted(by_vehicle.get(name, ()), key=_report_order):
+        for r in by_vehicle.get(name, ()):
             if r.t_s <= vs.last_report_t_s:
                 continue
             vs, confirmed = _observe(vs, float(max(r.gamma)), float(r.t_s), s)  # sets last_report_t_s
