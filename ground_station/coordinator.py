@@ -58,6 +58,7 @@ class TeamCoordinator:
         self.enabled = f.enabled
         self.followers = list(follower_names)
         self._follower_set = frozenset(self.followers)
+        self._wheels_healthy = np.ones((len(self.followers), 2))  # wheel_effectiveness starts from a copy
         self.leader = leader_name
         self.settings: supervisor.SupervisorSettings = settings_from_dict(
             supervisor.SupervisorSettings, f.supervisor, "ftcc.supervisor", supervisor.SupervisorSettings()
@@ -289,7 +290,7 @@ class TeamCoordinator:
         at 55 %, a turn in place on the nominal model also drives the robot forward, which no
         avoidance filter working on the commanded motion can see.
         """
-        out = np.ones((len(self.followers), 2))
+        out = self._wheels_healthy.copy()
         if not self.enabled:
             return out
         healthy, floor = self.settings.nominal_gamma_max, 1.0 - self.settings.gamma_hat

@@ -362,7 +362,7 @@ class FormationMpc:
                 text = f"{dense_qp.STATUS_TEXT[worst]} ({n_failed} of {n_act} robots braking)"
             exact = total == 0  # every block's unconstrained optimum was feasible
             self.exact_solves += int(exact)
-            info = MpcSolveInfo(text, _SOLVED_VAL if ok else -1, ok, total, run_time, braking, exact=exact)
+            info = MpcSolveInfo(text, _SOLVED_VAL if ok else -1, ok, total, run_time, braking, exact)
         self.last_inputs = u_seq
         self.last_info = info
         out: FloatArray = u_seq[:m, 0, :].copy()
@@ -797,7 +797,7 @@ def ugv_control_step(
         raise ValueError(f"pos (n, 2), vel (n, 2), heading (n,) must agree: {pos.shape}, {vel.shape}, {phi.shape}")
     act = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
     r, h, wmax, v_wheels = _param_arrays_cached(params, n)
-    vmax = v_wheels if fls.v_max_mps is None else np.full(n, fls.v_max_mps)
+    vmax = v_wheels if fls.v_max_mps is None else np.full(n, float(fls.v_max_mps))
 
     z0 = np.concatenate([pos, vel], axis=1)
     u = mpc.solve(z0, z_ref, act)
@@ -808,7 +808,7 @@ def ugv_control_step(
     kernels.fl_wheels_step(
         np.ascontiguousarray(fl_state.xi_mps, dtype=np.float64), np.ascontiguousarray(phi),
         np.ascontiguousarray(u), np.ascontiguousarray(act), float(mpc.settings.dt_s), float(fls.xi_min_mps),
-        np.ascontiguousarray(vmax, dtype=np.float64), bool(fls.allow_reverse),
+        vmax, bool(fls.allow_reverse),
         math.inf if fls.omega_max_radps is None else float(fls.omega_max_radps), r, h, wmax,
         np.ascontiguousarray(eff), wheels, twist,  # the kernel takes each effectiveness within [1e-3, 1]
     )  # fmt: skip

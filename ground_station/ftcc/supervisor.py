@@ -120,17 +120,22 @@ def validate_report(
         return REJECT_MALFORMED
     if not isinstance(report.vehicle, str) or not isinstance(report.gamma, tuple | list):
         return REJECT_MALFORMED
-    if not _is_real(report.t_s) or not all(_is_real(g) for g in report.gamma):
+    if not _is_real(report.t_s):
         return REJECT_MALFORMED
+    for g in report.gamma:  # loops, not all()/any() over generators: a few values, each generator costs more
+        if not _is_real(g):
+            return REJECT_MALFORMED
     if report.vehicle not in known_vehicles:
         return REJECT_UNKNOWN_VEHICLE
     if len(report.gamma) != known_vehicles[report.vehicle]:
         return REJECT_ACTUATOR_COUNT
     gam = [float(g) for g in report.gamma]  # plain floats: a few values, numpy calls cost more
-    if not all(math.isfinite(g) for g in gam):
-        return REJECT_GAMMA_NOT_FINITE
-    if any(g < 0.0 or g > 1.0 for g in gam):
-        return REJECT_GAMMA_RANGE
+    for g in gam:
+        if not math.isfinite(g):
+            return REJECT_GAMMA_NOT_FINITE
+    for g in gam:
+        if g < 0.0 or g > 1.0:
+            return REJECT_GAMMA_RANGE
     t = float(report.t_s)
     if not math.isfinite(t):
         return REJECT_BAD_TIME
