@@ -270,12 +270,7 @@ class TeamCoordinator:
 
     def leader_reference(self, traj: LeaderTrajectory) -> ReferenceSample:
         """The (possibly re-planned) leader reference at the current path time."""
-
-        def ref_fn(s: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
-            r = traj.at(s)
-            return r.pos_m, r.vel_mps, r.acc_mps2
-
-        pos, vel, acc = replanner.reference_values(self.rp_state, ref_fn, self.rp_settings)
+        pos, vel, acc = replanner.reference_values(self.rp_state, traj.vectors, self.rp_settings)
         if self.paused:
             vel = acc = (0.0, 0.0, 0.0)
         return ReferenceSample(pos, vel, acc, traj.yaw_rad)

@@ -24,6 +24,7 @@ import numpy as np
 from .config import CirclePath, HoverPath, LinePath, TrajectoryConfig, WaypointPath
 
 Vec = np.ndarray
+Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,6 +176,11 @@ class LeaderTrajectory:
         return self._planar(d)[0]
 
     def at(self, s: float) -> ReferenceSample:
+        return ReferenceSample(*self.vectors(s), self.yaw_rad)
+
+    def vectors(self, s: float) -> tuple[Vec3, Vec3, Vec3]:
+        """Position (m), velocity (m/s), acceleration (m/s²) at mission time ``s`` (:meth:`at` without
+        the yaw)."""
         z, vz, az = self._altitude(s)
         d, sp, at = self._profile(s - self.cfg.path_start_s)
         (x, y), (tx, ty), kappa = self._planar(d)
@@ -182,4 +188,4 @@ class LeaderTrajectory:
         an = sp * sp * kappa
         ax = at * tx - an * ty
         ay = at * ty + an * tx
-        return ReferenceSample((x, y, z), (sp * tx, sp * ty, vz), (ax, ay, az), self.yaw_rad)
+        return (x, y, z), (sp * tx, sp * ty, vz), (ax, ay, az)
