@@ -663,7 +663,8 @@ def supervisor_step(
     only drops the removed followers from the slot map.
     """
     s = settings
-    vehicles = dict(state.vehicles)
+    old = state.vehicles  # a mappingproxy's copy() is a few times faster than dict() of it
+    vehicles = old.copy() if isinstance(old, MappingProxyType | dict) else dict(old)
     decisions: list[Decision] = []
     removed_now: dict[str, tuple[str, float | None]] = {}
 
