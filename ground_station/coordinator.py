@@ -231,7 +231,7 @@ class TeamCoordinator:
         if self._cached_for is not state:
             statuses = [self.status(n) for n in self.followers]
             if self._cached_key[0] is not state.slot_map or self._cached_key[1] != statuses:
-                active = np.array([s not in ("removed", "hold") for s in statuses], dtype=bool)
+                active = np.array([st not in ("removed", "hold") for st in statuses], dtype=bool)
                 slots = np.zeros((len(self.followers), 2))
                 for j, n in enumerate(self.followers):
                     s = state.slot_map.get(n)
