@@ -120,17 +120,22 @@ def validate_report(
         return REJECT_MALFORMED
     if not isinstance(report.vehicle, str) or not isinstance(report.gamma, tuple | list):
         return REJECT_MALFORMED
-    if not _is_real(report.t_s) or not all(_is_real(g) for g in report.gamma):
+    if not _is_real(report.t_s):
         return REJECT_MALFORMED
+    for g in report.gamma:  # loops, not all()/any() over generators: a few values, each generator costs more
+        if not _is_real(g):
+            return REJECT_MALFORMED
     if report.vehicle not in known_vehicles:
         return REJECT_UNKNOWN_VEHICLE
     if len(report.gamma) != known_vehicles[report.vehicle]:
         return REJECT_ACTUATOR_COUNT
     gam = [float(g) for g in report.gamma]  # plain floats: a few values, numpy calls cost more
-    if not all(math.isfinite(g) for g in gam):
-        return REJECT_GAMMA_NOT_FINITE
-    if any(g < 0.0 or g > 1.0 for g in gam):
-        return REJECT_GAMMA_RANGE
+    for g in gam:
+        if not math.isfinite(g):
+            return REJECT_GAMMA_NOT_FINITE
+    for g in gam:
+        if g < 0.0 or g > 1.0:
+            return REJECT_GAMMA_RANGE
     t = float(report.t_s)
     if not math.isfinite(t):
         return REJECT_BAD_TIME
@@ -147,6 +152,9 @@ class ScreenResult:
 
     valid: tuple[FaultReport, ...]
     rejected: Mapping[str, int]
+
+
+_NOTHING_SCREENED = ScreenResult((), MappingProxyType({}))  # most control ticks: no report came in
 
 
 def screen_reports(
@@ -167,6 +175,8 @@ def screen_reports(
             valid.append(r)
         else:
             counts[why] = counts.get(why, 0) + 1
+    if not valid and not counts:
+        return _NOTHING_SCREENED
     return ScreenResult(tuple(valid), MappingProxyType(counts))
 
 
@@ -270,6 +280,19 @@ class VehicleState:
         if self.health == "removed":
             return "removed"
         return "hold" if self.hold else self.health
+
+    def _sampled(self, candidate: Candidate | None, last_report_t_s: float) -> VehicleState:
+        """This state with a new ``candidate`` and ``last_report_t_s`` (a report's sample; the
+        constructor, as ``dataclasses.replace`` costs microseconds)."""
+        return VehicleState(
+            health=self.health,
+            gamma=self.gamma,
+            cause=self.cause,
+            hold=self.hold,
+            candidate=candidate,
+            last_report_t_s=last_report_t_s,
+            changed_t_s=self.changed_t_s,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -387,15 +410,15 @@ def _observe(vs: VehicleState, g: float, t_s: float, s: SupervisorSettings) -> t
     """Feed one report's sample (γ ``g`` at ``t_s``); returns the new vehicle state (its
     ``last_report_t_s`` = ``t_s``) and the confirmed candidate, if any."""
     if not _outside_confirmed(g, vs, s):
-        return replace(vs, candidate=None, last_report_t_s=t_s), None
+        return vs._sampled(None, t_s), None
     c = vs.candidate
     if c is None or not _in_widened(g, c.band, s):
         c = Candidate(band=_raw_band(g, s), since_s=t_s, last_s=t_s, gamma_sum=g, count=1)
     else:
         c = Candidate(band=c.band, since_s=c.since_s, last_s=t_s, gamma_sum=c.gamma_sum + g, count=c.count + 1)
     if c.last_s - c.since_s >= s.confirm_s - 1e-9:
-        return replace(vs, candidate=None, last_report_t_s=t_s), c
-    return replace(vs, candidate=c, last_report_t_s=t_s), None
+        return vs._sampled(None, t_s), c
+    return vs._sampled(c, t_s), None
 
 
 # --------------------------------------------------------------------------- the step
@@ -584,14 +607,29 @@ def _reassign_team(
 def _team_state(
     state: SupervisorState, vehicles: Mapping[str, VehicleState], slot_map: Mapping[str, Slot], aborted: bool
 ) -> SupervisorState:
+    """The team state of ``vehicles``, ``slot_map`` and ``aborted``: ``state`` itself when that is what
+    it holds (every vehicle state the same object; most control ticks), else a new one."""
     degraded = [v.gamma for v in vehicles.values() if v.health == "degraded"]
+    worst_gamma = float(max(degraded)) if degraded else 0.0
+    if slot_map is state.slot_map and aborted == state.aborted and worst_gamma == state.worst_gamma:
+        old = state.vehicles
+        if len(vehicles) == len(old):
+            for k, v in old.items():
+                if vehicles.get(k) is not v:
+                    break
+            else:
+                return state
     return SupervisorState(
         vehicles=MappingProxyType(dict(vehicles)),
         followers=state.followers,
         slot_map=slot_map,
-        worst_gamma=float(max(degraded)) if degraded else 0.0,
+        worst_gamma=worst_gamma,
         aborted=aborted,
     )
+
+
+def _report_order(r: FaultReport) -> tuple[float, int]:
+    return r.t_s, r.seq
 
 
 def supervisor_step(
@@ -620,17 +658,21 @@ def supervisor_step(
     ``removals``: vehicles the caller's own checks remove this tick, with the cause (``geofence``:
     outside the geofence; ``battery``: below its critical voltage), before anything else is judged.
     Returns the
-    new state and the decisions of this tick (per-vehicle decisions by vehicle name, then
-    ``abort``, then one ``reassign``). Once aborted, a ``reassign`` only drops the removed followers from the slot map.
+    new state (``state`` itself when nothing changed) and the decisions of this tick (per-vehicle
+    decisions by vehicle name, then ``abort``, then one ``reassign``). Once aborted, a ``reassign``
+    only drops the removed followers from the slot map.
     """
     s = settings
-    vehicles = dict(state.vehicles)
+    old = state.vehicles  # a mappingproxy's copy() is a few times faster than dict() of it
+    vehicles = old.copy() if isinstance(old, MappingProxyType | dict) else dict(old)
     decisions: list[Decision] = []
     removed_now: dict[str, tuple[str, float | None]] = {}
 
-    by_vehicle: dict[str, list[FaultReport]] = {}
+    by_vehicle: dict[str, list[FaultReport]] = {}  # each vehicle's reports in time order
     for r in valid_reports:
         by_vehicle.setdefault(r.vehicle, []).append(r)
+    for reports in by_vehicle.values():
+        reports.sort(key=_report_order)
 
     def remove(name: str, cause: str, gamma: float | None) -> None:
         vehicles[name] = replace(
@@ -660,7 +702,7 @@ def supervisor_step(
             elif mocap_age <= s.mocap_hold_s and vs.hold:
                 vs = replace(vs, hold=False, cause=CAUSE_MOCAP_RESTORED, changed_t_s=now_s)
                 decisions.append(Decision(now_s, name, "resume", None, CAUSE_MOCAP_RESTORED, state.slot_map))
-        for r in sorted(by_vehicle.get(name, ()), key=lambda r: (r.t_s, r.seq)):
+        for r in by_vehicle.get(name, ()):
             if r.t_s <= vs.last_report_t_s:
                 continue
             vs, confirmed = _observe(vs, float(max(r.gamma)), float(r.t_s), s)  # sets last_report_t_s
@@ -688,7 +730,7 @@ def supervisor_step(
         decisions.append(
             Decision(now_s, s.leader, "abort", leader_gamma, cause, slot_map, MappingProxyType({s.leader: cause}))
         )
-    lost = sorted(n for n in removed_now if n in state.followers)
+    lost = sorted(n for n in removed_now if n in state.followers) if removed_now else []
     if lost:
         survivors = tuple(f for f in state.followers if vehicles[f].health != "removed")
         if not aborted:
