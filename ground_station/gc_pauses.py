@@ -34,9 +34,13 @@ class GcWatch:
             self.pauses_ms.append((time.perf_counter() - self._t0) * 1e3)
             self.generations.append(int(info.get("generation", -1)))
 
-    def start(self, freeze: bool) -> None:
+    def start(self, freeze: bool, collect: bool = True) -> None:
+        """Watch from now on; with ``freeze`` everything alive now goes to the permanent generation, after
+        a full collection if ``collect`` (so that what is garbage now is not frozen; without it, that
+        garbage waits until :meth:`stop` unfreezes it)."""
         if freeze:
-            gc.collect()  # what is garbage now is not frozen
+            if collect:
+                gc.collect()
             gc.freeze()
             self.frozen_objects = gc.get_freeze_count()
         gc.callbacks.append(self._callback)

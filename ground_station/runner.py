@@ -679,8 +679,8 @@ class ExperimentRunner:
         lead = self._leader_estimate(now)
         n = len(self.followers)
         pos, vel, heading = self.tracker.planar(self._follower_ids)
-        ages = self.tracker.ages(now)
-        mocap_ages = {name: float(ages[self.tracker.index[b]]) for name, b in self.body_of.items()}
+        ages, index = self.tracker.ages(now).tolist(), self.tracker.index
+        mocap_ages = {name: ages[index[b]] for name, b in self.body_of.items()}
 
         # --- supervisor, re-planner, impedance
         yaw, yaw_rate = lead.euler_rad[2], lead.euler_rate_radps[2]
@@ -765,14 +765,11 @@ class ExperimentRunner:
                 effectiveness=self.coord.wheel_effectiveness(),
             )
             self.fl_state = out.fl_state
-            for j, name in enumerate(self.fnames):
+            wheels = out.wheels_radps.tolist()
+            for name, (right, left) in zip(self.fnames, wheels, strict=True):
                 if name in self.stop_sent:
                     continue  # removed: it was told to stop and its link is off
-                self._send(
-                    WheelSpeedCommand(
-                        name, now, float(out.wheels_radps[j, 0]), float(out.wheels_radps[j, 1]), self._next_seq()
-                    )
-                )
+                self._send(WheelSpeedCommand(name, now, right, left, self._next_seq()))
             self._pending_record = (now, lead, ref, pos, vel, slot_pos, out.wheels_radps)
         else:
             self._pending_record = (now, lead, ref, pos, vel, np.zeros((0, 2)), np.zeros((0, 2)))
@@ -1366,6 +1363,13 @@ class ExperimentRunner:
                 self._schedule_realtime()
                 self.gc_watch = GcWatch()
                 self.gc_watch.start(freeze=cfg.realtime.gc_freeze)
+            else:
+                # No deadline, but the same cost: a full collection walks every object the libraries
+                # and the run's set-up left (≈ 150 000, 40–70 ms here). Frozen as they are (no
+                # collection first: its pause would only come earlier), the run's own collections
+                # walk what the loop allocated.
+                self.gc_watch = GcWatch()
+                self.gc_watch.start(freeze=True, collect=False)
             if not self.lockstep and cfg.realtime.spawn_fleet:
                 late = self.clock.now()
                 if late > 0:

@@ -62,8 +62,8 @@ def _parts(realtime: bool = False) -> list[tuple[int, Any, str, str]]:
         (1, R, "_drain_reports", "reports from the links"),
         (1, Transport if realtime else LoopbackTransport, "send", "commands encoded and sent"),
         (1, R, "_record", "series for results and figures, after the commands"),
-        (1, runlog.RunLog, "log", "log records (JSON + MCAP), every one"),
-        (1, runlog.RunLog, "pose", "log: foxglove poses"),
+        (1, runlog.RunLog, "write", "log records (JSON + MCAP), every one"),  # what RunLog.log calls
+        (1, runlog.RunLog, "write_poses", "log: foxglove poses (a control tick's, one call)"),
     ]
 
 
