@@ -33,13 +33,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
+from operator import attrgetter
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg
 
 from ground_station.params import QuadrotorParams
+
+from . import uav_kernel
+from .uav_kernel import clamp as _clamp
 
 Vec3 = tuple[float, float, float]
 Pwm4 = tuple[float, float, float, float]
@@ -118,6 +122,17 @@ class UavDesign:
     outer_dt_s: float
     inner_dt_s: float
     lqr_k: tuple[float, float]
+    inner_constants: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    """The design constants of :func:`inner_step`'s kernel (:func:`ground_station.control.uav_kernel.inner`):
+    the fields :data:`~ground_station.control.uav_kernel.INNER_PARAMS` of ``params``, then
+    :data:`~ground_station.control.uav_kernel.INNER_GAINS` of ``gains``, packed once (read only)."""
+
+    def __post_init__(self) -> None:
+        values = [attrgetter(n)(self.params) for n in uav_kernel.INNER_PARAMS]
+        values += [attrgetter(n)(self.gains) for n in uav_kernel.INNER_GAINS]
+        c = np.array(values, dtype=np.float64)
+        c.flags.writeable = False
+        object.__setattr__(self, "inner_constants", c)  # frozen: set once, here
 
     @property
     def inner_per_outer(self) -> int:
@@ -206,7 +221,8 @@ def design(
     outer_dt_s: float = 0.02,
     inner_dt_s: float = 0.004,
 ) -> UavDesign:
-    """Fix the controller for a run: validate the rates and compute the LQR gain once.
+    """Fix the controller for a run: validate the rates, compute the LQR gain once, and have the inner
+    loop's kernel compiled (or loaded from numba's cache) before any loop runs it.
 
     :param params: the controller's model of the plant.
     :param gains: controller gains (default :class:`UavGains`).
@@ -228,6 +244,7 @@ def design(
     if not 0.0 < g.max_tilt_rad < 0.5 * math.pi:
         raise ValueError("max_tilt_rad must be in (0, π/2)")
     k = lqr_gain(g, outer_dt_s)
+    uav_kernel.warm_up()
     return UavDesign(
         params=params,
         gains=g,
@@ -263,30 +280,8 @@ def safe_pwm_for_stop(params: QuadrotorParams) -> Pwm4:
 # --------------------------------------------------------------------------- helpers
 
 
-def _sat(x: float) -> float:
-    """Saturated sign: x clipped to [−1, 1]."""
-    return -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
-
-
-def _wrap(a: float) -> float:
-    """Angle wrapped to [−π, π)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _finite(x: float, default: float) -> float:
     return x if math.isfinite(x) else default
-
-
-def _cos(x: float) -> float:
-    """cos that gives NaN (not an exception) for ±inf."""
-    return math.cos(x) if math.isfinite(x) else math.nan
-
-
-def _clamp(x: float, lo: float, hi: float) -> float:
-    """Clamp with NaN → ``lo``."""
-    if not x >= lo:  # also catches NaN
-        return lo
-    return hi if x > hi else x
 
 
 def _clamp4(v: Sequence[float], params: QuadrotorParams) -> Pwm4:
@@ -294,22 +289,13 @@ def _clamp4(v: Sequence[float], params: QuadrotorParams) -> Pwm4:
     return (_clamp(v[0], lo, hi), _clamp(v[1], lo, hi), _clamp(v[2], lo, hi), _clamp(v[3], lo, hi))
 
 
-def _smc(e: float, e_dot: float, ff: float, g: SmcGains, extra: float = 0.0) -> float:
-    """Commanded second derivative ``ff − λ ė − k sat(s/Φ)`` with ``s = ė + λ e + extra``."""
-    s = e_dot + g.lam_ps * e + extra
-    return ff - g.lam_ps * e_dot - g.k * _sat(s / g.boundary)
-
-
 def mix(params: QuadrotorParams, uz_n: float, uphi_nm: float, utheta_nm: float, upsi: float) -> Pwm4:
     """Invert Eq. 3: thrusts (F1, F2, F3, F4) [N] giving (Uz, Uφ, Uθ, Uψ) exactly.
 
     F1 + F2 = (Uz + Uψ/K_yaw)/2, F3 + F4 = (Uz − Uψ/K_yaw)/2, F1 − F2 = Uθ/L, F3 − F4 = Uφ/L.
+    (:func:`ground_station.control.uav_kernel.mix`, the mixer the inner loop's kernel compiles.)
     """
-    a = 0.5 * (uz_n + upsi / params.k_yaw_nm)
-    b = 0.5 * (uz_n - upsi / params.k_yaw_nm)
-    dth = utheta_nm / params.arm_m
-    dph = uphi_nm / params.arm_m
-    return (0.5 * (a + dth), 0.5 * (a - dth), 0.5 * (b + dph), 0.5 * (b - dph))
+    return uav_kernel.mix(params.k_yaw_nm, params.arm_m, uz_n, uphi_nm, utheta_nm, upsi)
 
 
 def generalised_forces(params: QuadrotorParams, f: Sequence[float]) -> tuple[float, float, float, float]:
@@ -320,28 +306,6 @@ def generalised_forces(params: QuadrotorParams, f: Sequence[float]) -> tuple[flo
         params.arm_m * (f[0] - f[1]),
         params.k_yaw_nm * (f[0] + f[1] - f[2] - f[3]),
     )
-
-
-def _fit_levels(v: Pwm4, params: QuadrotorParams) -> Pwm4:
-    """Fit desired motor levels into [pwm_min, pwm_max] keeping the torques' priority.
-
-    If the spread of the four levels exceeds the range, their differences from the mean (the
-    torques) are scaled down uniformly; then all four are shifted together (collective thrust
-    sacrificed before attitude). NaN levels become ``pwm_min``.
-    """
-    lo, hi = params.pwm_min, params.pwm_max
-    w = [x if math.isfinite(x) else lo for x in v]
-    top, bot = max(w), min(w)
-    if top <= hi and bot >= lo:
-        return (w[0], w[1], w[2], w[3])
-    mean = 0.25 * (w[0] + w[1] + w[2] + w[3])
-    spread = top - bot
-    if spread > hi - lo:
-        scale = (hi - lo) / spread
-        w = [mean + (x - mean) * scale for x in w]
-        top, bot = max(w), min(w)
-    shift = hi - top if top > hi else (lo - bot if bot < lo else 0.0)
-    return _clamp4([x + shift for x in w], params)
 
 
 # --------------------------------------------------------------------------- steps
@@ -357,28 +321,32 @@ def outer_step(dsg: UavDesign, state: UavControllerState, est: UavEstimate, ref:
     (to first order Eq. 9's ``[θ; φ] = (M/U1) [[cψ, sψ], [sψ, −cψ]] [a_x; a_y]``), each clipped to
     ``±max_tilt``. Non-finite inputs give level attitude.
     """
-    p = dsg.params
-    g = dsg.gains
+    gravity = dsg.params.gravity_mps2
+    lim = dsg.gains.max_tilt_rad
     kp, kv = dsg.lqr_k
-    ax = ref.acc_mps2[0] - kp * (est.pos_m[0] - ref.pos_m[0]) - kv * (est.vel_mps[0] - ref.vel_mps[0])
-    ay = ref.acc_mps2[1] - kp * (est.pos_m[1] - ref.pos_m[1]) - kv * (est.vel_mps[1] - ref.vel_mps[1])
+    pos, vel = est.pos_m, est.vel_mps
+    ref_pos, ref_vel, ref_acc = ref.pos_m, ref.vel_mps, ref.acc_mps2
+    ax = ref_acc[0] - kp * (pos[0] - ref_pos[0]) - kv * (vel[0] - ref_vel[0])
+    ay = ref_acc[1] - kp * (pos[1] - ref_pos[1]) - kv * (vel[1] - ref_vel[1])
     if not (math.isfinite(ax) and math.isfinite(ay)):
         ax = ay = 0.0
-    a_max = p.gravity_mps2 * math.tan(g.max_tilt_rad)
+    a_max = gravity * math.tan(lim)
     norm = math.hypot(ax, ay)
     if norm > a_max:
         ax, ay = ax * a_max / norm, ay * a_max / norm
-    fz = max(p.gravity_mps2 + _finite(ref.acc_mps2[2], 0.0), 0.5 * p.gravity_mps2)
+    fz = max(gravity + _finite(ref_acc[2], 0.0), 0.5 * gravity)
     psi = _finite(est.euler_rad[2], 0.0)
     c, s = math.cos(psi), math.sin(psi)
     pitch = math.atan((c * ax + s * ay) / fz)
     roll = math.atan((s * ax - c * ay) * math.cos(pitch) / fz)
-    lim = g.max_tilt_rad
-    return replace(
-        state,
-        roll_des_rad=_clamp(_finite(roll, 0.0), -lim, lim),
-        pitch_des_rad=_clamp(_finite(pitch, 0.0), -lim, lim),
-        acc_des_mps2=(ax, ay),
+    return UavControllerState(
+        _clamp(_finite(roll, 0.0), -lim, lim),
+        _clamp(_finite(pitch, 0.0), -lim, lim),
+        (ax, ay),
+        state.motor_model,
+        state.z_integral_ms,
+        state.pwm,
+        state.u_cmd,
     )
 
 
@@ -399,58 +367,34 @@ def inner_step(
     to ``[vertical_acc_min, vertical_acc_max]``. Yaw: ``Uψ = Jzz ψ̈_cmd`` (wrapped yaw error). Roll and
     pitch: ``Uφ = Jxx φ̈_cmd``, ``Uθ = Jyy θ̈_cmd`` tracking the outer loop's desired angles (their
     derivatives taken as zero). A non-finite estimate gives ``pwm_min`` on the motors it affects.
+    The arithmetic is the compiled :func:`ground_station.control.uav_kernel.inner`.
     """
-    p = dsg.params
-    g = dsg.gains
-    h = dsg.inner_dt_s if dt_s is None else dt_s
     phi, theta, psi = est.euler_rad
     dphi, dtheta, dpsi = est.euler_rate_radps
-
-    # -- altitude (conditional integration: near the setpoint and inside the boundary layer, clamped)
-    ez = est.pos_m[2] - ref.pos_m[2]
-    ez_dot = est.vel_mps[2] - ref.vel_mps[2]
-    ga = g.altitude
-    integ = state.z_integral_ms
-    ki = g.altitude_ki_ps2
-    s_z = ez_dot + ga.lam_ps * ez + ki * integ
-    integrating = (
-        ki > 0.0
-        and abs(ez) < g.altitude_integral_band_m
-        and abs(ez_dot) < g.altitude_integral_rate_mps
-        and abs(s_z) < ga.boundary
+    vm0, vm1, vm2, vm3 = state.motor_model
+    roll_des, pitch_des = state.roll_des_rad, state.pitch_des_rad
+    pwm, model, integ, u_cmd = uav_kernel.inner(
+        dsg.inner_constants,
+        dsg.inner_dt_s if dt_s is None else dt_s,
+        roll_des,
+        pitch_des,
+        vm0,
+        vm1,
+        vm2,
+        vm3,
+        state.z_integral_ms,
+        phi,
+        theta,
+        psi,
+        dphi,
+        dtheta,
+        dpsi,
+        est.pos_m[2],
+        est.vel_mps[2],
+        ref.pos_m[2],
+        ref.vel_mps[2],
+        ref.acc_mps2[2],
+        ref.yaw_rad,
+        ref.yaw_rate_radps,
     )
-    if integrating:
-        lim_i = g.altitude_integral_max_ms
-        integ = _clamp(integ + ez * h, -lim_i, lim_i)
-    # ṡ = ë + λ ė + λ_i İ = −k sat(s/Φ), with İ = e while integrating, else 0
-    zdd = _smc(ez, ez_dot, ref.acc_mps2[2], ga, ki * integ) - (ki * ez if integrating else 0.0)
-    zdd = _clamp(zdd, g.vertical_acc_min_mps2, g.vertical_acc_max_mps2) if math.isfinite(zdd) else math.nan
-    tilt = max(_cos(phi) * _cos(theta), g.min_tilt_cos)  # NaN → min_tilt_cos
-    uz = p.mass_kg * (p.gravity_mps2 + zdd) / tilt
-
-    # -- yaw and attitude
-    e_psi = _wrap(psi - ref.yaw_rad)
-    upsi = p.jzz_kgm2 * _smc(e_psi, dpsi - ref.yaw_rate_radps, 0.0, g.yaw)
-    uphi = p.jxx_kgm2 * _smc(phi - state.roll_des_rad, dphi, 0.0, g.attitude)
-    utheta = p.jyy_kgm2 * _smc(theta - state.pitch_des_rad, dtheta, 0.0, g.attitude)
-
-    # -- Eq. 3 inverted, motor model F = K v, fit into the PWM range
-    f = mix(p, uz, uphi, utheta, upsi)
-    k = p.k_thrust_n
-    v_des = _fit_levels((f[0] / k, f[1] / k, f[2] / k, f[3] / k), p)
-
-    # -- motor-lag compensation and exact (ZOH) update of the controller's motor model
-    decay = math.exp(-p.motor_bw_radps * h)
-    gain = (1.0 - math.exp(-h / g.motor_tc_s)) / (1.0 - decay) if g.motor_tc_s > 0.0 else 1.0 / (1.0 - decay)
-    vm = state.motor_model
-    pwm = _clamp4([vm[i] + (v_des[i] - vm[i]) * gain for i in range(4)], p)
-    model = _clamp4([pwm[i] + (vm[i] - pwm[i]) * decay for i in range(4)], p)
-
-    new_state = replace(
-        state,
-        motor_model=model,
-        z_integral_ms=integ if math.isfinite(integ) else state.z_integral_ms,
-        pwm=pwm,
-        u_cmd=(uz, uphi, utheta, upsi),
-    )
-    return pwm, new_state
+    return pwm, UavControllerState(roll_des, pitch_des, state.acc_des_mps2, model, integ, pwm, u_cmd)

@@ -10,7 +10,7 @@ from numba.core.registry import CPUDispatcher
 
 from ground_station import tracker_kernel
 from ground_station.config import load_config
-from ground_station.control import dense_qp
+from ground_station.control import dense_qp, uav_kernel
 from ground_station.control import kernels as ugv_kernels
 from ground_station.ftcc import kernels as ftcc_kernels
 from ground_station.runner import ExperimentRunner
@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def dispatchers() -> dict[str, CPUDispatcher]:
     out = {}
-    for mod in (ugv_kernels, ftcc_kernels, dense_qp, tracker_kernel, sim_kernels):
+    for mod in (ugv_kernels, ftcc_kernels, dense_qp, tracker_kernel, sim_kernels, uav_kernel):
         for name, obj in vars(mod).items():
             if isinstance(obj, CPUDispatcher) and obj.__module__ == mod.__name__:
                 out[f"{mod.__name__}.{name}"] = obj
@@ -44,6 +44,7 @@ def test_no_kernel_is_compiled_inside_the_loop(which: str) -> None:
         assert before["ground_station.tracker_kernel.track"] == 1
         assert before["sim_backends.kernels.mocap_sample"] == 1
         assert before["ground_station.ftcc.kernels.impedance_offsets"] == 1
+        assert before["ground_station.control.uav_kernel.inner"] == 1
         runner.run()
         after = {name: len(f.signatures) for name, f in dispatchers().items()}
     assert after == before  # no new specialisation: nothing compiled while the loop ran
