@@ -14,13 +14,14 @@ practice all), and numpy across bodies (the reference the tests compare against)
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
 from .messages import MocapFrame
-from .tracker_kernel import track
+from .tracker_kernel import MEAS_COLUMNS, STATE_COLUMNS, track
 
 _RESET_GAP_S = 0.25  # a body unseen for longer than this is reset to its measurement
 
@@ -58,7 +59,9 @@ class PoseTracker:
     State (one row per body in ``body_ids`` order), read through properties: ``x`` ``(n, 6)`` [m, rad]
     and ``v`` ``(n, 6)`` [m/s, rad/s] (position, Euler angles and their rates), ``t_meas`` ``(n,)`` [s]
     (capture time of the last valid measurement, −inf before), ``seen`` ``(n,)`` bool: numpy arrays,
-    which the properties return themselves (read only). Only :meth:`update` changes them.
+    which the properties return themselves (read only; the first three are views of one ``(n, 13)``
+    array, the compiled kernel's :data:`~ground_station.tracker_kernel.STATE_COLUMNS`). Only
+    :meth:`update` changes them.
     """
 
     scalar_max_n: ClassVar[int] = 1_000_000
@@ -82,10 +85,16 @@ class PoseTracker:
         self.last_rejected = 0
         """How many measurements the last :meth:`update` refused."""
         self._compiled = n <= self.scalar_max_n
-        self._x = np.zeros((n, 6))
-        self._v = np.zeros((n, 6))
-        self._t = np.full(n, -np.inf)
+        self._state = np.zeros((n, STATE_COLUMNS))
+        self._x = self._state[:, 0:6]
+        self._v = self._state[:, 6:12]
+        self._t = self._state[:, 12]
+        self._t[:] = -np.inf
         self._seen = np.zeros(n, dtype=bool)
+        self._meas = np.empty((n, MEAS_COLUMNS))
+        """The compiled update's input: one row per measured body, packed in place (no array a frame)."""
+        self._packers: dict[int, struct.Struct] = {}
+        """Per number of measured bodies, the layout of their rows in ``_meas`` (native doubles)."""
         self._all_seen = n == 0  # once True, stays True (a body is never unseen again)
 
     @property
@@ -116,26 +125,30 @@ class PoseTracker:
             self._update_vectorised(frame)
 
     def _update_compiled(self, frame: MocapFrame) -> None:
-        """:meth:`update` by the compiled kernel, the measurements gathered as one array."""
+        """:meth:`update` by the compiled kernel, the measurements packed as the rows of ``_meas``."""
         index = self.index
-        rows: list[int] = []
+        m = 0
         vals: list[float] = []
         for b in frame.bodies:
             i = index.get(b.body_id)
             if i is not None and b.tracking_valid:
-                rows.append(i)
+                m += 1
+                vals.append(i)
                 vals += b.pos_m
                 vals += b.quat_xyzw
-        if not rows:
+        if not m:
             return
-        m = len(rows)
+        packer = self._packers.get(m)
+        if packer is None:
+            packer = self._packers[m] = struct.Struct(f"={m * MEAS_COLUMNS}d")
+            if m > len(self._meas):  # a body twice in one frame
+                self._meas = np.empty((m, MEAS_COLUMNS))
+        packer.pack_into(self._meas.data, 0, *vals)
         self.last_rejected = track(
-            self._x,
-            self._v,
-            self._t,
+            self._state,
             self._seen,
-            np.array(rows, dtype=np.intp),
-            np.array(vals, dtype=np.float64).reshape(m, 7),
+            self._meas,
+            m,
             frame.capture_t_s,
             self.alpha,
             self.beta,
@@ -194,15 +207,14 @@ class PoseTracker:
     def estimate(self, body_id: int, now_s: float) -> BodyEstimate:
         """The estimate of body ``body_id`` for use at clock time ``now_s`` [s] (``age_s`` = now − capture)."""
         i = self.index[body_id]
-        x, v = self._x[i].tolist(), self._v[i].tolist()
-        t, seen = float(self._t[i]), bool(self._seen[i])
+        s = self._state[i].tolist()  # x, v, t_meas
         return BodyEstimate(
-            (x[0], x[1], x[2]),
-            (v[0], v[1], v[2]),
-            (x[3], x[4], x[5]),
-            (v[3], v[4], v[5]),
-            float(now_s - t),
-            seen,
+            (s[0], s[1], s[2]),
+            (s[6], s[7], s[8]),
+            (s[3], s[4], s[5]),
+            (s[9], s[10], s[11]),
+            float(now_s - s[12]),
+            self._all_seen or bool(self._seen[i]),
         )
 
     def planar(self, body_ids: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -15,15 +15,21 @@ import math
 import numpy as np
 from numba import njit
 
+STATE_COLUMNS = 13
+"""Columns of the tracker's state row: position and Euler angles (0–5) [m, rad], their rates (6–11)
+[m/s, rad/s], capture time of the last accepted measurement (12) [s]."""
+
+MEAS_COLUMNS = 8
+"""Columns of one measurement row: the body's state row (an integer, as a float), position (1–3) [m],
+quaternion x, y, z, w (4–7)."""
+
 
 @njit(cache=True)
 def track(  # pragma: no cover - compiled
-    x: np.ndarray,
-    v: np.ndarray,
-    t_meas: np.ndarray,
+    state: np.ndarray,
     seen: np.ndarray,
-    rows: np.ndarray,
     meas: np.ndarray,
+    m: int,
     t: float,
     alpha: float,
     beta: float,
@@ -32,8 +38,8 @@ def track(  # pragma: no cover - compiled
     gate_rad: float,
     rejected: np.ndarray,
 ) -> int:
-    """Correct bodies ``rows`` (m,) with measurements ``meas`` (m, 7: x, y, z [m], quaternion x, y, z, w)
-    captured at ``t`` [s]; ``x``/``v`` (n, 6) [m, rad; m/s, rad/s], ``t_meas`` (n,) [s] and ``seen``
+    """Correct the bodies of the first ``m`` rows of ``meas`` (:data:`MEAS_COLUMNS`: state row, x, y, z
+    [m], quaternion x, y, z, w) captured at ``t`` [s]; ``state`` (n, :data:`STATE_COLUMNS`) and ``seen``
     (n,) are the tracker's state, updated in place.
 
     Innovation gate: a measurement farther than ``gate_m`` from the body's prediction, or turned by
@@ -44,31 +50,32 @@ def track(  # pragma: no cover - compiled
     pi = math.pi
     two_pi = 2.0 * math.pi
     n_rejected = 0
-    for k in range(rows.shape[0]):
-        i = rows[k]
-        px, py, pz = meas[k, 0], meas[k, 1], meas[k, 2]
-        qx, qy, qz, qw = meas[k, 3], meas[k, 4], meas[k, 5], meas[k, 6]
+    for k in range(m):
+        i = int(meas[k, 0])
+        px, py, pz = meas[k, 1], meas[k, 2], meas[k, 3]
+        qx, qy, qz, qw = meas[k, 4], meas[k, 5], meas[k, 6], meas[k, 7]
         sp = 2 * (qw * qy - qz * qx)
         roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
         pitch = math.asin(-1.0 if sp < -1.0 else 1.0 if sp > 1.0 else sp)
         yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+        x = state[i]  # x = x[0:6], v = x[6:12], t_meas = x[12]
         first = not seen[i]
-        dt = 1.0 if first else max(t - t_meas[i], 1e-6)
+        dt = 1.0 if first else max(t - x[12], 1e-6)
         if first or dt > reset_gap_s:  # seen for the first time, or after a long gap: reset
-            x[i, 0], x[i, 1], x[i, 2] = px, py, pz
-            x[i, 3] = (roll + pi) % two_pi - pi
-            x[i, 4] = (pitch + pi) % two_pi - pi
-            x[i, 5] = (yaw + pi) % two_pi - pi
-            for c in range(6):
-                v[i, c] = 0.0
+            x[0], x[1], x[2] = px, py, pz
+            x[3] = (roll + pi) % two_pi - pi
+            x[4] = (pitch + pi) % two_pi - pi
+            x[5] = (yaw + pi) % two_pi - pi
+            for c in range(6, 12):
+                x[c] = 0.0
         else:
             kk = beta / dt
-            p0 = x[i, 0] + v[i, 0] * dt
-            p1 = x[i, 1] + v[i, 1] * dt
-            p2 = x[i, 2] + v[i, 2] * dt
-            p3 = x[i, 3] + v[i, 3] * dt
-            p4 = x[i, 4] + v[i, 4] * dt
-            p5 = x[i, 5] + v[i, 5] * dt
+            p0 = x[0] + x[6] * dt
+            p1 = x[1] + x[7] * dt
+            p2 = x[2] + x[8] * dt
+            p3 = x[3] + x[9] * dt
+            p4 = x[4] + x[10] * dt
+            p5 = x[5] + x[11] * dt
             r0, r1, r2 = px - p0, py - p1, pz - p2
             r3 = (roll - p3 + pi) % two_pi - pi
             r4 = (pitch - p4 + pi) % two_pi - pi
@@ -77,19 +84,19 @@ def track(  # pragma: no cover - compiled
                 rejected[i] += 1
                 n_rejected += 1
                 continue
-            x[i, 0] = p0 + alpha * r0
-            x[i, 1] = p1 + alpha * r1
-            x[i, 2] = p2 + alpha * r2
-            x[i, 3] = (p3 + alpha * r3 + pi) % two_pi - pi
-            x[i, 4] = (p4 + alpha * r4 + pi) % two_pi - pi
-            x[i, 5] = (p5 + alpha * r5 + pi) % two_pi - pi
-            v[i, 0] += kk * r0
-            v[i, 1] += kk * r1
-            v[i, 2] += kk * r2
-            v[i, 3] += kk * r3
-            v[i, 4] += kk * r4
-            v[i, 5] += kk * r5
-        t_meas[i] = t
+            x[0] = p0 + alpha * r0
+            x[1] = p1 + alpha * r1
+            x[2] = p2 + alpha * r2
+            x[3] = (p3 + alpha * r3 + pi) % two_pi - pi
+            x[4] = (p4 + alpha * r4 + pi) % two_pi - pi
+            x[5] = (p5 + alpha * r5 + pi) % two_pi - pi
+            x[6] += kk * r0
+            x[7] += kk * r1
+            x[8] += kk * r2
+            x[9] += kk * r3
+            x[10] += kk * r4
+            x[11] += kk * r5
+        x[12] = t
         seen[i] = True
     return n_rejected
 
@@ -97,7 +104,7 @@ def track(  # pragma: no cover - compiled
 def warm_up() -> None:
     """Call :func:`track` once with the argument types the tracker passes (numba compiles it, or loads it
     from its cache, before a run's loop)."""
-    x, v = np.zeros((1, 6)), np.zeros((1, 6))
-    track(x, v, np.full(1, -np.inf), np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.intp),
-          np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]), 0.0, 0.5, 0.1, 0.25, 0.3, 0.5,
-          np.zeros(1, dtype=np.int64))  # fmt: skip
+    state = np.zeros((1, STATE_COLUMNS))
+    meas = np.zeros((1, MEAS_COLUMNS))
+    meas[0, 7] = 1.0
+    track(state, np.zeros(1, dtype=np.bool_), meas, 1, 0.0, 0.5, 0.1, 0.25, 0.3, 0.5, np.zeros(1, dtype=np.int64))
