@@ -8,7 +8,8 @@ Structure (paper Fig. 3, Eqs. 8–9), as pure functions of explicit state:
 * :func:`inner_step` (200–500 Hz, an integer multiple of the outer rate): sliding-mode controllers for
   altitude (U1 = Uz with cosθ cosφ compensation and gravity feed-forward), yaw (U4 = Uψ) and roll /
   pitch tracking the outer loop's angles (U2 = Uφ, U3 = Uθ); Eq. 3 inverted to four thrusts F_i, then
-  through the motor model (Eq. 4, F = K v, v̇ = ω_m (u − v)) to PWM, with lag compensation.
+  through the motor model (Eq. 4, F = K v, v̇ = ω_m (u − v)) to PWM, with lag compensation. Its
+  arithmetic is compiled (:mod:`ground_station.control.uav_kernel`, numba; the same bits).
 
 Every SMC channel uses the sliding surface ``s = ė + λ e`` and the reaching law
 ``ṡ = −k sat(s / Φ)`` (a saturated sign over a boundary layer of width Φ, so no chattering). The

@@ -88,7 +88,7 @@ def _sat(x: float) -> float:  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _cos(x: float) -> float:  # pragma: no cover - compiled
-    """cos that gives NaN for ±inf (as the interpreter's, which raises there, was made to)."""
+    """cos, with ``math.nan`` for ±inf (as the interpreted controller had it: libm's cos gives −NaN)."""
     return math.cos(x) if math.isfinite(x) else math.nan
 
 
