@@ -24,6 +24,7 @@ from .messages import MocapFrame
 from .tracker_kernel import MEAS_COLUMNS, STATE_COLUMNS, track
 
 _RESET_GAP_S = 0.25  # a body unseen for longer than this is reset to its measurement
+_MEAS_ROW = struct.Struct(f"={MEAS_COLUMNS}d")  # one row of PoseTracker._meas (native doubles)
 
 
 def quat_to_euler_zyx(q_xyzw: np.ndarray) -> np.ndarray:
@@ -92,9 +93,7 @@ class PoseTracker:
         self._t[:] = -np.inf
         self._seen = np.zeros(n, dtype=bool)
         self._meas = np.empty((n, MEAS_COLUMNS))
-        """The compiled update's input: one row per measured body, packed in place (no array a frame)."""
-        self._packers: dict[int, struct.Struct] = {}
-        """Per number of measured bodies, the layout of their rows in ``_meas`` (native doubles)."""
+        """The compiled update's input: one row per measured body, packed in place (no array built per frame)."""
         self._all_seen = n == 0  # once True, stays True (a body is never unseen again)
 
     @property
@@ -126,24 +125,18 @@ class PoseTracker:
 
     def _update_compiled(self, frame: MocapFrame) -> None:
         """:meth:`update` by the compiled kernel, the measurements packed as the rows of ``_meas``."""
-        index = self.index
+        if len(frame.bodies) > len(self._meas):  # more bodies than tracked (untracked ones, or repeated)
+            self._meas = np.empty((len(frame.bodies), MEAS_COLUMNS))
+        buf, pack, size, index = self._meas.data, _MEAS_ROW.pack_into, _MEAS_ROW.size, self.index
         m = 0
-        vals: list[float] = []
         for b in frame.bodies:
             i = index.get(b.body_id)
             if i is not None and b.tracking_valid:
+                p, q = b.pos_m, b.quat_xyzw
+                pack(buf, m * size, i, p[0], p[1], p[2], q[0], q[1], q[2], q[3])
                 m += 1
-                vals.append(i)
-                vals += b.pos_m
-                vals += b.quat_xyzw
         if not m:
             return
-        packer = self._packers.get(m)
-        if packer is None:
-            packer = self._packers[m] = struct.Struct(f"={m * MEAS_COLUMNS}d")
-            if m > len(self._meas):  # a body twice in one frame
-                self._meas = np.empty((m, MEAS_COLUMNS))
-        packer.pack_into(self._meas.data, 0, *vals)
         self.last_rejected = track(
             self._state,
             self._seen,
