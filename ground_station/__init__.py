@@ -18,6 +18,7 @@ from pathlib import Path
 _KERNEL_SOURCES = (
     "control/dense_qp.py",
     "control/kernels.py",
+    "control/uav_kernel.py",
     "ftcc/kernels.py",
     "tracker_kernel.py",
     "../sim_backends/kernels.py",

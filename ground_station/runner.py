@@ -50,6 +50,7 @@ from .clock import Clock, MonotonicClock, SimClock
 from .config import ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
 from .control import kernels as ugv_kernels
 from .control import uav as uavc
+from .control import uav_kernel
 from .control import ugv as ugvc
 from .coordinator import TeamCoordinator
 from .estimation import PoseTracker
@@ -280,6 +281,7 @@ class ExperimentRunner:
         ugv_kernels.warm_up()
         ftcc_kernels.warm_up()
         tracker_kernel.warm_up()
+        uav_kernel.warm_up()
         sim_kernels.warm_up()
         self.clock: Clock
         if self.lockstep:
