@@ -27,7 +27,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, cast
@@ -491,11 +491,12 @@ class ExperimentRunner:
         if self._deferred is not None:  # inside a tick: accounted for and logged once its commands are out
             self._deferred.append((0, cmd.t_s, cmd))  # its channel: _account's
         else:
-            self._account(cmd)
+            self.log.write(*self._account(cmd))
 
-    def _account(self, cmd: Command) -> None:
-        """A sent command: the extremes seen, the status line and its log record, written at once (it
-        runs outside a tick or once the tick's commands are out: see :meth:`_send`)."""
+    def _account(self, cmd: Command) -> tuple[int, float, dict[str, Any]]:
+        """A sent command: the extremes seen and the status line updated; returns its log record
+        (channel, time [s], payload), for the caller to write at once (it runs outside a tick or once
+        the tick's commands are out: see :meth:`_send`)."""
         if self.show_status:
             self.last_command[cmd.vehicle] = _describe(cmd)
         t = cmd.t_s
@@ -503,16 +504,21 @@ class ExperimentRunner:
         if isinstance(cmd, MotorPwmCommand):
             seen.pwm_min = min(seen.pwm_min, *cmd.pwm)
             seen.pwm_max = max(seen.pwm_max, *cmd.pwm)
-            self.log.write(self._command_channel(cmd), t, {"t_s": t, "pwm": list(cmd.pwm)})
-        elif isinstance(cmd, WheelSpeedCommand):
+            return self._command_channel(cmd), t, {"t_s": t, "pwm": list(cmd.pwm)}
+        if isinstance(cmd, WheelSpeedCommand):
             m = max(abs(cmd.right_radps), abs(cmd.left_radps))
             seen.wheel_abs_max[cmd.vehicle] = max(seen.wheel_abs_max.get(cmd.vehicle, 0.0), m)
-            payload = {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps}
-            self.log.write(self._command_channel(cmd), t, payload)
-        else:
-            # a topic of its own: an MCAP channel has one schema (/command/<vehicle> has the setpoints')
-            ch = self.log.channel(f"/stop/{cmd.vehicle}", "gs.Stop")
-            self.log.write(ch, t, {"t_s": t, "reason": cmd.reason, "repeat": cmd.repeat})
+            return (
+                self._command_channel(cmd),
+                t,
+                {"t_s": t, "right_radps": cmd.right_radps, "left_radps": cmd.left_radps},
+            )
+        # a topic of its own: an MCAP channel has one schema (/command/<vehicle> has the setpoints')
+        return (
+            self.log.channel(f"/stop/{cmd.vehicle}", "gs.Stop"),
+            t,
+            {"t_s": t, "reason": cmd.reason, "repeat": cmd.repeat},
+        )
 
     def _command_channel(self, cmd: MotorPwmCommand | WheelSpeedCommand) -> int:
         """The log channel of ``/command/<vehicle>`` (looked up once per vehicle)."""
@@ -923,48 +929,56 @@ class ExperimentRunner:
         wheels: np.ndarray,
     ) -> None:
         s = self.series
-        write = self.log.write
         channels = self._tick_channels or self._make_tick_channels()
         (c_lpos, c_lspeed, c_lref), fcols = self._record_columns()
-        s.t.append(now)
-        c_lpos.append(lead.pos_m)
-        c_lspeed.append(math.hypot(lead.vel_mps[0], lead.vel_mps[1]))
-        c_lref.append(ref.pos_m)
-        s.pwm.append(self.uav_state.pwm)
-        lead_yaw = lead.euler_rad[2]
-        est_payload: dict[str, Any] = {
-            self.leader_name: {"pos_m": lead.pos_m, "vel_mps": lead.vel_mps, "euler_rad": lead.euler_rad}
-        }
-        write(channels.leader_reference, now, {"t_s": now, "pos_m": list(ref.pos_m), "vel_mps": list(ref.vel_mps)})
-        if self.fnames:
-            # every follower at once (numpy), then plain floats for the columns and the log records
-            px, py = pos[:, 0], pos[:, 1]
-            dx, dy = px - lead.pos_m[0], py - lead.pos_m[1]
-            dist = np.hypot(dx, dy).tolist()
-            ang = (wrap_deg(np.degrees(np.arctan2(dy, dx) - lead_yaw)) % 360.0).tolist()
-            err = np.hypot(px - slot_pos[:, 0], py - slot_pos[:, 1]).tolist()
-            speed = np.hypot(vel[:, 0], vel[:, 1]).tolist()
-            xy, vxy, slot_xy = pos.tolist(), vel.tolist(), slot_pos.tolist()
-            rows = zip(self.fnames, fcols, channels.followers, xy, vxy, slot_xy, wheels.tolist(), strict=True)
-            for j, (name, cols, (ch_formation, ch_reference), (x, y), (vx, vy), (sx, sy), (wr, wl)) in enumerate(rows):
-                c_pos, c_speed, c_dist, c_ang, c_err, c_wheels, c_ref = cols
-                p = (x, y, 0.0)
-                c_pos.append(p)
-                c_speed.append(speed[j])
-                c_dist.append(dist[j])
-                c_ang.append(ang[j])
-                c_err.append(err[j])
-                c_wheels.append((wr, wl))
-                slot = (sx, sy, 0.0)
-                c_ref.append(slot)
-                est_payload[name] = {"pos_m": p, "vel_mps": (vx, vy, 0.0)}
-                formation = {"t_s": now, "distance_m": dist[j], "angle_deg": ang[j], "slot_error_m": err[j]}
-                write(ch_formation, now, formation)
-                write(ch_reference, now, {"t_s": now, "pos_m": slot, "vel_mps": (0.0, 0.0, 0.0)})
-            # closest approach of any two active ground robots (all ground robots if fewer are active)
-            if len(xy) >= 2:
-                s.min_sep.append(min_separation_m(xy))
-        write(channels.estimate, now, {"t_s": now, "vehicles": est_payload})
+        # the log records, written in one call; also, if the record is cut half-way, the ones it had
+        records: list[tuple[int, float, dict[str, Any]]] = []
+        try:
+            s.t.append(now)
+            c_lpos.append(lead.pos_m)
+            c_lspeed.append(math.hypot(lead.vel_mps[0], lead.vel_mps[1]))
+            c_lref.append(ref.pos_m)
+            s.pwm.append(self.uav_state.pwm)
+            lead_yaw = lead.euler_rad[2]
+            est_payload: dict[str, Any] = {
+                self.leader_name: {"pos_m": lead.pos_m, "vel_mps": lead.vel_mps, "euler_rad": lead.euler_rad}
+            }
+            records.append(
+                (channels.leader_reference, now, {"t_s": now, "pos_m": list(ref.pos_m), "vel_mps": list(ref.vel_mps)})
+            )
+            if self.fnames:
+                # every follower at once (numpy), then plain floats for the columns and the log records
+                px, py = pos[:, 0], pos[:, 1]
+                dx, dy = px - lead.pos_m[0], py - lead.pos_m[1]
+                dist = np.hypot(dx, dy).tolist()
+                ang = (wrap_deg(np.degrees(np.arctan2(dy, dx) - lead_yaw)) % 360.0).tolist()
+                err = np.hypot(px - slot_pos[:, 0], py - slot_pos[:, 1]).tolist()
+                speed = np.hypot(vel[:, 0], vel[:, 1]).tolist()
+                xy, vxy, slot_xy = pos.tolist(), vel.tolist(), slot_pos.tolist()
+                rows = zip(self.fnames, fcols, channels.followers, xy, vxy, slot_xy, wheels.tolist(), strict=True)
+                for j, (name, cols, (ch_formation, ch_reference), (x, y), (vx, vy), (sx, sy), (wr, wl)) in enumerate(
+                    rows
+                ):
+                    c_pos, c_speed, c_dist, c_ang, c_err, c_wheels, c_ref = cols
+                    p = (x, y, 0.0)
+                    c_pos.append(p)
+                    c_speed.append(speed[j])
+                    c_dist.append(dist[j])
+                    c_ang.append(ang[j])
+                    c_err.append(err[j])
+                    c_wheels.append((wr, wl))
+                    slot = (sx, sy, 0.0)
+                    c_ref.append(slot)
+                    est_payload[name] = {"pos_m": p, "vel_mps": (vx, vy, 0.0)}
+                    formation = {"t_s": now, "distance_m": dist[j], "angle_deg": ang[j], "slot_error_m": err[j]}
+                    records.append((ch_formation, now, formation))
+                    records.append((ch_reference, now, {"t_s": now, "pos_m": slot, "vel_mps": (0.0, 0.0, 0.0)}))
+                # closest approach of any two active ground robots (all ground robots if fewer are active)
+                if len(xy) >= 2:
+                    s.min_sep.append(min_separation_m(xy))
+            records.append((channels.estimate, now, {"t_s": now, "vehicles": est_payload}))
+        finally:
+            self.log.write_many(records)
         if self.liveview is not None:
             self._publish_live(now, lead, ref, pos, vel, slot_pos, wheels)
         states, index = self.tracker.x.tolist(), self.tracker.index  # what estimate() gives, all at once
@@ -1041,18 +1055,24 @@ class ExperimentRunner:
                 self._drain_reports(now)
         finally:
             self._deferred = None
-            write = self.log.write
-            for channel, t_s, payload in deferred:
-                if isinstance(payload, dict):
-                    write(channel, t_s, payload)
-                elif isinstance(payload, MocapFrame):
-                    write(channel, t_s, mocap_payload(payload))
-                else:  # a command the tick sent, in its place among the records
-                    self._account(payload)
+            self.log.write_many(self._deferred_records(deferred))
             rec, self._pending_record = self._pending_record, None
             if rec is not None:
                 self._record(*rec)
         return frame
+
+    def _deferred_records(
+        self, deferred: list[tuple[int, float, dict[str, Any] | MocapFrame | Command]]
+    ) -> Iterator[tuple[int, float, dict[str, Any]]]:
+        """A tick's deferred records (see :meth:`_tick`) as log records, in order: a mocap frame
+        encoded, a command accounted for (:meth:`_account`) as it comes."""
+        for channel, t_s, payload in deferred:
+            if isinstance(payload, dict):
+                yield channel, t_s, payload
+            elif isinstance(payload, MocapFrame):
+                yield channel, t_s, mocap_payload(payload)
+            else:  # a command the tick sent, in its place among the records
+                yield self._account(payload)
 
     def begin_loop(self, t_start: float, measured_dt: bool | None = None) -> None:
         """The loop's origin ``t_start`` (run clock): the mission and the link ages count from it, and

@@ -110,18 +110,19 @@ def test_a_control_tick_cut_inside_its_recording_leaves_every_series_aligned(tmp
         ["duration_s=12", "outputs.figures=false", "outputs.report=false", "outputs.mcap=false"],
     )
     runner = ExperimentRunner(cfg, tmp_path)
-    write = runner.log.write
-    f1 = runner.log.channel("/formation/f1", "gs.Formation")
+    _, follower_columns = runner._record_columns()  # made now as the first control tick would make them
+    f2_pos = follower_columns[runner.fnames.index("f2")][0]  # f2's first column
+    append = f2_pos.append
     hits = {"n": 0}
 
-    def write_then_interrupt(channel: int, *a: object, **k: object) -> None:
-        write(channel, *a, **k)  # type: ignore[arg-type]
-        if channel == f1 and runner.clock.now() >= 10.0:
+    def interrupt_then_append(row: object) -> None:
+        if runner.clock.now() >= 10.0:
             hits["n"] += 1
             if hits["n"] == 1:
                 raise KeyboardInterrupt  # after f1's columns, before f2's
+        append(row)
 
-    runner.log.write = write_then_interrupt  # type: ignore[method-assign]
+    f2_pos.append = interrupt_then_append  # type: ignore[method-assign]
     with pytest.raises(KeyboardInterrupt):
         runner.run()
     summary = json.loads((tmp_path / "summary.json").read_text())
