@@ -35,6 +35,7 @@ import zlib
 from array import array
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
+from functools import partial
 from json.encoder import c_make_encoder, encode_basestring_ascii  # type: ignore[attr-defined]
 from pathlib import Path
 from typing import IO, Any
@@ -160,6 +161,7 @@ _CHUNK_FIELDS = 8 + 8 + 8 + 4 + 4 + 8
 _INDEX_HEADER = struct.Struct("<BQHI")
 # A message index's entries are little-endian u64: array("Q") holds native ones, swapped on a big-endian machine.
 _BIG_ENDIAN = sys.byteorder == "big"
+_index_entries = partial(array, "Q")
 
 
 class McapWriter:
@@ -205,9 +207,10 @@ class McapWriter:
         self._offset = 0  # bytes written to the stream so far
         self._buf = bytearray()  # records of the chunk in progress
         # The chunk in progress's messages: per channel (in the order of its first message in the chunk)
-        # [log time [ns], offset in the chunk, ...], and every message's log time [ns]. The chunk's start,
-        # end and message counts are taken from them when it is completed, not kept up per message.
-        self._index: defaultdict[int, list[int]] = defaultdict(list)
+        # its message index's entries [log time [ns], offset in the chunk, ...] (u64, written as they
+        # are), and every message's log time [ns]. The chunk's start, end and message counts are taken
+        # from them when it is completed, not kept up per message.
+        self._index: defaultdict[int, array[int]] = defaultdict(_index_entries)
         self._times: list[int] = []
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
@@ -274,20 +277,22 @@ class McapWriter:
         chunk_offset = self._offset
         chunk_length = _CHUNK_HEADER.size + len(data)
         pos = chunk_offset + chunk_length  # where the next message index record starts
-        parts: list[bytes | bytearray] = [b"", data]  # the chunk's header, once its times are known
+        parts: list[bytes | bytearray | array[int]] = [b"", data]  # the chunk's header, once its times are known
         # its chunk index: start, end, chunk offset, chunk length, index length, data size, n, n × (channel, offset)
         entry = [0, 0, chunk_offset, chunk_length, 0, len(data), len(index)]
         times = self._times
         counts = self._counts
-        for channel_id, entries in index.items():
-            ints = array("Q", entries)
-            if _BIG_ENDIAN:
-                ints.byteswap()
-            record = _INDEX_HEADER.pack(0x07, 2 + 4 + 8 * len(entries), channel_id, 8 * len(entries)) + ints.tobytes()
-            entry += (channel_id, pos)
-            pos += len(record)
-            parts.append(record)
+        pack_index = _INDEX_HEADER.pack
+        for channel_id, entries in index.items():  # a message index record per channel: header, entries
             counts[channel_id] += len(entries) >> 1
+            size = 8 * len(entries)
+            if _BIG_ENDIAN:  # swapped in a copy: a flush that failed and is tried again swaps the same entries
+                entries = array("Q", entries)
+                entries.byteswap()
+            parts.append(pack_index(0x07, 2 + 4 + size, channel_id, size))
+            parts.append(entries)
+            entry += (channel_id, pos)
+            pos += _INDEX_HEADER.size + size
         start = entry[0] = min(times)
         end = entry[1] = max(times)
         entry[4] = pos - chunk_offset - chunk_length
@@ -307,7 +312,7 @@ class McapWriter:
             self._start_ns, self._end_ns = min(self._start_ns, start), max(self._end_ns, end)
         self.message_count += len(times)
         self._buf = bytearray()
-        self._index = defaultdict(list)
+        self._index = defaultdict(_index_entries)
         self._times = []
 
     def _spill_index(self) -> None:
