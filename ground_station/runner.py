@@ -1140,6 +1140,8 @@ class ExperimentRunner:
 
     def _operator(self, now: float) -> None:
         """Apply the operator's commands (control channel and terminal keys). E-stop first, always."""
+        if self.control is None and not self.operator_queue:
+            return  # none (every tick of a lockstep run): ≈ 0.4 µs a tick less
         cmds = list(self.control.poll()) if self.control is not None else []
         while self.operator_queue:
             cmds.append(self.operator_queue.popleft())
