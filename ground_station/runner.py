@@ -956,21 +956,19 @@ class ExperimentRunner:
                 speed = np.hypot(vel[:, 0], vel[:, 1]).tolist()
                 xy, vxy, slot_xy = pos.tolist(), vel.tolist(), slot_pos.tolist()
                 rows = zip(self.fnames, fcols, channels.followers, xy, vxy, slot_xy, wheels.tolist(), strict=True)
-                for j, (name, cols, (ch_formation, ch_reference), (x, y), (vx, vy), (sx, sy), (wr, wl)) in enumerate(
-                    rows
-                ):
+                for j, (name, cols, channel_ids, (x, y), (vx, vy), (sx, sy), (wr, wl)) in enumerate(rows):
                     c_pos, c_speed, c_dist, c_ang, c_err, c_wheels, c_ref = cols
-                    p = (x, y, 0.0)
+                    p, slot, d, a, e = (x, y, 0.0), (sx, sy, 0.0), dist[j], ang[j], err[j]
                     c_pos.append(p)
                     c_speed.append(speed[j])
-                    c_dist.append(dist[j])
-                    c_ang.append(ang[j])
-                    c_err.append(err[j])
+                    c_dist.append(d)
+                    c_ang.append(a)
+                    c_err.append(e)
                     c_wheels.append((wr, wl))
-                    slot = (sx, sy, 0.0)
                     c_ref.append(slot)
                     est_payload[name] = {"pos_m": p, "vel_mps": (vx, vy, 0.0)}
-                    formation = {"t_s": now, "distance_m": dist[j], "angle_deg": ang[j], "slot_error_m": err[j]}
+                    ch_formation, ch_reference = channel_ids
+                    formation = {"t_s": now, "distance_m": d, "angle_deg": a, "slot_error_m": e}
                     records.append((ch_formation, now, formation))
                     records.append((ch_reference, now, {"t_s": now, "pos_m": slot, "vel_mps": (0.0, 0.0, 0.0)}))
                 # closest approach of any two active ground robots (all ground robots if fewer are active)

@@ -62,8 +62,14 @@ def _parts(realtime: bool = False) -> list[tuple[int, Any, str, str]]:
         (1, R, "_drain_reports", "reports from the links"),
         (1, Transport if realtime else LoopbackTransport, "send", "commands encoded and sent"),
         (1, R, "_record", "series for results and figures, after the commands"),
-        (1, runlog.RunLog, "write", "log records (JSON + MCAP), every one"),  # what RunLog.log calls
-        (1, runlog.RunLog, "write_poses", "log: foxglove poses (a control tick's, one call)"),
+        # every record goes through RunLog.write_many (write, write_bytes, write_poses call it)
+        (
+            1,
+            runlog.RunLog,
+            "write_many",
+            "log records (JSON + MCAP): every write_many call (a tick's, a control tick's)",
+        ),
+        (1, runlog.RunLog, "write_poses", "log: foxglove poses (a control tick's, one call; in the row above too)"),
     ]
 
 
