@@ -192,3 +192,59 @@ def test_channel_ids_are_looked_up_once_and_write_logs_what_log_does(tmp_path) -
     assert ids == [1, 2, 1]
     log.write(ids[0], 1.0, {"k": 1, "t_s": 1.0})  # nothing to write to: ignored
     log.close()
+
+
+def test_write_many_writes_what_write_and_write_bytes_write_and_what_came_before_an_error(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """``RunLog.write_many`` writes the bytes one ``write`` / ``write_bytes`` per record writes (equal
+    times in a row, a negative time, a NaN payload, an encoded one); records from a generator that
+    raises half-way are logged up to the error."""
+    import math
+    from typing import Any
+
+    import pytest
+    from mcap.reader import make_reader
+
+    from ground_station.runlog import RunLog
+
+    times = [0.0, 0.005, 0.005, 0.005, -1.0, 0.01, 0.01, 0.015]
+    payloads = [{"k": k, "t_s": t, "x": math.nan if k == 3 else 0.1 * k} for k, t in enumerate(times)]
+
+    def run(d, many: bool) -> bytes:  # type: ignore[no-untyped-def]
+        d.mkdir()
+        log = RunLog(d, background=False, chunk_size=128)  # small chunks: several completed on the way
+        a, b = log.channel("/a", "gs.Tick"), log.channel("/b", "gs.Tick")
+        for _ in range(20):
+            records: list[tuple[int, float, Any]] = [
+                (a if k % 3 else b, t, p) for k, (t, p) in enumerate(zip(times, payloads, strict=True))
+            ]
+            records.append((b, 0.02, b'{"k":99}'))
+            if many:
+                log.write_many(records)
+            else:
+                for ch, t, p in records:
+                    if isinstance(p, bytes):
+                        log.write_bytes(ch, t, p)
+                    else:
+                        log.write(ch, t, p)
+        assert log.messages == 20 * len(records)
+        log.close()
+        return (d / "log.mcap").read_bytes()
+
+    assert run(tmp_path / "many", True) == run(tmp_path / "one", False)
+
+    def cut():  # type: ignore[no-untyped-def]
+        yield ch, 1.0, {"k": 1, "t_s": 1.0}
+        yield ch, 1.005, {"k": 2, "t_s": 1.005}
+        raise KeyboardInterrupt
+
+    d = tmp_path / "cut"
+    d.mkdir()
+    log = RunLog(d, background=False)
+    ch = log.channel("/tick", "gs.Tick")
+    with pytest.raises(KeyboardInterrupt):
+        log.write_many(cut())
+    assert log.messages == 2
+    log.close()
+    with open(d / "log.mcap", "rb") as fh:
+        got = [(m.log_time, m.data) for _, _, m in make_reader(fh).iter_messages()]
+    assert got == [(1_000_000_000, b'{"k":1,"t_s":1.0}'), (1_005_000_000, b'{"k":2,"t_s":1.005}')]
