@@ -28,12 +28,14 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import struct
 import sys
 import zlib
 from array import array
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
+from functools import partial
 from json.encoder import c_make_encoder, encode_basestring_ascii  # type: ignore[attr-defined]
 from pathlib import Path
 from typing import IO, Any
@@ -159,6 +161,7 @@ _CHUNK_FIELDS = 8 + 8 + 8 + 4 + 4 + 8
 _INDEX_HEADER = struct.Struct("<BQHI")
 # A message index's entries are little-endian u64: array("Q") holds native ones, swapped on a big-endian machine.
 _BIG_ENDIAN = sys.byteorder == "big"
+_index_entries = partial(array, "Q")
 
 
 class McapWriter:
@@ -204,9 +207,10 @@ class McapWriter:
         self._offset = 0  # bytes written to the stream so far
         self._buf = bytearray()  # records of the chunk in progress
         # The chunk in progress's messages: per channel (in the order of its first message in the chunk)
-        # [log time [ns], offset in the chunk, ...], and every message's log time [ns]. The chunk's start,
-        # end and message counts are taken from them when it is completed, not kept up per message.
-        self._index: defaultdict[int, list[int]] = defaultdict(list)
+        # its message index's entries [log time [ns], offset in the chunk, ...] (u64, written as they
+        # are), and every message's log time [ns]. The chunk's start, end and message counts are taken
+        # from them when it is completed, not kept up per message.
+        self._index: defaultdict[int, array[int]] = defaultdict(_index_entries)
         self._times: list[int] = []
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
@@ -273,20 +277,22 @@ class McapWriter:
         chunk_offset = self._offset
         chunk_length = _CHUNK_HEADER.size + len(data)
         pos = chunk_offset + chunk_length  # where the next message index record starts
-        parts: list[bytes | bytearray] = [b"", data]  # the chunk's header, once its times are known
+        parts: list[bytes | bytearray | array[int]] = [b"", data]  # the chunk's header, once its times are known
         # its chunk index: start, end, chunk offset, chunk length, index length, data size, n, n × (channel, offset)
         entry = [0, 0, chunk_offset, chunk_length, 0, len(data), len(index)]
         times = self._times
         counts = self._counts
-        for channel_id, entries in index.items():
-            ints = array("Q", entries)
-            if _BIG_ENDIAN:
-                ints.byteswap()
-            record = _INDEX_HEADER.pack(0x07, 2 + 4 + 8 * len(entries), channel_id, 8 * len(entries)) + ints.tobytes()
-            entry += (channel_id, pos)
-            pos += len(record)
-            parts.append(record)
+        pack_index = _INDEX_HEADER.pack
+        for channel_id, entries in index.items():  # a message index record per channel: header, entries
             counts[channel_id] += len(entries) >> 1
+            size = 8 * len(entries)
+            if _BIG_ENDIAN:  # swapped in a copy: a flush that failed and is tried again swaps the same entries
+                entries = array("Q", entries)
+                entries.byteswap()
+            parts.append(pack_index(0x07, 2 + 4 + size, channel_id, size))
+            parts.append(entries)
+            entry += (channel_id, pos)
+            pos += _INDEX_HEADER.size + size
         start = entry[0] = min(times)
         end = entry[1] = max(times)
         entry[4] = pos - chunk_offset - chunk_length
@@ -306,7 +312,7 @@ class McapWriter:
             self._start_ns, self._end_ns = min(self._start_ns, start), max(self._end_ns, end)
         self.message_count += len(times)
         self._buf = bytearray()
-        self._index = defaultdict(list)
+        self._index = defaultdict(_index_entries)
         self._times = []
 
     def _spill_index(self) -> None:
@@ -421,6 +427,10 @@ _encode_c = (
     else None
 )
 _ORJSON_OPTIONS = orjson.OPT_PASSTHROUGH_DATACLASS
+# Whether orjson's text holds ``null``: ``b"null" in data`` first tries ``b"null"`` as an integer (a
+# TypeError raised and cleared, ≈ 0.1 µs); re's literal search does not, and it is faster on long texts
+# (a 51-body mocap frame: 2.6 µs against 4.4 µs).
+_find_null = re.compile(b"null").search
 
 
 def _json_stdlib(payload: Any) -> bytes:
@@ -443,7 +453,7 @@ def json_bytes(payload: Any) -> bytes:
         data = orjson.dumps(payload, option=_ORJSON_OPTIONS)
     except TypeError:
         return _json_stdlib(payload)
-    if b"null" in data:
+    if _find_null(data) is not None:
         return _json_stdlib(payload)
     return data
 
@@ -525,16 +535,34 @@ class RunLog:
 
     def write(self, channel: int, t_s: float, payload: dict[str, Any]) -> None:
         """Log ``payload`` (JSON-able) on ``channel`` (:meth:`channel`) at ``t_s`` [s]."""
-        self.write_bytes(channel, t_s, json_bytes(payload))
+        self.write_many(((channel, t_s, payload),))
 
     def write_bytes(self, channel: int, t_s: float, data: bytes) -> None:
         """Log an already encoded JSON message ``data`` on ``channel`` (:meth:`channel`) at ``t_s`` [s]."""
+        self.write_many(((channel, t_s, data),))
+
+    def write_many(self, records: Iterable[tuple[int, float, Any]]) -> None:
+        """Log several records, in order: per record its channel (:meth:`channel`), time [s] and payload
+        (JSON-able, or its JSON already encoded: ``bytes``). What :meth:`write` and :meth:`write_bytes`
+        do per record, in one call (a tick's records: ≈ 0.5 µs less each); a time equal to the previous
+        record's is converted to ns once. Each record is written as it comes: if ``records`` (e.g. a
+        generator) raises half-way, the records before it are logged."""
         writer = self._writer
-        if writer is None:
-            return
-        ns = round(t_s * 1e9) if t_s > 0.0 else 0  # log time [ns], never negative
-        writer.add_message(channel, ns, data, ns)
-        self.messages += 1
+        add = None if writer is None else writer.add_message
+        t_last, ns = math.nan, 0  # the last record's time [s] and log time [ns]
+        n = 0
+        try:
+            for channel, t_s, payload in records:
+                data = payload if type(payload) is bytes else json_bytes(payload)
+                if add is None:
+                    continue
+                if t_s != t_last:
+                    t_last = t_s
+                    ns = round(t_s * 1e9) if t_s > 0.0 else 0  # log time [ns], never negative
+                add(channel, ns, data, ns)
+                n += 1
+        finally:
+            self.messages += n
 
     def pose(self, vehicle: str, t_s: float, pos: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> None:
         """Log a ``foxglove.PoseInFrame`` of ``vehicle`` in frame ``world`` at ``t_s`` [s] (on ``/pose/<vehicle>``).
@@ -553,9 +581,18 @@ class RunLog:
         if self._writer is None:
             return
         stamp = _stamp(t_s)
-        for channel, (x, y, z), (qx, qy, qz, qw) in poses:
-            pose = {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
-            self.write_bytes(channel, t_s, json_bytes({"timestamp": stamp, "frame_id": "world", "pose": pose}))
+        self.write_many(
+            (
+                channel,
+                t_s,
+                {
+                    "timestamp": stamp,
+                    "frame_id": "world",
+                    "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}},
+                },
+            )
+            for channel, (x, y, z), (qx, qy, qz, qw) in poses
+        )
 
     def event(self, t_s: float, type_: str, vehicle: str = "", level: int = 2, **fields: Any) -> dict[str, Any]:
         """Record an event (decision, fault, warning): journal, MCAP and the in-memory list."""
