@@ -29,23 +29,22 @@ class _Channel:
     up_dropped: int = 0
     connected: bool = True  # False simulates a cut link (both directions lose datagrams)
 
+    def _enqueue(self, q: deque[bytes], data: bytes) -> int:
+        """Queue ``data`` on ``q``; the datagrams lost (0 or 1): ``data`` itself while the link is cut,
+        the oldest queued one when ``q`` is full."""
+        if not self.connected:
+            return 1
+        full = len(q) == q.maxlen
+        q.append(data)
+        return 1 if full else 0
+
     def send_down(self, data: bytes) -> None:
         """Queue a datagram for the vehicle (lost while the link is cut; the oldest is dropped when full)."""
-        if not self.connected:
-            self.down_dropped += 1
-            return
-        if len(self.down) == self.down.maxlen:
-            self.down_dropped += 1
-        self.down.append(data)
+        self.down_dropped += self._enqueue(self.down, data)
 
     def send_up(self, data: bytes) -> None:
         """Queue a datagram for the ground station (lost while the link is cut; the oldest is dropped when full)."""
-        if not self.connected:
-            self.up_dropped += 1
-            return
-        if len(self.up) == self.up.maxlen:
-            self.up_dropped += 1
-        self.up.append(data)
+        self.up_dropped += self._enqueue(self.up, data)
 
 
 class LoopbackMedium:
