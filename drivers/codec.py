@@ -10,7 +10,7 @@ from __future__ import annotations
 import struct
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import ClassVar
 
 from ground_station.messages import (
@@ -26,24 +26,12 @@ from ground_station.messages import (
     StopCommand,
     Telemetry,
     WheelSpeedCommand,
+    slot_setters,
 )
 
 
 class DecodeError(ValueError):
     """Bytes that are not a valid message of the protocol; the text says why."""
-
-
-def slot_setters(cls: type, expected: tuple[str, ...]) -> tuple[Callable[[object, object], None], ...] | None:
-    """The slot setters of the fields of the frozen slotted message class ``cls``, in order, if its fields
-    are still exactly ``expected`` and it has no ``__post_init__``; otherwise None (call the class).
-
-    A frozen dataclass's ``__init__`` sets each field through ``object.__setattr__``; an instance made by
-    ``object.__new__(cls)`` with every slot set by these (≈ 2× cheaper) compares equal to the class's
-    own. For the messages built at every tick (setpoints here, mocap frames in :mod:`sim_backends.world`).
-    """
-    if tuple(f.name for f in fields(cls)) != expected or hasattr(cls, "__post_init__"):
-        return None
-    return tuple(getattr(cls, n).__set__ for n in expected)
 
 
 def _setpoint_builders() -> tuple[

@@ -9,7 +9,8 @@ body → world, scalar last), ``t_s`` (seconds on the ground station's :class:`~
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
 from typing import Literal, get_args
 
 Vec3 = tuple[float, float, float]
@@ -181,3 +182,17 @@ class ArmAck:
 
 LinkReport = VehicleMessage | ArmAck
 """Everything a link carries from a vehicle to the ground station."""
+
+
+def slot_setters(cls: type, expected: tuple[str, ...]) -> tuple[Callable[[object, object], None], ...] | None:
+    """The slot setters of the fields of the frozen slotted message class ``cls``, in order, if its fields
+    are still exactly ``expected`` and it has no ``__post_init__``; otherwise None (call the class).
+
+    A frozen dataclass's ``__init__`` sets each field through ``object.__setattr__``; an instance made by
+    ``object.__new__(cls)`` with every slot set by these (≈ 2× cheaper) compares equal to the class's
+    own. For the messages built at every tick (decoded setpoints in :mod:`drivers.codec`, mocap frames in
+    :mod:`sim_backends.world`).
+    """
+    if tuple(f.name for f in fields(cls)) != expected or hasattr(cls, "__post_init__"):
+        return None
+    return tuple(getattr(cls, n).__set__ for n in expected)

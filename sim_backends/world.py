@@ -25,7 +25,6 @@ from typing import Literal
 
 import numpy as np
 
-from drivers.codec import slot_setters
 from drivers.loopback import LoopbackPort
 from ground_station.clock import SimClock
 from ground_station.messages import (
@@ -40,6 +39,7 @@ from ground_station.messages import (
     StopCommand,
     Telemetry,
     WheelSpeedCommand,
+    slot_setters,
 )
 from ground_station.params import QuadrotorParams, UnicycleParams
 
@@ -164,7 +164,7 @@ def _frame_builder() -> FrameBuilder:
     """A builder of a :class:`MocapFrame` and its :class:`RigidBodyPose` bodies from the sampled rows (the
     bodies' mean error 0), ≈ 2× cheaper than calling the classes (≈ 0.5 µs a body against ≈ 1 µs).
 
-    The slots are set directly (:func:`drivers.codec.slot_setters`) while both classes still have the
+    The slots are set directly (:func:`ground_station.messages.slot_setters`) while both classes still have the
     expected fields and no ``__post_init__``; otherwise the classes are called.
     """
     pose_slots = slot_setters(
