@@ -24,6 +24,7 @@ class GcWatch:
         self.pauses_ms = array("f")
         self.generations = array("b")
         self.frozen_objects = 0
+        self.total_ms = 0.0  # every pause so far, summed: a tick's share is the difference across it
         self._t0 = 0.0
         self._on = False
 
@@ -31,7 +32,9 @@ class GcWatch:
         if phase == "start":
             self._t0 = time.perf_counter()
         else:
-            self.pauses_ms.append((time.perf_counter() - self._t0) * 1e3)
+            ms = (time.perf_counter() - self._t0) * 1e3
+            self.total_ms += ms
+            self.pauses_ms.append(ms)
             self.generations.append(int(info.get("generation", -1)))
 
     def start(self, freeze: bool, collect: bool = True) -> None:

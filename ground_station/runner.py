@@ -1280,8 +1280,9 @@ class ExperimentRunner:
 
     def slowest_ticks(self) -> list[dict[str, Any]]:
         """The longest ticks of the run, longest first: wall and loop-thread CPU time, control tick or
-        not; in real time also the loop thread's system time, page faults and the times it was
-        preempted or waited during the tick (:func:`_usage_since`)."""
+        not, the garbage collector's pauses in it (``gc_ms``); in real time also the loop thread's
+        system time, page faults and the times it was preempted or waited during the tick
+        (:func:`_usage_since`)."""
         return [
             {"k": k, "t_s": round(t, 4), "ms": round(ms, 3), "cpu_ms": round(cpu, 3), "control": k % self.multiple == 0}
             | usage
@@ -1403,6 +1404,8 @@ class ExperimentRunner:
             # With a spawned fleet the tick grid starts at the shared t = 0 exactly (the fleet's fault
             # schedule and FDD reports run on it), as in lockstep; measured before: 4–9 ms late.
             t_start = 0.0 if not self.lockstep and cfg.realtime.spawn_fleet else self.clock.now()
+            gc_watch = self.gc_watch
+            assert gc_watch is not None  # started above, in either mode
             self.begin_loop(t_start)
             self.log.declare(self._log_channels())
             # t_start_s: the loop's origin at full precision (an event's t_s is rounded to 1 µs), for replay
@@ -1440,6 +1443,7 @@ class ExperimentRunner:
                 w0 = self.wall.now()
                 cpu0 = time.thread_time()
                 ru0 = None if self.lockstep else resource.getrusage(resource.RUSAGE_THREAD)
+                gc0 = gc_watch.total_ms
                 self._tick_started = (k, w0)
                 self._last_tick_start = now
                 self._operator(now)
@@ -1453,7 +1457,9 @@ class ExperimentRunner:
                 self.tick_total_ms.append(total_ms)
                 if total_ms > self._slowest[0][0]:
                     cpu_ms = (time.thread_time() - cpu0) * 1e3
-                    heapq.heapreplace(self._slowest, (total_ms, cpu_ms, k, now, _usage_since(ru0)))
+                    usage = _usage_since(ru0)
+                    usage["gc_ms"] = round(gc_watch.total_ms - gc0, 3)  # the collector's pauses in it
+                    heapq.heapreplace(self._slowest, (total_ms, cpu_ms, k, now, usage))
                 if frame is not None and not self.lockstep:
                     # end to end: the datagram's arrival (stamped by the driver) → this tick's commands sent
                     self.e2e_ms.append((out_clock - frame.t_s) * 1e3)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterator, Sequence
-from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -69,15 +68,15 @@ class SpillStore:
         self.columns.append(col)
         return col
 
-    def spill(self, cid: int, rows: Sequence[Any], width: int) -> None:
+    def spill(self, cid: int, values: Sequence[float], width: int) -> None:
+        """Hand column ``cid``'s block to the file: ``values`` its rows of ``width`` floats, flat."""
         if self._writer is None:
             raise RuntimeError(f"{self.path}: spill after finish()")
-        # packed by struct: ≈ 2.5 times faster than numpy's conversion of a list of tuples
-        values = rows if width == 1 else tuple(chain.from_iterable(rows))
-        if len(values) != len(rows) * width:
-            raise ValueError(f"column {cid}: {len(values)} values in {len(rows)} rows of width {width}")
-        self._writer.write(_HEADER.pack(cid, len(rows), width) + struct.pack(f"<{len(values)}d", *values))
-        self.spilled_rows += len(rows)
+        if len(values) % width:
+            raise ValueError(f"column {cid}: {len(values)} values are not whole rows of width {width}")
+        rows = len(values) // width
+        self._writer.write(_HEADER.pack(cid, rows, width) + struct.pack(f"<{len(values)}d", *values))
+        self.spilled_rows += rows
 
     def finish(self) -> None:
         """Write everything spilled so far (waits for the writer thread); reading is possible after this."""
@@ -101,17 +100,25 @@ class SpillStore:
 
 class Column(Sequence[Any]):
     """One series: rows of ``width`` floats (width 1: scalars), appended at the control rate (the run's
-    figures) or every tick (its loop timing); a read-only sequence of its rows."""
+    figures) or every tick (its loop timing); a read-only sequence of its rows.
+
+    The rows in memory are kept flat, as floats (a row's values, one after the other), not as the
+    tuples they arrive in: a float is not tracked by the garbage collector, a tuple is until a
+    collection has examined it. Kept as tuples, a real-time run's youngest generation held thousands
+    of them (a 1 + 6 run: 7 500 row tuples of 7 806 objects), and each collection of it took up to
+    2.3 ms of a tick.
+    """
 
     def __init__(self, store: SpillStore, cid: int, width: int) -> None:
         self._store = store
         self._cid = cid
         self.width = width
-        self._rows: list[Any] = []
+        self._flat: list[float] = []  # the rows in memory, flat
         self._spilled = 0
         self._last: Any = None
         self._full: npt.NDArray[np.float64] | None = None
         self._block_rows = BLOCK_ROWS + (cid * _STAGGER) % BLOCK_ROWS
+        self._block_values = self._block_rows * width
         self._limit: int | None = None  # rows read back (set by truncate)
 
     @property
@@ -119,18 +126,37 @@ class Column(Sequence[Any]):
         """The column's id in its spill file."""
         return self._cid
 
+    @property
+    def in_memory(self) -> int:
+        """Rows not yet spilled."""
+        return len(self._flat) // self.width
+
     def append(self, row: Any) -> None:
-        rows = self._rows
-        rows.append(row)
-        if len(rows) >= self._block_rows:
-            self._store.spill(self._cid, rows, self.width)
-            self._spilled += len(rows)
-            self._last = rows[-1]
-            self._rows = []
+        """Add a row: a float (width 1) or ``width`` floats."""
+        flat = self._flat
+        if self.width == 1:
+            flat.append(row)
+        elif len(row) == self.width:
+            flat.extend(row)
+        else:
+            raise ValueError(f"column {self._cid}: a row of {len(row)} values, width {self.width}")
+        if len(flat) >= self._block_values:
+            self._store.spill(self._cid, flat, self.width)
+            self._spilled += len(flat) // self.width
+            self._last = self._row(-1)
+            self._flat = []
             self._full = None
 
+    def _row(self, i: int) -> Any:
+        """Row ``i`` of the rows in memory (negative: from the end), as it was appended (a tuple)."""
+        w = self.width
+        if w == 1:
+            return self._flat[i]
+        start = (i if i >= 0 else len(self._flat) // w + i) * w
+        return tuple(self._flat[start : start + w])
+
     def __len__(self) -> int:
-        n = self._spilled + len(self._rows)
+        n = self._spilled + len(self._flat) // self.width
         return n if self._limit is None else min(n, self._limit)
 
     def truncate(self, n: int) -> None:
@@ -144,8 +170,8 @@ class Column(Sequence[Any]):
 
     def __getitem__(self, i: Any) -> Any:
         if isinstance(i, int) and i == -1 and self._limit is None:
-            if self._rows:
-                return self._rows[-1]
+            if self._flat:
+                return self._row(-1)
             if self._last is not None:
                 return self._last
             raise IndexError("empty series")
@@ -155,8 +181,8 @@ class Column(Sequence[Any]):
         """The whole series: ``(n,)`` for width 1, else ``(n, width)`` (spilled blocks read after finish)."""
         if self._full is None or len(self._full) != len(self):
             parts = list(self._store.blocks(self._cid)) if self._spilled else []
-            if self._rows:
-                parts.append(np.asarray(self._rows, dtype=np.float64).reshape(len(self._rows), self.width))
+            if self._flat:
+                parts.append(np.asarray(self._flat, dtype=np.float64).reshape(-1, self.width))
             full = np.concatenate(parts) if parts else np.zeros((0, self.width))
             if self._limit is not None:
                 full = full[: self._limit]

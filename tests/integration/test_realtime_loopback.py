@@ -519,5 +519,6 @@ def test_two_robots_behind_one_mavlink_endpoint_and_one_of_them_rejoins(mode: st
     assert summary["formation"]["f1"]["max_error_m_last_window"] < 0.1, summary["formation"]
     slow = summary["loop"]["slowest_ticks"]  # with what the kernel counted for the loop thread in each
     assert len(slow) == 10 and all(t["sys_ms"] >= 0 and t["minor_faults"] >= 0 and t["preempted"] >= 0 for t in slow)
+    assert all(0 <= t["gc_ms"] <= t["ms"] for t in slow)  # the collector's share of each, never more than it
     rep = replay(tmp_path, rate=None)
     assert rep["identical"] and rep["first_differences"] == [], rep

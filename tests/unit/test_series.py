@@ -21,7 +21,7 @@ def test_columns_spill_full_blocks_and_read_back_every_row_in_order(tmp_path: Pa
         speed.append(0.5 * i)
         assert pos[-1] == (float(i), 2.0 * i, -1.0) and len(speed) == i + 1  # live reads during the run
     assert store.spilled_rows == (n // bp) * bp + (n // bs) * bs  # full blocks of each column
-    assert len(pos._rows) == n % bp and len(speed._rows) == n % bs  # only the last partial block in memory
+    assert pos.in_memory == n % bp and speed.in_memory == n % bs  # only the last partial block in memory
     with pytest.raises(RuntimeError, match="after finish"):
         pos.array()  # spilled rows cannot be read while the run is still recording
     store.finish()
@@ -86,7 +86,7 @@ def test_truncate_reads_a_column_back_as_its_first_rows(tmp_path: Path, extra_sp
     n = col._block_rows if extra_spilled else col._block_rows + 5
     for i in range(n):
         col.append((float(i), -float(i)))
-    assert (not col._rows) == extra_spilled
+    assert (col.in_memory == 0) == extra_spilled
     store.finish()
     col.truncate(n - 1)
     a = np.asarray(col)
@@ -136,10 +136,36 @@ def test_a_control_tick_cut_inside_its_recording_leaves_every_series_aligned(tmp
     assert np.asarray(s.t)[-1] < 10.0
 
 
-def test_a_block_of_rows_of_the_wrong_width_is_refused_when_spilled(tmp_path: Path) -> None:
+def test_a_row_of_the_wrong_width_is_refused_when_appended_and_the_column_stays_aligned(tmp_path: Path) -> None:
     store = series.SpillStore(tmp_path / "series.f64", background=False)
     col = store.column(2)
-    with pytest.raises(ValueError, match="rows of width 2"):
-        for i in range(2 * series.BLOCK_ROWS):
-            col.append((float(i), 1.0) if i != 5 else (1.0, 2.0, 3.0))
+    for i in range(5):
+        col.append((float(i), 1.0))
+    with pytest.raises(ValueError, match="a row of 3 values, width 2"):
+        col.append((1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match="a row of 1 values, width 2"):
+        col.append((1.0,))
+    assert len(col) == 5 and col[-1] == (4.0, 1.0)  # nothing of the refused rows went in
+    for i in range(5, 2 * series.BLOCK_ROWS):
+        col.append((float(i), 1.0))
+    store.finish()
+    a = np.asarray(col)
+    assert a.shape == (2 * series.BLOCK_ROWS, 2)
+    np.testing.assert_array_equal(a[:, 0], np.arange(2 * series.BLOCK_ROWS))
+    with pytest.raises(ValueError, match="not whole rows of width 2"):
+        series.SpillStore(tmp_path / "other.f64", background=False).spill(1, [1.0, 2.0, 3.0], 2)
+
+
+def test_rows_in_memory_leave_nothing_for_the_garbage_collector(tmp_path: Path) -> None:
+    """A row's tuple is not kept (its floats are): a real-time run's collections stay short."""
+    import gc
+
+    store = series.SpillStore(tmp_path / "series.f64", background=False)
+    col = store.column(3)
+    gc.collect()
+    young = len(gc.get_objects(0))
+    for i in range(300):
+        col.append((float(i), 2.0 * i, 0.5))  # 300 fresh tuples
+    assert len(gc.get_objects(0)) - young < 30  # kept as tuples: ≥ 300 more
+    assert col.in_memory == 300 and col[-1] == (299.0, 598.0, 0.5)
     store.finish()

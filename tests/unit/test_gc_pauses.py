@@ -1,0 +1,40 @@
+"""The garbage collector's pauses (ground_station.gc_pauses): every collection counted, and their sum,
+which the loop reads across a tick to give each of its slowest ticks the collector's share."""
+
+from __future__ import annotations
+
+import gc
+
+import pytest
+
+from ground_station.gc_pauses import GcWatch
+
+
+def test_every_collection_is_recorded_and_summed_per_generation() -> None:
+    watch = GcWatch()
+    watch.start(freeze=False)
+    try:
+        before = watch.total_ms
+        gc.collect(0)
+        gc.collect(1)
+        gc.collect(2)
+    finally:
+        watch.stop()
+    assert list(watch.generations) == [0, 1, 2]
+    assert watch.total_ms - before == pytest.approx(sum(watch.pauses_ms), rel=1e-4)
+    assert all(ms > 0 for ms in watch.pauses_ms)
+    s = watch.summary()
+    assert [s[f"gen{g}"]["collections"] for g in (0, 1, 2)] == [1, 1, 1]
+    n = len(watch.pauses_ms)
+    gc.collect(0)  # stopped: not counted
+    assert len(watch.pauses_ms) == n
+
+
+def test_freeze_moves_what_is_alive_out_of_reach_until_stopped() -> None:
+    watch = GcWatch()
+    watch.start(freeze=True, collect=False)
+    try:
+        assert watch.frozen_objects == gc.get_freeze_count() > 0
+    finally:
+        watch.stop()
+    assert gc.get_freeze_count() == 0
