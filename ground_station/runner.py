@@ -17,10 +17,13 @@ error and on interrupt every vehicle gets a :class:`~ground_station.messages.Sto
 
 from __future__ import annotations
 
+import gc
 import heapq
 import logging
 import math
+import os
 import resource
+import select
 import signal
 import subprocess
 import sys
@@ -243,7 +246,7 @@ class ExperimentRunner:
         self.cfg = cfg
         self.config_path = config_path
         self.overrides = list(overrides or [])
-        self.fleet: dict[str, tuple[subprocess.Popen[str], Any]] = {}
+        self.fleet: dict[str, tuple[subprocess.Popen[bytes], Any]] = {}
         self.control: Any = None  # control_channel.ControlServer in real-time runs
         self.operator_queue: deque[Any] = deque()  # commands from the terminal's keys (thread-safe append)
         self.landing_since: float | None = None
@@ -443,27 +446,47 @@ class ExperimentRunner:
         if rt.fleet_groups:
             main += ["--pose-listen", str(rt.pose_feed_port)]
         main += ["--vehicles", ",".join(main_vehicles)]
-        self._start_child("main", main)
+        children = {"main": main}
         for group in rt.fleet_groups:
-            self._start_child(
-                "+".join(group), [*base, "--vehicles", ",".join(group), "--pose-feed", str(rt.pose_feed_port)]
-            )
+            children["+".join(group)] = [*base, "--vehicles", ",".join(group), "--pose-feed", str(rt.pose_feed_port)]
+        # All started at once, then each awaited: their start-up (imports, numba's cache) overlaps. One
+        # after the other, a 1 + 6 run's three took 4.0 s of the 6 s start delay on this machine (the
+        # last was ready 0.54 s before t = 0).
+        for name, cmd in children.items():
+            self._launch_child(name, cmd)
+        deadline = self.wall.now() + rt.startup_timeout_s
+        for name in children:
+            self._await_child(name, deadline)
 
-    def _start_child(self, name: str, cmd: list[str]) -> None:
-        log_file = open(self.run_dir / f"fleet-{name}.log", "w")  # noqa: SIM115 - closed in _stop_fleet
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log_file, text=True)
+    def _launch_child(self, name: str, cmd: list[str]) -> None:
+        log_file = open(self.run_dir / f"fleet-{name}.log", "wb")  # noqa: SIM115 - closed in _stop_fleet
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log_file)
         self.fleet[name] = (proc, log_file)
+
+    def _await_child(self, name: str, deadline: float) -> None:
+        """Wait (until ``deadline``, wall clock) for child ``name`` to print ``READY``; if it does not
+        (it exits, or stays silent), every child is stopped and the run refused. The pipe is read as it
+        comes (``select``), so a silent child cannot hold the wait past its deadline."""
+        proc = self.fleet[name][0]
         assert proc.stdout is not None
-        deadline = self.wall.now() + self.cfg.realtime.startup_timeout_s
-        line = ""
-        while self.wall.now() < deadline and proc.poll() is None:
-            line = proc.stdout.readline()
-            if line.strip() == "READY":
-                self.log.event(self.clock.now(), "fleet_started", group=name, pid=proc.pid)
-                return
+        fd = proc.stdout.fileno()
+        out = b""
+        while b"READY" not in out.splitlines():
+            remaining = deadline - self.wall.now()
+            if remaining <= 0 or len(out) > 65536 or not select.select([fd], [], [], remaining)[0]:
+                break
+            chunk = os.read(fd, 4096)
+            if not chunk:  # the child closed its output: it exited
+                break
+            out += chunk
+        if b"READY" in out.splitlines():
+            self.log.event(self.clock.now(), "fleet_started", group=name, pid=proc.pid)
+            return
         self._stop_fleet()
+        last = out.decode(errors="replace").strip().splitlines()[-1:] or [""]
         raise RuntimeError(
-            f"simulated fleet {name!r} did not start (see {self.run_dir}/fleet-{name}.log); last output {line!r}"
+            f"simulated fleet {name!r} did not start within {self.cfg.realtime.startup_timeout_s:g} s "
+            f"(see {self.run_dir}/fleet-{name}.log); last output {last[0]!r}"
         )
 
     def _stop_fleet(self) -> None:
@@ -1373,6 +1396,11 @@ class ExperimentRunner:
                 tr.open()
             if not self.lockstep and self._preflight_enabled():
                 self._preflight()
+            if not self.lockstep and cfg.realtime.gc_freeze:
+                # The full collection before the freeze (below), done now: with the fleet's processes
+                # still starting it took ≈ 100 ms, and done at the freeze, just before t = 0, it made
+                # the loop start 105 ms late (its first tick an overrun).
+                gc.collect()
             if not self.lockstep and not self.shadow:
                 arm_vehicles(self, armed=True)  # every vehicle acknowledges, or ArmRefused: nothing starts
             if not self.lockstep and cfg.realtime.operator_channel:
@@ -1385,7 +1413,7 @@ class ExperimentRunner:
                 watcher.start()
                 self._schedule_realtime()
                 self.gc_watch = GcWatch()
-                self.gc_watch.start(freeze=cfg.realtime.gc_freeze)
+                self.gc_watch.start(freeze=cfg.realtime.gc_freeze, collect=False)  # collected before arming
             else:
                 # No deadline, but the same cost: a full collection walks every object the libraries
                 # and the run's set-up left (≈ 150 000, 40–70 ms here). Frozen as they are (no
