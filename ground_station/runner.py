@@ -17,6 +17,7 @@ error and on interrupt every vehicle gets a :class:`~ground_station.messages.Sto
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import heapq
 import logging
@@ -446,16 +447,19 @@ class ExperimentRunner:
         if rt.fleet_groups:
             main += ["--pose-listen", str(rt.pose_feed_port)]
         main += ["--vehicles", ",".join(main_vehicles)]
-        children = {"main": main}
-        for group in rt.fleet_groups:
-            children["+".join(group)] = [*base, "--vehicles", ",".join(group), "--pose-feed", str(rt.pose_feed_port)]
-        # All started at once, then each awaited: their start-up (imports, numba's cache) overlaps. One
-        # after the other, a 1 + 6 run's three took 4.0 s of the 6 s start delay on this machine (the
-        # last was ready 0.54 s before t = 0).
-        for name, cmd in children.items():
+        self._launch_child("main", main)  # first: the groups' CAN and pose links connect to its servers
+        self._await_child("main", self.wall.now() + rt.startup_timeout_s)
+        # The groups all at once, then each awaited: their start-up (imports, numba's cache) overlaps.
+        # One after the other, a 1 + 6 run's two groups took 3.9 s of the 6 s start delay on this
+        # machine (the last was ready 0.54 s before t = 0).
+        groups = {
+            "+".join(g): [*base, "--vehicles", ",".join(g), "--pose-feed", str(rt.pose_feed_port)]
+            for g in rt.fleet_groups
+        }
+        for name, cmd in groups.items():
             self._launch_child(name, cmd)
         deadline = self.wall.now() + rt.startup_timeout_s
-        for name in children:
+        for name in groups:
             self._await_child(name, deadline)
 
     def _launch_child(self, name: str, cmd: list[str]) -> None:
@@ -476,17 +480,25 @@ class ExperimentRunner:
             if remaining <= 0 or len(out) > 65536 or not select.select([fd], [], [], remaining)[0]:
                 break
             chunk = os.read(fd, 4096)
-            if not chunk:  # the child closed its output: it exited
+            if not chunk:  # the child closed its output: it is exiting
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(timeout=2.0)
                 break
             out += chunk
         if b"READY" in out.splitlines():
             self.log.event(self.clock.now(), "fleet_started", group=name, pid=proc.pid)
             return
+        code = proc.poll()
         self._stop_fleet()
         last = out.decode(errors="replace").strip().splitlines()[-1:] or [""]
+        why = (
+            f"exited with code {code}"
+            if code is not None
+            else f"not ready within {self.cfg.realtime.startup_timeout_s:g} s"
+        )
         raise RuntimeError(
-            f"simulated fleet {name!r} did not start within {self.cfg.realtime.startup_timeout_s:g} s "
-            f"(see {self.run_dir}/fleet-{name}.log); last output {last[0]!r}"
+            f"simulated fleet {name!r} did not start: {why} (see {self.run_dir}/fleet-{name}.log); "
+            f"last output {last[0]!r}"
         )
 
     def _stop_fleet(self) -> None:

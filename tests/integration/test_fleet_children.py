@@ -1,5 +1,5 @@
-"""The simulated fleet's child processes (real time, ``spawn_fleet``): started together, each awaited
-until it prints READY; one that exits or stays silent refuses the run by its deadline, and every
+"""The simulated fleet's child processes (real time, ``spawn_fleet``): the groups started together, each
+awaited until it prints READY; one that exits or stays silent refuses the run by its deadline, and every
 child is stopped."""
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def test_children_start_together_and_each_is_awaited_until_ready(tmp_path: Path)
     runner = _runner(tmp_path)
     t0 = time.monotonic()
     # each takes 0.8 s to get ready, and says something first (stdout, in two writes)
-    code = "import sys, time; print('warming up', flush=True); time.sleep(0.8); print('READY', flush=True); time.sleep(30)"
+    code = "import time; print('warming up', flush=True); time.sleep(0.8); print('READY', flush=True); time.sleep(30)"
     for name in ("main", "f1+f2"):
         runner._launch_child(name, _child(code))
     deadline = runner.wall.now() + 10.0
@@ -49,7 +49,7 @@ def test_a_silent_child_refuses_the_run_at_its_deadline_and_every_child_is_stopp
     runner._launch_child("f1", _child("import time; print('loading', flush=True); time.sleep(30)"))
     procs = [p for p, _ in runner.fleet.values()]
     t0 = time.monotonic()
-    with pytest.raises(RuntimeError, match=r"fleet 'f1' did not start within 20 s .*last output 'loading'"):
+    with pytest.raises(RuntimeError, match=r"fleet 'f1' did not start: not ready within 20 s .*last output 'loading'"):
         deadline = runner.wall.now() + 0.7
         runner._await_child("main", deadline)
         runner._await_child("f1", deadline)
@@ -60,7 +60,8 @@ def test_a_silent_child_refuses_the_run_at_its_deadline_and_every_child_is_stopp
 def test_a_child_that_exits_refuses_the_run_with_its_last_words(tmp_path: Path) -> None:
     runner = _runner(tmp_path)
     runner._launch_child("main", _child("import sys; print('no such vehicle: f9'); sys.exit(2)"))
-    with pytest.raises(RuntimeError, match=r"fleet 'main' did not start.*fleet-main\.log.*'no such vehicle: f9'"):
+    why = r"fleet 'main' did not start: exited with code 2 .*fleet-main\.log.*'no such vehicle: f9'"
+    with pytest.raises(RuntimeError, match=why):
         runner._await_child("main", runner.wall.now() + 10.0)
     assert not runner.fleet
     assert [e for e in runner.log.events if e["type"] == "fleet_exited" and e["returncode"] == 2]
