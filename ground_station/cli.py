@@ -136,7 +136,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         live = LiveView(port=args.view).start()
         prog.console.print(f"live view: connect Foxglove to {live.url} (layout: config/foxglove/layout.json)")
-    runner = ExperimentRunner(cfg, run_dir, config_path=Path(args.file), overrides=overrides, liveview=live)
+    try:
+        runner = ExperimentRunner(cfg, run_dir, config_path=Path(args.file), overrides=overrides, liveview=live)
+    except ConfigError as exc:  # valid, but not on this machine (e.g. realtime.scheduling.cpus)
+        if live is not None:
+            live.stop()
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     runner.on_preflight = lambda text: prog.console.print(text, markup=False, highlight=False)
     if not args.yes:
         runner.confirm = _ask_operator

@@ -387,6 +387,22 @@ class SchedulingConfig(_Frozen):
     switch_interval_ms: PosF | None = 0.5
     """CPython's thread switch interval for the run (None: the interpreter's 5 ms): the longest a
     woken real-time thread waits for the interpreter lock held by another thread of the process."""
+    cpus: list[Annotated[int, Field(ge=0)]] | None = None
+    """The CPUs every thread of the ground station runs on from the loop's start (threads started
+    later inherit them; ``summary.json`` → ``loop.scheduling.cpus``); None: wherever the OS puts
+    them. On a lab PC: a core or two kept free of other work (``isolcpus=``, or ``taskset`` for the
+    rest), so that the loop's caches stay warm between ticks. A CPU this process may not use refuses
+    the run before anything starts."""
+    fleet_cpus: list[Annotated[int, Field(ge=0)]] | None = None
+    """Loopback testbed: the CPUs of the spawned fleet's processes (e.g. the ones ``cpus`` leaves)."""
+
+    @model_validator(mode="after")
+    def _cpu_lists(self) -> SchedulingConfig:
+        for name in ("cpus", "fleet_cpus"):
+            v = getattr(self, name)
+            if v is not None and (not v or len(set(v)) != len(v)):
+                raise ValueError(f"{name}: a non-empty list of distinct CPU numbers, got {v}")
+        return self
 
 
 class RealtimeConfig(_Frozen):

@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from typing import Any, Final, Literal
 
 Policy = Literal["fifo", "rr", "other"]
@@ -43,6 +44,8 @@ class SchedulingOutcome:
     # what to put back (:func:`restore_scheduling`): (thread id, policy, priority) and the switch interval
     previous: tuple[tuple[int, int, int], ...] = ()
     previous_switch_interval_s: float | None = None
+    cpus: tuple[int, ...] = ()  # the CPUs the threads were pinned to (:func:`pin_threads`; () = not pinned)
+    previous_cpus: tuple[tuple[int, frozenset[int]], ...] = ()  # (thread id, its CPUs before)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -52,6 +55,7 @@ class SchedulingOutcome:
             "threads": self.threads,
             "switch_interval_ms": self.switch_interval_ms,
             **({"reason": self.reason} if self.reason else {}),
+            **({"cpus": list(self.cpus)} if self.cpus else {}),
         }
 
 
@@ -118,13 +122,59 @@ def apply_scheduling(
     return outcome(True, done)
 
 
+def allowed_cpus() -> frozenset[int]:
+    """The CPUs this process may run on (empty where the platform cannot pin threads)."""
+    return frozenset(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else frozenset()
+
+
+def cpus_problem(cpus: Sequence[int] | None) -> str:
+    """Why ``cpus`` cannot be used here ("" if it can, or if None): a CPU this process may not run
+    on (a CPU list made for another machine), or a platform that cannot pin threads."""
+    if not cpus:
+        return ""
+    allowed = allowed_cpus()
+    if not allowed:
+        return f"{sys.platform} cannot pin threads to CPUs"
+    missing = sorted(set(cpus) - allowed)
+    if missing:
+        return (
+            f"CPU {', '.join(map(str, missing))} not available to this process "
+            f"(it may run on {', '.join(map(str, sorted(allowed)))})"
+        )
+    return ""
+
+
+def pin_threads(out: SchedulingOutcome, native_thread_ids: list[int], cpus: Sequence[int] | None) -> SchedulingOutcome:
+    """Pin each thread to ``cpus`` (None or empty: left alone); threads they start later inherit it.
+    Returns ``out`` with the CPUs and what to put back (:func:`restore_scheduling`). Check the CPUs
+    first (:func:`cpus_problem`): a CPU the process may not use raises ``OSError`` here."""
+    if not cpus:
+        return out
+    want = set(cpus)
+    before: list[tuple[int, frozenset[int]]] = []
+    for tid in dict.fromkeys(native_thread_ids):
+        try:
+            old = frozenset(os.sched_getaffinity(tid))
+            os.sched_setaffinity(tid, want)
+        except ProcessLookupError:
+            continue  # a thread that has ended
+        before.append((tid, old))
+    return replace(out, cpus=tuple(sorted(want)), previous_cpus=tuple(before))
+
+
 def restore_scheduling(out: SchedulingOutcome) -> None:
-    """Put back the policies and the switch interval :func:`apply_scheduling` changed (threads that
-    have ended are skipped), so that what runs after a real-time run (results, or a test session
-    running runs in-process) does not keep real-time priority."""
+    """Put back the policies, CPUs and the switch interval :func:`apply_scheduling` and
+    :func:`pin_threads` changed (threads that have ended are skipped), so that what runs after a
+    real-time run (results, or a test session running runs in-process) does not keep real-time
+    priority or its pinning."""
     for tid, kind, prio in out.previous:
         try:
             os.sched_setscheduler(tid, kind, os.sched_param(prio))
+        except (ProcessLookupError, PermissionError):
+            continue
+    for tid, cpus in out.previous_cpus:
+        try:
+            os.sched_setaffinity(tid, cpus)
         except (ProcessLookupError, PermissionError):
             continue
     if out.previous_switch_interval_s is not None:

@@ -51,7 +51,7 @@ from . import rejoin, tracker_kernel
 from .arming import arm_vehicles
 from .battery import BatteryLimits, BatteryWatch
 from .clock import Clock, MonotonicClock, SimClock
-from .config import ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
+from .config import ConfigError, ExperimentConfig, UavVehicleConfig, UgvVehicleConfig, mpc_settings, uav_gains
 from .control import kernels as ugv_kernels
 from .control import uav as uavc
 from .control import uav_kernel
@@ -77,7 +77,14 @@ from .messages import (
     WheelSpeedCommand,
 )
 from .persistence import Persistence
-from .rt_priority import SchedulingOutcome, apply_scheduling, process_thread_ids, restore_scheduling
+from .rt_priority import (
+    SchedulingOutcome,
+    apply_scheduling,
+    cpus_problem,
+    pin_threads,
+    process_thread_ids,
+    restore_scheduling,
+)
 from .runlog import RunLog
 from .series import Column, SpillStore
 from .termination import Terminated
@@ -275,6 +282,12 @@ class ExperimentRunner:
         run_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
         self.lockstep = cfg.mode == "lockstep"
+        if not self.lockstep:  # CPUs of another machine: refused before anything is opened or started
+            sc = cfg.realtime.scheduling
+            pins = [("cpus", sc.cpus)] + ([("fleet_cpus", sc.fleet_cpus)] if cfg.realtime.spawn_fleet else [])
+            issues = [(f"realtime.scheduling.{k}", why) for k, v in pins if (why := cpus_problem(v))]
+            if issues:
+                raise ConfigError(issues)
         self.inner_dt = 1.0 / cfg.inner_rate_hz
         self.outer_dt = 1.0 / cfg.controller.rate_hz
         self.multiple = cfg.controller.uav_inner_multiple
@@ -466,6 +479,9 @@ class ExperimentRunner:
         log_file = open(self.run_dir / f"fleet-{name}.log", "wb")  # noqa: SIM115 - closed in _stop_fleet
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log_file)
         self.fleet[name] = (proc, log_file)
+        cpus = self.cfg.realtime.scheduling.fleet_cpus
+        if cpus:  # from its start (imports included); its threads inherit them (checked in __init__)
+            os.sched_setaffinity(proc.pid, set(cpus))
 
     def _await_child(self, name: str, deadline: float) -> None:
         """Wait (until ``deadline``, wall clock) for child ``name`` to print ``READY``; if it does not
@@ -1286,6 +1302,7 @@ class ExperimentRunner:
         threads = [threading.get_native_id(), *self.mocap.receive_thread_ids()]
         others = process_thread_ids() if sc.other_threads else []
         out = apply_scheduling(threads, sc.policy, sc.priority, sc.switch_interval_ms, others=others)
+        out = pin_threads(out, process_thread_ids(), sc.cpus)  # needs no privilege: done either way
         self.scheduling = out
         if out.applied:
             self.log.event(self.clock.now(), "realtime_scheduling", **out.as_dict())

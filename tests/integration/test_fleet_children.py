@@ -65,3 +65,24 @@ def test_a_child_that_exits_refuses_the_run_with_its_last_words(tmp_path: Path) 
         runner._await_child("main", runner.wall.now() + 10.0)
     assert not runner.fleet
     assert [e for e in runner.log.events if e["type"] == "fleet_exited" and e["returncode"] == 2]
+
+
+def test_a_child_runs_on_the_fleet_cpus_from_its_start(tmp_path: Path) -> None:
+    import os
+
+    cpu = min(os.sched_getaffinity(0))
+    cfg = team_config(2, 1.0, mcap=False)
+    sched = cfg.realtime.scheduling.model_copy(update={"fleet_cpus": [cpu]})
+    runner = ExperimentRunner(
+        cfg.model_copy(update={"realtime": cfg.realtime.model_copy(update={"scheduling": sched})}), tmp_path
+    )
+    runner._launch_child(
+        "main", _child("import os, time; print('READY', sorted(os.sched_getaffinity(0)), flush=True); time.sleep(30)")
+    )
+    try:
+        proc = runner.fleet["main"][0]
+        assert os.sched_getaffinity(proc.pid) == {cpu}
+        assert proc.stdout is not None
+        assert proc.stdout.readline() == f"READY [{cpu}]\n".encode()  # what the child itself saw
+    finally:
+        runner._stop_fleet()

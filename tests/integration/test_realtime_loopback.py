@@ -266,6 +266,30 @@ def test_hil_outcome_matches_lockstep(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.network
+def test_a_real_time_run_pinned_to_one_cpu_and_its_fleet_to_the_other(tmp_path: Path) -> None:
+    """``realtime.scheduling.cpus`` / ``fleet_cpus``: every thread of the ground station on its CPU (the
+    summary says which), the fleet's processes on theirs, the run as usual; afterwards this process
+    may run everywhere again (the test session goes on in it)."""
+    import json
+
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < 2:
+        pytest.skip("needs two CPUs")
+    gs, fleet = allowed[-1], allowed[0]
+    assert main(["run", str(EXP / "hexagon_hil.yaml"), "--out", str(tmp_path), "-q", "--yes",
+                 "--set", "duration_s=4", "--set", "outputs.figures=false", "--set", "outputs.report=false",
+                 "--set", f"realtime.scheduling.cpus=[{gs}]",
+                 "--set", f"realtime.scheduling.fleet_cpus=[{fleet}]"]) == 0  # fmt: skip
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["loop"]["scheduling"]["cpus"] == [gs], summary["loop"]["scheduling"]
+    assert sorted(os.sched_getaffinity(0)) == allowed  # put back
+    assert all(v["status"] == "active" for v in summary["vehicles"].values()), summary["vehicles"]
+    assert summary["loop"]["ticks"] > 0.9 * 4 * summary["loop"]["inner_rate_hz"]
+    assert all(s["confirmed"] >= 1 for s in summary["stops"].values()), summary["stops"]
+
+
+@pytest.mark.slow
+@pytest.mark.network
 def test_estop_from_a_second_terminal_stops_every_vehicle_within_100_ms(tmp_path: Path) -> None:
     import json
     import re

@@ -100,3 +100,45 @@ def test_config_defaults_and_refuses_bad_values() -> None:
         SchedulingConfig(priority=0)
     with pytest.raises(ValidationError, match="policy"):
         SchedulingConfig(policy="deadline")  # type: ignore[arg-type]
+    assert sc.cpus is None and sc.fleet_cpus is None  # not pinned unless asked
+    for bad in ([], [0, 0], [-1]):
+        with pytest.raises(ValidationError, match="cpus"):
+            SchedulingConfig(cpus=bad)
+    with pytest.raises(ValidationError, match="fleet_cpus"):
+        SchedulingConfig(fleet_cpus=[1, 1])
+
+
+def test_threads_are_pinned_to_the_cpus_asked_for_and_put_back(parked_thread: int) -> None:
+    before = os.sched_getaffinity(parked_thread)
+    one = min(rt.allowed_cpus())
+    out = rt.apply_scheduling([parked_thread], "other", 1, None)
+    out = rt.pin_threads(out, [parked_thread, 2**22 + 12345], [one])  # the second: a thread that has ended
+    try:
+        assert os.sched_getaffinity(parked_thread) == {one}
+        assert out.cpus == (one,) and out.as_dict()["cpus"] == [one] and len(out.previous_cpus) == 1
+    finally:
+        rt.restore_scheduling(out)
+    assert os.sched_getaffinity(parked_thread) == before
+    assert rt.pin_threads(out, [parked_thread], None) is out  # None: left alone
+
+
+def test_cpus_of_another_machine_are_named_with_the_ones_this_process_may_use() -> None:
+    allowed = sorted(rt.allowed_cpus())
+    assert rt.cpus_problem(None) == "" and rt.cpus_problem(allowed[:1]) == ""
+    why = rt.cpus_problem([allowed[0], 4096])
+    assert why.startswith("CPU 4096 not available to this process") and str(allowed[0]) in why
+
+
+def test_a_realtime_run_with_cpus_it_cannot_have_is_refused_before_anything_starts(tmp_path: Any) -> None:
+    from ground_station.config import ConfigError
+    from ground_station.runner import ExperimentRunner
+    from tools.bench.teams import team_config
+
+    cfg = team_config(2, 1.0, mcap=False)
+    rtc = cfg.realtime.model_copy(
+        update={"spawn_fleet": True, "scheduling": cfg.realtime.scheduling.model_copy(update={"fleet_cpus": [4096]})}
+    )
+    cfg = cfg.model_copy(update={"mode": "realtime", "realtime": rtc})
+    with pytest.raises(ConfigError, match=r"realtime\.scheduling\.fleet_cpus: CPU 4096 not available"):
+        ExperimentRunner(cfg, tmp_path)
+    assert not list(tmp_path.iterdir())  # no log, no journal: nothing was opened
