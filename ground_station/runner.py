@@ -1332,7 +1332,8 @@ class ExperimentRunner:
 
     def slowest_ticks(self) -> list[dict[str, Any]]:
         """The longest ticks of the run, longest first: wall and loop-thread CPU time, control tick or
-        not, the garbage collector's pauses in it (``gc_ms``); in real time also the loop thread's
+        not, the garbage collector's pauses in it (``gc_ms``), the part up to its last command sent
+        (``to_commands_ms``; the rest: its records and reports); in real time also the loop thread's
         system time, page faults and the times it was preempted or waited during the tick
         (:func:`_usage_since`)."""
         return [
@@ -1510,12 +1511,15 @@ class ExperimentRunner:
                 self._tick_started = (k, None)
                 out_wall, out_clock = self._commands_out
                 total_ms = (self.wall.now() - w0) * 1e3
-                self.tick_ms.append((out_wall - w0) * 1e3)
+                commands_ms = (out_wall - w0) * 1e3
+                self.tick_ms.append(commands_ms)
                 self.tick_total_ms.append(total_ms)
                 if total_ms > self._slowest[0][0]:
                     cpu_ms = (time.thread_time() - cpu0) * 1e3
                     usage = _usage_since(ru0)
                     usage["gc_ms"] = round(gc_watch.total_ms - gc0, 3)  # the collector's pauses in it
+                    # where the time went: up to the last command sent, or after it (records, reports)
+                    usage["to_commands_ms"] = round(commands_ms, 3)
                     heapq.heapreplace(self._slowest, (total_ms, cpu_ms, k, now, usage))
                 if frame is not None and not self.lockstep:
                     # end to end: the datagram's arrival (stamped by the driver) → this tick's commands sent

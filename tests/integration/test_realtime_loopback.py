@@ -544,5 +544,6 @@ def test_two_robots_behind_one_mavlink_endpoint_and_one_of_them_rejoins(mode: st
     slow = summary["loop"]["slowest_ticks"]  # with what the kernel counted for the loop thread in each
     assert len(slow) == 10 and all(t["sys_ms"] >= 0 and t["minor_faults"] >= 0 and t["preempted"] >= 0 for t in slow)
     assert all(0 <= t["gc_ms"] <= t["ms"] for t in slow)  # the collector's share of each, never more than it
+    assert all(0 < t["to_commands_ms"] <= t["ms"] for t in slow)  # up to the last command, then the rest
     rep = replay(tmp_path, rate=None)
     assert rep["identical"] and rep["first_differences"] == [], rep

@@ -4,6 +4,7 @@ which the loop reads across a tick to give each of its slowest ticks the collect
 from __future__ import annotations
 
 import gc
+from typing import Any
 
 import pytest
 
@@ -38,3 +39,15 @@ def test_freeze_moves_what_is_alive_out_of_reach_until_stopped() -> None:
     finally:
         watch.stop()
     assert gc.get_freeze_count() == 0
+
+
+def test_a_runs_slowest_ticks_carry_the_collectors_share_and_the_part_up_to_the_commands(tmp_path: Any) -> None:
+    from ground_station.runner import ExperimentRunner
+    from tools.bench.teams import team_config
+
+    summary = ExperimentRunner(team_config(2, 2.0, mcap=False), tmp_path).run()
+    slow = summary["loop"]["slowest_ticks"]
+    assert len(slow) == 10 and slow == sorted(slow, key=lambda t: -t["ms"])
+    for t in slow:
+        assert 0.0 <= t["gc_ms"] <= t["ms"] and 0.0 < t["to_commands_ms"] <= t["ms"], t
+        assert "sys_ms" not in t  # lockstep: no per-thread kernel figures
