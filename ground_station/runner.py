@@ -1300,9 +1300,10 @@ class ExperimentRunner:
         fatal."""
         sc = self.cfg.realtime.scheduling
         threads = [threading.get_native_id(), *self.mocap.receive_thread_ids()]
-        others = process_thread_ids() if sc.other_threads else []
+        everyone = process_thread_ids()
+        others = everyone if sc.other_threads else []
         out = apply_scheduling(threads, sc.policy, sc.priority, sc.switch_interval_ms, others=others)
-        out = pin_threads(out, process_thread_ids(), sc.cpus)  # needs no privilege: done either way
+        out = pin_threads(out, everyone, sc.cpus)  # needs no privilege: done either way
         self.scheduling = out
         if out.applied:
             self.log.event(self.clock.now(), "realtime_scheduling", **out.as_dict())
@@ -1427,9 +1428,9 @@ class ExperimentRunner:
             if not self.lockstep and self._preflight_enabled():
                 self._preflight()
             if not self.lockstep and cfg.realtime.gc_freeze:
-                # The full collection before the freeze (below), done now: with the fleet's processes
-                # still starting it took ≈ 100 ms, and done at the freeze, just before t = 0, it made
-                # the loop start 105 ms late (its first tick an overrun).
+                # The full collection before the freeze (below), done now: done at the freeze, just
+                # before t = 0, it made the loop start 105 ms late (its first tick an overrun; the
+                # vehicles had been armed 2.5 ms before t = 0).
                 gc.collect()
             if not self.lockstep and not self.shadow:
                 arm_vehicles(self, armed=True)  # every vehicle acknowledges, or ArmRefused: nothing starts

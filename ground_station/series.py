@@ -105,7 +105,7 @@ class Column(Sequence[Any]):
     The rows in memory are kept flat, as floats (a row's values, one after the other), not as the
     tuples they arrive in: a float is not tracked by the garbage collector, a tuple is until a
     collection has examined it. Kept as tuples, a real-time run's youngest generation held thousands
-    of them (a 1 + 6 run: 7 500 row tuples of 7 806 objects), and each collection of it took up to
+    of them (a 1 + 6 run: 7 477 row tuples of 7 806 objects), and each collection of it took up to
     2.3 ms of a tick.
     """
 
@@ -142,21 +142,18 @@ class Column(Sequence[Any]):
             raise ValueError(f"column {self._cid}: a row of {len(row)} values, width {self.width}")
         if len(flat) >= self._block_values:
             self._store.spill(self._cid, flat, self.width)
-            self._spilled += len(flat) // self.width
-            self._last = self._row(-1)
+            self._spilled += self.in_memory
+            self._last = self._last_row()
             self._flat = []
             self._full = None
 
-    def _row(self, i: int) -> Any:
-        """Row ``i`` of the rows in memory (negative: from the end), as it was appended (a tuple)."""
+    def _last_row(self) -> Any:
+        """The last row in memory, as it was appended (a float, or a tuple of ``width``)."""
         w = self.width
-        if w == 1:
-            return self._flat[i]
-        start = (i if i >= 0 else len(self._flat) // w + i) * w
-        return tuple(self._flat[start : start + w])
+        return self._flat[-1] if w == 1 else tuple(self._flat[-w:])
 
     def __len__(self) -> int:
-        n = self._spilled + len(self._flat) // self.width
+        n = self._spilled + self.in_memory
         return n if self._limit is None else min(n, self._limit)
 
     def truncate(self, n: int) -> None:
@@ -171,7 +168,7 @@ class Column(Sequence[Any]):
     def __getitem__(self, i: Any) -> Any:
         if isinstance(i, int) and i == -1 and self._limit is None:
             if self._flat:
-                return self._row(-1)
+                return self._last_row()
             if self._last is not None:
                 return self._last
             raise IndexError("empty series")
