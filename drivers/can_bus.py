@@ -96,7 +96,9 @@ class SocketcandClient(can.BusABC):
             sock.close()
             raise
         self._tx = bytearray()
-        self._frames: deque[can.Message] = deque()
+        # accepted "< frame … >" and "< error … >" elements, converted when they are taken (``recv``:
+        # python-can's conversion; :meth:`take_frames`: straight to :class:`CanFrame`)
+        self._tokens: deque[str] = deque()
         self._failed = ""  # why the connection is unusable ("" while it works)
         self.unparsed = 0  # elements that were neither a frame nor a known reply
         self.filtered = 0  # frames the filters refused (read from the id, never converted)
@@ -191,32 +193,65 @@ class SocketcandClient(can.BusABC):
                 return
             token = rx[start : end + 1].decode("ascii", errors="replace")
             del rx[: end + 1]
-            msg: can.Message | None = None
-            if token.startswith("< frame ") and not self._accepts(token):
-                continue
-            if token.startswith(("< frame ", "< error ")):
-                try:
-                    msg = convert_ascii_message_to_can_message(token)
-                except (ValueError, IndexError):
-                    msg = None
-            if msg is None:
+            if token.startswith("< frame "):
+                if self._accepts(token):
+                    self._tokens.append(token)
+            elif token.startswith("< error "):
+                self._tokens.append(token)
+            else:
                 self.unparsed += 1
-                continue
-            msg.channel = self._channel
-            self._frames.append(msg)
+
+    def _message(self, token: str) -> can.Message | None:
+        """python-can's conversion of one element (None, counted in ``unparsed``, if it does not convert)."""
+        try:
+            msg: can.Message | None = convert_ascii_message_to_can_message(token)
+        except (ValueError, IndexError):
+            msg = None
+        if msg is None:
+            self.unparsed += 1
+            return None
+        msg.channel = self._channel
+        return msg
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if not self._frames and not self._failed:
-            if timeout is None or timeout > 0:
-                with contextlib.suppress(OSError, ValueError):
-                    select.select([self._sock], [], [], timeout)
-            self._read_available()
-            self._flush()
-        if self._frames:
-            return self._frames.popleft(), self._id_filters is not None
+        while True:
+            if not self._tokens and not self._failed:
+                if timeout is None or timeout > 0:
+                    with contextlib.suppress(OSError, ValueError):
+                        select.select([self._sock], [], [], timeout)
+                self._read_available()
+                self._flush()
+            if not self._tokens:
+                break
+            msg = self._message(self._tokens.popleft())
+            if msg is not None:
+                return msg, self._id_filters is not None
+            timeout = 0.0  # an element that did not convert: the next one, without waiting again
         if self._failed:
             raise can.CanOperationError(f"{self.channel_info}: {self._failed}")
         return None, False
+
+    def take_frames(self, limit: int) -> tuple[list[CanFrame | can.Message], can.CanOperationError | None]:
+        """What ``recv(timeout=0)`` would return, called until it has nothing, in one call (never waits):
+        up to ``limit`` data frames as :class:`CanFrame` (converted from the element directly, the same
+        frames python-can's conversion gives), error frames as ``can.Message``; and the connection's
+        failure once nothing is left before it (as ``recv`` raises it)."""
+        tokens = self._tokens
+        if not tokens and not self._failed:
+            self._read_available()
+            self._flush()
+        out: list[CanFrame | can.Message] = []
+        while tokens and len(out) < limit:
+            token = tokens.popleft()
+            item = _frame_of(token) if token.startswith("< frame ") else self._message(token)
+            if item is None:
+                if token.startswith("< frame "):
+                    self.unparsed += 1
+                continue
+            out.append(item)
+        if self._failed and not tokens:
+            return out, can.CanOperationError(f"{self.channel_info}: {self._failed}")
+        return out, None
 
     def _flush(self) -> None:
         while self._tx and not self._failed:
@@ -233,9 +268,16 @@ class SocketcandClient(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Queue one frame and write what the socket takes now; never waits (``timeout`` is ignored)."""
+        self._send_element(convert_can_message_to_ascii_message(msg))
+
+    def send_frame(self, frame: CanFrame) -> None:
+        """:meth:`send` of a data frame, without a ``can.Message``: the same element python-can writes."""
+        self._send_element(_send_element_of(frame))
+
+    def _send_element(self, element: str) -> None:
         if self._failed:
             raise can.CanOperationError(f"{self.channel_info}: {self._failed}")
-        self._tx += convert_can_message_to_ascii_message(msg).encode("ascii")
+        self._tx += element.encode("ascii")
         self._flush()
         if self._failed:
             raise can.CanOperationError(f"{self.channel_info}: {self._failed}")
@@ -246,6 +288,30 @@ class SocketcandClient(can.BusABC):
     def shutdown(self) -> None:
         super().shutdown()
         self._sock.close()
+
+
+def _frame_of(token: str) -> CanFrame | None:
+    """A ``< frame ID SECONDS DATA >`` element as a :class:`CanFrame`: python-can's
+    ``convert_ascii_message_to_can_message`` without the ``can.Message`` (the same checks, so the same
+    elements are refused; the daemon's time stamp is checked, not kept: the run clock stamps frames)."""
+    if not token.endswith(" >"):
+        return None
+    parts = token[8:-2].split(" ", 3)
+    try:
+        can_id = int(parts[0], 16)
+        float(parts[1])
+        data = bytes.fromhex(parts[2])
+    except (ValueError, IndexError):
+        return None
+    return CanFrame(can_id, data, len(parts[0]) != 3)
+
+
+def _send_element_of(frame: CanFrame) -> str:
+    """python-can's ``convert_can_message_to_ascii_message`` of a data frame, from the frame itself."""
+    fid = frame.arbitration_id
+    can_id = f"{fid & 0x1FFFFFFF:08X}" if frame.is_extended_id else f"{fid & 0x7FF:03X}"
+    data = frame.data
+    return f"< send {can_id} {len(data):X} {' '.join(f'{x:x}' for x in data)} >"
 
 
 def _tune_keepalive(sock: socket.socket) -> None:
@@ -274,7 +340,7 @@ class LinkEvent:
 
 
 class FrameLog(Protocol):
-    def write(self, msg: can.Message) -> None: ...
+    def write_frame(self, frame: CanFrame, t_s: float, is_rx: bool) -> None: ...
 
 
 class CanPort:
@@ -432,10 +498,13 @@ class CanPort:
             return False
         now = self._now()
         ok = True
+        send_frame = getattr(bus, "send_frame", None)  # SocketcandClient: without a can.Message
         for i, f in enumerate(frames):
-            msg = to_message(f, now, self.channel, is_rx=False)
             try:
-                bus.send(msg, timeout=0.0)
+                if send_frame is not None:
+                    send_frame(f)
+                else:
+                    bus.send(to_message(f, now, self.channel, is_rx=False), timeout=0.0)
             except (can.CanError, OSError) as exc:
                 if self.reconnect:
                     self.stats.dropped += len(frames) - i
@@ -446,7 +515,7 @@ class CanPort:
                 ok = False
                 continue
             if self.log is not None:
-                self.log.write(msg)
+                self.log.write_frame(f, now, False)
         return ok
 
     def receive(self, accept: Callable[[CanFrame], bool], decode: Callable[[CanFrame], T]) -> list[T]:
@@ -459,23 +528,40 @@ class CanPort:
         if bus is None:
             return out
         now = self._now()
-        for _ in range(MAX_FRAMES_PER_RECEIVE):
-            try:
-                msg = bus.recv(timeout=0.0)
-            except (can.CanError, OSError) as exc:
-                self._failed("recv", exc)
-                break
-            if msg is None:
-                break
-            frame = from_message(msg)
-            if msg.is_error_frame or msg.is_remote_frame or not accept(frame):
+        failure: Exception | None = None
+        take = getattr(bus, "take_frames", None)  # SocketcandClient: frames without can.Message objects
+        if take is not None:
+            items, failure = take(MAX_FRAMES_PER_RECEIVE)
+        else:
+            items = []
+            for _ in range(MAX_FRAMES_PER_RECEIVE):
+                try:
+                    msg = bus.recv(timeout=0.0)
+                except (can.CanError, OSError) as exc:
+                    failure = exc
+                    break
+                if msg is None:
+                    break
+                items.append(msg)
+        log_frame = self.log.write_frame if self.log is not None else None
+        for item in items:
+            if isinstance(item, CanFrame):
+                frame = item
+            else:
+                frame = from_message(item)
+                if item.is_error_frame or item.is_remote_frame:
+                    self._ignored += 1
+                    continue
+            if not accept(frame):
                 self._ignored += 1
                 continue
-            if self.log is not None:
-                self.log.write(to_message(frame, now, self.channel, is_rx=True))  # run clock, not the bus's
+            if log_frame is not None:
+                log_frame(frame, now, True)  # run clock, not the bus's
             try:
                 out.append(decode(frame))
             except DecodeError as exc:
                 self.stats.decode_errors += 1
                 self.stats.last_error = str(exc)
+        if failure is not None:
+            self._failed("recv", failure)
         return out

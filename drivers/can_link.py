@@ -118,7 +118,12 @@ class CanOptions:
 
 class CanLog:
     """One candump-format log per path, shared by every CAN link of the process (a background
-    thread writes it, so a disk stall never blocks the tick; the file closes with its last user)."""
+    thread writes it, so a disk stall never blocks the tick; the file closes with its last user).
+
+    Data frames are written by :meth:`write_frame`, the line python-can's ``CanutilsLogWriter`` writes
+    for them (a test holds the two equal) without building a ``can.Message`` for it: a real-time tick
+    logs every frame it sends (16 → 4 µs a frame, ``python -m tools.bench.can_path_ab``). Anything
+    else (:meth:`write`) goes through python-can's writer."""
 
     def __init__(self, path: Path, channel: str) -> None:
         self.path = path
@@ -129,9 +134,19 @@ class CanLog:
         if self._file is not None:
             self.writer.on_message_received(msg)
 
-    def flush(self) -> None:
-        if self._file is not None:
-            self._file.flush()
+    def write_frame(self, frame: CanFrame, t_s: float, is_rx: bool) -> None:
+        """A data frame of this port's channel (``CanPort.channel``), stamped ``t_s``."""
+        if self._file is None:
+            return
+        w = self.writer
+        if w.last_timestamp is None:
+            w.last_timestamp = t_s
+        t = w.last_timestamp if t_s < w.last_timestamp else t_s  # its clamp to the first time stamp
+        channel = w.channel
+        if isinstance(channel, int) or (isinstance(channel, str) and channel.isdigit()):
+            channel = f"can{channel}"
+        ident = f"{frame.arbitration_id:08X}" if frame.is_extended_id else f"{frame.arbitration_id:03X}"
+        self._file.write(f"({t:f}) {channel} {ident}#{frame.data.hex().upper()}{' R' if is_rx else ' T'}\n")
 
     def close(self) -> None:
         if self._file is not None:
@@ -237,8 +252,8 @@ class CanTransport(Transport):
             out.append(report if report.t_s == now else replace(report, t_s=now))  # decoded at `now` already
         self._heartbeat_if_due(now)
         self.liveness.update(now, present=self.port.connected)
-        if self._log is not None:
-            self._log.flush()
+        # can.log is written by its thread every BackgroundWriter.flush_s (0.1 s): no flush request
+        # here, which would wake that thread at every poll and have it take the interpreter from the tick
         return out
 
     def link_alive(self, now_s: float) -> bool:

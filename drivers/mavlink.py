@@ -91,10 +91,6 @@ class TlogWriter:
         if self._file is not None:
             self._file.write(_TS.pack(max(0, round(t_s * 1e6))) + packet)
 
-    def flush(self) -> None:
-        if self._file is not None:
-            self._file.flush()
-
     def close(self) -> None:
         if self._file is not None:
             self._file = None
@@ -443,8 +439,7 @@ class MavlinkTransport(Transport):
         if self.signed and now >= self._next_save_s:
             self._saver.submit(self.codec.signing_timestamp)  # in a thread: a rename can stall for seconds
             self._next_save_s = now + self.SIGNING_SAVE_PERIOD_S
-        if self._tlog is not None:
-            self._tlog.flush()
+        # the tlog is written by its thread every BackgroundWriter.flush_s (0.1 s): not woken per poll
         return out
 
     def _stream_changed(self, now: float) -> None:

@@ -11,6 +11,7 @@ import can
 import pytest
 
 from ground_station.cli import main
+from ground_station.config import load_config
 
 EXP = Path(__file__).resolve().parents[2] / "config" / "experiments"
 
@@ -28,7 +29,6 @@ def _run_and_rejoin(overrides: list[str], run_dir: Path, names: tuple[str, ...])
     import threading
     import time
 
-    from ground_station.config import load_config
     from ground_station.runner import ExperimentRunner
 
     cfg = load_config(EXP / "paper_case1_hil.yaml", overrides)
@@ -106,9 +106,15 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path, capsys
     # every stop was confirmed by its vehicle over its protocol (MAVLink COMMAND_ACK, CAN FTCC_StopAck,
     # Zenoh <prefix>/<vehicle>/stopped): f2's removal and everyone's at the end
     assert s["stops"]["f2"]["stops"] == 2 and s["stops"]["leader"]["stops"] == s["stops"]["f1"]["stops"] == 1
+    # within the configured window (safety.stop_repeat_s, 0.25 s: past it a stop is reported unconfirmed).
+    # No tighter wall-time bound here: on a loaded 2-core CI machine a confirmation once took 0.103 s.
+    window = load_config(EXP / "paper_case1_hil.yaml").safety.stop_repeat_s
     for name, c in s["stops"].items():
         assert c["confirmed"] == c["stops"] and c["unconfirmed"] == 0, (name, c)
-        assert c["max_after_s"] < 0.1, (name, c)
+        assert 0 < c["max_after_s"] < window, (name, c, window)
+    confirmed = [e for e in s["events"] if e["type"] == "stop_confirmed"]
+    assert len(confirmed) == sum(c["stops"] for c in s["stops"].values())
+    assert not [e for e in confirmed if e["late"]], confirmed
     assert not [e for e in s["events"] if e["type"] == "stop_unconfirmed"]
     # mocap came from real NatNet datagrams
     assert s["mocap"]["received"] > 1000 and s["mocap"]["decode_errors"] == 0
@@ -162,7 +168,6 @@ def test_killing_a_vehicle_process_mid_run(tmp_path: Path) -> None:
     import json
     import threading
 
-    from ground_station.config import load_config
     from ground_station.runner import ExperimentRunner
 
     overrides = ["duration_s=18", "simulation.faults=[]", "outputs.figures=false"]
@@ -298,7 +303,6 @@ def test_estop_from_a_second_terminal_stops_every_vehicle_within_100_ms(tmp_path
     import threading
     import time
 
-    from ground_station.config import load_config
     from ground_station.runner import ExperimentRunner
 
     overrides = ["duration_s=30", "simulation.faults=[]", "outputs.figures=false"]

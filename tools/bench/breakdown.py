@@ -60,7 +60,9 @@ def _parts(realtime: bool = False) -> list[tuple[int, Any, str, str]]:
         (1, runner.uavc, "inner_step", "leader inner loop (SMC)"),
         (1, estimation.PoseTracker, "update", "pose tracker"),
         (1, R, "_drain_reports", "reports from the links"),
+        *_per_link("_poll", "reports", realtime),
         (1, Transport if realtime else LoopbackTransport, "send", "commands encoded and sent"),
+        *_per_link("_send", "commands", realtime),
         (1, R, "_record", "series for results and figures, after the commands"),
         # every record goes through RunLog.write_many (write, write_bytes, write_poses call it)
         (
@@ -71,6 +73,18 @@ def _parts(realtime: bool = False) -> list[tuple[int, Any, str, str]]:
         ),
         (1, runlog.RunLog, "write_poses", "log: foxglove poses (a control tick's, one call; in the row above too)"),
     ]
+
+
+def _per_link(attr: str, what: str, realtime: bool) -> list[tuple[int, Any, str, str]]:
+    """Real time: the row above split by protocol (each transport's ``_send`` / ``_poll``)."""
+    if not realtime:
+        return []
+    from drivers.can_link import CanTransport
+    from drivers.mavlink import MavlinkTransport
+    from drivers.zenoh_link import ZenohTransport
+
+    kinds = (("MAVLink", MavlinkTransport), ("CAN", CanTransport), ("Zenoh", ZenohTransport))
+    return [(2, cls, attr, f"{what} over {name}") for name, cls in kinds]
 
 
 Row = tuple[int, str, float, int, float]
