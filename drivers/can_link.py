@@ -122,7 +122,7 @@ class CanLog:
 
     Data frames are written by :meth:`write_frame`, the line python-can's ``CanutilsLogWriter`` writes
     for them (a test holds the two equal) without building a ``can.Message`` for it: a real-time tick
-    logs every frame it sends (16 → 4 µs a frame, ``python -m tools.bench.can_path_ab``). Anything
+    logs every frame it sends (both ways side by side: ``python -m tools.bench.can_path_ab``). Anything
     else (:meth:`write`) goes through python-can's writer."""
 
     def __init__(self, path: Path, channel: str) -> None:
