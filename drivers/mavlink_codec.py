@@ -42,10 +42,14 @@ import importlib
 import logging
 import math
 import os
+import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Final
+
+from fastcrc.crc16 import mcrf4xx
 
 # The MAVLink 2 switch must be set before pymavlink is imported anywhere (see ../shared/PLATFORM.md):
 # mavutil otherwise starts in MAVLink 1 and silently drops the signing key on its first v2 packet.
@@ -222,6 +226,123 @@ def _safe_mavlink_class(mod: Any) -> Any:
     return SafeMAVLink
 
 
+# ------------------------------------------------------------------------------------------ fast packing
+
+_V2_HEADER: Final = struct.Struct("<BBBBBBBHB")  # pymavlink's MAVLink_header.pack for MAVLink 2
+_SIGNING_PREFIX: Final = struct.Struct("<BQ")  # link_id and the timestamp; the first 7 bytes are sent
+_IFLAG_SIGNED: Final = 0x01  # MAVLINK_IFLAG_SIGNED
+
+
+@dataclass(frozen=True, slots=True)
+class FastPackSpec:
+    """How one pymavlink message class is packed without pymavlink: the payload in wire order.
+
+    ``fields`` are the expressions pymavlink's generated ``pack`` passes to ``unpacker.pack``, in the
+    same order (``controls[0]``, ``controls[1]``, … for an array); ``payload`` evaluates exactly those
+    on a message and packs them with the class's own ``struct.Struct``.
+    """
+
+    msgid: int
+    crc_extra: bytes
+    fields: tuple[str, ...]
+    payload: Callable[[Any], bytes]
+
+
+_FAST_SPECS: dict[type, FastPackSpec | None] = {}
+_NO_SPEC: Final[Any] = object()
+
+
+def fast_pack_spec(cls: type) -> FastPackSpec | None:
+    """The cached :class:`FastPackSpec` of a pymavlink message class; None for a class the fast path
+    leaves to pymavlink: one with a ``char`` field (pymavlink packs its ``_<name>_raw`` bytes), one whose
+    wire format is not the one its field table describes, or a MAVLink 1 build."""
+    try:
+        return _FAST_SPECS[cls]
+    except KeyError:
+        pass
+    spec = _build_fast_spec(cls)
+    _FAST_SPECS[cls] = spec
+    return spec
+
+
+def _build_fast_spec(cls: type) -> FastPackSpec | None:
+    mod = importlib.import_module(cls.__module__)
+    if float(getattr(mod, "WIRE_PROTOCOL_VERSION", "1.0")) != 2.0:
+        return None
+    try:
+        names: list[str] = list(cls.ordered_fieldnames)  # type: ignore[attr-defined]
+        types = bytes(cls.native_format).decode("ascii")  # type: ignore[attr-defined]
+        lengths: list[int] = list(cls.array_lengths)  # type: ignore[attr-defined]
+        unpacker: struct.Struct = cls.unpacker  # type: ignore[attr-defined]
+        msgid = int(cls.id)  # type: ignore[attr-defined]
+        crc_extra = int(cls.crc_extra)  # type: ignore[attr-defined]
+    except (AttributeError, TypeError, ValueError, UnicodeDecodeError):
+        return None
+    if not names or types[:1] != "<" or len(types) != len(names) + 1 or len(lengths) != len(names):
+        return None
+    if "c" in types or not all(n.isidentifier() for n in names) or not 0 <= msgid < 1 << 24:
+        return None
+    fmt = "<" + "".join(f"{n}{t}" if n else t for t, n in zip(types[1:], lengths, strict=True))
+    if fmt != unpacker.format or not 0 <= crc_extra <= 255:
+        return None
+    fields = tuple(e for name, n in zip(names, lengths, strict=True) for e in _field_exprs(name, n))
+    # The same expressions as pymavlink's generated pack, compiled once for this class.
+    source = f"def payload(m, _pack=_pack):\n    return _pack({', '.join('m.' + e for e in fields)})\n"
+    scope: dict[str, Any] = {"_pack": unpacker.pack}
+    exec(compile(source, f"<fast pack {cls.__name__}>", "exec"), scope)
+    return FastPackSpec(msgid, bytes([crc_extra]), fields, scope["payload"])
+
+
+def _field_exprs(name: str, n: int) -> list[str]:
+    return [f"{name}[{i}]" for i in range(n)] if n else [name]
+
+
+def fast_pack(mav: Any, msg: Any) -> bytes:
+    """``msg.pack(mav)`` for MAVLink 2, the same bytes without pymavlink's generic packing.
+
+    As pymavlink: the payload's trailing zeros cut (one byte kept), the header with ``mav.seq`` (not
+    advanced: the caller does, as ``MAVLink.send`` would), the CRC with the class's CRC extra and, when
+    ``mav.signing.sign_outgoing``, the signature with ``mav.signing.timestamp``, which then advances by
+    one. Whatever the fast path does not handle goes to ``msg.pack(mav)``: a class without a
+    :func:`fast_pack_spec`, a field value the payload cannot be packed from (pymavlink then raises what
+    it raises, or packs it its own way), signing without a key. Unlike pymavlink it leaves the message's
+    packing caches (``_header``, ``_payload``, ``_crc``, ``_msgbuf``) as they were: nothing reads them
+    on a message sent.
+    """
+    spec = _FAST_SPECS.get(type(msg), _NO_SPEC)
+    if spec is _NO_SPEC:
+        spec = fast_pack_spec(type(msg))
+    if spec is None:
+        return _pymavlink_pack(mav, msg)
+    signing = mav.signing
+    signed = signing.sign_outgoing
+    if signed and signing.secret_key is None:
+        return _pymavlink_pack(mav, msg)
+    try:
+        payload = spec.payload(msg)
+    except Exception:  # pymavlink's own pack then raises, or packs, whatever it does
+        return _pymavlink_pack(mav, msg)
+    body = payload.rstrip(b"\0") or payload[:1]
+    msgid = spec.msgid
+    header = _V2_HEADER.pack(
+        253, len(body), _IFLAG_SIGNED if signed else 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+        msgid & 0xFFFF, msgid >> 16,
+    )  # fmt: skip
+    frame = header + body
+    frame += mcrf4xx(frame[1:] + spec.crc_extra).to_bytes(2, "little")
+    if not signed:
+        return frame
+    frame += _SIGNING_PREFIX.pack(signing.link_id, signing.timestamp)[:7]
+    frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]
+    signing.timestamp += 1
+    return frame
+
+
+def _pymavlink_pack(mav: Any, msg: Any) -> bytes:
+    buf: bytes = msg.pack(mav)
+    return buf
+
+
 # ------------------------------------------------------------------------------------------ parsing
 
 
@@ -283,8 +404,13 @@ class MavlinkCodec(Codec):
         half_track_m: float | None = None,
         signing: SigningConfig | None = None,
         dialect: str = "common",
+        pymavlink_pack: bool = False,
     ) -> None:
+        """``pymavlink_pack``: pack every outgoing message with pymavlink's own ``pack`` (the reference the
+        fast path's bytes are tested and benchmarked against) instead of :func:`fast_pack`."""
         super().__init__(ctx)
+        self.pymavlink_pack = pymavlink_pack
+        self._packer: Callable[[Any, Any], bytes] = _pymavlink_pack if pymavlink_pack else fast_pack
         self.sysid = 1 + ctx.index if sysid is None else sysid
         if not 1 <= self.sysid <= 254 or self.sysid == gcs_sysid:
             raise ValueError(f"MAVLink sysid {self.sysid} for {ctx.vehicle} must be in 1..254 and not {gcs_sysid}")
@@ -334,7 +460,7 @@ class MavlinkCodec(Codec):
         if self.signing_enabled:
             # The spec's rule: the next timestamp is max(now, last + 1); pack() adds the + 1.
             mav.signing.timestamp = max(mav.signing.timestamp, wall_signing_timestamp())
-        buf: bytes = msg.pack(mav)
+        buf = self._packer(mav, msg)
         mav.seq = (mav.seq + 1) % 256
         return buf
 
