@@ -255,7 +255,8 @@ _NO_SPEC: Final[Any] = object()
 def fast_pack_spec(cls: type) -> FastPackSpec | None:
     """The cached :class:`FastPackSpec` of a pymavlink message class; None for a class the fast path
     leaves to pymavlink: one with a ``char`` field (pymavlink packs its ``_<name>_raw`` bytes), one whose
-    wire format is not the one its field table describes, or a MAVLink 1 build."""
+    wire format is not the one its field table describes, one that is not a dialect module's own
+    generated class (a subclass), or a MAVLink 1 build."""
     try:
         return _FAST_SPECS[cls]
     except KeyError:
@@ -265,17 +266,19 @@ def fast_pack_spec(cls: type) -> FastPackSpec | None:
     return spec
 
 
-def _build_fast_spec(cls: type) -> FastPackSpec | None:
+def _build_fast_spec(cls: Any) -> FastPackSpec | None:
     mod = importlib.import_module(cls.__module__)
+    if not _is_generated(mod, cls):
+        return None  # a subclass may pack otherwise
     if float(getattr(mod, "WIRE_PROTOCOL_VERSION", "1.0")) != 2.0:
         return None
     try:
-        names: list[str] = list(cls.ordered_fieldnames)  # type: ignore[attr-defined]
-        types = bytes(cls.native_format).decode("ascii")  # type: ignore[attr-defined]
-        lengths: list[int] = list(cls.array_lengths)  # type: ignore[attr-defined]
-        unpacker: struct.Struct = cls.unpacker  # type: ignore[attr-defined]
-        msgid = int(cls.id)  # type: ignore[attr-defined]
-        crc_extra = int(cls.crc_extra)  # type: ignore[attr-defined]
+        names: list[str] = list(cls.ordered_fieldnames)
+        types = bytes(cls.native_format).decode("ascii")
+        lengths: list[int] = list(cls.array_lengths)
+        unpacker: struct.Struct = cls.unpacker
+        msgid = int(cls.id)
+        crc_extra = int(cls.crc_extra)
     except (AttributeError, TypeError, ValueError, UnicodeDecodeError):
         return None
     if not names or types[:1] != "<" or len(types) != len(names) + 1 or len(lengths) != len(names):
@@ -291,6 +294,11 @@ def _build_fast_spec(cls: type) -> FastPackSpec | None:
     scope: dict[str, Any] = {"_pack": unpacker.pack}
     exec(compile(source, f"<fast pack {cls.__name__}>", "exec"), scope)
     return FastPackSpec(msgid, bytes([crc_extra]), fields, scope["payload"])
+
+
+def _is_generated(mod: Any, cls: type) -> bool:
+    """``cls`` is a dialect module's own generated message class, with its own ``pack``."""
+    return getattr(mod, cls.__name__, None) is cls and "pack" in vars(cls)
 
 
 def _field_exprs(name: str, n: int) -> list[str]:

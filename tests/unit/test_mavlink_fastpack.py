@@ -337,3 +337,16 @@ def test_unsendable_values_fall_back_to_pymavlinks_refusal(wall: FakeWall) -> No
     with pytest.raises(IndexError):
         fast.pack_gcs(short)
     same_state(fast, ref)
+
+
+def test_a_subclass_is_packed_by_its_own_pack(wall: FakeWall) -> None:
+    """A class that is not the dialect's generated one (here: a subclass packing otherwise) goes to its pack."""
+    fast, _ = pair("uav", "actuator_target", None)
+    base = fast.mod.MAVLink_heartbeat_message
+
+    class Custom(base):  # type: ignore[misc, valid-type]
+        def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+            return b"custom"
+
+    assert mc.fast_pack_spec(Custom) is None and mc.fast_pack_spec(base) is not None
+    assert fast.pack_gcs(Custom(6, 8, 0, 0, 4, 3)) == b"custom"
