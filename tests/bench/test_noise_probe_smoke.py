@@ -22,4 +22,8 @@ def test_the_probe_runs_its_iterations_and_reports_every_figure(tmp_path: Path) 
         assert x["over_median_plus_5ms"] <= x["over_median_plus_2ms"] <= x["over_median_plus_1ms"] <= r["iterations"]
     text = out.getvalue()
     assert text.startswith(f"noise probe: {r['iterations']} iterations") and "| thread CPU |" in text
+    b = r["back_to_back_cpu_ms"]
+    assert b["iterations"] == 2 * 100 and b["p50"] > 0  # a block before and one after, rate_hz each (≥ 50)
+    assert r["paced_over_back_to_back"] == round(r["cpu_ms"]["p50"] / b["p50"], 3)
+    assert "paced ÷ back to back" in text
     assert noise_probe.calibrate(50.0) >= 1

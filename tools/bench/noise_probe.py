@@ -20,6 +20,11 @@ is memory traffic and allocator work, not necessarily new pages).
 
 The work's size is picked once at the start to take ``--work-us`` (default 300 µs, a 1 + 6 control
 tick's order) on this machine, so the figures scale to the loop's.
+
+Beside it, in the same run, the same work back to back (no sleep between iterations; a block before
+the paced run and one after it): the ratio *paced ÷ back to back* of the thread-CPU medians says how
+much slower the same instructions run when the loop sleeps between them, as a real-time loop does,
+than when the CPU stays busy, as a lockstep run does.
 """
 
 from __future__ import annotations
@@ -71,6 +76,18 @@ def _pct(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(q * len(s)))] if s else float("nan")
 
 
+def back_to_back(n: int, iterations: int, touch_kib: int = 0) -> list[float]:
+    """Thread CPU [s] of ``iterations`` calls of the work, one right after the other."""
+    cpus = []
+    for _ in range(iterations):
+        c0 = time.thread_time()
+        _work(n)
+        if touch_kib:
+            bytearray(touch_kib * 1024)
+        cpus.append(time.thread_time() - c0)
+    return cpus
+
+
 def run(duration_s: float, rate_hz: float, work_us: float, fifo: int | None, touch_kib: int = 0) -> dict[str, Any]:
     applied = None
     if fifo is not None:
@@ -80,6 +97,8 @@ def run(duration_s: float, rate_hz: float, work_us: float, fifo: int | None, tou
         except (OSError, AttributeError) as exc:
             applied = f"refused ({exc})"
     n = calibrate(work_us)
+    reference_n = max(50, min(1000, round(rate_hz)))
+    reference = back_to_back(n, reference_n, touch_kib)
     period = 1.0 / rate_hz
     walls: list[float] = []
     cpus: list[float] = []
@@ -104,6 +123,8 @@ def run(duration_s: float, rate_hz: float, work_us: float, fifo: int | None, tou
         walls.append(time.perf_counter() - w0)
         k += 1
     s1 = steal_ms()
+    reference += back_to_back(n, reference_n, touch_kib)
+    ref_med = _pct([x * 1e3 for x in reference], 0.5)
     out: dict[str, Any] = {
         "duration_s": duration_s,
         "rate_hz": rate_hz,
@@ -122,6 +143,8 @@ def run(duration_s: float, rate_hz: float, work_us: float, fifo: int | None, tou
             "max": round(max(ms), 4) if ms else float("nan"),
             **{f"over_median_plus_{d}ms": sum(1 for x in ms if x > med + d) for d in (1, 2, 5)},
         }
+    out["back_to_back_cpu_ms"] = {"iterations": len(reference), "p50": round(ref_med, 4)}
+    out["paced_over_back_to_back"] = round(out["cpu_ms"]["p50"] / ref_med, 3) if ref_med > 0 else None
     return out
 
 
@@ -141,6 +164,12 @@ def render(r: dict[str, Any]) -> str:
             f"| {label} | {x['p50']:.3f} | {x['p99']:.3f} | {x['max']:.3f} | {x['over_median_plus_1ms']} | "
             f"{x['over_median_plus_2ms']} | {x['over_median_plus_5ms']} |"
         )
+    b = r["back_to_back_cpu_ms"]
+    rows += [
+        "",
+        f"The same work back to back ({b['iterations']} iterations, half before and half after): thread CPU "
+        f"p50 {b['p50']:.3f} ms; paced ÷ back to back {r['paced_over_back_to_back']}×.",
+    ]
     return "\n".join(rows)
 
 
