@@ -25,7 +25,7 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
@@ -288,6 +288,158 @@ class SocketcandClient(can.BusABC):
     def shutdown(self) -> None:
         super().shutdown()
         self._sock.close()
+
+
+# ------------------------------------------------------------------------------------------ shared connection
+
+MAX_QUEUED = 4 * MAX_FRAMES_PER_RECEIVE  # frames a member of a shared connection may leave untaken
+
+
+class SharedSocketcand:
+    """One socketcand connection for the ground station's links to several nodes of one bus.
+
+    Several robots on one CAN bus behind one daemon (the loopback testbed's broker; a bus with a
+    USB adapter) would otherwise get one connection per link: the daemon writes every frame of the
+    bus to each, each reads and parses all of them, and every command is its own write to the
+    daemon, which wakes it. A shared connection is read once a tick, by whichever link polls first
+    (:meth:`pump`), and each frame is handed to the members that take its id; each link still has
+    its own :class:`SocketcandMember` (its own ``CanPort``, reconnection, counters). Its filters are
+    the union of the members' ids. When it fails, every member sees the failure; each reconnects
+    through :func:`shared_socketcand`, the first one opening the new connection the others join.
+    Only ground-station links share (a vehicle end is a node of its own: the daemon does not send a
+    connection's frames back to it)."""
+
+    def __init__(self, key: tuple[str, int, str], client: SocketcandClient) -> None:
+        self.key = key
+        self.client = client
+        self.members: list[SocketcandMember] = []
+        self.failure: can.CanOperationError | None = None
+        self._lock = threading.Lock()
+
+    @property
+    def failed(self) -> bool:
+        """Unusable: a new member opens a new connection instead of joining this one."""
+        return self.failure is not None or bool(self.client._failed)
+
+    def join(self, accept_ids: frozenset[int]) -> SocketcandMember:
+        member = SocketcandMember(self, accept_ids)
+        with self._lock:
+            self.members.append(member)
+            self._refilter()
+        return member
+
+    def leave(self, member: SocketcandMember) -> None:
+        with self._lock:
+            if member in self.members:
+                self.members.remove(member)
+            last = not self.members
+            if not last:
+                self._refilter()
+        if last:
+            with _SHARED_LOCK:
+                if _SHARED.get(self.key) is self:
+                    del _SHARED[self.key]
+            with contextlib.suppress(can.CanError, OSError):
+                self.client.shutdown()
+
+    def _refilter(self) -> None:
+        ids = [m.ids for m in self.members]
+        union = None if any(not i for i in ids) else frozenset().union(*ids)
+        self.client.set_filters(_filters_of(union) if union else None)
+
+    def pump(self) -> None:
+        """Read what the connection holds and queue every frame for the members that take it."""
+        items, failure = self.client.take_frames(MAX_FRAMES_PER_RECEIVE)
+        with self._lock:
+            members = list(self.members)
+        for item in items:
+            for m in members:
+                if isinstance(item, CanFrame) and not m.takes(item):
+                    m.refused += 1
+                elif len(m.queue) < MAX_QUEUED:
+                    m.queue.append(item)
+                else:
+                    m.overflowed += 1
+        if failure is not None:
+            self.failure = failure
+
+
+class SocketcandMember(can.BusABC):
+    """One link's view of a :class:`SharedSocketcand`: what ``CanPort`` uses as its bus."""
+
+    def __init__(self, conn: SharedSocketcand, accept_ids: frozenset[int]) -> None:
+        self._conn = conn
+        self.ids = accept_ids
+        self.queue: deque[CanFrame | can.Message] = deque()
+        self.refused = 0  # frames of the bus this member's ids do not take (the others' and nobody's)
+        self.overflowed = 0  # frames dropped because this member did not take its queue
+        self._filtered_before = conn.client.filtered  # the connection's refusals before it joined
+        self._shut = False
+        self.channel_info = f"{conn.client.channel_info} (shared)"
+        super().__init__(channel=conn.client._channel)
+
+    def takes(self, frame: CanFrame) -> bool:
+        return not self.ids or (not frame.is_extended_id and frame.arbitration_id in self.ids)
+
+    @property
+    def filtered(self) -> int:
+        """Frames this member refused: the connection's (nobody's ids) since it joined, and its own."""
+        return self.refused + self._conn.client.filtered - self._filtered_before
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._conn.client.send(msg, timeout)
+
+    def send_frame(self, frame: CanFrame) -> None:
+        self._conn.client.send_frame(frame)
+
+    def take_frames(self, limit: int) -> tuple[list[CanFrame | can.Message], can.CanOperationError | None]:
+        """:meth:`SocketcandClient.take_frames` of this member's frames (the connection read when its
+        queue is empty)."""
+        queue = self.queue
+        if not queue:
+            self._conn.pump()
+        out = [queue.popleft() for _ in range(min(limit, len(queue)))]
+        return out, None if queue else self._conn.failure
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        items, failure = self.take_frames(1)
+        if items:
+            item = items[0]
+            msg = item if isinstance(item, can.Message) else to_message(item, 0.0, self._conn.key[2], is_rx=True)
+            return msg, True
+        if failure is not None:
+            raise failure
+        return None, False
+
+    def shutdown(self) -> None:
+        if self._shut:
+            return
+        self._shut = True
+        super().shutdown()
+        self._conn.leave(self)
+
+
+_SHARED: dict[tuple[str, int, str], SharedSocketcand] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def _filters_of(accept_ids: Collection[int] | None) -> list[Any] | None:
+    if not accept_ids:
+        return None
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(accept_ids)]
+
+
+def shared_socketcand(channel: str, host: str, port: int, accept_ids: Collection[int] = ()) -> SocketcandMember:
+    """A member of the ground station's shared connection to ``host:port``'s ``channel`` (opened now
+    if there is none, or only a failed one); raises as :class:`SocketcandClient` does."""
+    key = (host, port, channel)
+    ids = frozenset(accept_ids)
+    with _SHARED_LOCK:
+        conn = _SHARED.get(key)
+        if conn is None or conn.failed:
+            client = SocketcandClient(channel=channel, host=host, port=port, can_filters=_filters_of(ids))
+            conn = _SHARED[key] = SharedSocketcand(key, client)
+        return conn.join(ids)
 
 
 def _frame_of(token: str) -> CanFrame | None:

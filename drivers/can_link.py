@@ -9,6 +9,8 @@ URLs (the interface is chosen by the scheme)::
     can+virtual://bus0                         python-can's in-process virtual bus (tests)
 
 Query options: ``node=N`` (1..15, default 1 + the vehicle index), ``lost_after=3``, ``heartbeat_s=1.0``,
+``share=true`` (socketcand: the ground station's links to one daemon's channel share one connection,
+:class:`drivers.can_bus.SharedSocketcand`; ``false``: a connection of its own),
 ``dbc=PATH`` (default the repo's config/ftcc.dbc), ``bitrate=N`` (socketcan only, informative).
 
 Every frame sent and received for this vehicle is appended to ``<run_dir>/can.log`` in candump's log
@@ -32,7 +34,7 @@ from ground_station.messages import Heartbeat, LinkCommand, LinkReport
 
 from .background_io import BackgroundWriter, acquire_shared, release_shared
 from .base import DriverContext, DriverError, LinkStats, Liveness, Transport
-from .can_bus import CanPort, LinkEvent, SocketcandClient
+from .can_bus import CanPort, LinkEvent, SocketcandClient, shared_socketcand
 from .can_codec import CanCodec, CanFrame
 from .url import DriverUrl, DriverUrlError
 
@@ -54,6 +56,7 @@ class CanOptions:
     lost_after: int
     heartbeat_s: float
     dbc: Path | None
+    share: bool = True
 
     @classmethod
     def from_url(cls, url: DriverUrl) -> CanOptions:
@@ -77,6 +80,7 @@ class CanOptions:
             lost_after=url.param_int("lost_after", 3),
             heartbeat_s=url.param_float("heartbeat_s", 1.0),
             dbc=Path(dbc) if dbc else None,
+            share=url.param_bool("share", True) if interface == "socketcand" else False,
         )
 
     @property
@@ -84,16 +88,20 @@ class CanOptions:
         """A socketcand connection is reopened when it fails (a kernel or virtual bus has no connection)."""
         return self.interface == "socketcand"
 
-    def open_bus(self, accept_ids: Collection[int] = ()) -> can.BusABC:
+    def open_bus(self, accept_ids: Collection[int] = (), shared: bool = False) -> can.BusABC:
         """Open the bus; a socketcand daemon that is not there or does not answer fails within
         :data:`drivers.can_bus.CONNECT_TIMEOUT_S`.
 
         Over socketcand the connection takes only the standard ids ``accept_ids`` (all if empty):
         python-can's ``can_filters``, applied by :class:`SocketcandClient` to a frame's id before it
         converts the frame, and counted. Kernel and virtual buses get no filters: their refusals
-        would not be counted, and :meth:`CanPort.receive` counts every foreign frame it drops."""
+        would not be counted, and :meth:`CanPort.receive` counts every foreign frame it drops.
+        ``shared`` (and ``share`` in the URL, the default): the ground station's links to one
+        daemon's channel share one connection (:class:`drivers.can_bus.SharedSocketcand`)."""
         if self.interface == "socketcand":
             assert self.port is not None
+            if shared and self.share:
+                return shared_socketcand(self.channel, self.host, self.port, accept_ids)
             filters = [CanFilter(can_id=i, can_mask=0x7FF, extended=False) for i in sorted(accept_ids)]
             return SocketcandClient(channel=self.channel, host=self.host, port=self.port, can_filters=filters or None)
         return can.Bus(interface=self.interface, channel=self.channel)
@@ -105,11 +113,19 @@ class CanOptions:
         clock: Clock | None,
         on_event: Callable[[LinkEvent], None] | None = None,
         accept_ids: Collection[int] = (),
+        shared: bool = False,
     ) -> CanPort:
-        """This node's :class:`~drivers.can_bus.CanPort` on the bus (not yet open), taking ``accept_ids``."""
+        """This node's :class:`~drivers.can_bus.CanPort` on the bus (not yet open), taking ``accept_ids``
+        (``shared``: see :meth:`open_bus`)."""
         ids = frozenset(accept_ids)
         return CanPort(
-            name, lambda: self.open_bus(ids), self.channel, stats, clock, reconnect=self.reconnects, on_event=on_event
+            name,
+            lambda: self.open_bus(ids, shared),
+            self.channel,
+            stats,
+            clock,
+            reconnect=self.reconnects,
+            on_event=on_event,
         )
 
 
@@ -180,7 +196,7 @@ class CanTransport(Transport):
             raise DriverUrlError(f"{url.raw!r}: {exc}") from exc
         self.liveness = Liveness(f"can[{vehicle}]", self.options.heartbeat_s, self.options.lost_after)
         self.port = self.options.make_port(
-            f"can[{vehicle}]", self.stats, ctx.clock, self._on_link_event, accept_ids=self.codec.uplink_ids
+            f"can[{vehicle}]", self.stats, ctx.clock, self._on_link_event, accept_ids=self.codec.uplink_ids, shared=True
         )
         self._log: CanLog | None = None
         self._next_heartbeat_s = 0.0

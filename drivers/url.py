@@ -52,6 +52,18 @@ class DriverUrl:
         except ValueError as exc:
             raise DriverUrlError(f"{self.raw!r}: parameter {key}={v!r} is not a number") from exc
 
+    def param_bool(self, key: str, default: bool) -> bool:
+        """``1``/``true``/``yes`` or ``0``/``false``/``no`` (any case); anything else is refused."""
+        v = self.param(key)
+        if v is None:
+            return default
+        low = v.lower()
+        if low in ("1", "true", "yes"):
+            return True
+        if low in ("0", "false", "no"):
+            return False
+        raise DriverUrlError(f"{self.raw!r}: parameter {key}={v!r} is not true/false")
+
     def param_int(self, key: str, default: int) -> int:
         v = self.param(key)
         if v is None:

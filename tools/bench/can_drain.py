@@ -1,6 +1,7 @@
 """CAN links sharing one socketcand bus: the cost of a report tick's drain, with and without id filters.
 
-In the 1 + 6 real-time rehearsal three followers share one socketcand bus, and every connection gets
+Three followers on one socketcand bus, each ground link with a connection of its own (``share=false``;
+by default they share one, see ``tools.bench.can_path_ab``), and every connection gets
 every frame on it: the other nodes' reports and the other connections' commands. Each ground-station
 link now hands python-can ``can_filters`` with its node's uplink ids to its connection
 (:meth:`drivers.can_link.CanOptions.open_bus`), which refuses other nodes' frames from their id text
@@ -58,8 +59,8 @@ def _unfiltered() -> Iterator[None]:
     """Open buses without filters (the behaviour before them): every frame is converted."""
     original = CanOptions.open_bus
 
-    def open_all(self: CanOptions, accept_ids: Collection[int] = ()) -> Any:
-        return original(self, ())
+    def open_all(self: CanOptions, accept_ids: Collection[int] = (), shared: bool = False) -> Any:
+        return original(self, (), shared)
 
     CanOptions.open_bus = open_all  # type: ignore[method-assign]
     try:
@@ -68,9 +69,11 @@ def _unfiltered() -> Iterator[None]:
         CanOptions.open_bus = original  # type: ignore[method-assign]
 
 
-def _links(port: int, run_dir: Path) -> tuple[list[CanTransport], list[CanVehiclePort]]:
+def _links(port: int, run_dir: Path, share: bool = False) -> tuple[list[CanTransport], list[CanVehiclePort]]:
+    """Three ground links and their vehicle ends on one bus; the ground links each with a connection
+    of its own (``share=False``: what the filters act on) or sharing one."""
     clock = MonotonicClock()
-    url = f"can+socketcand://127.0.0.1:{port}?channel=vcan0&heartbeat_s=1000"
+    url = f"can+socketcand://127.0.0.1:{port}?channel=vcan0&heartbeat_s=1000&share={str(share).lower()}"
     grounds, vehicles = [], []
     for i, name in enumerate(NAMES):
         g = CanTransport(DriverUrl.parse(url), name, DriverContext(clock, run_dir, codec=CodecContext(name, "ugv", i)))

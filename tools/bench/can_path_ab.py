@@ -5,12 +5,16 @@ tick drains every link. The socketcand client now writes a frame's ``< send … 
 ``< frame … >`` element without a ``can.Message`` (:meth:`drivers.can_bus.SocketcandClient.send_frame`,
 :meth:`~drivers.can_bus.SocketcandClient.take_frames`), and the candump line is formatted from the
 frame (:meth:`drivers.can_link.CanLog.write_frame`); tests hold each to python-can's own output.
-This times both ways side by side in one run (alternating blocks; three followers on one bus, the
-run's ``can.log`` written, as in the 1 + 6 rehearsal):
+The three links of one bus also share one connection to the daemon
+(:class:`drivers.can_bus.SharedSocketcand`: read once a tick, one daemon wake-up less per link).
+This times the three ways side by side in one run (alternating blocks; three followers on one bus,
+the run's ``can.log`` written, as in the 1 + 6 rehearsal):
 
-* the program: the direct paths;
-* python-can's conversions (before): ``to_message`` → ``convert_can_message_to_ascii_message``,
-  ``convert_ascii_message_to_can_message`` → ``from_message``, ``CanutilsLogWriter``.
+* the program: one shared connection, the direct paths;
+* a connection per link (``share=false``), the direct paths;
+* a connection per link, python-can's conversions (before): ``to_message`` →
+  ``convert_can_message_to_ascii_message``, ``convert_ascii_message_to_can_message`` →
+  ``from_message``, ``CanutilsLogWriter``.
 
     python -m tools.bench.can_path_ab --ticks 400
 
@@ -41,7 +45,8 @@ from tools.bench.can_drain import SETTLE_S, _links
 
 @dataclass
 class Side:
-    """Per-call times [µs] of one variant: a ground link's command send, its poll in a report tick."""
+    """Per-tick times [µs] of one variant: the three links' command sends of a control tick, their
+    polls of a report tick (with a shared connection the first poll reads for all three)."""
 
     label: str
     send_us: list[float] = field(default_factory=list)
@@ -77,32 +82,36 @@ def _block(side: Side, grounds: list[CanTransport], vehicles: list[CanVehiclePor
         for v in vehicles:
             v.send(FaultReport(v.vehicle, 0.0, (0.1, 0.2), seq0 + k))
         time.sleep(SETTLE_S)
+        t0 = clock()
         for g in grounds:
-            t0 = clock()
             side.reports += len(g.poll())
-            side.poll_us.append((clock() - t0) * 1e-3)
-        for g in grounds:
-            cmd = WheelSpeedCommand(g.vehicle, 0.0, 1.0, -1.0, seq0 + k)
-            t0 = clock()
+        side.poll_us.append((clock() - t0) * 1e-3)
+        cmds = [WheelSpeedCommand(g.vehicle, 0.0, 1.0, -1.0, seq0 + k) for g in grounds]
+        t0 = clock()
+        for g, cmd in zip(grounds, cmds, strict=True):
             g.send(cmd)
-            side.send_us.append((clock() - t0) * 1e-3)
+        side.send_us.append((clock() - t0) * 1e-3)
         time.sleep(SETTLE_S)
         for v in vehicles:
             side.commands += len(v.receive())
 
 
-def run(ticks: int = 400, blocks: int = 4) -> tuple[Side, Side]:
-    """Both variants in ``blocks`` alternating blocks (each block's first tick is warm-up, not kept);
-    returns (direct, python-can)."""
-    sides = (Side("direct (program)"), Side("python-can's conversions (before)"))
+def run(ticks: int = 400, blocks: int = 4) -> tuple[Side, Side, Side]:
+    """The three variants in ``blocks`` rounds, their order alternating (each block's first tick is
+    warm-up, not kept); returns (shared, own connections, python-can)."""
+    sides = (
+        Side("shared connection, direct (program)"),
+        Side("a connection per link, direct"),
+        Side("a connection per link, python-can's conversions (before)"),
+    )
     per = max(2, ticks // blocks)
     with SocketcandBroker(port=0) as broker, tempfile.TemporaryDirectory() as d:
         for b in range(blocks):
-            for j in (0, 1) if b % 2 == 0 else (1, 0):
+            for j in (0, 1, 2) if b % 2 == 0 else (2, 1, 0):
                 side = sides[j]
-                ctx: AbstractContextManager[None] = python_can_conversions() if j == 1 else nullcontext()
+                ctx: AbstractContextManager[None] = python_can_conversions() if j == 2 else nullcontext()
                 with ctx:
-                    grounds, vehicles = _links(broker.port, Path(d))
+                    grounds, vehicles = _links(broker.port, Path(d), share=j == 0)
                     try:
                         time.sleep(0.05)
                         _block(Side(""), grounds, vehicles, 1, 0)
@@ -120,20 +129,26 @@ def _stats(a: Sequence[float]) -> str:
     return f"{np.median(x):6.1f} / {np.percentile(x, 99):6.1f}"
 
 
-def render(sides: tuple[Side, Side], command: str) -> str:
-    d, p = sides
+def render(sides: tuple[Side, Side, Side], command: str) -> str:
+    sh, d, p = sides
     lines = [
-        f"`{command}` ({len(d.poll_us) // 3} report ticks per variant, 3 nodes on one socketcand bus, can.log on)",
+        f"`{command}` ({len(d.poll_us)} ticks per variant, 3 nodes on one socketcand bus, can.log on)",
         "",
-        "| variant | command send p50 / p99 [µs] | report-tick poll p50 / p99 [µs] | reports / commands through |",
+        "| variant | 3 command sends p50 / p99 [µs] | 3 polls of a report tick p50 / p99 [µs] "
+        "| reports / commands through |",
         "|---|---:|---:|---:|",
     ]
     for s in sides:
         lines.append(f"| {s.label} | {_stats(s.send_us)} | {_stats(s.poll_us)} | {s.reports} / {s.commands} |")
     lines += [
         "",
-        f"Ratios (python-can ÷ direct, p50): command send {np.median(p.send_us) / np.median(d.send_us):.2f}×, "
-        f"report-tick poll {np.median(p.poll_us) / np.median(d.poll_us):.2f}×.",
+        "Ratios of the p50s: "
+        f"python-can ÷ direct (own connections): command send {np.median(p.send_us) / np.median(d.send_us):.2f}×, "
+        f"report-tick poll {np.median(p.poll_us) / np.median(d.poll_us):.2f}×; "
+        f"own connections ÷ shared (direct): command send {np.median(d.send_us) / np.median(sh.send_us):.2f}×, "
+        f"report-tick poll {np.median(d.poll_us) / np.median(sh.poll_us):.2f}×; "
+        f"python-can (before) ÷ the program: command send {np.median(p.send_us) / np.median(sh.send_us):.2f}×, "
+        f"report-tick poll {np.median(p.poll_us) / np.median(sh.poll_us):.2f}×.",
     ]
     return "\n".join(lines)
 

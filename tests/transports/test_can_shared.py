@@ -1,0 +1,145 @@
+"""The ground station's CAN links to one socketcand daemon share one connection (drivers.can_bus.SharedSocketcand)."""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import pytest
+from linkkit import wait_until
+
+from drivers import can_bus
+from drivers.base import DriverContext
+from drivers.can_link import CanTransport
+from drivers.codec import CodecContext
+from drivers.url import DriverUrl, DriverUrlError
+from ground_station.clock import MonotonicClock
+from ground_station.messages import FaultReport, WheelSpeedCommand
+from sim_backends.socketcand_broker import SocketcandBroker
+from sim_backends.vehicle_links import CanVehiclePort
+
+pytestmark = pytest.mark.network
+NAMES = ("f1", "f2", "f3")
+
+
+def _links(port: int, run_dir: Path, query: str = "") -> tuple[list[CanTransport], list[CanVehiclePort]]:
+    clock = MonotonicClock()
+    url = f"can+socketcand://127.0.0.1:{port}?channel=vcan0&heartbeat_s=1000{query}"
+    grounds, vehicles = [], []
+    for i, name in enumerate(NAMES):
+        g = CanTransport(DriverUrl.parse(url), name, DriverContext(clock, run_dir, codec=CodecContext(name, "ugv", i)))
+        g.open()
+        grounds.append(g)
+        vehicles.append(CanVehiclePort(DriverUrl.parse(url), name, "ugv", i, clock))
+    return grounds, vehicles
+
+
+def _close(grounds: list[CanTransport], vehicles: list[CanVehiclePort]) -> None:
+    for v in vehicles:
+        v.close()
+    for g in grounds:
+        g.close()
+
+
+def _traffic(grounds: list[CanTransport], vehicles: list[CanVehiclePort], seq: int) -> None:
+    """Every link sends its robot a command and gets that robot's fault report, and only its own."""
+    for g in grounds:
+        g.send(WheelSpeedCommand(g.vehicle, 0.0, float(seq), -1.0, seq))
+    got: dict[str, list[Any]] = {n: [] for n in NAMES}
+
+    def receive_all() -> None:
+        for v in vehicles:
+            got[v.vehicle].extend(v.receive())
+
+    assert wait_until(lambda: all(got.values()), each=receive_all)
+    for v in vehicles:
+        assert [c.right_radps for c in got[v.vehicle] if isinstance(c, WheelSpeedCommand)] == [float(seq)]
+        v.send(FaultReport(v.vehicle, 0.0, (0.25, 0.5), seq))
+    reports: dict[str, list[Any]] = {n: [] for n in NAMES}
+
+    def poll_all() -> None:
+        for g in grounds:
+            reports[g.vehicle].extend(r for r in g.poll() if isinstance(r, FaultReport))
+
+    assert wait_until(lambda: all(reports.values()), each=poll_all)
+    time.sleep(0.02)
+    poll_all()
+    for name in NAMES:
+        assert [(r.vehicle, r.seq) for r in reports[name]] == [(name, seq)], reports
+
+
+def test_three_links_share_one_connection_and_each_gets_only_its_own_frames(tmp_path: Path) -> None:
+    with SocketcandBroker(port=0) as broker:
+        grounds, vehicles = _links(broker.port, tmp_path)
+        try:
+            # one connection for the three ground links, one per vehicle end
+            assert wait_until(lambda: len(broker._clients) == 1 + len(NAMES))
+            members = [g.port._bus for g in grounds]
+            assert all(isinstance(m, can_bus.SocketcandMember) for m in members)
+            assert len({id(m._conn) for m in members if isinstance(m, can_bus.SocketcandMember)}) == 1
+            _traffic(grounds, vehicles, 1)
+            _traffic(grounds, vehicles, 2)
+            # each link ignored the others' reports (the connection read them once, for all three)
+            assert all(g.ignored >= 2 * (len(NAMES) - 1) for g in grounds), [g.ignored for g in grounds]
+            assert all(g.stats.decode_errors == 0 for g in grounds)
+        finally:
+            _close(grounds, vehicles)
+        # the last link closed the shared connection
+        assert wait_until(lambda: len(broker._clients) == 0)
+        assert ("127.0.0.1", broker.port, "vcan0") not in can_bus._SHARED
+
+
+def test_share_false_gives_each_link_its_own_connection(tmp_path: Path) -> None:
+    with SocketcandBroker(port=0) as broker:
+        grounds, vehicles = _links(broker.port, tmp_path, "&share=false")
+        try:
+            assert wait_until(lambda: len(broker._clients) == 2 * len(NAMES))
+            assert all(isinstance(g.port._bus, can_bus.SocketcandClient) for g in grounds)
+            _traffic(grounds, vehicles, 1)
+        finally:
+            _close(grounds, vehicles)
+    with pytest.raises(DriverUrlError, match="share='maybe' is not true/false"):
+        CanTransport(
+            DriverUrl.parse("can+socketcand://127.0.0.1:1?share=maybe"),
+            "f1",
+            DriverContext(MonotonicClock(), codec=CodecContext("f1", "ugv", 0)),
+        )
+
+
+def test_a_restarted_daemon_is_rejoined_by_every_link_over_one_new_connection(tmp_path: Path) -> None:
+    broker = SocketcandBroker(port=0).start()
+    port = broker.port
+    grounds, vehicles = _links(port, tmp_path)
+    try:
+        _traffic(grounds, vehicles, 1)
+        broker.stop()
+
+        def lost(g: CanTransport) -> bool:
+            g.poll()
+            return not g.stats.connected
+
+        def back(g: CanTransport) -> bool:
+            g.poll()
+            return g.stats.reconnects == 1
+
+        def vehicle_back(v: CanVehiclePort) -> bool:
+            v.receive()
+            return v.port.connected
+
+        for g in grounds:  # each link sees the loss at its next call
+            assert wait_until(partial(lost, g))
+        assert all(g.stats.disconnects == 1 for g in grounds)
+        broker = SocketcandBroker(port=port).start()
+        for v in vehicles:  # the vehicle ends reconnect on their own; wait for them
+            assert wait_until(partial(vehicle_back, v), timeout=5.0)
+        for g in grounds:
+            assert wait_until(partial(back, g), timeout=5.0)
+        members = [g.port._bus for g in grounds]
+        assert len({id(m._conn) for m in members if isinstance(m, can_bus.SocketcandMember)}) == 1
+        assert wait_until(lambda: len(broker._clients) == 1 + len(NAMES))
+        _traffic(grounds, vehicles, 2)
+    finally:
+        _close(grounds, vehicles)
+        broker.stop()
