@@ -225,6 +225,14 @@ class Transport(_Lifetime, ABC):
         self._send(command)
         self.stats.sent += 1
 
+    def hold_writes(self) -> None:
+        """The sends until :meth:`release_writes` may be written out together, at the release (a
+        tick's commands to several vehicles behind one connection: one write, one wake-up of the
+        daemon). Calls nest. Default: nothing is held (every send is written at once)."""
+
+    def release_writes(self) -> None:
+        """End of :meth:`hold_writes`: what was held is written now (always call it, in a ``finally``)."""
+
     def arm(self, armed: bool, t_s: float | None = None, seq: int = 0) -> None:
         """Ask the vehicle to arm (``armed=True``) or disarm; its answer shows in :attr:`arm_ack`
         (and :attr:`armed`) after a later :meth:`poll`. A new request forgets the previous answer."""

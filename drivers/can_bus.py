@@ -96,6 +96,7 @@ class SocketcandClient(can.BusABC):
             sock.close()
             raise
         self._tx = bytearray()
+        self._held = 0  # hold_writes() nesting: elements queued, written at the last release_writes()
         # accepted "< frame … >" and "< error … >" elements, converted when they are taken (``recv``:
         # python-can's conversion; :meth:`take_frames`: straight to :class:`CanFrame`)
         self._tokens: deque[str] = deque()
@@ -278,9 +279,22 @@ class SocketcandClient(can.BusABC):
         if self._failed:
             raise can.CanOperationError(f"{self.channel_info}: {self._failed}")
         self._tx += element.encode("ascii")
+        if self._held:
+            return  # written at release_writes()
         self._flush()
         if self._failed:
             raise can.CanOperationError(f"{self.channel_info}: {self._failed}")
+
+    def hold_writes(self) -> None:
+        """Queue the elements of the following sends; :meth:`release_writes` writes them in one go."""
+        self._held += 1
+
+    def release_writes(self) -> None:
+        """Write what :meth:`hold_writes` queued (a failure shows at the next send or receive)."""
+        if self._held:
+            self._held -= 1
+        if not self._held and self._tx:
+            self._flush()
 
     def fileno(self) -> int:
         return self._sock.fileno()
@@ -391,6 +405,12 @@ class SocketcandMember(can.BusABC):
 
     def send_frame(self, frame: CanFrame) -> None:
         self._conn.client.send_frame(frame)
+
+    def hold_writes(self) -> None:
+        self._conn.client.hold_writes()
+
+    def release_writes(self) -> None:
+        self._conn.client.release_writes()
 
     def take_frames(self, limit: int) -> tuple[list[CanFrame | can.Message], can.CanOperationError | None]:
         """:meth:`SocketcandClient.take_frames` of this member's frames (the connection read when its
@@ -536,6 +556,7 @@ class CanPort:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.last_attempt_error = ""
+        self._held: list[can.BusABC | None] = []  # the buses hold_writes() held, for release_writes()
 
     def _now(self) -> float:
         return self.clock.now() if self.clock is not None else 0.0
@@ -639,6 +660,25 @@ class CanPort:
             self.stats.last_error = f"{op}: {exc}"
 
     # ------------------------------------------------------------------ traffic
+
+    def hold_writes(self) -> None:
+        """:meth:`SocketcandClient.hold_writes` on the connection in use (nothing on other buses)."""
+        bus = self._current()
+        hold = getattr(bus, "hold_writes", None)
+        if hold is not None:
+            hold()
+            self._held.append(bus)
+        else:
+            self._held.append(None)
+
+    def release_writes(self) -> None:
+        """The matching release, on the connection that was held (even if it was lost since)."""
+        if not self._held:
+            return
+        bus = self._held.pop()
+        if bus is not None:
+            with contextlib.suppress(can.CanError, OSError):
+                bus.release_writes()  # type: ignore[attr-defined]
 
     def transmit(self, frames: Sequence[CanFrame]) -> bool:
         """Send ``frames`` now (never blocks); False when any was dropped (counted in ``stats.dropped``)."""

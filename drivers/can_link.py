@@ -247,6 +247,12 @@ class CanTransport(Transport):
     def _send(self, command: LinkCommand) -> None:
         self.port.transmit(self.codec.command_frames(command))
 
+    def hold_writes(self) -> None:
+        self.port.hold_writes()
+
+    def release_writes(self) -> None:
+        self.port.release_writes()
+
     def send_raw(self, frame: CanFrame) -> None:
         """Send one frame as it is (fault injection in tests)."""
         self.port.transmit([frame])

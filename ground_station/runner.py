@@ -346,6 +346,12 @@ class ExperimentRunner:
         self.uav_state = uavc.initial_state(self.uav_params)
         self.followers = [v for v in cfg.followers if isinstance(v, UgvVehicleConfig)]
         self.fnames = [v.name for v in self.followers]
+        # the followers' transports that can hold a control tick's writes (Transport.hold_writes)
+        self._follower_transports = [
+            tr
+            for name in self.fnames
+            if (tr := self.transports.get(name)) is not None and type(tr).hold_writes is not Transport.hold_writes
+        ]
         self.ugv_params = tuple(v.unicycle_params() for v in self.followers)
         self.mpc = ugvc.FormationMpc(mpc_settings(cfg), max(1, len(self.followers)))  # compiles its kernel
         self.fl_state = ugvc.FlState.zeros(len(self.followers))
@@ -825,10 +831,18 @@ class ExperimentRunner:
             )
             self.fl_state = out.fl_state
             wheels = out.wheels_radps.tolist()
-            for name, (right, left) in zip(self.fnames, wheels, strict=True):
-                if name in self.stop_sent:
-                    continue  # removed: it was told to stop and its link is off
-                self._send(WheelSpeedCommand(name, now, right, left, self._next_seq()))
+            # held and written together: robots behind one connection get their commands in one write
+            held = self._follower_transports
+            for tr in held:
+                tr.hold_writes()
+            try:
+                for name, (right, left) in zip(self.fnames, wheels, strict=True):
+                    if name in self.stop_sent:
+                        continue  # removed: it was told to stop and its link is off
+                    self._send(WheelSpeedCommand(name, now, right, left, self._next_seq()))
+            finally:
+                for tr in held:
+                    tr.release_writes()
             self._pending_record = (now, lead, ref, pos, vel, slot_pos, out.wheels_radps)
         else:
             self._pending_record = (now, lead, ref, pos, vel, np.zeros((0, 2)), np.zeros((0, 2)))

@@ -3,11 +3,12 @@ lost behind bulk data, publishing is cheap, and the server listens on 127.0.0.1 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -197,7 +198,8 @@ def test_events_are_never_dropped_behind_bulk_data(live: LiveView) -> None:
     log.info("%d ticks, %d events, %d scenes, %d plots delivered", k, n_events, scenes, len(c.of("/plot/f1")))
 
 
-def _cost_us(lv: LiveView, n: int, sleep_s: float) -> np.ndarray:
+def _cost_us(lv: LiveView, n: int, sleep_s: float, after: Callable[[], object] | None = None) -> np.ndarray:
+    """Thread CPU [µs] of ``n`` publish_tick calls, ``sleep_s`` apart (``after()`` once after each)."""
     frames = [team(0.02 * k, n_followers=6) for k in range(n)]
     slots = {f"f{i}": (0.0, 0.0) for i in range(1, 7)}
     out = np.empty(n)
@@ -205,26 +207,49 @@ def _cost_us(lv: LiveView, n: int, sleep_s: float) -> np.ndarray:
         c0 = time.thread_time()
         lv.publish_tick(0.02 * k, frames[k], slots, (0.0, 0.0, 1.0))
         out[k] = (time.thread_time() - c0) * 1e6
+        if after is not None:
+            after()
         if sleep_s:
             time.sleep(sleep_s)
     return out
 
 
-def test_publish_tick_is_cheap(live: LiveView, record_property: Any) -> None:
-    """µs of the calling thread's CPU per publish_tick, 1 UAV + 6 UGVs, at 50 Hz."""
+def test_publish_tick_is_cheap(live: LiveView, record_property: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """What keeps publish_tick cheap, 1 UAV + 6 UGVs at 50 Hz: with no client nothing is built, with a
+    client on every channel at most one bulk job (scene, plots, trajectories, status) is published per
+    call. The calling thread's CPU per call is recorded, not asserted: a wall-clock bound in ``make
+    test`` failed on this machine at 151 µs against its 150 µs (the same code measured 10–35 µs on
+    another day; issue 6 keeps timings to the benchmarks)."""
+    published: list[str] = []
+    for job in ("_publish_scene", "_publish_plots", "_publish_trails", "_publish_status"):
+        original = getattr(live, job)
+
+        def counted(*a: Any, _f: Any = original, _job: str = job) -> bool:
+            done = bool(_f(*a))
+            if done:
+                published.append(_job)
+            return done
+
+        monkeypatch.setattr(live, job, counted)
+    before = dataclasses.replace(live.stats)
     idle = _cost_us(live, 100, 0.02)
+    assert published == []  # no client: no scene, plot, trajectory or status built or sent
+    assert (live.stats.scenes, live.stats.plots, live.stats.trails) == (before.scenes, before.plots, before.trails)
+    assert live.stats.ticks == before.ticks + 100
     with FoxgloveClient(live.url, auto_subscribe=ALL_TOPICS) as c:
         assert c.pump(lambda: len(c.subscriptions) >= 10, 5)
         time.sleep(0.3)
         with Pump(c):
-            busy = _cost_us(live, 100, 0.02)
+            marks = [len(published)]  # the count of bulk jobs after each call
+            busy = _cost_us(live, 100, 0.02, lambda: marks.append(len(published)))
+    per_call = np.diff(marks).tolist()
+    assert max(per_call) == 1 and sum(per_call) >= 10, per_call  # one bulk job at most, and jobs did run
+    assert {"_publish_scene", "_publish_plots", "_publish_trails"} <= set(published)
     for name, a in (("no client", idle), ("client on every channel", busy)):
         p50, p99 = np.percentile(a, [50, 99])
         msg = f"{name}: mean {a.mean():.1f} µs, p50 {p50:.1f}, p99 {p99:.1f}, max {a.max():.1f}"
         log.info("publish_tick %s", msg)
         record_property(f"publish_tick_{name.replace(' ', '_')}", msg)
-    assert idle.mean() < 150, idle.mean()  # measured ≈ 10–35 µs
-    assert busy.mean() < 1500, busy.mean()  # measured ≈ 200–450 µs (one bulk job per call)
     assert len(c.of("/scene")) > 0 and len(c.of("/plot/f6")) > 0
 
 

@@ -143,3 +143,37 @@ def test_a_restarted_daemon_is_rejoined_by_every_link_over_one_new_connection(tm
     finally:
         _close(grounds, vehicles)
         broker.stop()
+
+
+def test_held_writes_go_out_together_at_the_release(tmp_path: Path) -> None:
+    with SocketcandBroker(port=0) as broker:
+        grounds, vehicles = _links(broker.port, tmp_path)
+        try:
+            _traffic(grounds, vehicles, 1)  # every end connected and heard
+            client = grounds[0].port._bus._conn.client  # type: ignore[union-attr]
+            for g in grounds:  # as the runner holds a control tick's follower commands
+                g.hold_writes()
+            for g in grounds:
+                g.send(WheelSpeedCommand(g.vehicle, 0.0, 7.0, -7.0, 7))
+            assert client._tx.count(b"< send ") == len(NAMES)  # queued, not written
+            time.sleep(0.05)
+            assert all(v.receive() == [] for v in vehicles)  # nothing reached the daemon
+            grounds[0].release_writes()
+            grounds[1].release_writes()
+            assert client._tx  # still held by the third link
+            grounds[2].release_writes()
+            assert not client._tx  # written in one go
+            got: dict[str, list[Any]] = {n: [] for n in NAMES}
+
+            def receive_all() -> None:
+                for v in vehicles:
+                    got[v.vehicle].extend(c for c in v.receive() if isinstance(c, WheelSpeedCommand))
+
+            assert wait_until(lambda: all(got.values()), each=receive_all)
+            assert all([c.seq for c in got[n]] == [7] for n in NAMES), got
+            # an unmatched release changes nothing; a send after it is written at once
+            grounds[0].release_writes()
+            grounds[0].send(WheelSpeedCommand("f1", 0.0, 1.0, 1.0, 8))
+            assert not client._tx
+        finally:
+            _close(grounds, vehicles)

@@ -6,7 +6,9 @@ tick drains every link. The socketcand client now writes a frame's ``< send … 
 :meth:`~drivers.can_bus.SocketcandClient.take_frames`), and the candump line is formatted from the
 frame (:meth:`drivers.can_link.CanLog.write_frame`); tests hold each to python-can's own output.
 The three links of one bus also share one connection to the daemon
-(:class:`drivers.can_bus.SharedSocketcand`: read once a tick, one daemon wake-up less per link).
+(:class:`drivers.can_bus.SharedSocketcand`: read once a tick, and a control tick's commands, held by
+the runner, written in one go: one wake-up of the daemon instead of three). The sends below are held
+and released as the runner does (on connections of their own each is still a write of its own).
 This times the three ways side by side in one run (alternating blocks; three followers on one bus,
 the run's ``can.log`` written, as in the 1 + 6 rehearsal):
 
@@ -88,8 +90,12 @@ def _block(side: Side, grounds: list[CanTransport], vehicles: list[CanVehiclePor
         side.poll_us.append((clock() - t0) * 1e-3)
         cmds = [WheelSpeedCommand(g.vehicle, 0.0, 1.0, -1.0, seq0 + k) for g in grounds]
         t0 = clock()
+        for g in grounds:  # as the runner does around a control tick's follower commands
+            g.hold_writes()
         for g, cmd in zip(grounds, cmds, strict=True):
             g.send(cmd)
+        for g in grounds:
+            g.release_writes()
         side.send_us.append((clock() - t0) * 1e-3)
         time.sleep(SETTLE_S)
         for v in vehicles:
