@@ -7,6 +7,8 @@ import io
 import json
 from pathlib import Path
 
+import pytest
+
 from tools.bench import noise_probe
 
 
@@ -24,6 +26,7 @@ def test_the_probe_runs_its_iterations_and_reports_every_figure(tmp_path: Path) 
     assert text.startswith(f"noise probe: {r['iterations']} iterations") and "| thread CPU |" in text
     b = r["back_to_back_cpu_ms"]
     assert b["iterations"] == 2 * 100 and b["p50"] > 0  # a block before and one after, rate_hz each (≥ 50)
-    assert r["paced_over_back_to_back"] == round(r["cpu_ms"]["p50"] / b["p50"], 3)
+    # the ratio of the two medians (both printed rounded to 0.1 µs, the ratio to 0.001)
+    assert r["paced_over_back_to_back"] == pytest.approx(r["cpu_ms"]["p50"] / b["p50"], rel=3e-3, abs=1e-3)
     assert "paced ÷ back to back" in text
     assert noise_probe.calibrate(50.0) >= 1
