@@ -19,28 +19,10 @@ from ground_station.clock import MonotonicClock
 from ground_station.messages import FaultReport, WheelSpeedCommand
 from sim_backends.socketcand_broker import SocketcandBroker
 from sim_backends.vehicle_links import CanVehiclePort
+from tools.bench.can_drain import _links, close_links  # three ground links and their vehicle ends on one bus
 
 pytestmark = pytest.mark.network
 NAMES = ("f1", "f2", "f3")
-
-
-def _links(port: int, run_dir: Path, query: str = "") -> tuple[list[CanTransport], list[CanVehiclePort]]:
-    clock = MonotonicClock()
-    url = f"can+socketcand://127.0.0.1:{port}?channel=vcan0&heartbeat_s=1000{query}"
-    grounds, vehicles = [], []
-    for i, name in enumerate(NAMES):
-        g = CanTransport(DriverUrl.parse(url), name, DriverContext(clock, run_dir, codec=CodecContext(name, "ugv", i)))
-        g.open()
-        grounds.append(g)
-        vehicles.append(CanVehiclePort(DriverUrl.parse(url), name, "ugv", i, clock))
-    return grounds, vehicles
-
-
-def _close(grounds: list[CanTransport], vehicles: list[CanVehiclePort]) -> None:
-    for v in vehicles:
-        v.close()
-    for g in grounds:
-        g.close()
 
 
 def _traffic(grounds: list[CanTransport], vehicles: list[CanVehiclePort], seq: int) -> None:
@@ -72,7 +54,7 @@ def _traffic(grounds: list[CanTransport], vehicles: list[CanVehiclePort], seq: i
 
 def test_three_links_share_one_connection_and_each_gets_only_its_own_frames(tmp_path: Path) -> None:
     with SocketcandBroker(port=0) as broker:
-        grounds, vehicles = _links(broker.port, tmp_path)
+        grounds, vehicles = _links(broker.port, tmp_path, share=True)
         try:
             # one connection for the three ground links, one per vehicle end
             assert wait_until(lambda: len(broker._clients) == 1 + len(NAMES))
@@ -85,7 +67,7 @@ def test_three_links_share_one_connection_and_each_gets_only_its_own_frames(tmp_
             assert all(g.ignored >= 2 * (len(NAMES) - 1) for g in grounds), [g.ignored for g in grounds]
             assert all(g.stats.decode_errors == 0 for g in grounds)
         finally:
-            _close(grounds, vehicles)
+            close_links(grounds, vehicles)
         # the last link closed the shared connection
         assert wait_until(lambda: len(broker._clients) == 0)
         assert ("127.0.0.1", broker.port, "vcan0") not in can_bus._SHARED
@@ -93,13 +75,13 @@ def test_three_links_share_one_connection_and_each_gets_only_its_own_frames(tmp_
 
 def test_share_false_gives_each_link_its_own_connection(tmp_path: Path) -> None:
     with SocketcandBroker(port=0) as broker:
-        grounds, vehicles = _links(broker.port, tmp_path, "&share=false")
+        grounds, vehicles = _links(broker.port, tmp_path, share=False)
         try:
             assert wait_until(lambda: len(broker._clients) == 2 * len(NAMES))
             assert all(isinstance(g.port._bus, can_bus.SocketcandClient) for g in grounds)
             _traffic(grounds, vehicles, 1)
         finally:
-            _close(grounds, vehicles)
+            close_links(grounds, vehicles)
     with pytest.raises(DriverUrlError, match="share='maybe' is not true/false"):
         CanTransport(
             DriverUrl.parse("can+socketcand://127.0.0.1:1?share=maybe"),
@@ -111,7 +93,7 @@ def test_share_false_gives_each_link_its_own_connection(tmp_path: Path) -> None:
 def test_a_restarted_daemon_is_rejoined_by_every_link_over_one_new_connection(tmp_path: Path) -> None:
     broker = SocketcandBroker(port=0).start()
     port = broker.port
-    grounds, vehicles = _links(port, tmp_path)
+    grounds, vehicles = _links(port, tmp_path, share=True)
     try:
         _traffic(grounds, vehicles, 1)
         broker.stop()
@@ -141,13 +123,13 @@ def test_a_restarted_daemon_is_rejoined_by_every_link_over_one_new_connection(tm
         assert wait_until(lambda: len(broker._clients) == 1 + len(NAMES))
         _traffic(grounds, vehicles, 2)
     finally:
-        _close(grounds, vehicles)
+        close_links(grounds, vehicles)
         broker.stop()
 
 
 def test_held_writes_go_out_together_at_the_release(tmp_path: Path) -> None:
     with SocketcandBroker(port=0) as broker:
-        grounds, vehicles = _links(broker.port, tmp_path)
+        grounds, vehicles = _links(broker.port, tmp_path, share=True)
         try:
             _traffic(grounds, vehicles, 1)  # every end connected and heard
             client = grounds[0].port._bus._conn.client  # type: ignore[union-attr]
@@ -176,4 +158,4 @@ def test_held_writes_go_out_together_at_the_release(tmp_path: Path) -> None:
             grounds[0].send(WheelSpeedCommand("f1", 0.0, 1.0, 1.0, 8))
             assert not client._tx
         finally:
-            _close(grounds, vehicles)
+            close_links(grounds, vehicles)

@@ -119,16 +119,22 @@ def run(ticks: int = 400, blocks: int = 4) -> tuple[Side, Side]:
                     _block(warm, grounds, vehicles, 1, 0)
                     _block(side, grounds, vehicles, per, b * per)
                 finally:
-                    for g in grounds:
-                        g.close()
-                    for v in vehicles:
-                        v.close()
+                    close_links(grounds, vehicles)
     return sides
 
 
-def _stats(a: Sequence[float]) -> str:
+def close_links(grounds: Sequence[CanTransport], vehicles: Sequence[CanVehiclePort]) -> None:
+    """Close :func:`_links`' links: the vehicle ends, then the ground links."""
+    for v in vehicles:
+        v.close()
+    for g in grounds:
+        g.close()
+
+
+def stats(a: Sequence[float], width: int = 7) -> str:
+    """``p50 / p99`` of ``a``, each ``width`` characters wide."""
     x = np.asarray(a)
-    return f"{np.median(x):7.1f} / {np.percentile(x, 99):7.1f}"
+    return f"{np.median(x):{width}.1f} / {np.percentile(x, 99):{width}.1f}"
 
 
 def render(sides: tuple[Side, Side], command: str) -> str:
@@ -140,7 +146,7 @@ def render(sides: tuple[Side, Side], command: str) -> str:
         "|---|---:|---:|---:|",
     ]
     for s in sides:
-        lines.append(f"| {s.label} | {_stats(s.poll_us)} | {_stats(s.receive_us)} | {s.reports} / {s.commands} |")
+        lines.append(f"| {s.label} | {stats(s.poll_us)} | {stats(s.receive_us)} | {s.reports} / {s.commands} |")
     lines += [
         "",
         f"Ratios (no filters ÷ filters, p50): ground link poll {np.median(u.poll_us) / np.median(f.poll_us):.2f}×, "
@@ -149,13 +155,17 @@ def render(sides: tuple[Side, Side], command: str) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n", 1)[0])
+def ticks_main(argv: Sequence[str] | None, module: str, doc: str | None, run: Any, render: Any) -> int:
+    """The command line of a CAN probe: ``--ticks N``, ``run(N)``'s sides printed by ``render``."""
+    ap = argparse.ArgumentParser(prog=f"python -m {module}", description=(doc or "").split("\n", 1)[0])
     ap.add_argument("--ticks", type=int, default=400, help="report ticks per variant")
     args = ap.parse_args(argv)
-    sides = run(args.ticks)
-    print(render(sides, f"python -m tools.bench.can_drain --ticks {args.ticks}"))
+    print(render(run(args.ticks), f"python -m {module} --ticks {args.ticks}"))
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return ticks_main(argv, "tools.bench.can_drain", __doc__, run, render)
 
 
 if __name__ == "__main__":

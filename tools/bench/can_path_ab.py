@@ -25,7 +25,6 @@ Everything runs on 127.0.0.1 (a socketcand broker on a free port, in a thread of
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
@@ -42,7 +41,7 @@ from drivers.can_link import CanLog, CanTransport
 from ground_station.messages import FaultReport, WheelSpeedCommand
 from sim_backends.socketcand_broker import SocketcandBroker
 from sim_backends.vehicle_links import CanVehiclePort
-from tools.bench.can_drain import SETTLE_S, _links
+from tools.bench.can_drain import SETTLE_S, _links, close_links, stats, ticks_main
 
 
 @dataclass
@@ -123,16 +122,8 @@ def run(ticks: int = 400, blocks: int = 4) -> tuple[Side, Side, Side]:
                         _block(Side(""), grounds, vehicles, 1, 0)
                         _block(side, grounds, vehicles, per, b * per)
                     finally:
-                        for g in grounds:
-                            g.close()
-                        for v in vehicles:
-                            v.close()
+                        close_links(grounds, vehicles)
     return sides
-
-
-def _stats(a: Sequence[float]) -> str:
-    x = np.asarray(a)
-    return f"{np.median(x):6.1f} / {np.percentile(x, 99):6.1f}"
 
 
 def render(sides: tuple[Side, Side, Side], command: str) -> str:
@@ -145,7 +136,7 @@ def render(sides: tuple[Side, Side, Side], command: str) -> str:
         "|---|---:|---:|---:|",
     ]
     for s in sides:
-        lines.append(f"| {s.label} | {_stats(s.send_us)} | {_stats(s.poll_us)} | {s.reports} / {s.commands} |")
+        lines.append(f"| {s.label} | {stats(s.send_us, 6)} | {stats(s.poll_us, 6)} | {s.reports} / {s.commands} |")
     lines += [
         "",
         "Ratios of the p50s: "
@@ -160,12 +151,7 @@ def render(sides: tuple[Side, Side, Side], command: str) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n", 1)[0])
-    ap.add_argument("--ticks", type=int, default=400, help="report ticks per variant")
-    args = ap.parse_args(argv)
-    sides = run(args.ticks)
-    print(render(sides, f"python -m tools.bench.can_path_ab --ticks {args.ticks}"))
-    return 0
+    return ticks_main(argv, "tools.bench.can_path_ab", __doc__, run, render)
 
 
 if __name__ == "__main__":
