@@ -34,7 +34,7 @@ from can.interfaces.socketcand.socketcand import (
     convert_ascii_message_to_can_message,
     convert_can_message_to_ascii_message,
 )
-from can.typechecking import CanFilters
+from can.typechecking import CanFilter, CanFilters
 
 from ground_station.clock import Clock
 
@@ -359,7 +359,7 @@ class SharedSocketcand:
     def _refilter(self) -> None:
         ids = [m.ids for m in self.members]
         union = None if any(not i for i in ids) else frozenset().union(*ids)
-        self.client.set_filters(_filters_of(union) if union else None)
+        self.client.set_filters(filters_of(union))
 
     def pump(self) -> None:
         """Read what the connection holds and queue every frame for the members that take it."""
@@ -443,10 +443,11 @@ _SHARED: dict[tuple[str, int, str], SharedSocketcand] = {}
 _SHARED_LOCK = threading.Lock()
 
 
-def _filters_of(accept_ids: Collection[int] | None) -> list[Any] | None:
+def filters_of(accept_ids: Collection[int] | None) -> list[CanFilter] | None:
+    """python-can ``can_filters`` taking exactly the standard ids ``accept_ids`` (None: every frame)."""
     if not accept_ids:
         return None
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(accept_ids)]
+    return [CanFilter(can_id=i, can_mask=0x7FF, extended=False) for i in sorted(accept_ids)]
 
 
 def shared_socketcand(channel: str, host: str, port: int, accept_ids: Collection[int] = ()) -> SocketcandMember:
@@ -457,7 +458,7 @@ def shared_socketcand(channel: str, host: str, port: int, accept_ids: Collection
     with _SHARED_LOCK:
         conn = _SHARED.get(key)
         if conn is None or conn.failed:
-            client = SocketcandClient(channel=channel, host=host, port=port, can_filters=_filters_of(ids))
+            client = SocketcandClient(channel=channel, host=host, port=port, can_filters=filters_of(ids))
             conn = _SHARED[key] = SharedSocketcand(key, client)
         return conn.join(ids)
 

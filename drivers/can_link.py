@@ -27,14 +27,13 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import can
-from can.typechecking import CanFilter
 
 from ground_station.clock import Clock
 from ground_station.messages import Heartbeat, LinkCommand, LinkReport
 
 from .background_io import BackgroundWriter, acquire_shared, release_shared
 from .base import DriverContext, DriverError, LinkStats, Liveness, Transport
-from .can_bus import CanPort, LinkEvent, SocketcandClient, shared_socketcand
+from .can_bus import CanPort, LinkEvent, SocketcandClient, filters_of, shared_socketcand
 from .can_codec import CanCodec, CanFrame
 from .url import DriverUrl, DriverUrlError
 
@@ -102,8 +101,8 @@ class CanOptions:
             assert self.port is not None
             if shared and self.share:
                 return shared_socketcand(self.channel, self.host, self.port, accept_ids)
-            filters = [CanFilter(can_id=i, can_mask=0x7FF, extended=False) for i in sorted(accept_ids)]
-            return SocketcandClient(channel=self.channel, host=self.host, port=self.port, can_filters=filters or None)
+            filters = filters_of(accept_ids)
+            return SocketcandClient(channel=self.channel, host=self.host, port=self.port, can_filters=filters)
         return can.Bus(interface=self.interface, channel=self.channel)
 
     def make_port(
@@ -145,6 +144,8 @@ class CanLog:
         self.path = path
         self._file: BackgroundWriter | None = acquire_shared(path, text=True)
         self.writer = can.CanutilsLogWriter(self._file, channel=channel)  # type: ignore[arg-type]
+        # the channel as CanutilsLogWriter writes it (a bare number as "canN")
+        self._channel_text = f"can{channel}" if channel.isdigit() else channel
 
     def write(self, msg: can.Message) -> None:
         if self._file is not None:
@@ -158,9 +159,7 @@ class CanLog:
         if w.last_timestamp is None:
             w.last_timestamp = t_s
         t = w.last_timestamp if t_s < w.last_timestamp else t_s  # its clamp to the first time stamp
-        channel = w.channel
-        if isinstance(channel, int) or (isinstance(channel, str) and channel.isdigit()):
-            channel = f"can{channel}"
+        channel = self._channel_text
         ident = f"{frame.arbitration_id:08X}" if frame.is_extended_id else f"{frame.arbitration_id:03X}"
         self._file.write(f"({t:f}) {channel} {ident}#{frame.data.hex().upper()}{' R' if is_rx else ' T'}\n")
 

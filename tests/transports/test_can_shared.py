@@ -66,6 +66,19 @@ def test_three_links_share_one_connection_and_each_gets_only_its_own_frames(tmp_
             # each link ignored the others' reports (the connection read them once, for all three)
             assert all(g.ignored >= 2 * (len(NAMES) - 1) for g in grounds), [g.ignored for g in grounds]
             assert all(g.stats.decode_errors == 0 for g in grounds)
+            # a member is a python-can bus too: recv() gives its own frames only
+            vehicles[1].send(FaultReport("f2", 0.0, (0.5, 0.5), 9))
+            member = members[1]
+            assert isinstance(member, can_bus.SocketcandMember)
+            got: list[Any] = []
+
+            def recv_one() -> None:
+                msg = member.recv(timeout=0.0)
+                if msg is not None:
+                    got.append(msg)
+
+            assert wait_until(lambda: got, each=recv_one)
+            assert got[0].arbitration_id in grounds[1].codec.uplink_ids and got[0].is_rx
         finally:
             close_links(grounds, vehicles)
         # the last link closed the shared connection
