@@ -116,6 +116,11 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
             "slowest_ticks": run.slowest_ticks(),
             "scheduling": run.scheduling.as_dict() if run.scheduling is not None else None,
             "gc": run.gc_watch.summary() if run.gc_watch is not None else None,
+            # real time: CLOCK_MONOTONIC at the run's t = 0, and the loop thread's kernel id, to place
+            # the ticks in a system trace (python -m tools.bench.sched_trace)
+            "clock_epoch_ns": getattr(run.clock, "epoch_ns", None),
+            "loop_thread_id": run.loop_native_id,
+            "threads": {str(tid): name for tid, name in sorted(run.thread_names.items())} or None,
         },
         "links": {name: _link_stats(tr) for name, tr in run.transports.items()},
         # per vehicle: stops sent (first sends, not repeats), confirmed by the vehicle (StopAck), reported

@@ -276,6 +276,10 @@ class ExperimentRunner:
         self._stall_stop = threading.Event()
         self.stalls: list[dict[str, Any]] = []
         self.scheduling: SchedulingOutcome | None = None  # real time: what rt_priority did
+        # real time: the loop thread's kernel id, and every Python thread's (id → name), to read a system
+        # trace by (tools.bench.sched_trace)
+        self.loop_native_id: int | None = None
+        self.thread_names: dict[int, str] = {}
         self.gc_watch: GcWatch | None = None  # real time: garbage-collector pauses
         self.last_command: dict[str, str] = {}
         self.run_dir = run_dir
@@ -1313,7 +1317,9 @@ class ExperimentRunner:
         log writers: they take the interpreter lock too) one level lower; a refusal is reported, not
         fatal."""
         sc = self.cfg.realtime.scheduling
-        threads = [threading.get_native_id(), *self.mocap.receive_thread_ids()]
+        self.loop_native_id = threading.get_native_id()
+        self.thread_names = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+        threads = [self.loop_native_id, *self.mocap.receive_thread_ids()]
         everyone = process_thread_ids()
         others = everyone if sc.other_threads else []
         out = apply_scheduling(threads, sc.policy, sc.priority, sc.switch_interval_ms, others=others)

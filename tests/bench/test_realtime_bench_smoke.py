@@ -37,6 +37,10 @@ def test_quick_run_reports_every_mode_and_updates_only_the_marked_section(tmp_pa
         for key in ("lateness_ms", "e2e_latency_ms", "tick_compute_ms"):
             assert set(loop[key]) == {"p50", "p99", "max"}, (slug, key, loop[key])
         assert loop["e2e_latency_ms"]["p50"] > 0.0
+        # what places the run in a system trace (tools.bench.sched_trace): the clock's origin, the loop
+        # thread's kernel id among the named threads, the receive thread's too
+        assert loop["clock_epoch_ns"] > 0 and loop["threads"][str(loop["loop_thread_id"])] == "MainThread"
+        assert "natnet-rx" in loop["threads"].values(), loop["threads"]
     # the normal-policy run keeps the interpreter's switch interval (5 ms), the FIFO runs shorten it
     normal = json.loads((tmp_path / "runs" / "mocap-normal" / "summary.json").read_text())["loop"]["scheduling"]
     fifo = json.loads((tmp_path / "runs" / "mocap-FIFO" / "summary.json").read_text())["loop"]["scheduling"]

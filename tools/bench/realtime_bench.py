@@ -96,8 +96,8 @@ def _status_mib(pid: int, key: str) -> float | None:
     return None
 
 
-def run_once(label: str, duration_s: float, overrides: list[str], config: Path, out: Path) -> RunResult:
-    """Start one real-time run as an operator would, sample its memory, return its figures."""
+def run_command(duration_s: float, overrides: list[str], config: Path, out: Path) -> list[str]:
+    """The command line of one real-time run as an operator starts it (no figures, no report)."""
     cmd = [
         sys.executable, "-m", "ground_station.cli", "run", str(config), "--realtime", "--yes", "-q",
         "--out", str(out), "--overwrite", "--set", f"duration_s={duration_s}", "--set", "outputs.figures=false",
@@ -105,6 +105,12 @@ def run_once(label: str, duration_s: float, overrides: list[str], config: Path, 
     ]  # fmt: skip
     for o in overrides:
         cmd += ["--set", o]
+    return cmd
+
+
+def run_once(label: str, duration_s: float, overrides: list[str], config: Path, out: Path) -> RunResult:
+    """Start one real-time run as an operator would, sample its memory, return its figures."""
+    cmd = run_command(duration_s, overrides, config, out)
     t0 = time.monotonic()
     log = open(out.with_suffix(".log"), "w")  # noqa: SIM115 - closed below, after the child ends
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
