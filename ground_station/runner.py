@@ -1365,10 +1365,15 @@ class ExperimentRunner:
         ]
 
     def _overrun(self, deadline: float, late_s: float, skipped: int) -> None:
+        """A tick started ``late_s`` after it was due (``due_s`` in the event: its frame's arrival, or
+        its window's end), its ``deadline`` (the event's time) being the end of its period."""
         self.overruns += 1
         self.skipped_ticks += skipped
         if self.overruns <= 50:  # the first ones in full, then only counted (summary.loop)
-            self.log.event(deadline, "overrun", level=3, late_ms=round(late_s * 1e3, 3), skipped_ticks=skipped)
+            due = self.clock.now() - late_s
+            self.log.event(
+                deadline, "overrun", level=3, late_ms=round(late_s * 1e3, 3), skipped_ticks=skipped, due_s=round(due, 6)
+            )
 
     def _rejoined(self, name: str, now: float) -> None:
         """``name`` is back in the team (:func:`ground_station.rejoin.readmit`): its stops end, its

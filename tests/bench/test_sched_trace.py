@@ -53,9 +53,10 @@ TRACE = [
     _line(
         "<idle>-0", "-------", 1, "d.h3.", T0 + 0.009000, "sched_waking", "comm=python pid=100 prio=49 target_cpu=001"
     ),
-    _switch(1, T0 + 0.009005, IDLE, "R", LOOP_T),
+    _switch(1, T0 + 0.009500, IDLE, "R", LOOP_T),  # on the CPU 0.5 ms after its wake-up
     "not a trace line",
     _switch(0, T0 + 0.010000, WRITER, "S", ("swapper/0", 0, 120)),
+    _switch(1, T0 + 0.012000, LOOP_T, "S", IDLE),  # the loop ran 9.5 … 12 ms, by the kernel's account
 ]
 
 
@@ -92,6 +93,7 @@ def test_the_loop_thread_is_followed_off_and_back_on_the_cpu() -> None:
         s.task == "python-200" and s.cpu == 1 and s.end_s - s.start_s == pytest.approx(0.0015) for s in tr.spells
     )
     assert tr.events == len(TRACE) - 3 and tr.first_s == pytest.approx(T0 + 0.001)
+    assert sleep.wake_to_run_ms == pytest.approx(0.5, abs=1e-6)
 
 
 def _kept_run(tmp: Path) -> Path:
@@ -100,11 +102,21 @@ def _kept_run(tmp: Path) -> Path:
     loop = {
         "inner_rate_hz": 200.0, "ticks": 2, "skipped_ticks": 0, "loop_thread_id": LOOP,
         "clock_epoch_ns": int(T0 * 1e9), "threads": {"100": "MainThread", "101": "writer:log.mcap"},
-        "slowest_ticks": [{"k": 0, "t_s": 0.0012, "ms": 2.5, "cpu_ms": 0.4, "waits": 1, "preempted": 0}],
+        "slowest_ticks": [
+            {"k": 0, "t_s": 0.0012, "ms": 2.5, "cpu_ms": 0.4, "waits": 1, "preempted": 0},
+            # on a CPU for all its 2 ms by the trace, its thread clock 0.5 ms: the host had the CPU
+            {"k": 1, "t_s": 0.0096, "ms": 2.0, "cpu_ms": 0.5, "waits": 0, "preempted": 0},
+        ],
     }  # fmt: skip
     (run / "summary.json").write_text(json.dumps({"loop": loop}))
-    overrun = {"t_s": 0.0115, "type": "overrun", "late_ms": 1.5, "skipped_ticks": 0}
-    (run / "events.jsonl").write_text(json.dumps({"t_s": 0.0, "type": "start"}) + "\n" + json.dumps(overrun) + "\n")
+    overruns = [
+        {"t_s": 0.0075, "type": "overrun", "late_ms": 1.5, "skipped_ticks": 0, "due_s": 0.0045},
+        {"t_s": 0.0115, "type": "overrun", "late_ms": 0.5, "skipped_ticks": 0, "due_s": 0.009},
+        # due at 1.5 ms (its frame's arrival), the loop woken with it only at 3.01 ms
+        {"t_s": 0.005, "type": "overrun", "late_ms": 1.55, "skipped_ticks": 0, "due_s": 0.0015},
+    ]
+    lines = [json.dumps({"t_s": 0.0, "type": "start"})] + [json.dumps(e) for e in overruns]
+    (run / "events.jsonl").write_text("\n".join(lines) + "\n")
     (run / st.TRACE_FILE).write_text("\n".join(TRACE) + "\n")
     return run
 
@@ -117,8 +129,8 @@ def test_a_kept_run_is_reported_window_by_window(tmp_path: Path) -> None:
     assert "## slow tick 0 at 0.0012 s" in text
     assert "2.020 ms, state S, futex; replaced by swapper/1-0 (" not in text  # idle is not a named thread
     assert "futex; replaced by swapper/1-0; woken by python-101 (writer:log.mcap), ran 0.020 ms after" in text
-    # the overrun: due at 0.0065 s, 1.5 ms late; the preemption by the fleet process inside its window
-    assert "## overrun, tick due at 0.0065 s started 1.500 ms late" in text
+    # the first overrun: due at 4.5 ms, 1.5 ms late; the preemption by the fleet process inside its window
+    assert "## overrun, tick due at 0.0045 s started 1.500 ms late" in text
     assert "preempted; replaced by python-200" in text
     assert "CPU 1: python-200 (rt 40) ran 1.500 ms" in text
     # the loop's table: only spells inside the loop (ticks / rate = 10 ms), grouped
@@ -127,6 +139,21 @@ def test_a_kept_run_is_reported_window_by_window(tmp_path: Path) -> None:
     assert groups[("preempted", "–")]["max_ms"] == pytest.approx(1.5, abs=1e-6)
     assert groups[("clock_nanosleep", "interrupt")]["count"] == 1
     assert all(w["covered"] for w in result["windows"])
+    # each window's verdict, and the count per kind
+    why = [w["verdict"] for w in result["windows"]]
+    assert why[0] == "waited: 1.83 ms off the CPU in the tick", why  # 1.2 … 3.03 ms of the 2.5 ms tick
+    assert why[1].startswith("host took the CPU: ≈ 1.50 ms of 2.00 ms"), why
+    assert why[2] == "preempted: 1.50 ms, by python-200", why
+    assert why[3] == "woken late: ran 0.50 ms after its wake-up (woken in clock_nanosleep by irq in <idle>-0)", why
+    assert why[4] == "handed over late: woken 1.51 ms after it was due, by python-101", why
+    assert result["verdicts"] == {
+        "waited": 1,
+        "host took the CPU": 1,
+        "preempted": 1,
+        "woken late": 1,
+        "handed over late": 1,
+    }
+    assert "   => host took the CPU" in text
 
 
 def test_a_run_without_the_loop_ids_is_refused(tmp_path: Path) -> None:
@@ -166,3 +193,12 @@ def test_a_traced_real_time_run_finds_the_loop_thread(tmp_path: Path) -> None:
     assert result["windows"] and all(w["covered"] for w in result["windows"]), text
     assert (st.TRACEFS / "trace_clock").read_text() == before  # the tracer's settings put back
     assert (st.TRACEFS / "events/sched/sched_switch/enable").read_text().strip() == "0"
+
+
+def test_an_overrun_without_its_due_time_is_placed_by_its_period() -> None:
+    """Runs before ``due_s`` was logged: the window spans the period and the half after its end."""
+    summary = {"loop": {"inner_rate_hz": 200.0}}
+    (w,) = st.windows_of(summary, [{"t_s": 1.0, "type": "overrun", "late_ms": 2.0}])
+    assert (w.start_s, w.end_s, w.is_tick) == (pytest.approx(0.995), pytest.approx(1.0045), False)
+    (w,) = st.windows_of(summary, [{"t_s": 1.0, "type": "overrun", "late_ms": 2.0, "due_s": 1.001}])
+    assert (w.start_s, w.end_s) == (pytest.approx(1.0005), pytest.approx(1.003))

@@ -298,6 +298,12 @@ class Window:
     label: str
     start_s: float  # run time (the loop's clock)
     end_s: float
+    cpu_ms: float | None = None  # a slow tick's loop-thread CPU time (its thread clock), None: an overrun
+    due_s: float | None = None  # an overrun's due time (run time), if its event has it
+
+    @property
+    def is_tick(self) -> bool:
+        return self.cpu_ms is not None
 
 
 def windows_of(summary: dict[str, Any], events: list[dict[str, Any]]) -> list[Window]:
@@ -310,17 +316,78 @@ def windows_of(summary: dict[str, Any], events: list[dict[str, Any]]) -> list[Wi
             f"{t.get('to_commands_ms', '?')} ms",
             float(t["t_s"]),
             float(t["t_s"]) + float(t["ms"]) * 1e-3,
+            float(t["cpu_ms"]),
         )
         for t in loop.get("slowest_ticks") or []
     ]
     for e in events:
         if e.get("type") == "overrun":
-            due = float(e["t_s"]) - dt  # the late tick was due one period before its deadline
             late = float(e.get("late_ms", 0.0)) * 1e-3
-            out.append(
-                Window(f"overrun, tick due at {due:.4f} s started {late * 1e3:.3f} ms late", due - dt, due + late)
-            )
+            if "due_s" in e:  # from when it was due (its frame's arrival, or its window's end) to its start
+                due = float(e["due_s"])
+                a, b = due - 0.5e-3, due + late
+            else:  # an older run: due somewhere in its period (t_s: the period's end) or the half after
+                due = float(e["t_s"]) - dt
+                a, b = due, float(e["t_s"]) + 0.5 * dt + late
+            label = f"overrun, tick due at {due:.4f} s started {late * 1e3:.3f} ms late"
+            out.append(Window(label, a, b, due_s=due if "due_s" in e else None))
     return out
+
+
+LATE_WAKE_MS: Final = 0.3
+"""A loop thread woken this long before it ran was kept off a CPU it should have had at once (it runs
+at the highest priority of the machine's real-time tasks)."""
+
+
+def verdict(win: Window, offs: list[OffCpu], on_cpu_ms: float, off_cpu_ms: float, epoch_s: float = 0.0) -> str:
+    """What a window's time went to, the largest first. The text before its first colon names the class
+    (the report counts windows per class).
+
+    * *host took the CPU*: the kernel had the loop thread running (``on_cpu_ms``, from the trace) for
+      longer than its thread clock advanced (``win.cpu_ms``): with paravirtual steal-time accounting the
+      thread clock leaves out the time the hypervisor ran something else on this virtual CPU;
+    * *woken late*: woken, and on a CPU only ``LATE_WAKE_MS`` or more later (its CPU was idle and did
+      not come back at once — a virtual CPU the host was not running — or ran a lower-priority task in
+      the kernel, which a kernel without full preemption does not interrupt);
+    * *preempted*: taken off its CPU by a task of a higher priority (the kernel's own threads);
+    * *waited*: off the CPU inside the tick (``off_cpu_ms``), in a call (the interpreter lock, a
+      blocking send);
+    * *handed over late*: an overrun whose loop thread was woken (by the receive thread, with the frame)
+      ``LATE_WAKE_MS`` or more after the frame's arrival, the time it was due (``win.due_s``);
+    * *no frame*: an overrun whose tick waited for a mocap frame to its window's end;
+    * *ran*: none of these: the tick's own work (CPU ≈ wall).
+    """
+    wall_ms = (win.end_s - win.start_s) * 1e3
+    late = max((o.wake_to_run_ms or 0.0 for o in offs), default=0.0)
+    late_o = max(offs, key=lambda o: o.wake_to_run_ms or 0.0) if offs else None
+    pre = max((o for o in offs if o.call == "preempted"), key=lambda o: o.ms, default=None)
+    pre_ms = 0.0 if pre is None else pre.ms
+    pre_text = "" if pre is None else f"preempted: {pre.ms:.2f} ms, by {pre.next_task}"
+    if win.is_tick:
+        assert win.cpu_ms is not None
+        stolen = on_cpu_ms - win.cpu_ms
+        waited = off_cpu_ms
+        candidates = [(stolen, f"host took the CPU: ≈ {stolen:.2f} ms of {wall_ms:.2f} ms, the loop on a CPU "
+                                f"{on_cpu_ms:.2f} ms by the kernel's trace, its thread clock {win.cpu_ms:.2f} ms"),
+                      (late, f"woken late: ran {late:.2f} ms after its wake-up"),
+                      (pre_ms, pre_text),
+                      (waited, f"waited: {waited:.2f} ms off the CPU in the tick")]  # fmt: skip
+        best = max(candidates, key=lambda c: c[0])
+        if best[0] >= LATE_WAKE_MS and best[0] >= 0.2 * wall_ms:
+            return best[1]
+        return f"ran: {win.cpu_ms:.2f} ms of CPU in {wall_ms:.2f} ms"
+    if pre_ms >= LATE_WAKE_MS and pre_ms >= late:
+        return pre_text
+    last = offs[-1] if offs else None
+    if win.due_s is not None and last is not None and last.woken_s is not None and last.waker is not None:
+        handed_ms = (last.woken_s - epoch_s - win.due_s) * 1e3
+        if handed_ms >= LATE_WAKE_MS and handed_ms >= late and not last.waker.startswith("irq in "):
+            return f"handed over late: woken {handed_ms:.2f} ms after it was due, by {last.waker}"
+    if late >= LATE_WAKE_MS and late_o is not None:
+        return f"woken late: ran {late:.2f} ms after its wake-up (woken in {late_o.call} by {late_o.waker})"
+    if offs and offs[-1].call == "futex" and (offs[-1].waker or "").startswith("irq in "):
+        return "no frame: the tick waited for a mocap frame to the end of its window"
+    return f"ran: the ticks before it took the time ({on_cpu_ms:.2f} ms on a CPU in the window)"
 
 
 def waker_class(waker: str | None, names: dict[str, str]) -> str:
@@ -357,6 +424,7 @@ def report(
     ``loop_s``, run time) by call and waker; return the same as a dict (for ``--json``)."""
     w = out.write
     result: dict[str, Any] = {"events": trace.events, "windows": [], "groups": []}
+    verdicts: dict[str, int] = defaultdict(int)
     if trace.first_s is not None and trace.last_s is not None:
         w(f"trace: {trace.events} events, {trace.first_s - epoch_s:.3f} … {trace.last_s - epoch_s:.3f} s of run time\n")
     for win in wins:
@@ -385,7 +453,17 @@ def report(
             if secs * 1e3 >= 0.05:
                 w(f"   CPU {cpu}: {_fmt_task(task, names)} ({prio_text(prio)}) ran {secs * 1e3:.3f} ms\n")
         ran = [{"cpu": c, "task": t, "prio": p, "ms": s * 1e3} for (c, t, p), s in busy.items()]
-        result["windows"].append({"label": win.label, "covered": covered, "off_cpu": rows, "ran": ran})
+        on_ms = 1e3 * sum(secs for (_, task, _), secs in busy.items() if task.rsplit("-", 1)[-1] == str(trace.loop_tid))
+        off_ms = 1e3 * sum(max(0.0, min(b, o.end_s) - max(a, o.start_s)) for o in offs)
+        why = verdict(win, offs, on_ms, off_ms, epoch_s) if covered else "not in the trace"
+        verdicts[why.split(":")[0]] += 1
+        w(f"   => {why}\n")
+        result["windows"].append({"label": win.label, "covered": covered, "off_cpu": rows, "ran": ran, "verdict": why})
+    if verdicts:
+        w("\n## Why, window by window\n")
+        for why, n in sorted(verdicts.items(), key=lambda kv: -kv[1]):
+            w(f"   {n:3d} × {why}\n")
+    result["verdicts"] = dict(verdicts)
     groups: dict[tuple[str, str, str], list[float]] = defaultdict(list)
     for o in trace.off:
         if o.ms >= min_ms and loop_s[0] <= o.start_s - epoch_s <= loop_s[1]:
