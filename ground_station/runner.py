@@ -470,19 +470,19 @@ class ExperimentRunner:
         if rt.fleet_groups:
             main += ["--pose-listen", str(rt.pose_feed_port)]
         main += ["--vehicles", ",".join(main_vehicles)]
-        self._launch_child("main", main)  # first: the groups' CAN and pose links connect to its servers
-        self._await_child("main", self.wall.now() + rt.startup_timeout_s)
-        # The groups all at once, then each awaited: their start-up (imports, numba's cache) overlaps.
-        # One after the other, a 1 + 6 run's two groups took 3.9 s of the 6 s start delay on this
-        # machine (the last was ready 0.54 s before t = 0).
-        groups = {
+        # Every child at once, then each awaited: their start-up (imports, numba's cache) overlaps. A
+        # group's CAN links wait for the main one's brokers (sim_backends.fleet.wait_for_endpoints), its
+        # pose feed is datagrams. One after the other, a 1 + 6 run's children took 4.0–5.5 s of the 6 s
+        # start delay on this machine, and once 7.0 s: the loop began 1.02 s late, 203 ticks skipped
+        # (session 14, a traced run; docs/benchmarks.md).
+        children = {"main": main} | {
             "+".join(g): [*base, "--vehicles", ",".join(g), "--pose-feed", str(rt.pose_feed_port)]
             for g in rt.fleet_groups
         }
-        for name, cmd in groups.items():
+        for name, cmd in children.items():
             self._launch_child(name, cmd)
         deadline = self.wall.now() + rt.startup_timeout_s
-        for name in groups:
+        for name in children:
             self._await_child(name, deadline)
 
     def _launch_child(self, name: str, cmd: list[str]) -> None:

@@ -120,6 +120,23 @@ def _socketcand_endpoints(cfg: ExperimentConfig) -> set[tuple[str, int]]:
     return out
 
 
+def wait_for_endpoints(endpoints: Collection[tuple[str, int]], timeout_s: float, poll_s: float = 0.05) -> None:
+    """Return once a TCP connection to each ``(host, port)`` is accepted (a connection opened and closed
+    again): a group process started together with the main one waits here for the main one's
+    socketcand brokers. ``TimeoutError`` names the endpoint still refused after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    for host, port in sorted(endpoints):
+        while True:
+            try:
+                socket.create_connection((host, port), timeout=max(0.05, deadline - time.monotonic())).close()
+                break
+            except OSError as exc:
+                if time.monotonic() + poll_s > deadline:
+                    why = f"socketcand broker {host}:{port} not reachable within {timeout_s:g} s: {exc}"
+                    raise TimeoutError(why) from exc
+                time.sleep(poll_s)
+
+
 _POSE = struct.Struct("<H3f4f?")
 
 
@@ -154,6 +171,8 @@ class FleetProcess:
                 from .socketcand_broker import SocketcandBroker
 
                 self.brokers.append(SocketcandBroker(host=host, port=port).start())
+        else:  # a group process, started with the main one: its CAN links need the main one's brokers
+            wait_for_endpoints(_socketcand_endpoints(cfg), cfg.realtime.startup_timeout_s)
         self.ports = vehicle_ports(cfg, clock=self.wall, vehicles=vehicles)
         self.world = world_from_config(cfg, self.sim_clock, self.ports, realtime=True, vehicles=vehicles)
         self._lock = threading.Lock()

@@ -86,3 +86,59 @@ def test_a_child_runs_on_the_fleet_cpus_from_its_start(tmp_path: Path) -> None:
         assert proc.stdout.readline() == f"READY [{cpu}]\n".encode()  # what the child itself saw
     finally:
         runner._stop_fleet()
+
+
+def test_a_group_process_waits_for_the_main_ones_broker_then_its_links_work(tmp_path: Path) -> None:
+    """The children start together: a group's CAN links connect to the socketcand broker the main
+    child hosts, which may not be listening yet (``sim_backends.fleet.wait_for_endpoints``)."""
+    import socket
+    import threading
+
+    from ground_station.messages import WheelSpeedCommand
+    from sim_backends.fleet import wait_for_endpoints
+    from sim_backends.socketcand_broker import SocketcandBroker
+    from tools.bench.can_drain import _links  # three CAN links and their vehicle ends over one broker
+
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()  # nothing listens on it now
+    brokers: list[SocketcandBroker] = []
+    later = threading.Timer(0.4, lambda: brokers.append(SocketcandBroker(port=port).start()))
+    t0 = time.monotonic()
+    later.start()
+    try:
+        wait_for_endpoints([("127.0.0.1", port)], timeout_s=10.0)
+        assert 0.35 < time.monotonic() - t0 < 5.0  # waited for it, returned once it listened
+        # the broker took the probe's connection and its close in its stride: real links work over it
+        grounds, vehicles = _links(port, tmp_path, share=False)
+        try:
+            got: list[object] = []
+            grounds[0].send(WheelSpeedCommand(grounds[0].vehicle, 0.0, 0.5, -0.5, 1))
+            until = time.monotonic() + 5.0
+            while not got and time.monotonic() < until:
+                got.extend(vehicles[0].receive())
+                time.sleep(0.01)
+            assert [(c.vehicle, c.seq) for c in got] == [(grounds[0].vehicle, 1)]  # type: ignore[attr-defined]
+        finally:
+            for link in (*grounds, *vehicles):
+                link.close()
+    finally:
+        later.cancel()
+        for b in brokers:
+            b.stop()
+
+
+def test_a_broker_that_never_comes_is_named_at_the_deadline() -> None:
+    import socket
+
+    from sim_backends.fleet import wait_for_endpoints
+
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    t0 = time.monotonic()
+    with pytest.raises(TimeoutError, match=rf"socketcand broker 127.0.0.1:{port} not reachable within 0.3 s"):
+        wait_for_endpoints([("127.0.0.1", port)], timeout_s=0.3)
+    assert time.monotonic() - t0 < 2.0
