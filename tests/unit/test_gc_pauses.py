@@ -32,13 +32,21 @@ def test_every_collection_is_recorded_and_summed_per_generation() -> None:
 
 
 def test_freeze_moves_what_is_alive_out_of_reach_until_stopped() -> None:
+    alive = [[1.0, 2.0]]  # tracked by the collector, alive when the watch starts
+    assert any(o is alive for o in gc.get_objects())
     watch = GcWatch()
     watch.start(freeze=True, collect=False)
     try:
-        assert watch.frozen_objects == gc.get_freeze_count() > 0
+        # frozen: in the permanent generation, which no collection walks (gc.get_objects leaves it out)
+        assert not any(o is alive for o in gc.get_objects())
+        # the count at the freeze; a frozen object freed since (here or in another thread) leaves the
+        # permanent generation, so the count now can only be lower
+        assert watch.frozen_objects >= gc.get_freeze_count() > 0
+        assert watch.summary()["frozen_objects"] == watch.frozen_objects
     finally:
         watch.stop()
     assert gc.get_freeze_count() == 0
+    assert any(o is alive for o in gc.get_objects())
 
 
 def test_a_runs_slowest_ticks_carry_the_collectors_share_and_the_part_up_to_the_commands(tmp_path: Any) -> None:
