@@ -311,9 +311,13 @@ def test_estop_from_a_second_terminal_stops_every_vehicle_within_100_ms(tmp_path
     answers: list[str] = []
 
     def operator() -> None:
-        while not (tmp_path / "control.json").exists():
+        # 3 s of control ticks (50 Hz) recorded first, however long the fleet took to start: a fixed
+        # 3 s after the channel opened left f1 83 commands on a loaded machine (the fleet still starting)
+        deadline = time.monotonic() + 20.0
+        while not (tmp_path / "control.json").exists() or len(runner.series.t) < 150:
+            if time.monotonic() > deadline:
+                return  # no answers: the test fails below, naming this
             time.sleep(0.05)
-        time.sleep(3.0)
         # a forged command (wrong key) is refused and changes nothing
         forged = dict(json.loads((tmp_path / "control.json").read_text()), key="00" * 32)
         (tmp_path / "forged").mkdir()
@@ -329,6 +333,7 @@ def test_estop_from_a_second_terminal_stops_every_vehicle_within_100_ms(tmp_path
     t0 = time.monotonic()
     summary = runner.run()
     th.join()
+    assert len(answers) == 2, "the run did not record 3 s of control ticks within 20 s of opening its channel"
     assert time.monotonic() - t0 < 25  # the run ended at the e-stop, not at 30 s
     assert '"ok": false' in answers[0] and '"ok": true' in answers[1]
     (ev,) = [e for e in summary["events"] if e["type"] == "operator_command"]
