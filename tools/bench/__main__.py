@@ -242,6 +242,8 @@ def render(r: Results) -> str:
     w("  interpreter lock), the simulated fleet below them (`realtime.scheduling`), `gc.freeze()` at the")
     w("  start; the run's series columns spill in different ticks; no thread is started inside the loop.")
     w("- Where the rest goes: `python -m tools.bench.breakdown` (thread CPU time per part; below).")
+    w("- The loop's hottest functions: `python -m tools.bench.hotspots --write` (pyinstrument samples beside the")
+    w("  unprofiled loop; its section below is kept when this report is rewritten).")
     w("- The real-time loop (issue 6 item 4: lateness, end-to-end latency, memory) is measured by")
     w("  `python -m tools.bench.realtime_bench --write` (its section below is kept when this report is rewritten).")
     w("")
@@ -264,14 +266,19 @@ NOTES_END = "<!-- notes:end -->"
 
 def _kept_sections(doc: Path) -> str:
     """The sections of the old report that this command does not write, kept as they are: the hand-written
-    notes (analysis, targets) and the real-time loop section (written by ``tools.bench.realtime_bench``)."""
+    notes (analysis, targets), the real-time loop section (written by ``tools.bench.realtime_bench``) and
+    the profiles (``tools.bench.hotspots``)."""
+    from .hotspots import BEGIN_MARK as HOTSPOTS_BEGIN
+    from .hotspots import END_MARK as HOTSPOTS_END
+    from .marked import marked
     from .realtime_bench import BEGIN_MARK, END_MARK
 
     old = doc.read_text() if doc.exists() else ""
     kept = ""
-    for begin, end in ((NOTES_BEGIN, NOTES_END), (BEGIN_MARK, END_MARK)):
-        if begin in old and end in old:
-            kept += "\n" + begin + old.split(begin, 1)[1].split(end, 1)[0] + end + "\n"
+    for begin, end in ((NOTES_BEGIN, NOTES_END), (BEGIN_MARK, END_MARK), (HOTSPOTS_BEGIN, HOTSPOTS_END)):
+        body = marked(old, begin, end)
+        if body is not None:
+            kept += "\n" + begin + body + end + "\n"
     return kept
 
 

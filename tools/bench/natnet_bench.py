@@ -60,6 +60,8 @@ from drivers.natnet.decoder import decode_packet
 from drivers.natnet.messages import FrameOfData, NatNetVersion
 from sim_backends.natnet_server import EncRigidBody, NatNetEncoder, SceneFrame
 
+from .marked import replace_marked
+
 REPO: Final = Path(__file__).resolve().parents[2]
 DOC: Final = REPO / "docs" / "natnet.md"
 DATA_DIR: Final = REPO.parent / "shared" / "data" / "natnet"
@@ -546,13 +548,7 @@ def format_report(report: Report) -> str:
 def update_doc(path: Path, section: str) -> None:
     """Replace the text between the benchmark markers of ``path`` (append the markers if absent)."""
     text = path.read_text() if path.is_file() else "# NatNet\n"
-    block = f"{BEGIN_MARK}\n{section.rstrip()}\n{END_MARK}"
-    start = text.find(BEGIN_MARK)
-    end = text.find(END_MARK)
-    if start >= 0 and end > start:
-        text = text[:start] + block + text[end + len(END_MARK) :]
-    else:
-        text = text.rstrip() + "\n\n## Benchmark\n\n" + block + "\n"
+    text = replace_marked(text, BEGIN_MARK, END_MARK, section, heading="## Benchmark")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
 

@@ -44,6 +44,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, TextIO
 
+from .marked import marked, replace_marked
+
 REPO: Final = Path(__file__).resolve().parents[2]
 CONFIG: Final = REPO / "config" / "experiments" / "hexagon_hil.yaml"
 DOC: Final = REPO / "docs" / "benchmarks.md"
@@ -223,19 +225,12 @@ def write_section(doc: Path, text: str) -> None:
     """Replace the marked section of ``doc`` (append it if there is none). A run without the memory
     measurement keeps the memory paragraph of the section it replaces (it says when it was measured)."""
     old = doc.read_text() if doc.exists() else ""
-    if MEMORY_LEAD not in text and BEGIN_MARK in old and END_MARK in old:
-        previous = old.split(BEGIN_MARK, 1)[1].split(END_MARK, 1)[0]
+    previous = marked(old, BEGIN_MARK, END_MARK)
+    if MEMORY_LEAD not in text and previous is not None:
         kept = [p for p in previous.split("\n\n") if p.strip().startswith(MEMORY_LEAD)]
         if kept:
             text = text + "\n\n" + kept[0].strip() + " (kept from the earlier run of " + _when(previous) + ")"
-    block = f"{BEGIN_MARK}\n{text}\n{END_MARK}"
-    if BEGIN_MARK in old and END_MARK in old:
-        head, rest = old.split(BEGIN_MARK, 1)
-        tail = rest.split(END_MARK, 1)[1]
-        new = head + block + tail
-    else:
-        new = old.rstrip() + "\n\n" + block + "\n"
-    doc.write_text(new)
+    doc.write_text(replace_marked(old, BEGIN_MARK, END_MARK, text))
 
 
 def _when(section: str) -> str:

@@ -1,0 +1,30 @@
+"""Sections of a document that a benchmark writes: the text between a begin and an end marker.
+
+Every benchmark that updates ``docs/*.md`` (``--write``) replaces only its own marked section and
+keeps the rest of the file as it is; the full report (``python -m tools.bench``) keeps them all.
+"""
+
+from __future__ import annotations
+
+
+def marked(text: str, begin: str, end: str) -> str | None:
+    """The text between ``begin`` and the first ``end`` after it (None: no such section)."""
+    start = text.find(begin)
+    if start < 0:
+        return None
+    stop = text.find(end, start + len(begin))
+    if stop < 0:
+        return None
+    return text[start + len(begin) : stop]
+
+
+def replace_marked(text: str, begin: str, end: str, body: str, heading: str = "") -> str:
+    """``text`` with the section between ``begin`` and ``end`` replaced by ``body`` (its trailing
+    whitespace trimmed); without such a section, it is appended (after ``heading``, if given)."""
+    block = f"{begin}\n{body.rstrip()}\n{end}"
+    start = text.find(begin)
+    stop = text.find(end, start + len(begin)) if start >= 0 else -1
+    if start >= 0 and stop >= 0:
+        return text[:start] + block + text[stop + len(end) :]
+    lead = f"\n\n{heading.rstrip()}\n\n" if heading else "\n\n"
+    return text.rstrip() + lead + block + "\n"
