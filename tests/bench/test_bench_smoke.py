@@ -20,11 +20,16 @@ from tools.bench.__main__ import main
 
 def test_quick_bench_runs_and_writes_the_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from tools.bench.__main__ import NOTES_BEGIN, NOTES_END
+    from tools.bench.hotspots import BEGIN_MARK as HOT_BEGIN
+    from tools.bench.hotspots import END_MARK as HOT_END
     from tools.bench.realtime_bench import BEGIN_MARK, END_MARK
 
     doc = tmp_path / "benchmarks.md"
-    # the hand-written notes and the real-time section of the old report survive its regeneration
-    doc.write_text(f"old tables\n{NOTES_BEGIN}\nmy analysis\n{NOTES_END}\n{BEGIN_MARK}\nrt numbers\n{END_MARK}\n")
+    # the hand-written notes, the real-time section and the profiles of the old report survive its regeneration
+    doc.write_text(
+        f"old tables\n{NOTES_BEGIN}\nmy analysis\n{NOTES_END}\n{BEGIN_MARK}\nrt numbers\n{END_MARK}\n"
+        f"{HOT_BEGIN}\nprofiles\n{HOT_END}\n"
+    )
     assert main(["--quick", "--doc", str(doc)]) == 0
     text = doc.read_text()
     for heading in ("## Machine", "## Lockstep speed", "## Tick compute", "## Hot parts"):
@@ -33,6 +38,7 @@ def test_quick_bench_runs_and_writes_the_report(tmp_path: Path, capsys: pytest.C
     assert "written to" in capsys.readouterr().out
     assert "old tables" not in text
     assert f"{NOTES_BEGIN}\nmy analysis\n{NOTES_END}" in text and f"{BEGIN_MARK}\nrt numbers\n{END_MARK}" in text
+    assert f"{HOT_BEGIN}\nprofiles\n{HOT_END}" in text
 
 
 @pytest.mark.parametrize("numpy_paths", [False, True])

@@ -76,6 +76,15 @@ def test_profile_case_samples_about_the_profiled_loop() -> None:
     assert sum(t for _, t in p.by_file) == pytest.approx(p.sampled_s)
     assert [h.own_s for h in p.hot] == sorted((h.own_s for h in p.hot), reverse=True)
     assert all(h.total_s >= h.own_s for h in p.hot)
+    # the numba kernels (physics, tracker, MPC) are found among the sampled functions
+    assert p.kernel_count >= 2 and 0 < p.kernels_s < p.sampled_s
+
+
+def test_compiled_kernels_are_found_where_pyinstrument_names_them() -> None:
+    from ground_station.control import kernels
+
+    code = kernels.formation_tick.py_func.__code__
+    assert f"ground_station/control/kernels.py:{code.co_firstlineno}" in hs.compiled_kernels()
 
 
 def test_replace_marked_replaces_or_appends_one_section() -> None:

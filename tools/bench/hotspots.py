@@ -79,6 +79,8 @@ class CaseProfile:
     sampled_s: float  # the samples' time [s] (≈ the profiled loop)
     hot: tuple[Hot, ...]  # by own time, the largest first
     by_file: tuple[tuple[str, float], ...]  # (file or package, own time [s]), the largest first
+    kernels_s: float = 0.0  # own time [s] of the compiled (numba) kernels sampled
+    kernel_count: int = 0  # how many kernels were sampled
 
     @property
     def bare_s(self) -> float:
@@ -138,6 +140,21 @@ def aggregate(records: Sequence[tuple[Sequence[str], float]], top: int) -> tuple
     return hot[:top], sorted(files.items(), key=lambda kv: kv[1], reverse=True)
 
 
+def compiled_kernels() -> set[str]:
+    """Where (:attr:`Hot.where`) every numba kernel of the program's modules loaded now is defined."""
+    from numba.core.dispatcher import Dispatcher
+
+    where = set()
+    for name, module in list(sys.modules.items()):
+        if module is None or not name.startswith(("ground_station", "drivers", "sim_backends")):
+            continue
+        for obj in list(vars(module).values()):
+            if isinstance(obj, Dispatcher):
+                code = obj.py_func.__code__
+                where.add(f"{short_path(code.co_filename)}:{code.co_firstlineno}")
+    return where
+
+
 def _run_loop(cfg: Any, on_start: Callable[[], object], on_stop: Callable[[], object]) -> float:
     """Run ``cfg`` (lockstep) in a scratch directory; ``on_start`` when its loop begins, ``on_stop`` when
     it ends; the loop's wall time [s] between the two."""
@@ -178,7 +195,10 @@ def profile_case(label: str, cfg: Any, repeat: int = 3, interval_s: float = 0.00
     session = prof.last_session
     if session is None:
         raise RuntimeError(f"{label}: pyinstrument recorded no session")
-    hot, by_file = aggregate(session.frame_records, top)
+    everything, by_file = aggregate(session.frame_records, len(session.frame_records) + 1)
+    compiled = compiled_kernels()
+    kernels = [h for h in everything if h.where in compiled]
+    hot = everything[:top]
     return CaseProfile(
         label=label,
         sim_s=float(cfg.duration_s),
@@ -189,6 +209,8 @@ def profile_case(label: str, cfg: Any, repeat: int = 3, interval_s: float = 0.00
         sampled_s=sum(t for _, t in session.frame_records),
         hot=tuple(hot),
         by_file=tuple(by_file),
+        kernels_s=sum(h.own_s for h in kernels),
+        kernel_count=len(kernels),
     )
 
 
@@ -205,7 +227,8 @@ def render(p: CaseProfile, files: int = 12) -> str:
         share, total = h.own_s / p.sampled_s * 100, h.total_s / p.sampled_s * 100
         out.append(f"| `{h.function}` | `{h.where}` | {h.own_s:.3f} | {share:.1f} % | {total:.1f} % |")
     shown = sum(h.own_s for h in p.hot)
-    out += ["", f"These {len(p.hot)} functions hold {shown / p.sampled_s * 100:.0f} % of the own time.", ""]
+    kernels = f"the {p.kernel_count} compiled (numba) kernels sampled {p.kernels_s / p.sampled_s * 100:.1f} %"
+    out += ["", f"These {len(p.hot)} functions hold {shown / p.sampled_s * 100:.0f} % of the own time; {kernels}.", ""]
     out += ["| by file | own [s] | share |", "|---|---:|---:|"]
     for name, t in p.by_file[:files]:
         out.append(f"| `{name}` | {t:.3f} | {t / p.sampled_s * 100:.1f} % |")
@@ -229,7 +252,7 @@ def report(profiles: Sequence[CaseProfile], command: str, quick: bool) -> str:
         "numba kernels are functions of their own; a kernel's samples have no Python caller); the shares "
         "are of the sampled loop; `__init__` at `<string>:2` is a dataclass's generated constructor.",
     ]
-    return "\n".join(head) + "\n\n" + "\n\n".join(render(p) for p in profiles) + "\n"
+    return HEADING + "\n\n" + "\n".join(head) + "\n\n" + "\n\n".join(render(p) for p in profiles) + "\n"
 
 
 def _shown(argv: Sequence[str]) -> list[str]:
@@ -277,7 +300,7 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     if args.write:
         doc: Path = args.doc
         text = doc.read_text() if doc.exists() else "# Benchmarks\n"
-        doc.write_text(replace_marked(text, BEGIN_MARK, END_MARK, report(profiles, command, args.quick), HEADING))
+        doc.write_text(replace_marked(text, BEGIN_MARK, END_MARK, report(profiles, command, args.quick)))
         print(f"written to {doc}", file=out)
     return 0
 
