@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import platform
-import shlex
 import statistics
 import sys
 import tempfile
@@ -40,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final, TextIO
 
-from .marked import replace_marked
+from .marked import replace_marked, shown_command
 
 REPO: Final = Path(__file__).resolve().parents[2]
 DOC: Final = REPO / "docs" / "benchmarks.md"
@@ -255,19 +254,6 @@ def report(profiles: Sequence[CaseProfile], command: str, quick: bool) -> str:
     return HEADING + "\n\n" + "\n".join(head) + "\n\n" + "\n\n".join(render(p) for p in profiles) + "\n"
 
 
-def _shown(argv: Sequence[str]) -> list[str]:
-    """The command line as the report shows it: without ``--doc PATH`` (a scratch file in the tests)."""
-    shown, skip = [], False
-    for a in argv:
-        if skip:
-            skip = False
-        elif a == "--doc":
-            skip = True
-        elif not a.startswith("--doc="):
-            shown.append(a)
-    return shown
-
-
 def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     out = stdout if stdout is not None else sys.stdout
     p = argparse.ArgumentParser(prog="python -m tools.bench.hotspots", description=__doc__.split("\n", 1)[0])
@@ -296,7 +282,7 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
         label = f"{name} (1 + {len(cfg.followers)}, {cfg.duration_s:g} s)"
         profiles.append(profile_case(label, cfg, repeat, args.interval, args.top))
         print(render(profiles[-1]) + "\n", file=out, flush=True)
-    command = shlex.join(["python", "-m", "tools.bench.hotspots", *_shown(argv if argv is not None else sys.argv[1:])])
+    command = shown_command("tools.bench.hotspots", argv if argv is not None else sys.argv[1:])
     if args.write:
         doc: Path = args.doc
         text = doc.read_text() if doc.exists() else "# Benchmarks\n"

@@ -6,6 +6,9 @@ keeps the rest of the file as it is; the full report (``python -m tools.bench``)
 
 from __future__ import annotations
 
+import shlex
+from collections.abc import Sequence
+
 
 def marked(text: str, begin: str, end: str) -> str | None:
     """The text between ``begin`` and the first ``end`` after it (None: no such section)."""
@@ -28,3 +31,18 @@ def replace_marked(text: str, begin: str, end: str, body: str, heading: str = ""
         return text[:start] + block + text[stop + len(end) :]
     lead = f"\n\n{heading.rstrip()}\n\n" if heading else "\n\n"
     return text.rstrip() + lead + block + "\n"
+
+
+def shown_command(module: str, argv: Sequence[str]) -> str:
+    """``python -m module argv…`` as a section shows the command that wrote it: without ``--doc PATH``
+    (a scratch file in the tests, noise in the document)."""
+    shown: list[str] = []
+    skip = False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--doc":
+            skip = True
+        elif not a.startswith("--doc="):
+            shown.append(a)
+    return shlex.join(["python", "-m", module, *shown])

@@ -45,7 +45,6 @@ import itertools
 import math
 import os
 import platform
-import shlex
 import statistics
 import struct
 import subprocess
@@ -60,7 +59,7 @@ from drivers.natnet.decoder import decode_packet
 from drivers.natnet.messages import FrameOfData, NatNetVersion
 from sim_backends.natnet_server import EncRigidBody, NatNetEncoder, SceneFrame
 
-from .marked import replace_marked
+from .marked import replace_marked, shown_command
 
 REPO: Final = Path(__file__).resolve().parents[2]
 DOC: Final = REPO / "docs" / "natnet.md"
@@ -582,16 +581,7 @@ def main(argv: list[str] | None = None, out: TextIO | None = None) -> int:
     if (args.repeat is not None and args.repeat < 1) or (args.number is not None and args.number < 1):
         print("natnet_bench: --repeat and --number must be >= 1", file=sys.stderr)
         return 2
-    shown: list[str] = []  # the command as run, without --doc PATH (a temporary path is noise in the doc)
-    skip = False
-    for a in args_list:
-        if skip:
-            skip = False
-        elif a == "--doc":
-            skip = True
-        elif not a.startswith("--doc="):
-            shown.append(a)
-    command = shlex.join(["python", "-m", "tools.bench.natnet_bench", *shown])
+    command = shown_command("tools.bench.natnet_bench", args_list)
     report = run(
         quick=args.quick,
         repeat=args.repeat,
