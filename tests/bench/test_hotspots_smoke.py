@@ -96,3 +96,10 @@ def test_replace_marked_replaces_or_appends_one_section() -> None:
     assert replace_marked(text, b, e, "new\n\n") == f"head\n{b}\nnew\n{e}\ntail\n"
     assert replace_marked("head\n", b, e, "new", heading="## H") == f"head\n\n## H\n\n{b}\nnew\n{e}\n"
     assert replace_marked("head\n", b, e, "new") == f"head\n\n{b}\nnew\n{e}\n"
+
+
+def test_a_config_that_cannot_run_in_lockstep_is_refused_by_name(capsys: pytest.CaptureFixture[str]) -> None:
+    hil = hs.REPO / "config" / "experiments" / "hexagon_hil.yaml"  # NatNet mocap: real time only
+    assert hs.main([str(hil), "--quick"], io.StringIO()) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hotspots: ") and "hexagon_hil.yaml" in err and "mocap.source" in err

@@ -257,7 +257,7 @@ def report(profiles: Sequence[CaseProfile], command: str, quick: bool) -> str:
 def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     out = stdout if stdout is not None else sys.stdout
     p = argparse.ArgumentParser(prog="python -m tools.bench.hotspots", description=__doc__.split("\n", 1)[0])
-    p.add_argument("configs", nargs="*", type=Path, help="lockstep experiments (default: paper Case 1, 1 + 6)")
+    p.add_argument("configs", nargs="*", type=Path, help="experiments run in lockstep (default: paper Case 1, 1 + 6)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the config's)")
     p.add_argument("--repeat", type=int, default=3, help="bare runs per case, beside the profiled one")
     p.add_argument("--interval", type=float, default=0.0005, help="sampling interval [s]")
@@ -268,7 +268,7 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     args = p.parse_args(argv)
     if args.repeat < 1 or args.top < 1 or args.interval <= 0:
         p.error("--repeat and --top must be ≥ 1, --interval > 0")
-    from ground_station.config import load_config
+    from ground_station.config import ConfigError, load_config
 
     duration = QUICK_S if args.quick else args.duration
     repeat = 1 if args.quick else args.repeat
@@ -278,7 +278,11 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     cases = [(c.stem, c) for c in args.configs] if args.configs else list(CASES)
     profiles = []
     for name, path in cases:
-        cfg = load_config(path, sets)
+        try:
+            cfg = load_config(path, sets)
+        except (ConfigError, OSError) as exc:  # e.g. a real-time config: sampled here in lockstep only
+            print(f"hotspots: {exc}", file=sys.stderr)
+            return 2
         label = f"{name} (1 + {len(cfg.followers)}, {cfg.duration_s:g} s)"
         profiles.append(profile_case(label, cfg, repeat, args.interval, args.top))
         print(render(profiles[-1]) + "\n", file=out, flush=True)
