@@ -168,6 +168,19 @@ def test_no_tracefs_is_a_clear_error(tmp_path: Path) -> None:
         st.Tracefs(tmp_path)
 
 
+def test_the_command_refuses_a_machine_without_tracefs_in_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import functools
+
+    monkeypatch.setattr(st, "Tracefs", functools.partial(st.Tracefs, tmp_path / "no-tracefs"))
+    out = io.StringIO()
+    assert st.main(["--duration", "2", "--keep", str(tmp_path / "run")], out) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sched_trace: ") and "no tracefs" in err and err.count("\n") == 1
+    assert "tracing" not in out.getvalue() and not (tmp_path / "run" / "summary.json").exists()  # nothing ran
+
+
 def _tracer_usable() -> bool:
     try:
         st.Tracefs()

@@ -498,6 +498,16 @@ def analyse_dir(run_dir: Path, out: TextIO, min_ms: float) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
+    """The command; a machine or run it cannot trace (no tracefs, not root, not a real-time run) is
+    refused in one line on stderr, exit code 2, before any run starts (tracefs is checked first)."""
+    try:
+        return _main(argv, stdout)
+    except TraceError as exc:
+        print(f"sched_trace: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(argv: list[str] | None, stdout: TextIO | None) -> int:
     out = stdout or sys.stdout
     ap = argparse.ArgumentParser(prog="python -m tools.bench.sched_trace", description=__doc__.split("\n\n")[0])
     ap.add_argument("config", nargs="?", type=Path, default=CONFIG)
