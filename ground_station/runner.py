@@ -1364,13 +1364,12 @@ class ExperimentRunner:
             if k >= 0
         ]
 
-    def _overrun(self, deadline: float, late_s: float, skipped: int) -> None:
-        """A tick started ``late_s`` after it was due (``due_s`` in the event: its frame's arrival, or
+    def _overrun(self, deadline: float, due: float, late_s: float, skipped: int) -> None:
+        """A tick started ``late_s`` after it was ``due`` (``due_s`` in the event: its frame's arrival, or
         its window's end), its ``deadline`` (the event's time) being the end of its period."""
         self.overruns += 1
         self.skipped_ticks += skipped
         if self.overruns <= 50:  # the first ones in full, then only counted (summary.loop)
-            due = self.clock.now() - late_s
             self.log.event(
                 deadline, "overrun", level=3, late_ms=round(late_s * 1e3, 3), skipped_ticks=skipped, due_s=round(due, 6)
             )
@@ -1519,10 +1518,10 @@ class ExperimentRunner:
                     behind_s = self.clock.now() - deadline
                     if behind_s > self.inner_dt:  # missed whole periods: skip them, never run a burst
                         skipped = int(behind_s / self.inner_dt)
-                        self._overrun(deadline, late_s, skipped)
+                        self._overrun(deadline, due, late_s, skipped)
                         k += skipped
                     elif late_s * 1e3 > cfg.realtime.overrun_warn_ms:
-                        self._overrun(deadline, late_s, 0)
+                        self._overrun(deadline, due, late_s, 0)
                 now = self.clock.now()
                 w0 = self.wall.now()
                 cpu0 = time.thread_time()

@@ -27,7 +27,7 @@ def test_aggregate_counts_own_time_at_the_leaf_and_total_once_per_sample() -> No
     h = f"dumps\x00{lib}\x003"
     th = "MainThread\x00<thread>\x00140"  # pyinstrument's root: the thread, not a function
     records = [([th, f, g], 0.5), ([th, f, g, h], 0.25), ([th, f, g, g], 0.125), ([th, f], 0.125), ([th], 0.0625)]
-    hot, files = hs.aggregate(records, top=10)
+    hot, files = hs.aggregate(records)
     by = {x.function: x for x in hot}
     assert by["_tick"].own_s == 0.625 and by["_tick"].total_s == 0.875  # recursion counted once
     assert by["run"].own_s == 0.125 and by["run"].total_s == 1.0
@@ -36,7 +36,6 @@ def test_aggregate_counts_own_time_at_the_leaf_and_total_once_per_sample() -> No
     assert by["(no Python frame)"].own_s == 0.0625 and by["(no Python frame)"].where == "–"
     assert [h.function for h in hot] == ["_tick", "dumps", "run", "(no Python frame)"]
     assert dict(files) == {"ground_station/runner.py": 0.75, "orjson (library)": 0.25, "(no Python frame)": 0.0625}
-    assert hs.aggregate(records, top=1)[0] == [by["_tick"]]
 
 
 def test_quick_profile_covers_the_loop_and_writes_only_its_section(tmp_path: Path) -> None:

@@ -51,8 +51,8 @@ CASES: Final = (
     ("hexagon_nominal", REPO / "config" / "experiments" / "hexagon_nominal.yaml"),
 )
 NO_FRAME: Final = "(no Python frame)\x00\x00"
-"""The samples with no function on the thread's stack, as pyinstrument took them (4–5 % of paper Case 1's
-loop; not the garbage collector: as many with it disabled)."""
+"""The samples with no function on the thread's stack, as pyinstrument took them (paper Case 1, 10 s:
+4.8 % of the loop, and still 3.7 % with the garbage collector disabled: not mainly the collector)."""
 QUICK_S: Final = 2.0
 """Simulated seconds of a ``--quick`` case."""
 
@@ -78,8 +78,8 @@ class CaseProfile:
     sampled_s: float  # the samples' time [s] (≈ the profiled loop)
     hot: tuple[Hot, ...]  # by own time, the largest first
     by_file: tuple[tuple[str, float], ...]  # (file or package, own time [s]), the largest first
-    kernels_s: float = 0.0  # own time [s] of the compiled (numba) kernels sampled
-    kernel_count: int = 0  # how many kernels were sampled
+    kernels_s: float  # own time [s] of the compiled (numba) kernels sampled
+    kernel_count: int  # how many kernels were sampled
 
     @property
     def bare_s(self) -> float:
@@ -116,9 +116,9 @@ def file_group(path: str) -> str:
     return short
 
 
-def aggregate(records: Sequence[tuple[Sequence[str], float]], top: int) -> tuple[list[Hot], list[tuple[str, float]]]:
-    """pyinstrument's frame records (stack of frame ids root first, time [s]) → the ``top`` functions by
-    own time, and own time per :func:`file_group` (all of it)."""
+def aggregate(records: Sequence[tuple[Sequence[str], float]]) -> tuple[list[Hot], list[tuple[str, float]]]:
+    """pyinstrument's frame records (stack of frame ids root first, time [s]) → every function sampled,
+    by own time (the largest first), and own time per :func:`file_group`."""
     from pyinstrument.frame_info import frame_info_get_identifier
 
     own: defaultdict[str, float] = defaultdict(float)
@@ -136,7 +136,7 @@ def aggregate(records: Sequence[tuple[Sequence[str], float]], top: int) -> tuple
         files[file_group(path)] += t
         hot.append(Hot(function, f"{short_path(path)}:{line}" if path else "–", t, total[ident]))
     hot.sort(key=lambda h: h.own_s, reverse=True)
-    return hot[:top], sorted(files.items(), key=lambda kv: kv[1], reverse=True)
+    return hot, sorted(files.items(), key=lambda kv: kv[1], reverse=True)
 
 
 def compiled_kernels() -> set[str]:
@@ -194,10 +194,9 @@ def profile_case(label: str, cfg: Any, repeat: int = 3, interval_s: float = 0.00
     session = prof.last_session
     if session is None:
         raise RuntimeError(f"{label}: pyinstrument recorded no session")
-    everything, by_file = aggregate(session.frame_records, len(session.frame_records) + 1)
+    everything, by_file = aggregate(session.frame_records)
     compiled = compiled_kernels()
     kernels = [h for h in everything if h.where in compiled]
-    hot = everything[:top]
     return CaseProfile(
         label=label,
         sim_s=float(cfg.duration_s),
@@ -206,7 +205,7 @@ def profile_case(label: str, cfg: Any, repeat: int = 3, interval_s: float = 0.00
         samples=int(session.sample_count),
         interval_s=interval_s,
         sampled_s=sum(t for _, t in session.frame_records),
-        hot=tuple(hot),
+        hot=tuple(everything[:top]),
         by_file=tuple(by_file),
         kernels_s=sum(h.own_s for h in kernels),
         kernel_count=len(kernels),

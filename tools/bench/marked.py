@@ -10,25 +10,26 @@ import shlex
 from collections.abc import Sequence
 
 
+def _span(text: str, begin: str, end: str) -> tuple[int, int] | None:
+    """Where ``begin`` starts and the first ``end`` after it starts (None: no such section)."""
+    start = text.find(begin)
+    stop = text.find(end, start + len(begin)) if start >= 0 else -1
+    return (start, stop) if stop >= 0 else None
+
+
 def marked(text: str, begin: str, end: str) -> str | None:
     """The text between ``begin`` and the first ``end`` after it (None: no such section)."""
-    start = text.find(begin)
-    if start < 0:
-        return None
-    stop = text.find(end, start + len(begin))
-    if stop < 0:
-        return None
-    return text[start + len(begin) : stop]
+    span = _span(text, begin, end)
+    return None if span is None else text[span[0] + len(begin) : span[1]]
 
 
 def replace_marked(text: str, begin: str, end: str, body: str, heading: str = "") -> str:
     """``text`` with the section between ``begin`` and ``end`` replaced by ``body`` (its trailing
     whitespace trimmed); without such a section, it is appended (after ``heading``, if given)."""
     block = f"{begin}\n{body.rstrip()}\n{end}"
-    start = text.find(begin)
-    stop = text.find(end, start + len(begin)) if start >= 0 else -1
-    if start >= 0 and stop >= 0:
-        return text[:start] + block + text[stop + len(end) :]
+    span = _span(text, begin, end)
+    if span is not None:
+        return text[: span[0]] + block + text[span[1] + len(end) :]
     lead = f"\n\n{heading.rstrip()}\n\n" if heading else "\n\n"
     return text.rstrip() + lead + block + "\n"
 
