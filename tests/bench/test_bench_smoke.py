@@ -65,3 +65,16 @@ def test_whole_run_same_summary_with_and_without_optimisations() -> None:
     assert row.final_diff_m is not None and row.final_diff_m < 1e-6
     assert row.same_summary
     assert row.rtf > 0 and row.rtf_naive > 0
+
+
+def test_lockstep_table_gives_the_median_and_every_run() -> None:
+    from tools.bench.__main__ import Results, render
+
+    row = suite.LockstepRow("case (1+2, 60 s)", 60.0, [2.0, 4.0, 1.5], [10.0, 12.0, 11.0], target_rtf=25.0)
+    text = render(Results(command="python -m tools.bench", quick=False, lockstep=[row]))
+    (line,) = [ln for ln in text.splitlines() if ln.startswith("| case (1+2, 60 s)")]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    # median wall 2.0 s → 30.0× (a mean would give 23.2×, the slow run alone 15×), each run in the order run
+    assert cells[1:4] == ["2.00", "30.0×", "2.00, 4.00, 1.50"]
+    assert cells[4:7] == ["11.00", "5.5×", "10.00, 12.00, 11.00"]
+    assert cells[-1] == "**met**"

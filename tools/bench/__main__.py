@@ -88,6 +88,11 @@ def _f(x: float, digits: int = 1) -> str:
     return f"{x:.{digits}f}"
 
 
+def _runs(walls: list[float]) -> str:
+    """Every run's wall time [s], in the order run (the median is the table's figure)."""
+    return ", ".join(f"{x:.2f}" for x in walls) if walls else "–"
+
+
 def _met(flag: bool | None) -> str:
     return "–" if flag is None else ("**met**" if flag else "**not met**")
 
@@ -120,10 +125,10 @@ def render(r: Results) -> str:
         w("summary* whether `summary.json`'s figures (rounded to 0.1 mm, 0.01°) are identical.")
         w("")
         w(
-            "| experiment | wall [s] | RTF | naive wall [s] | naive RTF | speed-up | final Δ [m] | same summary "
-            "| target | status |"
+            "| experiment | wall [s] | RTF | every run [s] | naive wall [s] | naive RTF | every naive run [s] "
+            "| speed-up | final Δ [m] | same summary | target | status |"
         )
-        w("|---|---:|---:|---:|---:|---:|---:|---|---:|---|")
+        w("|---|---:|---:|---|---:|---:|---|---:|---:|---|---:|---|")
         for row in r.lockstep:
             wall = sorted(row.wall_s)[len(row.wall_s) // 2]
             nw = sorted(row.wall_naive_s)[len(row.wall_naive_s) // 2] if row.wall_naive_s else math.nan
@@ -131,8 +136,9 @@ def render(r: Results) -> str:
             diff = "–" if row.final_diff_m is None else f"{row.final_diff_m:.1e}"
             target = f"≥ {row.target_rtf:g}×" if row.target_rtf else "–"
             w(
-                f"| {row.experiment} | {_f(wall, 2)} | {_f(row.rtf)}× | {_f(nw, 2)} | {_f(row.rtf_naive)}× "
-                f"| {_f(row.rtf / row.rtf_naive, 2)}× | {diff} | {same} | {target} | {_met(row.met)} |"
+                f"| {row.experiment} | {_f(wall, 2)} | {_f(row.rtf)}× | {_runs(row.wall_s)} | {_f(nw, 2)} "
+                f"| {_f(row.rtf_naive)}× | {_runs(row.wall_naive_s)} | {_f(row.rtf / row.rtf_naive, 2)}× | {diff} "
+                f"| {same} | {target} | {_met(row.met)} |"
             )
         w("")
     if r.ticks:
@@ -287,7 +293,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="tiny sizes, a few seconds (the test suite's smoke run)")
     p.add_argument("--doc", type=Path, default=None, help=f"write the report here (full run default: {DOC})")
     p.add_argument("--no-doc", action="store_true", help="do not write the report")
-    p.add_argument("--repeat", type=int, default=1, help="runs per whole experiment (lockstep speed)")
+    p.add_argument(
+        "--repeat", type=int, default=None, help="runs per whole experiment, median reported (default: 3, --quick 1)"
+    )
     p.add_argument("--no-naive", action="store_true", help="skip the naive whole-experiment runs")
     p.add_argument("--profile", action="store_true", help="add a cProfile summary of the paper case")
     p.add_argument("--skip", default="", help="comma-separated sections to skip: components,ticks,lockstep")
@@ -304,7 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     if "ticks" not in skip:
         r.ticks = suite.bench_ticks(sizes, duration_s=0.5 if quick else 8.0)
     if "lockstep" not in skip:
-        r.lockstep = suite.bench_lockstep(quick, max(1, args.repeat), compare_naive=not args.no_naive)
+        repeat = args.repeat if args.repeat is not None else (1 if quick else 3)
+        r.lockstep = suite.bench_lockstep(quick, max(1, repeat), compare_naive=not args.no_naive)
     if args.profile and not quick:
         r.profile = suite.profile_case(suite.lockstep_cases(False)[0][1])
     r.elapsed_s = time.perf_counter() - t0
