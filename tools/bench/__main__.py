@@ -15,7 +15,6 @@ import importlib.metadata
 import math
 import os
 import platform
-import shlex
 import subprocess
 import sys
 import time
@@ -23,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import suite
+from .marked import shown_command
 
 DOC = suite.REPO / "docs" / "benchmarks.md"
 
@@ -302,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     quick = bool(args.quick)
-    r = Results(command="python -m tools.bench " + shlex.join(argv if argv is not None else sys.argv[1:]), quick=quick)
+    r = Results(command=shown_command("tools.bench", argv if argv is not None else sys.argv[1:]), quick=quick)
     r.started_utc = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     r.machine = machine_info()
     t0 = time.perf_counter()

@@ -34,7 +34,6 @@ import datetime
 import json
 import os
 import platform
-import shlex
 import statistics
 import subprocess
 import sys
@@ -44,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, TextIO
 
-from .marked import marked, replace_marked
+from .marked import marked, replace_marked, shown_command
 
 REPO: Final = Path(__file__).resolve().parents[2]
 CONFIG: Final = REPO / "config" / "experiments" / "hexagon_hil.yaml"
@@ -254,7 +253,7 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     duration = 2.0 if args.quick else args.duration_s
     memory_s = 0.0 if args.quick else args.memory_s
     extra = ["realtime.start_delay_s=3"] if args.quick else []
-    command = "python -m tools.bench.realtime_bench " + shlex.join(argv if argv is not None else sys.argv[1:])
+    command = shown_command("tools.bench.realtime_bench", argv if argv is not None else sys.argv[1:])
     with tempfile.TemporaryDirectory() as tmp:
         base = args.keep if args.keep is not None else Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
