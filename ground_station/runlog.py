@@ -198,7 +198,7 @@ class McapWriter:
         # ``index_spill`` they are handed to that file whenever ``spill_entries`` integers have
         # gathered, and read back, a batch at a time, when the summary is written: memory stays flat.
         # Its background writer starts here, before any loop (a thread started inside a real-time tick
-        # stalls it: docs/benchmarks.md, session 3).
+        # stalls it: docs/benchmarks-history.md, session 3).
         self._spill_path = index_spill
         self._spill = open_writer(index_spill, "wb", background=background) if index_spill is not None else None
         self._spill_entries = spill_entries

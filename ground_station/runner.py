@@ -474,7 +474,7 @@ class ExperimentRunner:
         # group's CAN links wait for the main one's brokers (sim_backends.fleet.wait_for_endpoints), its
         # pose feed is datagrams. One after the other, a 1 + 6 run's children took 4.0–5.5 s of the 6 s
         # start delay on this machine, and once 7.0 s: the loop began 1.02 s late, 203 ticks skipped
-        # (session 14, a traced run; docs/benchmarks.md).
+        # (session 14, a traced run; docs/benchmarks-history.md).
         children = {"main": main} | {
             "+".join(g): [*base, "--vehicles", ",".join(g), "--pose-feed", str(rt.pose_feed_port)]
             for g in rt.fleet_groups

@@ -1,6 +1,6 @@
 """Does a zenoh session's memory grow? The ground station's zenoh traffic alone, in one process.
 
-The real-time run's resident memory grows while its Python heap does not (docs/benchmarks.md), so the
+The real-time run's resident memory grows while its Python heap does not (docs/benchmarks-history.md), so the
 growth is in native code; zenoh (Rust) is one candidate. This probe opens the two ends of three
 vehicles' links in one process, as :mod:`drivers.zenoh_link` declares them (a publisher per command
 and pose key, a ring-buffer subscriber per vehicle, liveliness tokens and subscribers), and runs the
