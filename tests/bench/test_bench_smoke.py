@@ -78,3 +78,16 @@ def test_lockstep_table_gives_the_median_and_every_run() -> None:
     assert cells[1:4] == ["2.00", "30.0×", "2.00, 4.00, 1.50"]
     assert cells[4:7] == ["11.00", "5.5×", "10.00, 12.00, 11.00"]
     assert cells[-1] == "**met**"
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [(["--repeat", "0"], "--repeat must be ≥ 1 (got 0)"), (["--skip", "tick"], "unknown section(s) tick")],
+)
+def test_bad_arguments_are_refused_before_anything_runs(
+    argv: list[str], says: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["--quick", "--no-doc", *argv])
+    assert exc.value.code == 2
+    assert says in capsys.readouterr().err

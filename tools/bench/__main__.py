@@ -300,7 +300,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--profile", action="store_true", help="add a cProfile summary of the paper case")
     p.add_argument("--skip", default="", help="comma-separated sections to skip: components,ticks,lockstep")
     args = p.parse_args(argv)
+    if args.repeat is not None and args.repeat < 1:
+        p.error(f"--repeat must be ≥ 1 (got {args.repeat})")
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
+    unknown = skip - {"components", "ticks", "lockstep"}
+    if unknown:
+        p.error(f"--skip: unknown section(s) {', '.join(sorted(unknown))} (known: components, ticks, lockstep)")
     quick = bool(args.quick)
     r = Results(command=shown_command("tools.bench", argv if argv is not None else sys.argv[1:]), quick=quick)
     r.started_utc = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
@@ -313,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
         r.ticks = suite.bench_ticks(sizes, duration_s=0.5 if quick else 8.0)
     if "lockstep" not in skip:
         repeat = args.repeat if args.repeat is not None else (1 if quick else 3)
-        r.lockstep = suite.bench_lockstep(quick, max(1, repeat), compare_naive=not args.no_naive)
+        r.lockstep = suite.bench_lockstep(quick, repeat, compare_naive=not args.no_naive)
     if args.profile and not quick:
         r.profile = suite.profile_case(suite.lockstep_cases(False)[0][1])
     r.elapsed_s = time.perf_counter() - t0
