@@ -53,3 +53,44 @@ def test_memory_growth_is_the_least_squares_slope_after_the_first_minute() -> No
     g = r.growth_mib_per_min()
     assert g is not None and abs(g - 0.6) < 1e-9  # 0.01 MiB/s = 0.6 MiB/min; the first minute is ignored
     assert rb.RunResult("x", 5.0, 0, {}, [(0.0, 1.0)]).growth_mib_per_min() is None
+
+
+def test_repeated_runs_of_the_defaults_alternate_with_the_other_modes() -> None:
+    assert [slug for _, _, slug in rb.run_order(1)] == ["mocap-FIFO", "mocap-normal", "clock-FIFO"]
+    assert [slug for _, _, slug in rb.run_order(3)] == [
+        "mocap-FIFO", "mocap-normal", "mocap-FIFO-2", "clock-FIFO", "mocap-FIFO-3"
+    ]  # fmt: skip
+    # every mode runs, the defaults as often as asked, each run in a directory of its own
+    for n in (1, 2, 3, 5):
+        order = rb.run_order(n)
+        labels = [label for label, _, _ in order]
+        assert labels.count("mocap, FIFO") == n and labels.count("mocap, normal") == labels.count("clock, FIFO") == 1
+        assert len({slug for _, _, slug in order}) == len(order)
+
+
+def _run(label: str, late99: float, e2e99: float, overruns: int) -> rb.RunResult:
+    loop = {
+        "lateness_ms": {"p50": 0.1, "p99": late99, "max": 1.0},
+        "e2e_latency_ms": {"p50": 0.4, "p99": e2e99, "max": 3.0},
+        "tick_compute_ms": {"p50": 0.2, "p99": 1.5, "max": 2.0},
+        "overruns": overruns,
+    }
+    return rb.RunResult(label, 60.0, 0, loop)
+
+
+def test_report_numbers_the_repeated_runs_and_judges_each() -> None:
+    runs = [
+        _run("mocap, FIFO", 0.25, 1.7, 0),
+        _run("mocap, normal", 0.30, 2.4, 1),
+        _run("mocap, FIFO", 0.20, 1.9, 1),  # one overrun: this run does not meet the targets
+        _run("clock, FIFO", 0.01, 3.5, 0),
+        _run("mocap, FIFO", 0.28, 1.5, 0),
+    ]
+    text = rb.render(runs, None, "python -m tools.bench.realtime_bench", quick=False)
+    rows = [ln for ln in text.splitlines() if ln.startswith("| mocap, FIFO")]
+    assert [r.split("|")[1].strip() for r in rows] == ["mocap, FIFO (1/3)", "mocap, FIFO (2/3)", "mocap, FIFO (3/3)"]
+    assert [r.rstrip(" |").rsplit("|", 1)[1].strip() for r in rows] == ["met", "**not met**", "met"]
+    assert "overruns 0 / 1 / 0; every target met in 2 of 3" in text
+    assert "lateness p99 0.250 / 0.200 / 0.280 ms (median 0.250)" in text
+    # the other modes against the defaults' median p99 (e2e median 1.7 ms)
+    assert "*mocap, normal* ÷ *mocap, FIFO*: lateness p99 1.20×, e2e p99 1.41×" in text

@@ -2,7 +2,9 @@
 
 ::
 
-    python -m tools.bench.realtime_bench                    # 60 s per mode + a 10-minute memory run (~14 min)
+    python -m tools.bench.realtime_bench                    # 3 × 60 s of the defaults, 60 s of each other mode,
+                                                            # then a 10-minute memory run (~17 min)
+    python -m tools.bench.realtime_bench --repeat 1         # the defaults once (~14 min)
     python -m tools.bench.realtime_bench --write            # … and update the marked section of docs/benchmarks.md
     python -m tools.bench.realtime_bench --memory-s 0       # skip the long memory run
     python -m tools.bench.realtime_bench --quick            # smoke run (a few seconds, numbers meaningless)
@@ -10,7 +12,8 @@
 What runs: ``ground-station run config/experiments/hexagon_hil.yaml --realtime --yes`` (1 leader + 6
 followers at 200 Hz; the leader on signed MAVLink, f1–f3 on CAN through the socketcand broker, f4–f6 on
 Zenoh, mocap as NatNet datagrams from the emulator; the fleet in three child processes), exactly as an
-operator starts it, once per tick synchronisation side by side in the same invocation:
+operator starts it, once per tick synchronisation side by side in the same invocation (the defaults
+``--repeat`` times, the other modes between those runs):
 
 * ``mocap, FIFO`` (the defaults): each tick runs on the arrival of its mocap frame, the loop and
   NatNet receive threads under ``SCHED_FIFO`` 50 (``realtime.scheduling``);
@@ -71,6 +74,23 @@ class RunResult:
         v = self.loop.get(key) or {}
         x = v.get(which)
         return None if x is None else float(x)
+
+    @property
+    def overruns(self) -> int:
+        """The run's overruns (-1: no loop figures, the run failed before writing them)."""
+        return int(self.loop.get("overruns", -1)) if self.loop else -1
+
+    def met(self) -> bool:
+        """Every real-time target met by this run: it completed, lateness and e2e p99 within theirs, no overrun."""
+        late99, e2e99 = self.pct("lateness_ms", "p99"), self.pct("e2e_latency_ms", "p99")
+        return (
+            self.returncode == 0
+            and late99 is not None
+            and late99 <= LATENESS_P99_MS
+            and e2e99 is not None
+            and e2e99 <= E2E_P99_MS
+            and self.overruns == 0
+        )
 
     def in_run(self) -> list[tuple[float, float]]:
         """RSS samples taken while the experiment runs: the loop starts after the fleet's start delay and
@@ -155,35 +175,37 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
     w("| tick sync, scheduling | duration [s] | lateness p50 / p99 / max [ms] | compute p50 / p99 [ms] "
       "| e2e p50 / p99 / max [ms] | overruns | peak RSS [MiB] | scheduling applied | status |")  # fmt: skip
     w("|---|---:|---:|---:|---:|---:|---:|---|---|")
+    main = [r for r in runs if r.label == runs[0].label]  # the program's defaults, run --repeat times
     for r in runs:
         late99, e2e99 = r.pct("lateness_ms", "p99"), r.pct("e2e_latency_ms", "p99")
-        overruns = int(r.loop.get("overruns", -1)) if r.loop else -1
-        met = (
-            r.returncode == 0
-            and late99 is not None
-            and late99 <= LATENESS_P99_MS
-            and e2e99 is not None
-            and e2e99 <= E2E_P99_MS
-            and overruns == 0
-        )
-        status = "met" if met else ("**run failed**" if r.returncode != 0 else "**not met**")
-        w(f"| {r.label} | {r.duration_s:g} "
+        overruns = r.overruns
+        status = "met" if r.met() else ("**run failed**" if r.returncode != 0 else "**not met**")
+        label = r.label
+        if len(main) > 1 and r.label == runs[0].label:
+            label += f" ({next(i for i, m in enumerate(main, 1) if m is r)}/{len(main)})"
+        w(f"| {label} | {r.duration_s:g} "
           f"| {_f(r.pct('lateness_ms', 'p50'))} / {_f(late99)} / {_f(r.pct('lateness_ms', 'max'))} "
           f"| {_f(r.pct('tick_compute_ms', 'p50'))} / {_f(r.pct('tick_compute_ms', 'p99'))} "
           f"| {_f(r.pct('e2e_latency_ms', 'p50'))} / {_f(e2e99)} / {_f(r.pct('e2e_latency_ms', 'max'))} "
           f"| {overruns} | {_f(r.peak_mib, 1)} | {_scheduling(r.loop)} | {status} |")  # fmt: skip
+    if len(main) > 1:
+        w("")
+        w(f"*{runs[0].label}* (the program's defaults) over its {len(main)} runs: " + _over_runs(main) + ".")
     ratios = []
-    for r in runs[1:]:
+    for r in runs:
+        if r.label == runs[0].label:
+            continue
         parts = []
         for key, name in (("lateness_ms", "lateness"), ("e2e_latency_ms", "e2e")):
-            a, b = runs[0].pct(key, "p99"), r.pct(key, "p99")
+            a, b = _median_p99(main, key), r.pct(key, "p99")
             if a and b:
                 parts.append(f"{name} p99 {b / a:.2f}×")
         if parts:
             ratios.append(f"*{r.label}* ÷ *{runs[0].label}*: " + ", ".join(parts))
     if ratios:
         w("")
-        w("Side by side (same invocation): " + "; ".join(ratios) + ".")
+        mains = f", against the median p99 of *{runs[0].label}*'s {len(main)} runs" if len(main) > 1 else ""
+        w(f"Side by side (same invocation{mains}): " + "; ".join(ratios) + ".")
     w("")
     w(f"Targets: lateness p99 ≤ {LATENESS_P99_MS} ms, no overruns, e2e p99 ≤ {E2E_P99_MS} ms.")
     if memory is not None:
@@ -203,6 +225,27 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
     return "\n".join(out)
 
 
+def _median_p99(runs: list[RunResult], key: str) -> float | None:
+    """The median over ``runs`` of their p99 of ``key`` (None if no run has it)."""
+    xs = [x for x in (r.pct(key, "p99") for r in runs) if x is not None]
+    return statistics.median(xs) if xs else None
+
+
+def _over_runs(runs: list[RunResult]) -> str:
+    """The repeated runs of one mode in a phrase: each target's figure per run, the median, how many met."""
+
+    def each(key: str) -> str:
+        xs = [_f(r.pct(key, "p99")) for r in runs]
+        return f"{' / '.join(xs)} ms (median {_f(_median_p99(runs, key))})"
+
+    overruns = " / ".join(str(r.overruns) for r in runs)
+    met = sum(r.met() for r in runs)
+    return (
+        f"lateness p99 {each('lateness_ms')}, e2e p99 {each('e2e_latency_ms')}, overruns {overruns}; "
+        f"every target met in {met} of {len(runs)}"
+    )
+
+
 def _scheduling(loop: dict[str, Any]) -> str:
     sc = loop.get("scheduling") or {}
     if not sc:
@@ -218,6 +261,30 @@ MODES: Final[tuple[tuple[str, tuple[str, ...]], ...]] = (
                        "realtime.scheduling.switch_interval_ms=null")),
     ("clock, FIFO", ("realtime.tick_sync=clock", "realtime.scheduling.policy=fifo")),
 )  # fmt: skip
+
+
+def run_order(repeat: int) -> list[tuple[str, tuple[str, ...], str]]:
+    """The side-by-side runs in the order run: (label, overrides, directory name). The program's
+    defaults (the first mode) ``repeat`` times, the other modes once each between them, so that a
+    change of the machine's load during the invocation falls on both."""
+    first, others = MODES[0], MODES[1:]
+    gaps = max(1, repeat - 1)  # between the first mode's runs (after it, if it runs once)
+    buckets: list[list[tuple[str, tuple[str, ...]]]] = [[] for _ in range(gaps)]
+    for j, mode in enumerate(others):
+        buckets[j % gaps].append(mode)
+    order: list[tuple[str, tuple[str, ...]]] = []
+    for i in range(repeat):
+        order.append(first)
+        if i < gaps:
+            order += buckets[i]
+    out, seen = [], 0
+    for label, overrides in order:
+        slug = label.replace(", ", "-")
+        if label == first[0]:
+            seen += 1
+            slug += f"-{seen}" if seen > 1 else ""
+        out.append((label, overrides, slug))
+    return out
 
 
 def write_section(doc: Path, text: str) -> None:
@@ -249,7 +316,14 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     p.add_argument("--write", action="store_true", help=f"update the marked section of {DOC.name}")
     p.add_argument("--doc", type=Path, default=DOC)
     p.add_argument("--keep", type=Path, default=None, help="keep the run directories here")
+    p.add_argument(
+        "--repeat", type=int, default=None, help="runs of the program's defaults (mocap, FIFO), between the "
+        "others (default 3, --quick 1)"
+    )  # fmt: skip
     args = p.parse_args(argv)
+    repeat = args.repeat if args.repeat is not None else (1 if args.quick else 3)
+    if repeat < 1:
+        p.error(f"--repeat must be ≥ 1 (got {repeat})")
     duration = 2.0 if args.quick else args.duration_s
     memory_s = 0.0 if args.quick else args.memory_s
     extra = ["realtime.start_delay_s=3"] if args.quick else []
@@ -258,9 +332,8 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
         base = args.keep if args.keep is not None else Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
         runs = []
-        for label, overrides in MODES:
+        for label, overrides, slug in run_order(repeat):
             print(f"real-time run, {label}, {duration:g} s …", file=out, flush=True)
-            slug = label.replace(", ", "-")
             runs.append(run_once(label, duration, [*overrides, *extra], args.config, base / slug))
         memory = None
         if memory_s > 0:
