@@ -78,6 +78,11 @@ def test_lockstep_table_gives_the_median_and_every_run() -> None:
     assert cells[1:4] == ["2.00", "30.0×", "2.00, 4.00, 1.50"]
     assert cells[4:7] == ["11.00", "5.5×", "10.00, 12.00, 11.00"]
     assert cells[-1] == "**met**"
+    # an even number of runs: the wall column and the RTF are the same median (mean of the middle two)
+    two = suite.LockstepRow("two (1+2, 60 s)", 60.0, [2.0, 4.0], target_rtf=25.0)
+    text = render(Results(command="python -m tools.bench", quick=False, lockstep=[two]))
+    (line,) = [ln for ln in text.splitlines() if ln.startswith("| two (1+2, 60 s)")]
+    assert [c.strip() for c in line.strip("|").split("|")][1:4] == ["3.00", "20.0×", "2.00, 4.00"]
 
 
 @pytest.mark.parametrize(

@@ -130,8 +130,7 @@ def render(r: Results) -> str:
         )
         w("|---|---:|---:|---|---:|---:|---|---:|---:|---|---:|---|")
         for row in r.lockstep:
-            wall = sorted(row.wall_s)[len(row.wall_s) // 2]
-            nw = sorted(row.wall_naive_s)[len(row.wall_naive_s) // 2] if row.wall_naive_s else math.nan
+            wall, nw = row.wall_median_s, row.wall_naive_median_s
             same = "–" if row.same_summary is None else ("yes" if row.same_summary else "last digit differs")
             diff = "–" if row.final_diff_m is None else f"{row.final_diff_m:.1e}"
             target = f"≥ {row.target_rtf:g}×" if row.target_rtf else "–"

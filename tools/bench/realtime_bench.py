@@ -3,7 +3,7 @@
 ::
 
     python -m tools.bench.realtime_bench                    # 3 × 60 s of the defaults, 60 s of each other mode,
-                                                            # then a 10-minute memory run (~17 min)
+                                                            # then a 10-minute memory run (~18 min)
     python -m tools.bench.realtime_bench --repeat 1         # the defaults once (~14 min)
     python -m tools.bench.realtime_bench --write            # … and update the marked section of docs/benchmarks.md
     python -m tools.bench.realtime_bench --memory-s 0       # skip the long memory run
@@ -176,13 +176,15 @@ def render(runs: list[RunResult], memory: RunResult | None, command: str, quick:
       "| e2e p50 / p99 / max [ms] | overruns | peak RSS [MiB] | scheduling applied | status |")  # fmt: skip
     w("|---|---:|---:|---:|---:|---:|---:|---|---|")
     main = [r for r in runs if r.label == runs[0].label]  # the program's defaults, run --repeat times
+    n_main = 0
     for r in runs:
         late99, e2e99 = r.pct("lateness_ms", "p99"), r.pct("e2e_latency_ms", "p99")
         overruns = r.overruns
         status = "met" if r.met() else ("**run failed**" if r.returncode != 0 else "**not met**")
         label = r.label
         if len(main) > 1 and r.label == runs[0].label:
-            label += f" ({next(i for i, m in enumerate(main, 1) if m is r)}/{len(main)})"
+            n_main += 1
+            label += f" ({n_main}/{len(main)})"
         w(f"| {label} | {r.duration_s:g} "
           f"| {_f(r.pct('lateness_ms', 'p50'))} / {_f(late99)} / {_f(r.pct('lateness_ms', 'max'))} "
           f"| {_f(r.pct('tick_compute_ms', 'p50'))} / {_f(r.pct('tick_compute_ms', 'p99'))} "

@@ -576,14 +576,24 @@ class LockstepRow:
     """The naive run's summary (vehicles, formation, separation, UAV; rounded to 0.1 mm) equals the program's."""
 
     @property
+    def wall_median_s(self) -> float:
+        """Median wall time of the program's runs [s]."""
+        return float(np.median(self.wall_s))
+
+    @property
+    def wall_naive_median_s(self) -> float:
+        """Median wall time of the naive runs [s] (NaN if not measured)."""
+        return float(np.median(self.wall_naive_s)) if self.wall_naive_s else math.nan
+
+    @property
     def rtf(self) -> float:
         """Median real-time factor of the program."""
-        return self.sim_s / float(np.median(self.wall_s))
+        return self.sim_s / self.wall_median_s
 
     @property
     def rtf_naive(self) -> float:
         """Median real-time factor with the optimisations undone (NaN if not measured)."""
-        return self.sim_s / float(np.median(self.wall_naive_s)) if self.wall_naive_s else math.nan
+        return self.sim_s / self.wall_naive_median_s
 
     @property
     def met(self) -> bool | None:
