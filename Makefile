@@ -1,5 +1,10 @@
 # One-command set-up: every target creates .venv and installs the project first.
-PY ?= python3
+# The interpreter .venv is made with: the distribution's /usr/bin/python3 when it is 3.11 or newer and can
+# make a venv, else the first python3 on PATH. Debian's is one static executable built with profile-guided
+# and link-time optimisation; pyenv's default build is neither (libpython shared, -O3 alone), and runs the
+# lockstep loop measurably slower: python -m tools.bench.interpreter_ab --python /usr/bin/python3 (docs/benchmarks.md).
+PY ?= $(shell /usr/bin/python3 -c 'import sys, ensurepip, venv; sys.exit(sys.version_info < (3, 11))' \
+	2>/dev/null && echo /usr/bin/python3 || echo python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed

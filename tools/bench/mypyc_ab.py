@@ -84,9 +84,9 @@ def _env(pythonpath: Path) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(pythonpath)}
 
 
-def run_once(pythonpath: Path, config: Path, duration_s: float, out_dir: Path) -> float:
-    """One lockstep run in a fresh process; returns the loop's wall time [s]."""
-    cmd = [sys.executable, "-m", "ground_station.cli", "run", str(config), "--out", str(out_dir)]
+def run_once(pythonpath: Path, config: Path, duration_s: float, out_dir: Path, python: str = sys.executable) -> float:
+    """One lockstep run in a fresh process of ``python`` (default: this one); returns the loop's wall time [s]."""
+    cmd = [python, "-m", "ground_station.cli", "run", str(config), "--out", str(out_dir)]
     for s in ("outputs.figures=false", "outputs.report=false", f"duration_s={duration_s}"):
         cmd += ["--set", s]
     p = subprocess.run(cmd, cwd=pythonpath, env=_env(pythonpath), capture_output=True, text=True)
