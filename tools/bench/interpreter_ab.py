@@ -23,7 +23,6 @@ measures what that choice is worth on the machine at hand.
 from __future__ import annotations
 
 import argparse
-import filecmp
 import shutil
 import subprocess
 import sys
@@ -31,8 +30,7 @@ import tempfile
 from pathlib import Path
 from typing import Final, TextIO
 
-from tools.bench.ab_report import run_ab
-from tools.bench.mypyc_ab import REPO, run_once
+from tools.bench.mypyc_ab import REPO, compare_runs
 
 DEFAULT_EXPERIMENTS: Final = ("config/experiments/paper_case1_severe.yaml", "config/experiments/hexagon_nominal.yaml")
 _DESCRIBE: Final = """
@@ -89,23 +87,10 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
         print(f"A (this one): {here}: {describe(here)}", file=out)
         print(f"B (--python): {other}: {describe(other)}", file=out)
         for config in args.configs:
-            same: list[bool] = []
-
-            def run_a(i: int, config: Path = config) -> float:
-                return run_once(REPO, config, args.duration, Path(d) / f"a{i}")
-
-            def run_b(i: int, config: Path = config, same: list[bool] = same) -> float:
-                a, b = Path(d) / f"a{i}", Path(d) / f"b{i}"
-                wall = run_once(REPO, config, args.duration, b, python=other)
-                same.append(filecmp.cmp(a / "log.mcap", b / "log.mcap", shallow=False))
-                shutil.rmtree(a)
-                shutil.rmtree(b)
-                return wall
-
-            title = f"{config.stem}, {args.duration:g} s simulated"
-            ma, mb = run_ab(out, title, args.repeat, ("A, this interpreter", run_a), ("B, --python", run_b))
+            a, b = ("A, this interpreter", REPO, here), ("B, --python", REPO, other)
+            ma, mb, same = compare_runs(out, config, args.duration, args.repeat, Path(d), a, b)
             rtf = f"real-time factor {args.duration / ma:.1f}× (A), {args.duration / mb:.1f}× (B)"
-            print(f"  A / B: {ma / mb:.3f}; {rtf}; same log.mcap: {'yes' if all(same) else 'NO'}", file=out)
+            print(f"  A / B: {ma / mb:.3f}; {rtf}; same log.mcap: {'yes' if same else 'NO'}", file=out)
     return 0
 
 

@@ -95,6 +95,34 @@ def run_once(pythonpath: Path, config: Path, duration_s: float, out_dir: Path, p
     return float(json.loads((out_dir / "summary.json").read_text())["wall_time_s"])
 
 
+RunSpec = tuple[str, Path, str]
+"""A variant of :func:`compare_runs`: its label, the tree on ``PYTHONPATH`` and the interpreter."""
+
+
+def compare_runs(
+    out: TextIO, config: Path, duration_s: float, repeat: int, work: Path, a: RunSpec, b: RunSpec
+) -> tuple[float, float, bool]:
+    """Run ``config`` with ``a`` and ``b``, alternating, ``repeat`` times each (:func:`run_once`, scratch
+    directories under ``work``), print the lines of :func:`tools.bench.ab_report.run_ab`; return the two
+    medians [s] and whether every pair of runs wrote the same ``log.mcap``."""
+    same: list[bool] = []
+
+    def run_a(i: int) -> float:
+        return run_once(a[1], config, duration_s, work / f"a{i}", python=a[2])
+
+    def run_b(i: int) -> float:
+        first, second = work / f"a{i}", work / f"b{i}"
+        wall = run_once(b[1], config, duration_s, second, python=b[2])
+        same.append(filecmp.cmp(first / "log.mcap", second / "log.mcap", shallow=False))
+        shutil.rmtree(first)
+        shutil.rmtree(second)
+        return wall
+
+    title = f"{config.stem}, {duration_s:g} s simulated"
+    ma, mb = run_ab(out, title, repeat, (a[0], run_a), (b[0], run_b))
+    return ma, mb, all(same)
+
+
 def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
     out = stdout if stdout is not None else sys.stdout
     p = argparse.ArgumentParser(prog="python -m tools.bench.mypyc_ab", description=__doc__.split("\n", 1)[0])
@@ -117,23 +145,10 @@ def main(argv: list[str] | None = None, stdout: TextIO | None = None) -> int:
             raise RuntimeError(f"the interpreted tree imports compiled modules: {compiled_here}")
         print(f"compiled with mypyc: {', '.join(modules)}", file=out)
         for config in args.configs:
-            same: list[bool] = []
-
-            def interpreted(i: int, config: Path = config) -> float:
-                return run_once(REPO, config, args.duration, Path(d) / f"i{i}")
-
-            def compiled(i: int, config: Path = config, same: list[bool] = same) -> float:
-                a, b = Path(d) / f"i{i}", Path(d) / f"c{i}"
-                wall = run_once(tree, config, args.duration, b)
-                same.append(filecmp.cmp(a / "log.mcap", b / "log.mcap", shallow=False))
-                shutil.rmtree(a)
-                shutil.rmtree(b)
-                return wall
-
-            title = f"{config.stem}, {args.duration:g} s simulated"
-            variants = ("interpreted (the program)", interpreted), ("mypyc-compiled modules", compiled)
-            mi, mc = run_ab(out, title, args.repeat, *variants)
-            print(f"  interpreted / compiled: {mi / mc:.3f}; same log.mcap: {'yes' if all(same) else 'NO'}", file=out)
+            a = ("interpreted (the program)", REPO, sys.executable)
+            b = ("mypyc-compiled modules", tree, sys.executable)
+            mi, mc, same = compare_runs(out, config, args.duration, args.repeat, Path(d), a, b)
+            print(f"  interpreted / compiled: {mi / mc:.3f}; same log.mcap: {'yes' if same else 'NO'}", file=out)
     return 0
 
 
