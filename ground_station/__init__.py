@@ -6,6 +6,16 @@ numba invalidates a cached function only when *its own* file changes, not when a
 in another file does (``control/kernels.py`` calls ``control/dense_qp.py``): an edited solver would
 otherwise keep running its old compiled code. With the hash, any edit to any kernel file compiles
 everything afresh (≈ 23 s once, 2026-12-15), and nothing stale is ever loaded.
+
+It also asks OpenBLAS (numpy's and scipy's) for one thread, unless ``OPENBLAS_NUM_THREADS`` is set
+already; it takes effect if nothing imported numpy or scipy before this package. Every matrix the
+program multiplies or factorises is small, so BLAS worker threads only cost: each library starts one
+per extra CPU, and after a call large enough to wake them (imports, the set-up's Riccati equations)
+they busy-wait for their next job before they sleep: 0.45 s of CPU on the other core in a paper
+Case 1 run, 0.12 s of it after the run had started (``perf record -e cpu-clock`` and the threads'
+CPU times, 2026-12-22; none of it inside a real-time loop, sampled each second). A real-time run puts every thread
+of the process under ``SCHED_FIFO`` (:mod:`ground_station.rt_priority`), so a worker woken inside
+the loop would spin above the simulated fleet and every normal task on its CPU.
 """
 
 from __future__ import annotations
@@ -43,3 +53,4 @@ def _numba_cache_dir() -> Path:
 
 if "NUMBA_CACHE_DIR" not in os.environ:
     os.environ["NUMBA_CACHE_DIR"] = str(_numba_cache_dir())
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
