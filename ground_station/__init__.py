@@ -13,9 +13,9 @@ program multiplies or factorises is small, so BLAS worker threads only cost: eac
 per extra CPU, and after a call large enough to wake them (imports, the set-up's Riccati equations)
 they busy-wait for their next job before they sleep: 0.45 s of CPU on the other core in a paper
 Case 1 run, 0.12 s of it after the run had started (``perf record -e cpu-clock`` and the threads'
-CPU times, 2026-12-22; none of it inside a real-time loop, sampled each second). A real-time run puts every thread
-of the process under ``SCHED_FIFO`` (:mod:`ground_station.rt_priority`), so a worker woken inside
-the loop would spin above the simulated fleet and every normal task on its CPU.
+CPU times, 2026-12-22; none of it inside a real-time loop, sampled each second). A real-time run
+puts every thread of the process under ``SCHED_FIFO`` (:mod:`ground_station.rt_priority`), so a
+worker woken inside the loop would spin above the simulated fleet and every normal task on its CPU.
 """
 
 from __future__ import annotations
