@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import shutil
 import signal
 import sys
@@ -385,6 +386,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The ``ground-station`` command. Output piped into a reader that stops early (``… | head``) ends
+    the command quietly, with the shell's code for a broken pipe (141), not a traceback."""
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # the reader is gone: what is still buffered for stdout cannot be written either
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+
+
+def _main(argv: list[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["natnet"]:  # the NatNet tools own their whole argument list (incl. --help)
         from tools.natnet_cli import main as natnet_main

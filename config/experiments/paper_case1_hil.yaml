@@ -1,7 +1,7 @@
 # The paper's Case 1 (Sect. 4.2) as a real-time loopback run (HIL rehearsal): `ground-station run FILE`
 # starts the simulated fleet as a child process; commands and reports travel over the real protocols on
-# 127.0.0.1 and the mocap arrives as NatNet datagrams from the emulator. Exactly the lab path, robots replaced.: one Qball-X4 leader, two QGV followers,
-# triangle formation (0.75 m, 120°) and (0.75 m, 240°). Lockstep against loopback simulated vehicles.
+# 127.0.0.1 and the mocap arrives as NatNet datagrams from the emulator. Exactly the lab path, robots replaced:
+# one Qball-X4 leader, two QGV followers, triangle formation (0.75 m, 120°) and (0.75 m, 240°).
 version: 1
 experiment: paper_case1_hil
 description: "Paper Case 1 in real time: fleet in its own process over MAVLink, CAN (socketcand) and Zenoh, NatNet mocap"

@@ -109,3 +109,27 @@ def test_serve_runs_the_emulator_for_a_duration() -> None:
     t.start()
     t.join(5)
     assert "emulator on 127.0.0.1" in out.getvalue() and "sent" in out.getvalue()
+
+
+@needs_data
+def test_output_into_a_reader_that_stops_early_ends_quietly() -> None:
+    """``ground-station natnet decode … | head -1``: the reader closes the pipe after one line; the command
+    ends with 141 (a broken pipe) and no traceback on stderr."""
+    import subprocess
+    import sys
+
+    capture = str(DATA_DIR / "python_natnet/raw/traffic.pcapng")
+    code = "import sys; from ground_station.cli import main; sys.exit(main())"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, "natnet", "decode", capture],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    first = proc.stdout.readline()
+    proc.stdout.close()  # what `head -1` does after its line
+    err = proc.stderr.read().decode()
+    rc = proc.wait(timeout=60)
+    assert json.loads(first)["message"] == "discovery"  # the capture starts with a client's discovery request
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
+    assert rc == 141

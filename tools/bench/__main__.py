@@ -214,7 +214,7 @@ def render(r: Results) -> str:
     w("  and a small MCAP writer")
     w("  (`ground_station.runlog.McapWriter`) that frames")
     w("  message records with one `struct` call; 16 KiB chunks, each handed to the file as it completes")
-    w("  (written by a background thread, `drivers.background_io`), so a crash loses at most the last chunk.")
+    w("  (in real time by a background thread, `drivers.background_io`; in lockstep directly), so a crash loses at most the last chunk.")
     w("- Results are unchanged to rounding: the *agree* column above (same inputs), and the *final Δ* column")
     w("  (whole closed-loop runs, program vs naive mode, both with the same MPC solver).")
     w("- MPC: the QP splits into one 5-variable block per robot and axis (paper Remark 1), and every block is")
