@@ -909,6 +909,15 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
 
     issues += _check_settings("controller.uav", c.uav, UavGains)
     issues += _check_settings("controller.mpc", {k: v for k, v in c.mpc.items() if k != "dt_s"}, MpcSettings)
+    # the FTCC sections the same way, here and not only when the coordinator builds them: `validate`
+    # refuses what a run would
+    from .ftcc.collision import CbfSettings, ImpedanceSettings
+    from .ftcc.supervisor import SupervisorSettings
+
+    ft = cfg.ftcc
+    issues += _check_settings("ftcc.supervisor", ft.supervisor, SupervisorSettings)
+    issues += _check_settings("ftcc.collision.impedance_settings", ft.collision.impedance_settings, ImpedanceSettings)
+    issues += _check_settings("ftcc.collision.cbf_settings", ft.collision.cbf_settings, CbfSettings)
     if "dt_s" in c.mpc and abs(float(c.mpc["dt_s"]) - 1.0 / c.rate_hz) > 1e-9:
         issues.append(
             ("controller.mpc.dt_s", f"must equal 1/controller.rate_hz = {1.0 / c.rate_hz} s (or be left out)")

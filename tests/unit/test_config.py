@@ -81,6 +81,31 @@ def test_controller_sections_are_validated_by_the_controllers() -> None:
     assert "control_horizon" in found["controller.mpc"]
 
 
+def test_ftcc_sections_are_validated_by_their_settings_at_load() -> None:
+    """The supervisor's, the impedance scheme's and the CBF filter's settings are refused by the loader
+    (so by ``validate``), not only when a run builds its coordinator."""
+    found = dict(
+        issues_of(
+            [
+                "ftcc.supervisor.bogus=1",
+                "ftcc.supervisor.confirm_s=fast",
+                "ftcc.collision.impedance_settings.q=1",
+                "ftcc.collision.cbf_settings.margin_m=.inf",
+            ]
+        )
+    )
+    assert found["ftcc.supervisor.bogus"].startswith("unknown key (known: ")
+    assert "confirm_s" in found["ftcc.supervisor.bogus"]
+    assert found["ftcc.supervisor.confirm_s"] == "must be a number (got 'fast')"
+    assert found["ftcc.collision.impedance_settings.q"].startswith("unknown key")
+    assert found["ftcc.collision.cbf_settings.margin_m"] == "must be finite"
+
+
+def test_validate_refuses_an_unknown_supervisor_key(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["validate", str(PAPER), "--set", "ftcc.supervisor.confrm_s=1"]) == 2
+    assert "ftcc.supervisor.confrm_s: unknown key" in capsys.readouterr().err
+
+
 def test_fault_schedule_is_checked() -> None:
     found = dict(issues_of(["simulation.faults=[{t_s: 1, vehicle: f9, gamma: [0.5, 0]}]"]))
     assert "no vehicle named 'f9'" in found["simulation.faults[0].vehicle"]
