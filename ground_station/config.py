@@ -58,27 +58,49 @@ Unit = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
 
 
 class InitialPose(_Frozen):
+    """Where a vehicle stands at the start."""
+
     x_m: Pos = 0.0
+    """Where the vehicle stands at the start, mocap frame [m] (simulated fleets start there; in the lab the
+    pre-flight check wants it within ``realtime.preflight.max_start_offset_m``)."""
     y_m: Pos = 0.0
+    """The same along y [m]."""
     z_m: NonNeg = 0.0
+    """Height at the start [m] (0: on the ground)."""
     heading_deg: Pos = 0.0
+    """Heading at the start [°], counter-clockwise from the mocap's x axis."""
 
 
 class UavPhysical(_Frozen):
+    """The quadrotor's model (paper Eqs. 2–4, Table 1): the simulator's, and the controller design's."""
+
     mass_kg: PosF = 1.4
+    """Mass [kg] (paper Table 1)."""
     jxx_kgm2: PosF = 0.03
+    """Moment of inertia about the body x axis [kg·m²]."""
     jyy_kgm2: PosF = 0.03
+    """Moment of inertia about the body y axis [kg·m²]."""
     jzz_kgm2: PosF = 0.04
+    """Moment of inertia about the body z axis [kg·m²]."""
     arm_m: PosF = 0.2
+    """Distance from the centre to a motor [m]."""
     k_thrust_n: PosF = 120.0
+    """Thrust per PWM unit of one motor, F = K·u [N] (the hover PWM is M g / 4K)."""
     k_yaw_nm: PosF = 4.0
+    """Yaw torque per PWM unit [N·m]."""
     motor_bw_radps: PosF = 15.0
+    """Motor bandwidth, first-order lag from PWM to thrust [rad/s]."""
 
 
 class UavLimits(_Frozen):
+    """What the leader may be commanded."""
+
     pwm_min: Unit = 0.0
+    """Lowest motor command sent (every PWM command is clamped to [pwm_min, pwm_max])."""
     pwm_max: Annotated[float, Field(gt=0, le=1)] = 0.05
+    """Highest motor command sent."""
     max_tilt_deg: Annotated[float, Field(gt=0, lt=60)] = 15.0
+    """Roll and pitch references are limited to this [°]."""
 
     @model_validator(mode="after")
     def _order(self) -> UavLimits:
@@ -88,13 +110,21 @@ class UavLimits(_Frozen):
 
 
 class UgvPhysical(_Frozen):
+    """The ground robot's model (paper Eqs. 5–7)."""
+
     wheel_radius_m: PosF = 0.05
+    """Wheel radius r [m] (paper Eq. 7)."""
     half_track_m: PosF = 0.12
+    """Half the distance between the wheels, h [m]."""
 
 
 class UgvLimits(_Frozen):
+    """What a ground robot may be commanded."""
+
     wheel_speed_radps: PosF = 12.0
+    """Every wheel-speed command is clamped to ±this [rad/s]; also the robot's top speed in the controllers."""
     safety_radius_m: PosF = 0.2
+    """The robot's radius for collision avoidance [m]."""
 
 
 class BatteryConfig(_Frozen):
@@ -105,6 +135,7 @@ class BatteryConfig(_Frozen):
     critical_v: PosF
     """Below this for ``confirm_s`` the vehicle is taken out: a ground robot stopped and removed, the leader landed."""
     confirm_s: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 1.0
+    """How long the voltage must stay below ``critical_v`` before the vehicle is taken out [s]."""
 
     @model_validator(mode="after")
     def _order(self) -> BatteryConfig:
@@ -115,11 +146,20 @@ class BatteryConfig(_Frozen):
 
 class _VehicleBase(_Frozen):
     name: Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]{0,31}$")]
+    """The vehicle's name: in the formation, the logs, the operator's commands."""
     type: str = ""
+    """A key of ``vehicle_types``: its settings are layered under this vehicle's own."""
     enabled: bool = True
+    """false: left out of the run (not simulated, not commanded, not in the formation)."""
     rigid_body_id: Annotated[int, Field(ge=0, le=65535)]
+    """The Motive rigid body (streaming id) that tracks the vehicle."""
     rigid_body_name: str = ""
+    """Take the rigid body of this name instead (Motive's asset name, matched on the stream's model
+    definitions); "": by id."""
     transport: str
+    """Where its commands go: a URL (``loopback://``, ``mavlink+udpout://host:port``, ``mavlink+udpin``,
+    ``mavlink+tcp``, ``mavlink+tcpin``, ``mavlink+serial``, ``can+socketcand``, ``can+socketcan``,
+    ``can+virtual``, ``zenoh``; ``docs/transports.md``)."""
     forward_mocap: bool = False
     """Send the vehicle its own mocap pose (MAVLink ATT_POS_MOCAP, Zenoh ``<prefix>/<vehicle>/pose``)."""
     initial_pose: InitialPose = InitialPose()
@@ -129,6 +169,7 @@ class _VehicleBase(_Frozen):
 
 class UavVehicleConfig(_VehicleBase):
     kind: Literal["uav"]
+    """A quadrotor (the leader)."""
     physical: UavPhysical = UavPhysical()
     limits: UavLimits = UavLimits()
 
@@ -142,6 +183,7 @@ class UavVehicleConfig(_VehicleBase):
 
 class UgvVehicleConfig(_VehicleBase):
     kind: Literal["ugv"]
+    """A differential-drive ground robot (a follower)."""
     physical: UgvPhysical = UgvPhysical()
     limits: UgvLimits = UgvLimits()
 
@@ -165,15 +207,26 @@ VehicleConfig = Annotated[UavVehicleConfig | UgvVehicleConfig, Field(discriminat
 
 
 class SlotConfig(_Frozen):
+    """A slot around the leader, in the leader's frame."""
+
     distance_m: PosF
+    """Distance from the leader [m] (paper: l)."""
     angle_deg: Annotated[float, Field(ge=-360, le=360)]
+    """Bearing from the leader's heading [°], counter-clockwise (paper: ψ)."""
 
 
 class FormationConfig(_Frozen):
+    """The leader–follower formation: who leads, each follower's slot, the shapes re-assignment may use."""
+
     leader: str
+    """The name of the vehicle the followers keep their slots around (a UAV)."""
     followers: dict[str, SlotConfig]
+    """Follower name → its slot at the start."""
     heading: Literal["leader_yaw"] = "leader_yaw"
+    """The slots turn with the leader's yaw (the only option)."""
     shapes: dict[int, list[SlotConfig]] = Field(default_factory=dict)
+    """Number of active followers → the shape re-assignment chooses slots from (a list of that many slots);
+    missing numbers use the built-in shapes for 1–6 followers."""
 
 
 # --------------------------------------------------------------------------------- trajectory
@@ -181,38 +234,61 @@ class FormationConfig(_Frozen):
 
 class LinePath(_Frozen):
     type: Literal["line"]
+    """Straight to ``end_m``."""
     end_m: tuple[Pos, Pos]
+    """Where the line ends, [x, y] [m]."""
     speed_mps: PosF
+    """Cruise speed [m/s] (trapezoidal profile with ``trajectory.accel_mps2``)."""
 
 
 class CirclePath(_Frozen):
     type: Literal["circle"]
+    """Straight to the nearest point of the circle, then ``laps`` turns."""
     center_m: tuple[Pos, Pos]
+    """The circle's centre, [x, y] [m]."""
     radius_m: PosF
+    """Its radius [m]."""
     speed_mps: PosF
+    """Cruise speed [m/s]."""
     laps: PosF = 1.0
+    """Turns to fly (fractions allowed)."""
     direction: Literal["ccw", "cw"] = "ccw"
+    """``ccw`` or ``cw`` seen from above."""
 
 
 class WaypointPath(_Frozen):
     type: Literal["waypoints"]
+    """A polyline through ``points_m``."""
     points_m: Annotated[list[tuple[Pos, Pos]], Field(min_length=1)]
+    """The waypoints, [[x, y], …] [m]."""
     speed_mps: PosF
+    """Cruise speed [m/s]."""
     loop: bool = False
+    """Back to the first point at the end (a closed polyline)."""
 
 
 class HoverPath(_Frozen):
     type: Literal["hover"]
+    """Stay over the take-off point."""
 
 
 class TrajectoryConfig(_Frozen):
+    """The leader's reference: take-off, hover, then a planar path (``ground_station.trajectory``)."""
+
     takeoff_height_m: Annotated[float, Field(gt=0, le=5)] = 1.0
+    """The leader's flight height [m] (a minimum-jerk climb)."""
     takeoff_start_s: NonNeg = 1.0
+    """When the climb starts [s of mission time]."""
     takeoff_duration_s: PosF = 4.0
+    """How long the climb takes [s]."""
     path_start_s: NonNeg = 8.0
+    """When the path starts [s]; the leader hovers from the end of the climb until then."""
     accel_mps2: PosF = 0.05
+    """Acceleration and braking of the path's trapezoidal speed profile [m/s²]."""
     yaw_deg: Pos = 0.0
+    """The leader's yaw reference [°] (the formation turns with it)."""
     path: Annotated[LinePath | CirclePath | WaypointPath | HoverPath, Field(discriminator="type")]
+    """The planar path after take-off: ``line``, ``circle``, ``waypoints`` or ``hover``."""
 
     @model_validator(mode="after")
     def _phases(self) -> TrajectoryConfig:
@@ -228,8 +304,12 @@ class TrajectoryConfig(_Frozen):
 
 
 class EstimatorConfig(_Frozen):
+    """The pose tracker (an alpha–beta filter per rigid body) and its outlier gate."""
+
     alpha: Annotated[float, Field(gt=0, le=1)] = 0.6
+    """Position gain of the alpha–beta tracker (1: take each measurement as it is)."""
     beta: Annotated[float, Field(gt=0, le=2)] = 0.15
+    """Velocity gain of the tracker."""
     gate_m: PosF | None = 0.3
     """Innovation gate: a rigid body's measurement this far [m] from where the tracker predicts it is
     an outlier (a swapped or ghost marker), refused and counted (``summary.json`` → ``mocap`` →
@@ -240,11 +320,21 @@ class EstimatorConfig(_Frozen):
 
 
 class ControllerConfig(_Frozen):
+    """The controllers: rates, the UAV's sliding mode + LQR, the followers' MPC and feedback linearisation."""
+
     rate_hz: PosF = 50.0
+    """The control rate [Hz]: supervisor, MPC, feedback linearisation, wheel commands, the UAV's outer loop
+    (paper: 50 Hz)."""
     uav_inner_multiple: Annotated[int, Field(ge=1, le=20)] = 4
+    """The UAV's inner loop (sliding mode, motor PWM) and the loop's tick run this many times faster than
+    ``rate_hz``."""
     uav: dict[str, Any] = Field(default_factory=dict)
+    """The UAV controller's gains (section ``controller.uav``)."""
     mpc: dict[str, Any] = Field(default_factory=dict)
+    """The formation MPC's settings (section ``controller.mpc``)."""
     xi_min_mps: PosF = 0.02
+    """Feedback linearisation: the lowest forward speed ξ used to invert the model [m/s] (the linearisation is
+    singular at 0)."""
     estimator: EstimatorConfig = EstimatorConfig()
 
 
@@ -255,8 +345,11 @@ class Outage(_Frozen):
     """A time window during which something is lost (a rigid body for the mocap, or a radio link)."""
 
     vehicle: str
+    """The vehicle concerned."""
     start_s: NonNeg
+    """From [s]."""
     end_s: NonNeg
+    """Until [s] (after ``start_s``)."""
 
     @model_validator(mode="after")
     def _order(self) -> Outage:
@@ -266,27 +359,43 @@ class Outage(_Frozen):
 
 
 class MocapSimConfig(_Frozen):
+    """The simulated motion capture (noise, latency, dropouts)."""
+
     rate_hz: PosF = 200.0
+    """Frames per second of the simulated mocap."""
     noise_pos_m: NonNeg = 0.0002
+    """Standard deviation of the position noise [m]."""
     noise_rot_deg: NonNeg = 0.05
+    """Standard deviation of the orientation noise [°]."""
     latency_s: NonNeg = 0.004
+    """A frame is delivered this long after the poses it holds were taken [s]."""
     dropout_prob: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    """Probability that a body is missing from a frame (independent draws)."""
     outages: list[Outage] = Field(default_factory=list)
+    """Windows in which a rigid body is not tracked at all."""
 
 
 class FddSimConfig(_Frozen):
     """The simulated vehicles' on-board FDD (paper Assumption 1) and heartbeats."""
 
     detection_delay_s: NonNeg = 0.5
+    """A fault's γ is reported this long after it happens [s] (paper Assumption 1)."""
     noise_std: NonNeg = 0.01
+    """Standard deviation of the reported γ's noise."""
     report_rate_hz: PosF = 10.0
+    """FDD reports per second."""
     heartbeat_rate_hz: PosF = 1.0
+    """Heartbeats per second."""
 
 
 class FaultEvent(_Frozen):
     t_s: NonNeg
+    """When the fault happens [s]."""
     vehicle: str
+    """The vehicle that has it."""
     gamma: Annotated[list[Unit], Field(min_length=1)]
+    """Loss of effectiveness per actuator, 0 (healthy) to 1 (dead): 4 values for a UAV's motors, 2 for a UGV's
+    wheels (right, left)."""
 
 
 class MiswiredWheels(_Frozen):
@@ -297,8 +406,11 @@ class MiswiredWheels(_Frozen):
     from its slot. What a geofence is for."""
 
     vehicle: str
+    """The robot concerned."""
     t_s: NonNeg = 0.0
+    """From when [s]."""
     kind: Literal["swapped", "reversed"] = "reversed"
+    """``swapped`` or ``reversed`` (above)."""
 
 
 class BatterySim(_Frozen):
@@ -306,24 +418,39 @@ class BatterySim(_Frozen):
     start, falling linearly from ``start_v``; ``drop_v``/``drop_at_s``: a sudden fall (a dead cell)."""
 
     vehicle: str
+    """The vehicle whose battery is simulated."""
     start_v: PosF = 12.4
+    """Voltage at the start [V]."""
     drain_v_per_s: NonNeg = 0.0
+    """Linear fall [V/s]."""
     rate_hz: PosF = 2.0
+    """Telemetry reports per second."""
     drop_at_s: NonNeg | None = None
+    """When the sudden fall happens [s] (null: none)."""
     drop_v: NonNeg = 0.0
+    """How far it falls [V]."""
 
 
 class SimulationConfig(_Frozen):
+    """The simulated fleet (lockstep runs, and the loopback testbed's child processes)."""
+
     physics_rate_hz: PosF = 1000.0
+    """Integration rate of the simulated vehicles [Hz] (a multiple of the loop's rate)."""
     mocap: MocapSimConfig = MocapSimConfig()
+    """The simulated motion capture."""
     fdd: FddSimConfig = FddSimConfig()
+    """The simulated on-board FDD and heartbeats."""
     faults: list[FaultEvent] = Field(default_factory=list)
+    """Actuator faults to inject (the paper's cases)."""
     link_outages: list[Outage] = Field(default_factory=list)
     """Radio cuts (both ways): nothing the vehicle sends reaches the ground station, and what arrives
     for it meanwhile is lost (never delivered after the cut)."""
     miswired: list[MiswiredWheels] = Field(default_factory=list)
+    """Robots whose motors are wired wrong (no FDD report)."""
     batteries: list[BatterySim] = Field(default_factory=list)
+    """Simulated batteries (telemetry)."""
     watchdog_s: PosF = 0.5
+    """A simulated vehicle stops by itself when no command has arrived for this long [s] (a UAV lands)."""
 
 
 class CollisionConfig(_Frozen):
@@ -335,36 +462,58 @@ class CollisionConfig(_Frozen):
     """
 
     impedance: bool = False
+    """The paper's impedance scheme (§3.2) on the followers' references."""
     cbf: bool = True
+    """The control-barrier-function safety filter on the followers' commands."""
     impedance_settings: dict[str, Any] = Field(default_factory=dict)
+    """Its settings (section ``ftcc.collision.impedance_settings``)."""
     cbf_settings: dict[str, Any] = Field(default_factory=dict)
+    """The filter's settings (section ``ftcc.collision.cbf_settings``)."""
 
 
 class ReplannerConfig(_Frozen):
+    """The trajectory re-planner after a non-severe fault (paper §3.1.2)."""
+
     mode: Literal["timescale", "paper"] = "timescale"
+    """After a non-severe fault: ``timescale`` travels the same path slower (ṡ = 1 − γ); ``paper`` scales the
+    reference by (1 − γ) as Eq. 18 is written (the path shrinks toward the origin)."""
 
 
 class FtccConfig(_Frozen):
     """Fault-tolerant cooperative control (paper Sect. 3) and vehicle-loss handling."""
 
     enabled: bool = True
+    """false: no supervisor decisions (faults are logged, nothing is re-assigned or re-planned)."""
     assignment_cost: Literal["distance", "squared_distance"] = "squared_distance"
+    """What the optimal slot assignment minimises over the survivors: the sum of distances or of squared
+    distances to the new slots."""
     replanner: ReplannerConfig = ReplannerConfig()
     collision: CollisionConfig = CollisionConfig()
     supervisor: dict[str, Any] = Field(default_factory=dict)
+    """Decision thresholds and timeouts (section ``ftcc.supervisor``)."""
 
 
 class MocapConfig(_Frozen):
+    """The mocap driver."""
+
     source: str = "sim://"
+    """Where the poses come from: ``sim://`` (the simulator), ``natnet://…`` (OptiTrack Motive;
+    ``docs/natnet.md``), ``replay://…`` (a capture or a run's log)."""
 
 
 class PreflightConfig(_Frozen):
+    """Real-time runs: the go/no-go check before the loop starts (``ground_station.preflight``)."""
+
     enabled: bool | None = None
     """None: on in the lab (no spawned fleet), off for simulated fleets unless asked."""
     window_s: PosF = 1.5
+    """How long the go/no-go check watches the mocap and the links before the run [s]."""
     min_mocap_rate_hz: PosF = 80.0
+    """Every configured rigid body must be seen at least this often [Hz]."""
     max_jump_m: PosF = 0.1
+    """No step larger than this between consecutive frames of a body [m]."""
     max_age_s: PosF = 0.2
+    """Every body's last frame younger than this at the end of the window [s]."""
     max_start_offset_m: PosF = 0.3
     """Each vehicle must stand within this distance (on the ground) of its ``initial_pose``."""
 
@@ -375,7 +524,9 @@ class SchedulingConfig(_Frozen):
     normal process; without the permission the run goes on under the normal policy, with a warning."""
 
     policy: Literal["fifo", "rr", "other"] = "fifo"
+    """The loop's scheduling policy: ``fifo``, ``rr`` (real-time) or ``other`` (normal)."""
     priority: Annotated[int, Field(ge=1, le=99)] = 50
+    """Its real-time priority (1–99)."""
     other_threads: bool = True
     """The process's other threads (links, log writers) under the same policy one priority lower:
     they take the interpreter lock too, and one put aside by the scheduler while holding it would
@@ -411,13 +562,21 @@ class RealtimeConfig(_Frozen):
     vehicles and Motive are real."""
 
     spawn_fleet: bool = False
+    """Start the simulated fleet in child processes behind the real transports (loopback testbed); false: the
+    lab."""
     natnet_port: Annotated[int, Field(ge=1024, le=65535)] = 15510
+    """With ``spawn_fleet``: the UDP port of the NatNet emulator's command channel on 127.0.0.1."""
     natnet_version: Literal["3.0", "3.1", "4.0", "4.1", "4.2"] = "3.1"
+    """With ``spawn_fleet``: the NatNet version the emulator speaks."""
     natnet_multicast: bool = False
+    """With ``spawn_fleet``: the emulator sends frames to the multicast group on the loopback interface instead
+    of unicast."""
     startup_timeout_s: PosF = 20.0
+    """The spawned fleet must be ready within this [s], or the run is refused."""
     start_delay_s: PosF = 6.0
     """With spawn_fleet: t = 0 (loop, mission and the fleet's fault schedule) is this long after launch."""
     overrun_warn_ms: PosF = 2.0
+    """A tick later than this is an overrun: counted, and an event [ms]."""
     tick_sync: Literal["mocap", "clock"] = "mocap"
     """``mocap``: each tick runs on the arrival of the mocap frame due for it (within ±½ period of its
     time on the fixed grid; without a frame, at the end of that window), so a frame's commands leave
@@ -436,6 +595,8 @@ class RealtimeConfig(_Frozen):
     fleet_groups: list[list[str]] = Field(default_factory=list)
     """Vehicles simulated in processes of their own (one process per group); the rest share the main one."""
     pose_feed_port: Annotated[int, Field(ge=1024, le=65535)] = 15520
+    """With ``fleet_groups``: the UDP port on 127.0.0.1 on which the main fleet process, which serves
+    NatNet for every body, takes the true poses the group processes send it."""
 
 
 class GeofenceConfig(_Frozen):
@@ -485,21 +646,36 @@ class SafetyConfig(_Frozen):
 
 
 class OutputsConfig(_Frozen):
+    """What a run writes into its directory."""
+
     dir: str = "runs"
+    """Where run directories are made (``<dir>/<experiment>-<UTC time>``)."""
     mcap: bool = True
+    """Write ``log.mcap`` (what ``replay`` and ``recover`` read)."""
     figures: bool = True
+    """Draw the figures."""
     report: bool = True
+    """Write ``report.html``."""
     metrics_window_s: PosF = 10.0
+    """The summary's steady-state metrics cover the run's last this many seconds."""
 
 
 class ExperimentConfig(_Frozen):
     version: Literal[1] = 1
+    """The config format's version."""
     experiment: Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]
+    """The experiment's name (it names the run directory)."""
     description: str = ""
+    """One line for people."""
     mode: Literal["lockstep", "realtime"] = "lockstep"
+    """``lockstep``: simulation as fast as the machine goes; ``realtime``: the wall clock (the lab, or the
+    loopback testbed with ``realtime.spawn_fleet``)."""
     seed: Annotated[int, Field(ge=0)] = 0
+    """Every simulated random draw comes from it: the same seed, the same numbers."""
     duration_s: PosF
+    """How long the experiment runs [s] (a real-time run then lands and stops)."""
     vehicles: Annotated[list[VehicleConfig], Field(min_length=1)]
+    """The vehicles (section ``vehicles[]``)."""
     formation: FormationConfig
     trajectory: TrajectoryConfig
     controller: ControllerConfig = ControllerConfig()
@@ -903,21 +1079,18 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
                     f"{v.kind} {v.name!r} has {n_act} actuators; got {len(fe.gamma)} values",
                 )
             )
-    # controller sections validated by the controllers' own frozen settings
-    from .control.uav import UavGains
-    from .control.ugv import MpcSettings
-
-    issues += _check_settings("controller.uav", c.uav, UavGains)
-    issues += _check_settings("controller.mpc", {k: v for k, v in c.mpc.items() if k != "dt_s"}, MpcSettings)
-    # the FTCC sections the same way, here and not only when the coordinator builds them: `validate`
-    # refuses what a run would
-    from .ftcc.collision import CbfSettings, ImpedanceSettings
-    from .ftcc.supervisor import SupervisorSettings
-
+    # the free-form sections validated by the frozen settings they become, here and not only when the
+    # run builds its controllers and coordinator: `validate` refuses what a run would
     ft = cfg.ftcc
-    issues += _check_settings("ftcc.supervisor", ft.supervisor, SupervisorSettings)
-    issues += _check_settings("ftcc.collision.impedance_settings", ft.collision.impedance_settings, ImpedanceSettings)
-    issues += _check_settings("ftcc.collision.cbf_settings", ft.collision.cbf_settings, CbfSettings)
+    values = {
+        "controller.uav": c.uav,
+        "controller.mpc": {k: v for k, v in c.mpc.items() if k != "dt_s"},  # dt_s: checked below
+        "ftcc.supervisor": ft.supervisor,
+        "ftcc.collision.impedance_settings": ft.collision.impedance_settings,
+        "ftcc.collision.cbf_settings": ft.collision.cbf_settings,
+    }
+    for path, cls in settings_sections().items():
+        issues += _check_settings(path, values[path], cls)
     if "dt_s" in c.mpc and abs(float(c.mpc["dt_s"]) - 1.0 / c.rate_hz) > 1e-9:
         issues.append(
             ("controller.mpc.dt_s", f"must equal 1/controller.rate_hz = {1.0 / c.rate_hz} s (or be left out)")
@@ -1018,6 +1191,23 @@ def mpc_settings(cfg: ExperimentConfig) -> Any:
     return settings_from_dict(
         MpcSettings, {k: v for k, v in cfg.controller.mpc.items() if k != "dt_s"}, "controller.mpc", base
     )
+
+
+def settings_sections() -> dict[str, type]:
+    """The config's free-form mappings (``dict[str, Any]`` above) and the frozen settings dataclass each
+    one becomes (:func:`settings_from_dict`): the loader checks them, the config reference lists their keys."""
+    from .control.uav import UavGains
+    from .control.ugv import MpcSettings
+    from .ftcc.collision import CbfSettings, ImpedanceSettings
+    from .ftcc.supervisor import SupervisorSettings
+
+    return {
+        "controller.uav": UavGains,
+        "controller.mpc": MpcSettings,
+        "ftcc.supervisor": SupervisorSettings,
+        "ftcc.collision.impedance_settings": ImpedanceSettings,
+        "ftcc.collision.cbf_settings": CbfSettings,
+    }
 
 
 def _is_multiple(big: float, small: float) -> bool:

@@ -79,6 +79,7 @@ class UavGains:
     """
 
     altitude: SmcGains = field(default_factory=lambda: SmcGains(lam_ps=2.0, k=4.0, boundary=1.0))
+    """Altitude (the collective thrust)."""
     altitude_ki_ps2: float = 1.0
     """Slope λ_i [1/s²] of the altitude surface's integral term s = ė + λ e + λ_i ∫e (0 disables it).
 
@@ -91,6 +92,7 @@ class UavGains:
     altitude_integral_rate_mps: float = 0.2
     """... and |ż − ż_ref| below this [m/s], and inside the boundary layer (no wind-up in manoeuvres)."""
     yaw: SmcGains = field(default_factory=lambda: SmcGains(lam_ps=4.0, k=4.0, boundary=1.0))
+    """Yaw."""
     attitude: SmcGains = field(default_factory=lambda: SmcGains(lam_ps=10.0, k=20.0, boundary=2.0))
     """Roll and pitch (same gains for both)."""
     lqr_q_pos: float = 4.0

@@ -110,6 +110,7 @@ class MpcSettings:
     r_acc: float = 0.1
     terminal_lqr: bool = True
     terminal_scale: float = 1.0
+    """Factor on the terminal weight (LQR cost-to-go or Q)."""
     u_max_mps2: float = 1.0
     v_max_mps: float = 0.3
     eps_abs: float = 1e-4
@@ -118,9 +119,11 @@ class MpcSettings:
     check_termination: int = 5
     time_limit_s: float = 0.0
     adaptive_rho: bool = True
+    """OSQP's adaptive step size (``solver: osqp``)."""
     exact_if_inactive: bool = True
     solver: str = "active_set"
     active_set_max_iter: int = 100
+    """Iterations at most of one block's active-set solve (a block that hits it brakes)."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:

@@ -87,12 +87,19 @@ class ImpedanceSettings:
     """
 
     mass_kg: float = 1.0
+    """Virtual mass M_v [kg]."""
     damping_nspm: float = 4.0
+    """Virtual damping B_v [N·s/m]."""
     stiffness_npm: float = 4.0
+    """Virtual stiffness K_v [N/m]."""
     radius_m: float = 0.7
+    """The repulsive force acts between robots closer than this [m]."""
     gain_n: float = 1.5
+    """Gain of the repulsive force [N]."""
     max_force_n: float = 4.0
+    """The summed force on a robot is limited to this [N]."""
     max_offset_m: float = 0.6
+    """A reference is moved at most this far from its slot [m]."""
 
     def __post_init__(self) -> None:
         for name in ("mass_kg", "radius_m", "max_force_n", "max_offset_m"):
@@ -240,8 +247,11 @@ class CbfSettings:
     brake_time_s: float = 0.2
     inside_slope_per_s: float = 5.0
     eps_abs: float = 1e-6
+    """OSQP's absolute tolerance (``solver: osqp``, or its fallback)."""
     eps_rel: float = 1e-6
+    """OSQP's relative tolerance."""
     max_iter: int = 4000
+    """Iterations at most, of the active-set method or of OSQP."""
     solver: str = "active_set"
 
     def __post_init__(self) -> None:
