@@ -195,6 +195,11 @@ class MocapSource(_Lifetime, ABC):
         so that a real-time run can schedule them with its loop (``ground_station.rt_priority``)."""
         return []
 
+    def quality_counters(self) -> dict[str, int]:
+        """The source's own counts of what it found wrong in the stream beyond ``stats`` (e.g. poses it
+        refused), for the run's summary (``mocap``); none by default."""
+        return {}
+
 
 class Transport(_Lifetime, ABC):
     """A command link to one vehicle. Implement :meth:`_send` and :meth:`_poll`.

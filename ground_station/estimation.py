@@ -165,6 +165,13 @@ class PoseTracker:
             return
         idx = np.asarray(rows)
         m = np.asarray(meas, dtype=float)
+        finite = np.isfinite(m).all(axis=1)  # a NaN or infinity is refused and counted (tracker_kernel.track)
+        if not finite.all():
+            np.add.at(self.rejected, idx[~finite], 1)
+            idx, m = idx[finite], m[finite]
+            if not len(idx):
+                self.last_rejected = int((~finite).sum())
+                return
         z = np.concatenate([m[:, 0:3], quat_to_euler_zyx(m[:, 3:7])], axis=1)
         first = ~self._seen[idx]
         dt = np.where(first, 1.0, np.maximum(t - self._t[idx], 1e-6))[:, None]
@@ -178,7 +185,7 @@ class PoseTracker:
             (np.sum(r[:, 0:3] ** 2, axis=1) > self.gate_m**2) | (np.abs(r[:, 3:]).max(axis=1) > self.gate_rad)
         )
         np.add.at(self.rejected, idx[outlier], 1)
-        self.last_rejected = int(outlier.sum())
+        self.last_rejected = int(outlier.sum()) + int((~finite).sum())
         x_new = pred + self.alpha * r
         v_new = self._v[idx] + (self.beta / dt) * r
         x_new[reset] = z[reset]

@@ -216,6 +216,12 @@ def collect_warnings(
             out.append(ReportWarning(W, f"{what}: {c['decode_errors']} decode error(s)."))
         if c.get("dropped"):
             out.append(ReportWarning(N if name == "mocap" else W, f"{what}: {c['dropped']} message(s) dropped."))
+        if c.get("bad_poses"):
+            bad = c["bad_poses"]
+            out.append(ReportWarning(W, f"{what}: {bad} pose(s) not finite or not unit, taken as not tracked."))
+        if c.get("bad_latencies"):
+            bad = c["bad_latencies"]
+            out.append(ReportWarning(W, f"{what}: {bad} frame(s) with an implausible latency, taken as 0."))
         if c.get("last_error"):
             out.append(ReportWarning(W, f"{what}: last error: {c['last_error']}"))
     outliers = (summary.get("mocap") or {}).get("outliers") or {}

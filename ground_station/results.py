@@ -128,6 +128,7 @@ def build_summary(run: ExperimentRunner) -> dict[str, Any]:
         "stops": run.stop_confirmations,
         "mocap": {
             **run.mocap.stats.as_dict(),
+            **run.mocap.quality_counters(),  # e.g. NatNet: poses delivered as not tracked, bad latencies
             # per vehicle: measurements refused by the tracker's innovation gate (swapped or ghost markers)
             "outliers": {name: int(run.tracker.rejected[run.tracker.index[b]]) for name, b in run.body_of.items()},
         },

@@ -46,7 +46,9 @@ def track(  # pragma: no cover - compiled
     more than ``gate_rad`` about any axis, is an outlier (a swapped or ghost marker): it changes
     nothing, counts in ``rejected`` (n,), and the body ages as if unseen — unless the reset applies
     (a first sighting, or ``reset_gap_s`` without an accepted one: then the body really is there).
-    ``inf`` turns the gate off. Returns the number of measurements rejected."""
+    ``inf`` turns the gate off. A measurement with a value that is not finite (NaN from a broken
+    stream or log) is refused the same way, also at a first sighting or a reset, so that the state
+    never takes it. Returns the number of measurements rejected."""
     pi = math.pi
     two_pi = 2.0 * math.pi
     n_rejected = 0
@@ -54,6 +56,10 @@ def track(  # pragma: no cover - compiled
         i = int(meas[k, 0])
         px, py, pz = meas[k, 1], meas[k, 2], meas[k, 3]
         qx, qy, qz, qw = meas[k, 4], meas[k, 5], meas[k, 6], meas[k, 7]
+        if not math.isfinite(px + py + pz + qx + qy + qz + qw):  # any NaN or infinity
+            rejected[i] += 1
+            n_rejected += 1
+            continue
         sp = 2 * (qw * qy - qz * qx)
         roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
         pitch = math.asin(-1.0 if sp < -1.0 else 1.0 if sp > 1.0 else sp)

@@ -27,6 +27,13 @@ Delivery is latest-only: a background thread decodes into a one-frame slot; a fr
 ``stats.decode_errors`` (reason in ``stats.last_error``) and are dropped, never raised. Times come
 from ``ctx.clock``: ``MocapFrame.t_s`` is the clock at arrival and ``latency_s`` the server's system
 latency (transmit − mid-exposure) when its clock frequency is known (NatNet ≥ 3.0), else 0.
+
+A frame's numbers are checked before they are used: a rigid body reported as tracked whose position
+or quaternion is not finite, or whose quaternion is not of unit norm (within
+:data:`QUAT_NORM_TOLERANCE`), is delivered as *not tracked* and counted in ``bad_poses``; a system
+latency outside [0, :data:`MAX_LATENCY_S`] (the server's timestamps are wrong: it would move the
+frame's capture time by that much) is replaced by 0 and counted in ``bad_latencies``. Either is
+noted in ``stats.last_error``.
 """
 
 from __future__ import annotations
@@ -160,11 +167,27 @@ class NatNetStats:
     rate_hz: float
     rate_in_window: bool
     last_latency_s: float | None
+    bad_poses: int  # tracked bodies delivered as not tracked: non-finite or non-unit pose
+    bad_latencies: int  # frames whose system latency was implausible, taken as 0
     model_requests: int
     model_updates: int
     keepalives_sent: int
     connects_sent: int
     bodies: tuple[BodyStatus, ...]
+
+
+QUAT_NORM_TOLERANCE = 0.01
+"""How far from 1 a tracked body's quaternion norm may be (Motive's are unit to float32 precision)."""
+MAX_LATENCY_S = 1.0
+"""The longest system latency taken from a frame [s] (Motive reports a few ms)."""
+
+
+def plausible_pose(pos: tuple[float, ...], quat: tuple[float, ...]) -> bool:
+    """A pose the tracker may take: finite, with a unit quaternion (within :data:`QUAT_NORM_TOLERANCE`)."""
+    x, y, z = pos
+    qx, qy, qz, qw = quat
+    n2 = qx * qx + qy * qy + qz * qz + qw * qw
+    return math.isfinite(x + y + z) and abs(n2 - 1.0) <= 2 * QUAT_NORM_TOLERANCE  # n² − 1 ≈ 2 (n − 1); NaN: False
 
 
 def yup_to_zup(
@@ -218,6 +241,8 @@ class NatNetSource(MocapSource):
         self.model_updates = 0
         self.keepalives_sent = 0
         self.connects_sent = 0
+        self.bad_poses = 0  # tracked bodies with a non-finite or non-unit pose, delivered as not tracked
+        self.bad_latencies = 0  # frames whose system latency was outside [0, MAX_LATENCY_S], taken as 0
         self.last_response: Response | None = None
 
     # ------------------------------------------------------------------ lifetime
@@ -351,6 +376,8 @@ class NatNetSource(MocapSource):
             rate_hz=rate,
             rate_in_window=self._rate_ok,
             last_latency_s=self._last_latency,
+            bad_poses=self.bad_poses,
+            bad_latencies=self.bad_latencies,
             model_requests=self.model_requests,
             model_updates=self.model_updates,
             keepalives_sent=self.keepalives_sent,
@@ -539,6 +566,14 @@ class NatNetSource(MocapSource):
             log.info("natnet: server streams bitstream %s", v)
             self._version = v
 
+    def quality_counters(self) -> dict[str, int]:
+        return {
+            "frame_gaps": self.frame_gaps,
+            "frames_without_version": self.frames_without_version,
+            "bad_poses": self.bad_poses,
+            "bad_latencies": self.bad_latencies,
+        }
+
     def _on_frame(self, f: FrameOfData, now: float) -> None:
         self.stats.received += 1
         self._streaming = True
@@ -552,8 +587,17 @@ class NatNetSource(MocapSource):
             if name is None:
                 unknown = True
                 name = ""
-            bodies.append(RigidBodyPose(rb.id, pos, quat, rb.tracking_valid, rb.mean_error_m, name))
+            valid = rb.tracking_valid
+            if valid and not plausible_pose(pos, quat):
+                valid = False
+                self.bad_poses += 1
+                self.stats.last_error = f"rigid body {rb.id}: pose {pos} {quat} is not finite or not a unit quaternion"
+            bodies.append(RigidBodyPose(rb.id, pos, quat, valid, rb.mean_error_m, name))
         latency = f.system_latency_s
+        if latency is not None and not 0.0 <= latency <= MAX_LATENCY_S:  # NaN too
+            self.bad_latencies += 1
+            self.stats.last_error = f"frame {f.frame_number}: system latency {latency!r} s taken as 0"
+            latency = None
         frame = MocapFrame(now, f.frame_number, tuple(bodies), latency if latency is not None else 0.0)
         last = self._last_frame_number
         if last is not None and f.frame_number > last + 1:

@@ -208,6 +208,44 @@ def test_malformed_datagram_is_counted_and_dropped() -> None:
         assert src.stats.received > good
 
 
+def test_a_tracked_body_with_a_nan_or_non_unit_pose_is_delivered_as_not_tracked_and_counted() -> None:
+    """A frame that decodes but holds a NaN position (leader) or a quaternion of norm 2 (follower1), both
+    flagged as tracked by the server: delivered as not tracked (the tracker ignores them), counted."""
+
+    def broken(t: float) -> list[ServedBody]:
+        good = moving_scene(t)
+        return [
+            ServedBody(1, "leader", (math.nan, 0.0, 1.2), good[0].quat_xyzw),
+            ServedBody(2, "follower1", (0.3 * t, -0.5, 0.0), (0.0, 0.0, 0.0, 2.0)),
+            ServedBody(3, "follower2", (0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
+        ]
+
+    with session("4.1", "multicast", bodies=broken) as (_emu, src, _clock):
+        frames = collect(src, 5)
+        for f in frames:
+            assert [b.tracking_valid for b in f.bodies] == [False, False, True]
+        st = src.natnet_stats()
+        assert st.bad_poses >= 2 * len(frames) and st.decode_errors == 0
+        assert "not finite or not a unit quaternion" in st.last_error
+        assert src.quality_counters()["bad_poses"] == st.bad_poses
+
+
+def test_an_implausible_system_latency_is_taken_as_zero_and_counted() -> None:
+    """Server timestamps with mid-exposure 2 s after transmit (a negative latency): the frame's poses are
+    delivered, its latency is 0 (capture time = arrival), and it is counted."""
+    with session("4.1", "multicast", latency_s=-2.0) as (emu, src, _clock):
+        frames = collect(src, 5)
+        check_poses(emu, frames)
+        assert all(f.latency_s == 0.0 for f in frames)
+        st = src.natnet_stats()
+        assert st.bad_latencies >= len(frames) and st.last_latency_s is None
+        assert "system latency" in st.last_error
+    with session("4.1", "multicast") as (_emu, src, _clock):  # the emulator's own 4 ms: taken
+        frames = collect(src, 5)
+        assert all(f.latency_s == pytest.approx(0.004, abs=1e-6) for f in frames)
+        assert src.natnet_stats().bad_latencies == 0
+
+
 def test_models_changed_triggers_a_new_model_request_and_new_names() -> None:
     scene: dict[str, list[ServedBody]] = {"bodies": moving_scene(0.0)}
     with session("4.0", "unicast", bodies=lambda t: scene["bodies"]) as (emu, src, _clock):

@@ -156,3 +156,30 @@ def test_an_outlier_is_refused_and_a_real_move_taken_after_the_reset_gap(
         open_tr.update(_frame(0.005 * j, [(1, (0.1, 0.2, 1.0), q0, True)]))
     open_tr.update(_frame(0.015, [(1, (1.1, 0.2, 1.0), q0, True)]))
     assert open_tr.rejected.tolist() == [0] and open_tr.x[0, 0] == pytest.approx(0.1 + 0.6 * 1.0)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_measurement_that_is_not_finite_is_refused_even_at_a_first_sighting(
+    compiled: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A NaN or infinity (a broken stream or log) never enters the state, not even the reset of a first
+    sighting or of a long gap (no gate applies there); it counts as a refused measurement."""
+    nan, inf = float("nan"), float("inf")
+    monkeypatch.setattr(PoseTracker, "scalar_max_n", 1000 if compiled else 0)
+    tr = PoseTracker([1, 2], alpha=0.6, beta=0.2)  # no gate at all: only the finiteness check refuses
+    q0 = _quat(0.0, 0.0, 0.5)
+    tr.update(_frame(0.0, [(1, (nan, 0.2, 1.0), q0, True), (2, (0.5, 0.5, 0.0), (0.0, 0.0, inf, 1.0), True)]))
+    assert tr.last_rejected == 2 and tr.rejected.tolist() == [1, 1]
+    assert not tr.seen.any() and not tr.all_seen()  # nothing may move on it
+    t = 0.0
+    for _ in range(10):
+        t += 0.005
+        tr.update(_frame(t, [(1, (0.1, 0.2, 1.0), q0, True), (2, (0.5, 0.5, 0.0), q0, True)]))
+    before = tr.x.copy()
+    tr.update(_frame(t + 0.005, [(1, (0.1, nan, 1.0), q0, True), (2, (0.5, 0.5, 0.0), q0, True)]))
+    assert tr.last_rejected == 1 and tr.rejected.tolist() == [2, 1]
+    np.testing.assert_array_equal(tr.x[0], before[0])  # body 1 unchanged, body 2 corrected
+    # after the reset gap, with no accepted measurement since: still refused, never reset to NaN
+    tr.update(_frame(t + 1.0, [(1, (nan, nan, nan), q0, True)]))
+    assert np.isfinite(tr.x).all() and np.isfinite(tr.v).all()
+    assert tr.rejected.tolist() == [3, 1]
