@@ -362,6 +362,8 @@ class ExperimentRunner:
         self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
         self.limits = command_limits(cfg)
         self.coord = TeamCoordinator(cfg, self.fnames, leader.name)
+        # the leader's pose older than this: its motors get blind_pwm instead of the inner loop's output
+        self._leader_blind_s = self.coord.settings.mocap_hold_s
         self._follower_ids = [v.rigid_body_id for v in self.followers]
         self.slots = self.coord.slots_array()
         self.active = self.coord.active_mask()
@@ -397,6 +399,7 @@ class ExperimentRunner:
             e.gate_m if e.gate_m is not None else math.inf,
             math.radians(e.gate_deg) if e.gate_deg is not None else math.inf,
         )
+        self._leader_body = self.body_of[self.leader_name]
         self._name_of_body = {b: name for name, b in self.body_of.items()}
         self._outlier_event_t: dict[str, float] = {}  # vehicle → when its last outlier event was logged
         self._outliers_logged = np.zeros(len(body_ids), dtype=np.int64)  # tracker.rejected at that event
@@ -791,10 +794,16 @@ class ExperimentRunner:
             z = max(0.0, self.landing_from_z - 0.3 * (now - self.landing_since))
             ref = uavc.UavReference((self.leader_hold_xyz[0], self.leader_hold_xyz[1], z), yaw_rad=r.yaw_rad)
             if z == 0.0 and lead.pos_m[2] < 0.05:
-                self._abort(now, *self.landing_reason)
+                self._landed(now)
         leader_age = mocap_ages[self.leader_name]
         if leader_age > self.coord.settings.mocap_timeout_s:
             self._abort(now, "mocap_loss", f"leader rigid body lost for {leader_age:.2f} s")
+            return ref
+        # the leader's link, as the supervisor watches the followers' (with the FTCC off too): the
+        # mission cannot go on without it; its stop may not get through, its own watchdog lands it
+        link_age = self.coord.link_ages(now, (self.leader_name,))[self.leader_name]
+        if link_age > self.coord.settings.link_timeout_s:
+            self._abort(now, "link_loss", f"leader not heard from for {link_age:.2f} s")
             return ref
         if self.landing_since is not None:
             pass
@@ -989,6 +998,18 @@ class ExperimentRunner:
             self.log.event(now, "abort", self.leader_name, level=4, message=message)
             self.stop_all(reason, now)
 
+    def _landed(self, now: float) -> None:
+        """A landing (:meth:`_land`) is over: every vehicle stops and the run ends. One the run or the
+        operator asked for is its normal end (a ``landed`` event); one forced on the leader (its battery,
+        the geofence) cut the mission short: an abort."""
+        reason, message = self.landing_reason
+        if reason not in ("exit", "operator"):
+            self._abort(now, reason, message)
+        elif not self.aborted:
+            self.aborted = True
+            self.log.event(now, "landed", self.leader_name, message=message)
+            self.stop_all(reason, now)
+
     def _record(
         self,
         now: float,
@@ -1109,9 +1130,12 @@ class ExperimentRunner:
                 if k % self.multiple == 0:
                     self.ref = self._outer_tick(now, k)
                 if not self.aborted:
-                    pwm, self.uav_state = uavc.inner_step(
-                        self.uav_design, self.uav_state, self._leader_estimate(now), self.ref
-                    )
+                    e = self.tracker.estimate(self._leader_body, now)
+                    if e.age_s > self._leader_blind_s:  # its pose is lost: no loop can close (blind_pwm)
+                        pwm = uavc.blind_pwm(self.uav_params, e.pos_m[2])
+                    else:
+                        lead = uavc.UavEstimate(e.pos_m, e.vel_mps, e.euler_rad, e.euler_rate_radps)
+                        pwm, self.uav_state = uavc.inner_step(self.uav_design, self.uav_state, lead, self.ref)
                     self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
             self._commands_out = (self.wall.now(), self.clock.now())
             # Reports (FDD, heartbeats, acks) after the commands: decoding them is off the path from

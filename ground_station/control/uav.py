@@ -280,6 +280,22 @@ def safe_pwm_for_stop(params: QuadrotorParams) -> Pwm4:
     return (params.pwm_min,) * 4
 
 
+BLIND_AIRBORNE_Z_M = 0.15
+"""Above this height [m] a UAV whose pose is lost is taken to be in the air (:func:`blind_pwm`)."""
+
+
+def blind_pwm(params: QuadrotorParams, last_z_m: float) -> Pwm4:
+    """The motor commands while the UAV's pose is not known (its rigid body untracked for longer than
+    the hold time): every loop of this controller closes on the mocap, so none can run. In the air
+    (last known height above :data:`BLIND_AIRBORNE_Z_M`): the hover PWM on all four motors — thrust
+    ≈ weight and no commanded torque, so the attitude keeps what it had instead of being driven by
+    the last estimate's frozen errors (measured: a 0.95 s dropout took the leader 8.7 m away with
+    them); on the ground: ``pwm_min`` (no blind take-off)."""
+    if not last_z_m > BLIND_AIRBORNE_Z_M:
+        return safe_pwm_for_stop(params)
+    return (min(max(params.hover_pwm, params.pwm_min), params.pwm_max),) * 4
+
+
 # --------------------------------------------------------------------------- helpers
 
 

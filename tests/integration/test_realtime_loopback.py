@@ -123,7 +123,8 @@ def test_paper_case1_in_real_time_over_the_real_protocols(tmp_path: Path, capsys
     # the UAV flew (tracking its altitude reference, take-off and landing included) and landed at the end
     assert s["uav"]["max_altitude_error_m_after_takeoff"] < 0.1
     assert s["vehicles"]["leader"]["final_pose"]["z_m"] < 0.1
-    assert [e["message"] for e in s["events"] if e["type"] == "abort"] == ["landed at the end of the experiment"]
+    assert [e["message"] for e in s["events"] if e["type"] == "landed"] == ["landed at the end of the experiment"]
+    assert not [e for e in s["events"] if e["type"] == "abort"]  # a normal end, not an abort
     # raw traffic recorded in standard formats
     assert (out / "mavlink.tlog").stat().st_size > 10_000
     os.environ.setdefault("MAVLINK20", "1")

@@ -143,6 +143,66 @@ def test_long_mocap_dropout_removes_the_vehicle(tmp_path: Path) -> None:
     assert summary["min_ground_separation_m"] > safety_distance(runner)
 
 
+def _leader_log(run_dir: Path) -> tuple[list[tuple[float, list[float]]], list[tuple[float, list[float]]]]:
+    """The leader's PWM commands and its mocap-measured position minus its reference, from ``log.mcap``."""
+    import json
+    import math
+
+    from ground_station.logread import LogScan
+
+    pwm: list[tuple[float, list[float]]] = []
+    off: list[tuple[float, list[float]]] = []
+    ref = None
+    for _schema, ch, msg in LogScan(run_dir / "log.mcap"):
+        t = msg.log_time / 1e9
+        if ch.topic == "/command/leader":
+            pwm.append((t, json.loads(msg.data)["pwm"]))
+        elif ch.topic == "/reference/leader":
+            ref = json.loads(msg.data)["pos_m"]
+        elif ch.topic == "/mocap" and ref is not None:
+            for b in json.loads(msg.data)["bodies"]:
+                if b["name"] == "leader" or b["id"] == 1:
+                    off.append((t, [math.dist(b["pos_m"], ref)]))
+    return pwm, off
+
+
+@pytest.mark.slow
+def test_a_leader_mocap_dropout_under_the_timeout_hovers_blind_then_resumes(tmp_path: Path) -> None:
+    """The leader's rigid body lost for 0.95 s in flight (the timeout is 1 s): its motors get the hover
+    PWM, all four alike, from the hold on (the inner loop cannot close); tracking resumes after it.
+    With the inner loop's output on the frozen last estimate it flew 8.7 m off."""
+    outage = "simulation.mocap.outages=[{vehicle: leader, start_s: 20.0, end_s: 20.95}]"
+    summary, runner = run("paper_mocap_dropout_short.yaml", tmp_path, [outage, "duration_s=26", "outputs.mcap=true"])
+    events = [(e["type"], e["vehicle"]) for e in summary["events"] if e["vehicle"] == "leader"]
+    assert ("hold", "leader") in events and ("resume", "leader") in events
+    assert ("abort", "leader") not in events
+    hover = runner.uav_params.hover_pwm
+    pwm, off = _leader_log(tmp_path)
+    hold_s = runner.coord.settings.mocap_hold_s
+    blind = [p for t, p in pwm if 20.0 + hold_s + 0.02 < t < 20.95]
+    assert len(blind) > 100 and all(p == [hover] * 4 for p in blind)
+    assert all(p != [hover] * 4 for t, p in pwm if 19.0 < t < 20.0)  # the inner loop's own before
+    worst = max(d for t, (d,) in off if 19.0 <= t <= 26.0)
+    assert worst < 0.3, worst  # measured 0.14 m
+    assert all(v["status"] == "active" for v in summary["vehicles"].values())
+
+
+@pytest.mark.slow
+def test_the_leaders_link_going_silent_aborts_the_mission(tmp_path: Path) -> None:
+    """Nothing heard from the leader after 10 s: the mission is aborted for link_loss once the link
+    timeout has passed (its stop cannot get through; its own watchdog lands it)."""
+    cut = "simulation.link_outages=[{vehicle: leader, start_s: 10.0, end_s: 1000.0}]"
+    summary, runner = run("paper_lost_heartbeat.yaml", tmp_path, [cut, "duration_s=30"])
+    (abort,) = [e for e in summary["events"] if e["type"] == "abort"]
+    assert abort["vehicle"] == "leader" and "not heard from" in abort["message"]
+    timeout = runner.coord.settings.link_timeout_s
+    assert 10.0 + timeout - 1.0 <= abort["t_s"] <= 10.0 + timeout + 0.1  # last heard up to 1 s before the cut
+    assert [e["reason"] for e in summary["events"] if e["type"] == "stop_all"] == ["link_loss"]
+    world = runner.world
+    assert world is not None and world.onboard["leader"].stopped  # its watchdog: no commands got through
+    assert runner.stop_sent["f1"] == "link_loss"
+
+
 def run_campaign_scenario(
     seed: int, option: str, duration_s: float, out: Path
 ) -> tuple[dict[str, Any], ExperimentRunner]:

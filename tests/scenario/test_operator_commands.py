@@ -52,9 +52,10 @@ def test_injected_fault_is_handled_like_a_scheduled_one(tmp_path: Path) -> None:
 def test_land_brings_the_leader_down_and_ends_the_run(tmp_path: Path) -> None:
     r = runner_with(tmp_path, {12.0: OperatorCommand("land")}, 40.0)
     summary = r.run()
-    (abort,) = [e for e in summary["events"] if e["type"] == "abort"]
-    assert abort["message"] == "landed on operator request"
-    assert 12.0 + 1.0 / 0.3 <= abort["t_s"] < 22.0  # 1 m at 0.3 m/s, then down
+    assert not [e for e in summary["events"] if e["type"] == "abort"]  # the operator's landing: a normal end
+    (landed,) = [e for e in summary["events"] if e["type"] == "landed"]
+    assert landed["message"] == "landed on operator request" and landed["level"] == 2
+    assert 12.0 + 1.0 / 0.3 <= landed["t_s"] < 22.0  # 1 m at 0.3 m/s, then down
     assert summary["vehicles"]["leader"]["final_pose"]["z_m"] < 0.05
     assert set(r.stop_sent.values()) == {"operator"}
 

@@ -75,8 +75,8 @@ def test_operator_commands_are_replayed_at_their_ticks(tmp_path: Path) -> None:
     world.advance = advance_and_command  # type: ignore[method-assign]
     summary = runner.run()
     assert [e["cmd"] for e in summary["events"] if e["type"] == "operator_command"] == ["pause", "resume", "land"]
-    abort = next(e for e in summary["events"] if e["type"] == "abort")
-    assert abort["message"] == "landed on operator request" and abort["t_s"] < 30.0
+    landed = next(e for e in summary["events"] if e["type"] == "landed")
+    assert landed["message"] == "landed on operator request" and landed["t_s"] < 30.0
     rep = replay(tmp_path / "run", rate=None)
     assert rep["identical"] and rep["first_differences"] == [], rep
     assert rep["vehicles"]["leader"]["replayed"] > 3000

@@ -383,3 +383,14 @@ def test_lag_compensation_keeps_stiff_attitude_damped(tc: float, max_overshoot: 
     assert min_overshoot < overshoot < max_overshoot
     if tc < 1 / 15:
         assert roll[-1] == pytest.approx(0.05, abs=1e-4)
+
+
+def test_blind_pwm_hovers_in_the_air_and_idles_on_the_ground() -> None:
+    from ground_station.control.uav import BLIND_AIRBORNE_Z_M, blind_pwm
+
+    p = QuadrotorParams()
+    assert blind_pwm(p, 1.0) == (p.hover_pwm,) * 4  # thrust = weight, no torque
+    assert blind_pwm(p, BLIND_AIRBORNE_Z_M / 2) == (p.pwm_min,) * 4  # on the ground: no blind take-off
+    assert blind_pwm(p, float("nan")) == (p.pwm_min,) * 4
+    low = QuadrotorParams(pwm_max=0.02)  # a limit below the hover PWM: clamped to it
+    assert blind_pwm(low, 1.0) == (0.02,) * 4
