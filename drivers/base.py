@@ -168,6 +168,12 @@ class MocapSource(_Lifetime, ABC):
         self.ctx = ctx
         self.stats = LinkStats()
 
+    @classmethod
+    def check_url(cls, url: DriverUrl) -> None:
+        """Refuse (:class:`~drivers.url.DriverUrlError`) what making or opening this source from ``url``
+        would refuse in the URL itself, without making it (no socket opened, no file written): the
+        config's validation calls it, so that a bad URL is refused before anything starts."""
+
     def latest(self) -> MocapFrame | None:
         if not self.is_open:
             raise DriverError(f"{type(self).__name__}: latest() on a driver that is not open")
@@ -215,6 +221,12 @@ class Transport(_Lifetime, ABC):
     """
 
     scheme: ClassVar[str] = ""
+
+    @classmethod
+    def check_url(cls, url: DriverUrl, codec: CodecContext) -> None:
+        """Refuse (:class:`~drivers.url.DriverUrlError`) what making this link from ``url`` for the vehicle
+        ``codec`` describes would refuse in the URL itself, without making it (no socket, no file): the
+        config's validation calls it, so that a bad URL is refused before anything starts."""
 
     def __init__(self, url: DriverUrl, vehicle: str, ctx: DriverContext) -> None:
         self.url = url

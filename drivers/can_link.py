@@ -35,6 +35,7 @@ from .background_io import BackgroundWriter, acquire_shared, release_shared
 from .base import DriverContext, DriverError, LinkStats, Liveness, Transport
 from .can_bus import CanPort, LinkEvent, SocketcandClient, filters_of, shared_socketcand
 from .can_codec import CanCodec, CanFrame
+from .codec import CodecContext
 from .url import DriverUrl, DriverUrlError
 
 log = logging.getLogger(__name__)
@@ -184,15 +185,23 @@ class CanTransport(Transport):
 
     scheme = "can+socketcand"
 
+    @classmethod
+    def check_url(cls, url: DriverUrl, codec: CodecContext) -> None:
+        cls._codec(url, CanOptions.from_url(url), codec)
+
+    @staticmethod
+    def _codec(url: DriverUrl, options: CanOptions, codec: CodecContext) -> CanCodec:
+        try:
+            return CanCodec(codec, node=options.node, dbc=options.dbc)
+        except (ValueError, OSError) as exc:  # a node id out of range, a DBC that cannot be read or lacks a frame
+            raise DriverUrlError(f"{url.raw!r}: {exc}") from exc
+
     def __init__(self, url: DriverUrl, vehicle: str, ctx: DriverContext) -> None:
         super().__init__(url, vehicle, ctx)
         if ctx.codec is None:
             raise DriverError(f"CAN transport for {vehicle}: no codec context")
         self.options = CanOptions.from_url(url)
-        try:
-            self.codec = CanCodec(ctx.codec, node=self.options.node, dbc=self.options.dbc)
-        except ValueError as exc:
-            raise DriverUrlError(f"{url.raw!r}: {exc}") from exc
+        self.codec = self._codec(url, self.options, ctx.codec)
         self.liveness = Liveness(f"can[{vehicle}]", self.options.heartbeat_s, self.options.lost_after)
         self.port = self.options.make_port(
             f"can[{vehicle}]", self.stats, ctx.clock, self._on_link_event, accept_ids=self.codec.uplink_ids, shared=True

@@ -84,6 +84,10 @@ class LoopbackTransport(Transport):
 
     scheme = "loopback"
 
+    @classmethod
+    def check_url(cls, url: DriverUrl, codec: CodecContext) -> None:
+        _codec_for(url, codec)
+
     def __init__(self, url: DriverUrl, vehicle: str, ctx: DriverContext) -> None:
         super().__init__(url, vehicle, ctx)
         if ctx.medium is None:

@@ -269,6 +269,19 @@ class MavlinkTransport(Transport):
     scheme = "mavlink+udpout"
     SIGNING_SAVE_PERIOD_S = 1.0
 
+    @classmethod
+    def check_url(cls, url: DriverUrl, codec: CodecContext) -> None:
+        # the signing options are left out: a key file may be made after the config is checked (the
+        # parameters are known, all the same)
+        for key in KEY_PARAMS:
+            url.param(key)
+        try:
+            MavlinkOptions.from_url(without_key(url), codec.index).make_codec(codec)
+        except ValueError as exc:
+            if isinstance(exc, DriverUrlError):
+                raise
+            raise DriverUrlError(f"{url.raw!r}: {exc}") from exc
+
     def __init__(self, url: DriverUrl, vehicle: str, ctx: DriverContext) -> None:
         super().__init__(url, vehicle, ctx)
         if ctx.codec is None:

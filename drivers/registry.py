@@ -69,6 +69,27 @@ def check_scheme(family: str, raw_url: str) -> DriverUrl:
     return url
 
 
+def check_url(family: str, raw_url: str, codec: CodecContext | None = None) -> DriverUrl:
+    """Parse ``raw_url``, import its driver and have it check the URL's options (``check_url`` of the
+    driver class: what making it would refuse in the URL, without making it); ``codec``: the vehicle,
+    for a transport. Raises :class:`DriverUrlError` naming what is wrong. Used by config validation."""
+    url = check_scheme(family, raw_url).tracked()
+    if family == "mocap":
+        _load(MOCAP_SOURCES, "mocap", url.scheme).check_url(url)
+    elif family == "transport":
+        if codec is None:
+            raise ValueError("check_url('transport', …) needs the vehicle's codec context")
+        _load(TRANSPORTS, "transport", url.scheme).check_url(url, codec)
+    else:
+        codec_class(url.scheme)
+    unknown = url.unread()
+    if unknown:
+        listed = ", ".join(unknown)
+        why = "misspelt, or for another mode"
+        raise DriverUrlError(f"{raw_url!r}: parameter(s) {listed} not used by {url.scheme}:// ({why})")
+    return url
+
+
 def codec_class(name: str) -> type[Codec]:
     cls: type[Codec] = _load(CODECS, "codec", name)
     return cls

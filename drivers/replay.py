@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ground_station.clock import SimClock
 from ground_station.messages import MocapFrame, RigidBodyPose
 
 from .base import DriverContext, DriverError, MocapSource
@@ -22,25 +23,36 @@ from .natnet.decoder import NatNetDecodeError, StreamDecoder
 from .natnet.messages import FrameOfData
 from .natnet.pcap import CaptureError, read_capture
 from .natnet.source import yup_to_zup
-from .url import DriverUrl
+from .url import DriverUrl, DriverUrlError
 
 
 class ReplaySource(MocapSource):
     scheme = "replay"
 
+    @classmethod
+    def check_url(cls, url: DriverUrl) -> None:
+        path = cls._path(url)
+        if not path.is_file():
+            raise DriverUrlError(f"{url.raw!r}: no capture file {path}")
+        cls(url, DriverContext(clock=SimClock(1.0)))  # its options (made, not opened: nothing is read)
+
+    @staticmethod
+    def _path(url: DriverUrl) -> Path:
+        return Path((url.host or "") + url.path) if url.host else Path(url.path)
+
     def __init__(self, url: DriverUrl, ctx: DriverContext) -> None:
         super().__init__(url, ctx)
-        self.path = Path((url.host or "") + url.path) if url.host else Path(url.path)
+        self.path = self._path(url)
         self.rate = url.param_float("rate", 1.0)
-        if self.rate <= 0:
-            raise DriverError(f"{url.raw}: rate must be > 0")
+        if not self.rate > 0:
+            raise DriverUrlError(f"{url.raw!r}: rate must be > 0")
         self.version = url.param("version")
         self.up = (url.param("up", "z") or "z").lower()
         if self.up not in ("y", "z"):
-            raise DriverError(f"{url.raw}: up must be y or z")
-        self.loop = (url.param("loop", "false") or "false").lower() in ("1", "true", "yes")
-        port = url.param("port")
-        self.port = int(port) if port else None
+            raise DriverUrlError(f"{url.raw!r}: up must be y or z")
+        self.loop = url.param_bool("loop", False)
+        port = url.param_int("port", 0)
+        self.port = port or None
         self.frames: list[tuple[float, FrameOfData]] = []
         self._next = 0
         self._t_open = 0.0

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from urllib.parse import parse_qsl, urlsplit
 
 
@@ -18,6 +18,18 @@ class DriverUrl:
     port: int | None
     path: str
     query: tuple[tuple[str, str], ...]
+    read: set[str] | None = field(default=None, compare=False, repr=False)
+    """With :meth:`tracked`: the parameters looked up so far (a driver's option parser reads every one
+    it knows), for :meth:`unread`."""
+
+    def tracked(self) -> DriverUrl:
+        """This URL, counting the parameters looked up (:attr:`read`; copies made by ``replace`` share it)."""
+        return replace(self, read=set())
+
+    def unread(self) -> list[str]:
+        """The parameters of the query that nothing looked up (a :meth:`tracked` URL): unknown to the driver."""
+        read = self.read or set()
+        return [k for k, _ in self.query if k not in read]
 
     @classmethod
     def parse(cls, raw: str) -> DriverUrl:
@@ -38,10 +50,18 @@ class DriverUrl:
         )
 
     def param(self, key: str, default: str | None = None) -> str | None:
+        if self.read is not None:
+            self.read.add(key)
         for k, v in self.query:
             if k == key:
                 return v
         return default
+
+    def endpoints(self, key: str) -> tuple[str, ...]:
+        """Every value of a repeatable parameter, each split at commas (``connect=a,b&connect=c``)."""
+        if self.read is not None:
+            self.read.add(key)
+        return tuple(e.strip() for k, v in self.query if k == key for e in v.split(",") if e.strip())
 
     def param_float(self, key: str, default: float) -> float:
         v = self.param(key)

@@ -102,6 +102,11 @@ def check_chunk(name: str, what: str) -> str:
 # ------------------------------------------------------------------------------------------ options
 
 
+VEHICLE_END_PARAMS = ("vehicle_mode", "vehicle_connect", "vehicle_listen")
+"""Parameters of a ``zenoh://`` URL for the simulated vehicle's end of the link
+(``sim_backends.vehicle_links``), not the ground station's."""
+
+
 @dataclass(frozen=True, slots=True)
 class ZenohOptions:
     mode: str
@@ -121,14 +126,7 @@ class ZenohOptions:
         for chunk in prefix.split("/"):
             check_chunk(chunk, "prefix")
 
-        def endpoints(key: str) -> tuple[str, ...]:
-            out: list[str] = []
-            for k, v in url.query:
-                if k == key:
-                    out.extend(e.strip() for e in v.split(",") if e.strip())
-            return tuple(out)
-
-        connect, listen = endpoints("connect"), endpoints("listen")
+        connect, listen = url.endpoints("connect"), url.endpoints("listen")
         if not connect and not listen:
             if url.port is None:
                 raise DriverUrlError(f"{url.raw!r}: zenoh needs HOST:PORT, connect= or listen=")
@@ -224,6 +222,12 @@ class ZenohTransport(Transport):
     """Ground-station end of the Zenoh link to one vehicle."""
 
     scheme = "zenoh"
+
+    @classmethod
+    def check_url(cls, url: DriverUrl, codec: CodecContext) -> None:
+        ZenohOptions.from_url(url)
+        for key in VEHICLE_END_PARAMS:  # the simulated vehicle's end reads these
+            url.param(key)
 
     def __init__(self, url: DriverUrl, vehicle: str, ctx: DriverContext) -> None:
         super().__init__(url, vehicle, ctx)

@@ -99,8 +99,10 @@ def _ask_operator() -> bool:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from drivers.base import DriverError
+
     from .arming import ArmRefused
-    from .runner import ExperimentRunner, PreflightRefused, default_run_dir
+    from .runner import ExperimentRunner, FleetStartError, PreflightRefused, default_run_dir
     from .termination import Terminated, signals_as_interrupt
 
     overrides = list(args.set or [])
@@ -182,6 +184,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except ArmRefused as exc:
         print(f"error: {exc} (see {run_dir / 'events.jsonl'})", file=sys.stderr)
         return 4
+    except (FleetStartError, DriverError) as exc:  # a port in use, a link that cannot open or fails
+        moved = "every vehicle was sent a stop" if runner.loop_started else "nothing was moved"
+        print(f"error: {exc} ({moved}; outputs in {run_dir}/)", file=sys.stderr)
+        return 2 if not runner.loop_started else 1
     except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP: the run stopped every vehicle and wrote its outputs
         name = exc.signal_name if isinstance(exc, Terminated) else "SIGINT"
         print(f"interrupted ({name}): every vehicle was sent a stop; outputs in {run_dir}/", file=sys.stderr)

@@ -24,7 +24,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from drivers.registry import check_scheme
+from drivers.codec import CodecContext
+from drivers.registry import check_url
 from drivers.url import DriverUrl, DriverUrlError
 
 from .params import QuadrotorParams, UnicycleParams
@@ -976,15 +977,11 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             )
         bodies.setdefault(v.rigid_body_id, i)
         try:
-            url = check_scheme("transport", v.transport)
-            if url.scheme.startswith("mavlink+"):
-                from drivers.mavlink import MavlinkOptions, without_key
-
-                MavlinkOptions.from_url(without_key(url), i)
+            check_url("transport", v.transport, CodecContext(v.name, v.kind, i))
         except DriverUrlError as exc:
             issues.append((f"vehicles[{i}].transport", str(exc)))
     try:
-        mocap_url = check_scheme("mocap", cfg.mocap.source)
+        mocap_url = check_url("mocap", cfg.mocap.source)
     except DriverUrlError as exc:
         issues.append(("mocap.source", str(exc)))
     else:

@@ -102,6 +102,10 @@ class PreflightRefused(RuntimeError):
     """Preflight said no-go (or the operator declined); the message is the go/no-go table."""
 
 
+class FleetStartError(RuntimeError):
+    """The spawned simulated fleet did not start (a port in use, a child that died): nothing moved."""
+
+
 def wrap_deg(a: np.ndarray) -> np.ndarray:
     """Angles in degrees wrapped to [−180, 180)."""
     out: np.ndarray = (a + 180.0) % 360.0 - 180.0
@@ -369,6 +373,7 @@ class ExperimentRunner:
         self.active = self.coord.active_mask()
         self.leader_hold_xyz: tuple[float, float, float] | None = None
         self.aborted = False
+        self.loop_started = False  # the tick loop was entered (what an error before it left unmoved)
         gf = cfg.safety.geofence
         self.fence = Geofence.from_config(gf) if gf is not None else None
         if gf is not None and liveview is not None:
@@ -490,7 +495,10 @@ class ExperimentRunner:
 
     def _launch_child(self, name: str, cmd: list[str]) -> None:
         log_file = open(self.run_dir / f"fleet-{name}.log", "wb")  # noqa: SIM115 - closed in _stop_fleet
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log_file)
+        # a session of its own: a Ctrl-C in the terminal reaches the ground station only, which stops
+        # the vehicles first and the fleet after (sent to the whole group, it killed the fleet first and
+        # every stop went unconfirmed); if the ground station dies, the fleet sees it (fleet.py) and exits
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log_file, start_new_session=True)
         self.fleet[name] = (proc, log_file)
         cpus = self.cfg.realtime.scheduling.fleet_cpus
         if cpus:  # from its start (imports included); its threads inherit them (checked in __init__)
@@ -525,7 +533,7 @@ class ExperimentRunner:
             if code is not None
             else f"not ready within {self.cfg.realtime.startup_timeout_s:g} s"
         )
-        raise RuntimeError(
+        raise FleetStartError(
             f"simulated fleet {name!r} did not start: {why} (see {self.run_dir}/fleet-{name}.log); "
             f"last output {last[0]!r}"
         )
@@ -1518,7 +1526,7 @@ class ExperimentRunner:
             # t_start_s: the loop's origin at full precision (an event's t_s is rounded to 1 µs), for replay
             self.log.event(t_start, "start", mode=cfg.mode, experiment=cfg.experiment, t_start_s=t_start)
             k = -1
-            self.in_loop = True
+            self.in_loop = self.loop_started = True
             # Real time: after the experiment the leader lands (descent at 0.3 m/s), then everything is
             # stopped (disarmed); at most `land_budget` more ticks. Lockstep runs end at duration_s.
             land_budget = (
@@ -1622,7 +1630,7 @@ class ExperimentRunner:
                 summary = write_results(self)
             finally:
                 self.series.store.remove()
-            self.log.close()
+                self.log.close()  # also when the results cannot be written: the log keeps its summary
         return summary
 
 

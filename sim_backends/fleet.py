@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import signal
 import socket
 import struct
@@ -248,7 +249,14 @@ class FleetProcess:
             ready()
         dt = self.sim_clock.step_s
         chunk = max(1, round(1.0 / (self.cfg.simulation.mocap.rate_hz * dt)))
+        parent = os.getppid()
+        next_check = 0.0
         while not self._stop.is_set() and self.wall.now() < duration_s:
+            if self.wall.now() >= next_check:  # the ground station gone (killed): nobody is left to serve,
+                next_check = self.wall.now() + 0.5  # the ports are freed for the next run
+                if os.getppid() != parent:
+                    log.warning("fleet: the ground station (pid %d) is gone; exiting", parent)
+                    break
             lag = self.wall.now() - self.sim_clock.now()
             n = int(lag / dt)
             if n <= 0:

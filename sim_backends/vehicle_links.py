@@ -299,8 +299,7 @@ def vehicle_zenoh_options(url: DriverUrl) -> ZenohOptions:
     g = ZenohOptions.from_url(url)
 
     def endpoints(key: str) -> tuple[str, ...] | None:
-        vals = [e.strip() for k, v in url.query if k == key for e in v.split(",") if e.strip()]
-        return tuple(vals) if vals else None
+        return url.endpoints(key) or None
 
     mode = url.param("vehicle_mode")
     connect, listen = endpoints("vehicle_connect"), endpoints("vehicle_listen")

@@ -566,6 +566,10 @@ class NatNetSource(MocapSource):
             log.info("natnet: server streams bitstream %s", v)
             self._version = v
 
+    @classmethod
+    def check_url(cls, url: DriverUrl) -> None:
+        NatNetSourceConfig.from_url(url)
+
     def quality_counters(self) -> dict[str, int]:
         return {
             "frame_gaps": self.frame_gaps,

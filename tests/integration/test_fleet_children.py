@@ -142,3 +142,60 @@ def test_a_broker_that_never_comes_is_named_at_the_deadline() -> None:
     with pytest.raises(TimeoutError, match=rf"socketcand broker 127.0.0.1:{port} not reachable within 0.3 s"):
         wait_for_endpoints([("127.0.0.1", port)], timeout_s=0.3)
     assert time.monotonic() - t0 < 2.0
+
+
+def _state(pid: int) -> str:
+    """A process's state letter ('Z': exited, not yet reaped), '' when it is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return ""
+
+
+@pytest.mark.network
+def test_the_fleet_exits_when_the_ground_station_that_started_it_is_killed(tmp_path: Path) -> None:
+    """kill -9 of the ground station leaves no simulated fleet behind holding the lab ports (it ran on
+    for its whole duration and the next run failed: address already in use)."""
+    import os
+    import signal
+    import subprocess
+
+    from sim_backends.natnet_server import free_udp_port
+
+    cfg = Path(__file__).resolve().parents[2] / "config" / "experiments" / "paper_case1_hil.yaml"
+    fleet = [
+        sys.executable, "-m", "sim_backends.fleet", str(cfg), "--epoch-ns", str(time.monotonic_ns()),
+        "--natnet-port", str(free_udp_port()), "--natnet-data-port", str(free_udp_port()),
+        "--vehicles", "leader", "--duration", "120",
+    ]  # fmt: skip
+    # a stand-in for the ground station: starts the fleet, waits for READY, says its pid, waits
+    parent_code = (
+        "import subprocess, sys, time\n"
+        f"p = subprocess.Popen({fleet!r}, stdout=subprocess.PIPE, start_new_session=True)\n"
+        "assert p.stdout is not None\n"
+        "for line in p.stdout:\n"
+        "    if line.strip() == b'READY':\n"
+        "        break\n"
+        "print(p.pid, flush=True)\n"
+        "time.sleep(120)\n"
+    )
+    repo = cfg.parents[2]  # the config's paths (its signing key) are the repository's
+    parent = subprocess.Popen([sys.executable, "-c", parent_code], stdout=subprocess.PIPE, cwd=repo)
+    assert parent.stdout is not None
+    pid = 0
+    try:
+        line = parent.stdout.readline()
+        assert line.strip().isdigit(), f"the fleet did not start: {line!r}"
+        pid = int(line)
+        assert _state(pid) not in ("", "Z")  # serving
+        parent.kill()
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 10.0
+        while _state(pid) not in ("", "Z") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _state(pid) in ("", "Z"), "the fleet outlived its ground station"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        if pid and _state(pid) not in ("", "Z"):
+            os.kill(pid, signal.SIGKILL)

@@ -557,3 +557,22 @@ def test_two_robots_behind_one_mavlink_endpoint_and_one_of_them_rejoins(mode: st
     assert all(0 < t["to_commands_ms"] <= t["ms"] for t in slow)  # up to the last command, then the rest
     rep = replay(tmp_path, rate=None)
     assert rep["identical"] and rep["first_differences"] == [], rep
+
+
+def test_a_link_that_cannot_open_refuses_the_run_with_a_message_not_a_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The lab (no spawned fleet) with f1's socketcand daemon not there: the run is refused before the
+    loop (exit 2), saying which link and why; the other links get their stops, and the run's record
+    stays (events, summary)."""
+    import json
+
+    rc = main(["run", str(EXP / "paper_case1_hil.yaml"), "--out", str(tmp_path), "-q", "--yes",
+               "--set", "realtime.spawn_fleet=false", "--set", "outputs.figures=false",
+               "--set", "vehicles.f1.transport=can+socketcand://127.0.0.1:1?channel=vcan0"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "error: can[f1]: cannot open can+socketcand://127.0.0.1:1" in err and "nothing was moved" in err
+    assert "Traceback" not in err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert [e["type"] for e in summary["events"] if e["type"] in ("start", "error")] == ["error"]  # no loop

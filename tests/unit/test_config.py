@@ -106,6 +106,49 @@ def test_validate_refuses_an_unknown_supervisor_key(capsys: pytest.CaptureFixtur
     assert "ftcc.supervisor.confrm_s: unknown key" in capsys.readouterr().err
 
 
+HIL = PAPER.parent / "paper_case1_hil.yaml"
+
+
+def _hil_issues(overrides: list[str]) -> dict[str, str]:
+    with pytest.raises(ConfigError) as ei:
+        load_config(HIL, overrides)
+    return dict(ei.value.issues)
+
+
+def test_driver_urls_are_checked_by_their_drivers_at_load() -> None:
+    """What making a driver would refuse in its URL is refused by the loader (so by ``validate``), not by
+    a traceback once the run has made its directory: each driver's options, and parameters it does not
+    read (misspelt)."""
+    found = _hil_issues(
+        [
+            "mocap.source=natnet://127.0.0.1:15661?mode=bogus",
+            "vehicles.leader.transport=mavlink+udpout://127.0.0.1:14661?sysid=0",
+            "vehicles.f1.transport=can+socketcand://127.0.0.1:29661?channel=vcan0&node=99",
+            "vehicles.f2.transport=zenoh://127.0.0.1:7661?mode=peer&listn=tcp/127.0.0.1:7661",
+        ]
+    )
+    assert "mode must be multicast or unicast, not 'bogus'" in found["mocap.source"]
+    assert "sysid 0 for leader must be in 1..254" in found["vehicles[0].transport"]
+    assert "CAN node id 99 for f1 must be in 1..15" in found["vehicles[1].transport"]
+    assert "parameter(s) listn not used by zenoh://" in found["vehicles[2].transport"]
+    found = _hil_issues(["mocap.source=replay:///nonexistent/capture.pcapng"])
+    assert "no capture file /nonexistent/capture.pcapng" in found["mocap.source"]
+    found = dict(issues_of(["vehicles.f1.transport=loopback://f1?codec=bogus"]))
+    assert "unknown codec scheme 'bogus'" in found["vehicles[1].transport"]
+
+
+def test_the_shipped_urls_pass_with_every_parameter_read() -> None:
+    """The shipped configs' URLs (signing keys, the vehicle end's Zenoh options) are not refused as unknown."""
+    from drivers.codec import CodecContext
+    from drivers.registry import check_url
+
+    for f in sorted(PAPER.parent.glob("*.yaml")):
+        cfg = load_config(f)
+        for i, v in enumerate(cfg.vehicles):
+            assert check_url("transport", v.transport, CodecContext(v.name, v.kind, i)).unread() == []
+        check_url("mocap", cfg.mocap.source)
+
+
 def test_fault_schedule_is_checked() -> None:
     found = dict(issues_of(["simulation.faults=[{t_s: 1, vehicle: f9, gamma: [0.5, 0]}]"]))
     assert "no vehicle named 'f9'" in found["simulation.faults[0].vehicle"]
