@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .config import ConfigError, load_config
+from .config import ConfigError, ExperimentConfig, config_warnings, load_config
 from .control_channel import COMMANDS
 
 
@@ -30,7 +30,13 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     print(
         f"{args.file}: ok (experiment {cfg.experiment!r}, {len(cfg.vehicles)} vehicles, {cfg.duration_s} s, {cfg.mode})"
     )
+    _print_warnings(cfg)
     return 0
+
+
+def _print_warnings(cfg: ExperimentConfig) -> None:
+    for path, why in config_warnings(cfg):
+        print(f"warning: {path}: {why}", file=sys.stderr)
 
 
 def _cmd_probe(args: argparse.Namespace) -> int:
@@ -115,6 +121,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    _print_warnings(cfg)
     run_dir = Path(args.out) if args.out else default_run_dir(cfg)
     refusal = _claim_run_dir(run_dir, args.overwrite)
     if refusal:
@@ -304,9 +311,31 @@ def _rate(text: str) -> float:
     return value
 
 
+def _port(text: str) -> int:
+    """A TCP port for ``--view``: 0 (any free one) to 65535."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port 0..65535 (0: a free one), got {text!r}")
+    return port
+
+
+def _tolerance(text: str) -> float:
+    """``replay --tolerance``: a finite difference ≥ 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (value >= 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a finite difference >= 0, got {text!r}")
+    return value
+
+
 def _add_view_option(p: argparse.ArgumentParser) -> None:
     """``--view [PORT]``, the same on ``run`` and ``replay``."""
-    p.add_argument("--view", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+    p.add_argument("--view", type=_port, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the live view (Foxglove WebSocket) on 127.0.0.1:PORT (8765; 0: a free one)")  # fmt: skip
 
 
@@ -351,7 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser("replay", help="re-run a recorded run's controllers on its mocap; exit 1 if commands differ")
     rp.add_argument("run", help="run directory (or its log.mcap)")
-    rp.add_argument("--tolerance", type=float, default=0.0, help="allowed absolute difference per value")
+    rp.add_argument("--tolerance", type=_tolerance, default=0.0, help="allowed absolute difference per value")
     rp.add_argument("--set", action="append", metavar="PATH=VALUE", help="change the config for the replay")
     _add_view_option(rp)
     rp.add_argument("--rate", type=_rate, default=None, metavar="X",

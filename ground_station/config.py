@@ -12,6 +12,7 @@ are addressed by index (``vehicles[1].rigid_body_id=4``) or, for vehicles, by na
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
@@ -22,7 +23,7 @@ from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from drivers.codec import CodecContext
 from drivers.registry import check_url
@@ -46,13 +47,17 @@ class ConfigError(ValueError):
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    # strict: a number is a number (YAML ``true`` is not 1.0, ``"1"`` is not a body id), a flag is true or
+    # false; only a pair (:data:`XY`) may come as the list YAML writes it
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 Pos = Annotated[float, Field(allow_inf_nan=False)]
 PosF = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Unit = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+XY = Annotated[tuple[Pos, Pos], Field(strict=False)]
+"""A point or an interval, ``[x, y]`` in YAML (a list: a strict tuple would refuse it)."""
 
 
 # --------------------------------------------------------------------------------- vehicles
@@ -229,6 +234,14 @@ class FormationConfig(_Frozen):
     """Number of active followers → the shape re-assignment chooses slots from (a list of that many slots);
     missing numbers use the built-in shapes for 1–6 followers."""
 
+    @field_validator("shapes", mode="before")
+    @classmethod
+    def _count_keys(cls, v: Any) -> Any:
+        """A follower count given as text (``--set formation.shapes.3=…`` names it in a path) is a number."""
+        if isinstance(v, Mapping):
+            return {int(k) if isinstance(k, str) and k.isdigit() else k: x for k, x in v.items()}
+        return v
+
 
 # --------------------------------------------------------------------------------- trajectory
 
@@ -236,7 +249,7 @@ class FormationConfig(_Frozen):
 class LinePath(_Frozen):
     type: Literal["line"]
     """Straight to ``end_m``."""
-    end_m: tuple[Pos, Pos]
+    end_m: XY
     """Where the line ends, [x, y] [m]."""
     speed_mps: PosF
     """Cruise speed [m/s] (trapezoidal profile with ``trajectory.accel_mps2``)."""
@@ -245,7 +258,7 @@ class LinePath(_Frozen):
 class CirclePath(_Frozen):
     type: Literal["circle"]
     """Straight to the nearest point of the circle, then ``laps`` turns."""
-    center_m: tuple[Pos, Pos]
+    center_m: XY
     """The circle's centre, [x, y] [m]."""
     radius_m: PosF
     """Its radius [m]."""
@@ -260,7 +273,7 @@ class CirclePath(_Frozen):
 class WaypointPath(_Frozen):
     type: Literal["waypoints"]
     """A polyline through ``points_m``."""
-    points_m: Annotated[list[tuple[Pos, Pos]], Field(min_length=1)]
+    points_m: Annotated[list[XY], Field(min_length=1)]
     """The waypoints, [[x, y], …] [m]."""
     speed_mps: PosF
     """Cruise speed [m/s]."""
@@ -606,9 +619,9 @@ class GeofenceConfig(_Frozen):
     leader); the followers' references are held ``margin_m`` inside it, and a config whose leader path,
     take-off height or formation slots leave that inner box is refused."""
 
-    x_m: tuple[Pos, Pos]
+    x_m: XY
     """[min, max] along the mocap's x axis [m]."""
-    y_m: tuple[Pos, Pos]
+    y_m: XY
     """[min, max] along the mocap's y axis [m]."""
     z_max_m: PosF
     """Ceiling for the UAV [m]."""
@@ -735,6 +748,19 @@ _LT = re.compile(r"Input should be less than (?P<v>\S+)")
 _LE = re.compile(r"Input should be less than or equal to (?P<v>\S+)")
 
 
+_WANTED = {
+    "int_type": "an integer",
+    "float_type": "a number",
+    "bool_type": "true or false",
+    "string_type": "text",
+    "list_type": "a list",
+    "tuple_type": "a list",
+    "dict_type": "a mapping",
+    "model_type": "a mapping",
+}
+"""Pydantic's strict type errors, as the experiment's author reads them."""
+
+
 def _fmt_msg(err: Mapping[str, Any]) -> str:
     msg = str(err.get("msg", ""))
     typ = err.get("type", "")
@@ -742,6 +768,9 @@ def _fmt_msg(err: Mapping[str, Any]) -> str:
         return "unknown key"
     if typ == "missing":
         return "required key is missing"
+    wanted = _WANTED.get(typ)
+    if wanted is not None:
+        return f"must be {wanted} (got {err.get('input')!r})"
     for rx, op in ((_GE, ">="), (_LE, "<="), (_GT, ">"), (_LT, "<")):
         m = rx.fullmatch(msg)
         if m:
@@ -803,6 +832,15 @@ def _layer_vehicles(raw: dict[str, Any], issues: list[tuple[str, str]]) -> dict[
 _SEG = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
 
 
+def _override_value(path: str, value_s: str) -> Any:
+    """An override's value, parsed as YAML (``8``, ``true``, ``[1, 2]``, ``{vehicle: f1, t_s: 3}``)."""
+    try:
+        return parse_yaml(value_s)
+    except yaml.YAMLError as exc:
+        why = " ".join(str(exc).split())
+        raise ConfigError([(path, f"value {value_s!r} is not valid YAML ({why})")], "--set") from None
+
+
 def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """Apply ``dotted.path=value`` overrides to a raw YAML tree (values parsed as YAML scalars)."""
     out = copy.deepcopy(raw)
@@ -826,12 +864,12 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
                 if part >= len(node):
                     raise ConfigError([(path, f"index {part} out of range ({len(node)} items)")], "--set")
                 if last:
-                    node[part] = yaml.safe_load(value_s)
+                    node[part] = _override_value(path, value_s)
                 else:
                     node = node[part]
             elif isinstance(node, dict):
                 if last:
-                    node[part] = yaml.safe_load(value_s)
+                    node[part] = _override_value(path, value_s)
                 else:
                     node = node.setdefault(part, {})
             else:
@@ -962,6 +1000,7 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
     issues: list[tuple[str, str]] = []
     names: dict[str, int] = {}
     bodies: dict[int, int] = {}
+    loopbacks: dict[str, int] = {}
     for i, v in enumerate(cfg.vehicles):
         if v.name in names:
             issues.append(
@@ -976,6 +1015,13 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
                 )
             )
         bodies.setdefault(v.rigid_body_id, i)
+        if v.enabled and v.transport.startswith("loopback://"):  # one channel per vehicle (its host, or its name)
+            with contextlib.suppress(DriverUrlError):  # a URL that does not parse is reported below
+                channel = DriverUrl.parse(v.transport).host or v.name
+                if channel in loopbacks:
+                    why = f"loopback channel {channel!r} is vehicles[{loopbacks[channel]}]'s already"
+                    issues.append((f"vehicles[{i}].transport", why))
+                loopbacks.setdefault(channel, i)
         try:
             check_url("transport", v.transport, CodecContext(v.name, v.kind, i))
         except DriverUrlError as exc:
@@ -1015,6 +1061,16 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         issues.append(
             ("formation.leader", f"{f.leader!r} is a {cfg.vehicles[names[f.leader]].kind}; the leader must be a uav")
         )
+    elif not cfg.vehicles[names[f.leader]].enabled:
+        issues.append(
+            ("formation.leader", f"{f.leader!r} is disabled (vehicles[{names[f.leader]}].enabled): the team needs it")
+        )
+    taken: dict[tuple[float, float], str] = {}
+    for fname, slot in f.followers.items():  # two robots sent to one place would collide there
+        place = (round(slot.distance_m, 6), round(slot.angle_deg % 360.0, 6))
+        if place in taken:
+            issues.append((f"formation.followers.{fname}", f"the same slot as {taken[place]!r}"))
+        taken.setdefault(place, fname)
     for fname in f.followers:
         if fname not in names:
             issues.append((f"formation.followers.{fname}", "no vehicle with this name"))
@@ -1088,7 +1144,10 @@ def _consistency(cfg: ExperimentConfig) -> list[tuple[str, str]]:
     }
     for path, cls in settings_sections().items():
         issues += _check_settings(path, values[path], cls)
-    if "dt_s" in c.mpc and abs(float(c.mpc["dt_s"]) - 1.0 / c.rate_hz) > 1e-9:
+    dt = c.mpc.get("dt_s")
+    if dt is not None and (isinstance(dt, bool) or not isinstance(dt, int | float)):
+        issues.append(("controller.mpc.dt_s", f"must be a number (got {dt!r})"))
+    elif dt is not None and abs(float(dt) - 1.0 / c.rate_hz) > 1e-9:
         issues.append(
             ("controller.mpc.dt_s", f"must equal 1/controller.rate_hz = {1.0 / c.rate_hz} s (or be left out)")
         )
@@ -1112,7 +1171,8 @@ def _geofence_issues(cfg: ExperimentConfig) -> list[tuple[str, str]]:
     """What the geofence refuses before a run: a vehicle that starts outside it, a take-off above its
     ceiling less the margin, a leader path or a formation slot (of the followers' formation or of any
     shape in ``formation.shapes``, at the trajectory's heading) outside the soft box (the box less
-    ``margin_m``, where the followers' references are held). The path is sampled every 2 cm."""
+    ``margin_m``, where the followers' references are held). The path is sampled every 2 cm, as far as
+    the run can fly it in ``duration_s``."""
     fc = cfg.safety.geofence
     if fc is None:
         return []
@@ -1130,7 +1190,10 @@ def _geofence_issues(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         issues.append(("trajectory.takeoff_height_m", f"{h:g} m is above the ceiling of {where} less its margin"))
     lead = cfg.leader
     traj = LeaderTrajectory(cfg.trajectory, (lead.initial_pose.x_m, lead.initial_pose.y_m))
-    along = np.linspace(0.0, traj.length_m, max(2, math.ceil(traj.length_m / 0.02) + 1))
+    # the part of the path the run can fly: mission time never runs ahead of the clock (the re-planner
+    # and a pause only hold it back); the rest (a circle's 10 000th lap) is not the lab's business
+    flown = traj.distance_at(cfg.duration_s)
+    along = np.linspace(0.0, flown, max(2, math.ceil(flown / 0.02) + 1))
     path = np.array([traj.at_distance(d) for d in along])
     for d, (x, y) in zip(along, path, strict=True):
         if (why := fence.breach(float(x), float(y), inset_m=fence.margin_m)) is not None:
@@ -1188,6 +1251,24 @@ def mpc_settings(cfg: ExperimentConfig) -> Any:
     return settings_from_dict(
         MpcSettings, {k: v for k, v in cfg.controller.mpc.items() if k != "dt_s"}, "controller.mpc", base
     )
+
+
+def config_warnings(cfg: ExperimentConfig) -> list[tuple[str, str]]:
+    """What a valid config schedules but its run will never see: faults, outages, miswirings and battery
+    drops at or after ``duration_s`` (a run shortened with ``--set duration_s=…`` legitimately has
+    them). ``validate`` and ``run`` print them; nothing is refused."""
+    end = cfg.duration_s
+    s = cfg.simulation
+    when: list[tuple[str, float | None]] = [(f"simulation.faults[{i}].t_s", e.t_s) for i, e in enumerate(s.faults)]
+    when += [(f"simulation.mocap.outages[{i}].start_s", o.start_s) for i, o in enumerate(s.mocap.outages)]
+    when += [(f"simulation.link_outages[{i}].start_s", o.start_s) for i, o in enumerate(s.link_outages)]
+    when += [(f"simulation.miswired[{i}].t_s", m.t_s) for i, m in enumerate(s.miswired)]
+    when += [(f"simulation.batteries[{i}].drop_at_s", b.drop_at_s) for i, b in enumerate(s.batteries)]
+    return [
+        (path, f"at {t:g} s, not before the end of the run (duration_s = {end:g} s): it never happens")
+        for path, t in when
+        if t is not None and t >= end
+    ]
 
 
 def settings_sections() -> dict[str, type]:
@@ -1284,14 +1365,38 @@ def load_config_dict(raw: Any, source: str = "", overrides: Sequence[str] = ()) 
     return cfg
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a key given twice in one mapping (PyYAML keeps the last silently:
+    a second ``f1:`` under ``followers`` replaced the first)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping", node.start_mark, f"duplicate key {key!r}", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def parse_yaml(text: str) -> Any:
+    """YAML text as Python data, refusing duplicate keys (:class:`_UniqueKeyLoader`)."""
+    return yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader: no arbitrary objects
+
+
 def load_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentConfig:
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError([("", f"cannot read file ({exc.strerror})")], str(p)) from None
+    except UnicodeDecodeError as exc:
+        why = f"not UTF-8 text (byte {exc.start}: {exc.reason}); save it as UTF-8"
+        raise ConfigError([("", why)], str(p)) from None
     try:
-        raw = yaml.safe_load(text)
+        raw = parse_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError([("", f"not valid YAML: {exc}")], str(p)) from None
     return load_config_dict(raw, str(p), overrides)

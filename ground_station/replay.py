@@ -138,7 +138,10 @@ def load_recording(run: Path) -> Recording:
     for p in (run_dir / "config.json", mcap_path):
         if not p.exists():
             raise ReplayError(f"{p}: missing (a run directory holds config.json and log.mcap)")
-    rec = Recording(json.loads((run_dir / "config.json").read_text()))
+    try:
+        rec = Recording(json.loads((run_dir / "config.json").read_text()))
+    except (ValueError, OSError) as exc:  # cut or corrupt JSON (not UTF-8 either), unreadable
+        raise ReplayError(f"{run_dir / 'config.json'}: not the run's config ({exc})") from None
     for topic, t_ns, d in _messages(mcap_path, rec):
         if topic == "/tick":
             rec.ticks.append((d["k"], d["t_s"]))

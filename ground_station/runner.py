@@ -326,7 +326,10 @@ class ExperimentRunner:
             sink=liveview.publish_event if liveview is not None else None,
             background=not self.lockstep,  # lockstep: no deadline, no writer threads (they only cost)
         )
-        (run_dir / "config.json").write_text(cfg.model_dump_json(indent=1) + "\n")
+        # whole or not at all (a crash while writing it would leave a run that replay cannot read)
+        part = run_dir / "config.json.part"
+        part.write_text(cfg.model_dump_json(indent=1) + "\n")
+        part.replace(run_dir / "config.json")
         self.medium = LoopbackMedium()
         self.world: SimWorld | None = None
         self.mocap: MocapSource

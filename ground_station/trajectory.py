@@ -171,6 +171,10 @@ class LeaderTrajectory:
         acc = h * (60 * x - 180 * x**2 + 120 * x**3) / (T * T)
         return pos, vel, acc
 
+    def distance_at(self, s: float) -> float:
+        """How far along the path [m] the reference is at mission time ``s`` (0 before ``path_start_s``)."""
+        return self._profile(s - self.cfg.path_start_s)[0]
+
     def at_distance(self, d: float) -> tuple[float, float]:
         """The path's ground point ``d`` m along it (clamped to [0, length])."""
         return self._planar(d)[0]

@@ -71,14 +71,19 @@ def read_capture(path: str | Path) -> list[CapturedDatagram]:
 
 
 def iter_capture(data: bytes) -> Iterator[CapturedDatagram]:
+    """Every UDP datagram of a capture's bytes; a file that is not a whole capture raises
+    :class:`CaptureError` (a block too short for its own fields too), after the datagrams before it."""
     if len(data) < 4:
         raise CaptureError("file too short for a capture header")
-    if data[:4] in PCAP_MAGICS:
-        yield from _iter_pcap(data)
-    elif struct.unpack_from("<I", data, 0)[0] == PCAPNG_SHB:
-        yield from _iter_pcapng(data)
-    else:
-        raise CaptureError(f"not a pcap/pcapng file (magic {data[:4].hex()})")
+    try:
+        if data[:4] in PCAP_MAGICS:
+            yield from _iter_pcap(data)
+        elif struct.unpack_from("<I", data, 0)[0] == PCAPNG_SHB:
+            yield from _iter_pcapng(data)
+        else:
+            raise CaptureError(f"not a pcap/pcapng file (magic {data[:4].hex()})")
+    except struct.error as exc:  # a block whose body is shorter than the fields its type has
+        raise CaptureError(f"malformed capture: a block too short for its fields ({exc})") from exc
 
 
 # ----------------------------------------------------------------------------------------- pcap

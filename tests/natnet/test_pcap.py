@@ -114,3 +114,11 @@ def test_bad_captures_raise_capture_error() -> None:
     PcapngWriter(buf).write_udp(0.0, "127.0.0.1", 1, "127.0.0.1", 2, b"z")
     with pytest.raises(CaptureError):
         list(iter_capture(buf.getvalue()[:-3]))
+    # blocks of a valid length whose bodies are too short for their fields: an interface description
+    # and a packet block with nothing in them
+    shb_len = struct.unpack_from("<I", buf.getvalue(), 4)[0]
+    shb = buf.getvalue()[:shb_len]
+    for btype in (1, 6):
+        empty = struct.pack("<II", btype, 12) + struct.pack("<I", 12)
+        with pytest.raises(CaptureError, match="too short for its fields"):
+            list(iter_capture(shb + empty))

@@ -39,6 +39,22 @@ def test_replay_refuses_a_directory_without_a_recording(tmp_path: Path) -> None:
         replay(tmp_path)
 
 
+def test_replay_refuses_a_corrupt_config_with_a_message(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "config.json").write_text("{not json")
+    (tmp_path / "log.mcap").write_bytes(b"")
+    with pytest.raises(ReplayError, match=r"config\.json: not the run's config"):
+        replay(tmp_path)
+    assert main(["replay", str(tmp_path)]) == 2
+    assert "not the run's config" in capsys.readouterr().err
+
+
+def test_out_of_range_ports_and_tolerances_are_usage_errors(tmp_path: Path) -> None:
+    for argv in (["--view", "70000"], ["--view", "-5"], ["--tolerance", "-1"], ["--tolerance", "nan"]):
+        with pytest.raises(SystemExit) as exc:
+            main(["replay", str(tmp_path), *argv])
+        assert exc.value.code == 2, argv
+
+
 def test_replay_view_options_are_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["replay", str(tmp_path), "--rate", "5"]) == 2
     assert "--rate and --no-wait go with --view" in capsys.readouterr().err

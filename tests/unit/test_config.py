@@ -53,7 +53,67 @@ def test_unknown_key_is_refused() -> None:
 
 def test_wrong_type_is_refused() -> None:
     ((path, msg),) = issues_of(["duration_s=soon"])
-    assert path == "duration_s" and "valid number" in msg
+    assert path == "duration_s" and msg == "must be a number (got 'soon')"
+
+
+def test_no_value_is_coerced_into_another_type() -> None:
+    """YAML ``true`` is not a 1 s run nor seed 1, text is not a body id, 1 is not a flag; an integer is a
+    number, and a pair may be the list YAML writes."""
+    found = dict(
+        issues_of(
+            ["duration_s=true", "seed=true", 'vehicles.f1.rigid_body_id="3"', "vehicles.f1.enabled=1", "seed=1.5"]
+        )
+    )
+    assert found == {
+        "duration_s": "must be a number (got True)",
+        "seed": "must be an integer (got 1.5)",
+        "vehicles[1].rigid_body_id": "must be an integer (got '3')",
+        "vehicles[1].enabled": "must be true or false (got 1)",
+    }
+    cfg = load_config(
+        PAPER,
+        [
+            "duration_s=30",
+            "trajectory.path.center_m=[0, 1]",
+            "formation.shapes.2=[{distance_m: 1, angle_deg: 90}, {distance_m: 1, angle_deg: 270}]",
+        ],
+    )
+    assert cfg.duration_s == 30.0 and cfg.trajectory.path.center_m == (0.0, 1.0)  # type: ignore[union-attr]
+    assert len(cfg.formation.shapes[2]) == 2  # the count named in a --set path is a number
+
+
+def test_a_key_given_twice_and_text_that_is_not_utf8_are_refused(tmp_path: Path) -> None:
+    dup = tmp_path / "dup.yaml"
+    dup.write_text(PAPER.read_text().replace("formation:\n", "formation:\n  leader: leader\n", 1))
+    with pytest.raises(ConfigError, match="duplicate key 'leader'"):
+        load_config(dup)
+    latin = tmp_path / "latin.yaml"
+    latin.write_bytes(b"# 90\xb0\n" + PAPER.read_bytes())
+    with pytest.raises(ConfigError, match="not UTF-8 text"):
+        load_config(latin)
+    with pytest.raises(ConfigError, match=r"duration_s: value '\[unclosed' is not valid YAML"):
+        load_config(PAPER, ["duration_s=[unclosed"])
+
+
+def test_the_team_and_its_links_are_checked() -> None:
+    found = dict(issues_of(["vehicles.leader.enabled=false"]))
+    assert "'leader' is disabled" in found["formation.leader"]
+    found = dict(issues_of(["formation.followers.f2={distance_m: 0.75, angle_deg: -240}"]))  # f1's 120°
+    assert found["formation.followers.f2"] == "the same slot as 'f1'"
+    found = dict(issues_of(["vehicles.f2.transport=loopback://f1"]))
+    assert found["vehicles[2].transport"] == "loopback channel 'f1' is vehicles[1]'s already"
+    found = dict(issues_of(["controller.mpc={dt_s: abc}"]))
+    assert found["controller.mpc.dt_s"] == "must be a number (got 'abc')"
+
+
+def test_what_a_run_would_never_see_is_a_warning() -> None:
+    from ground_station.config import config_warnings
+
+    cfg = load_config(PAPER, ["simulation.faults=[{t_s: 70, vehicle: f2, gamma: [1, 0]}]"])
+    assert config_warnings(cfg) == [
+        ("simulation.faults[0].t_s", "at 70 s, not before the end of the run (duration_s = 60 s): it never happens")
+    ]
+    assert config_warnings(load_config(PAPER)) == []
 
 
 def test_inconsistent_rates_are_refused() -> None:
