@@ -303,6 +303,10 @@ experiment, with an example: README, "Writing an experiment".
 - A file is validated in full before anything starts: an unknown key, a wrong type, a value out of the
   bounds below, inconsistent rates and dangling references are refused with their path
   (`ground-station validate FILE`: exit 0, or 2 with every problem).
+- Types are strict: a number is a number (`true` or `"1"` is refused), an integer has no fraction, a
+  flag is `true` or `false`; a pair (`[x, y]`) is a YAML list. A key given twice is refused.
+- A driver URL (`vehicles[].transport`, `mocap.source`) is checked by its driver: its options
+  (`docs/transports.md`, `docs/natnet.md`), and any parameter it does not read (misspelt).
 - Vehicles are layered before validation: `defaults.<kind>` (`uav`, `ugv`) → `vehicle_types.<type>`
   (named by a vehicle's `type`) → the vehicle's own keys, deep-merged. Both layers take any key of
   `vehicles[]` below.
