@@ -14,6 +14,7 @@ import os
 import shutil
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -298,39 +299,32 @@ def _cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _number(text: str, ok: Callable[[float], bool], expected: str) -> float:
+    """An option's number, accepted by ``ok``; otherwise argparse's usage error saying what was ``expected``."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not ok(value):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+    return value
+
+
 def _rate(text: str) -> float:
     """``--rate``: a speed factor > 0, or ``max`` (infinite: as fast as the replay computes)."""
     if text.strip().lower() == "max":
         return math.inf
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not value > 0 or math.isinf(value):
-        raise argparse.ArgumentTypeError(f"expected a speed factor > 0 (1 = real time) or 'max', got {text!r}")
-    return value
+    return _number(text, lambda v: 0 < v < math.inf, "a speed factor > 0 (1 = real time) or 'max'")
 
 
 def _port(text: str) -> int:
     """A TCP port for ``--view``: 0 (any free one) to 65535."""
-    try:
-        port = int(text)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port 0..65535 (0: a free one), got {text!r}")
-    return port
+    return int(_number(text, lambda v: v.is_integer() and 0 <= v <= 65535, "a port 0..65535 (0: a free one)"))
 
 
 def _tolerance(text: str) -> float:
     """``replay --tolerance``: a finite difference ≥ 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (value >= 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a finite difference >= 0, got {text!r}")
-    return value
+    return _number(text, lambda v: 0 <= v < math.inf, "a finite difference >= 0")
 
 
 def _add_view_option(p: argparse.ArgumentParser) -> None:
