@@ -497,7 +497,8 @@ class FtccConfig(_Frozen):
     """Fault-tolerant cooperative control (paper Sect. 3) and vehicle-loss handling."""
 
     enabled: bool = True
-    """false: no supervisor decisions (faults are logged, nothing is re-assigned or re-planned)."""
+    """false: no supervisor decisions (faults are logged, nothing is re-assigned or re-planned); a robot
+    whose pose is stale still holds still, and one lost (pose or link past its timeout) is still stopped."""
     assignment_cost: Literal["distance", "squared_distance"] = "squared_distance"
     """What the optimal slot assignment minimises over the survivors: the sum of distances or of squared
     distances to the new slots."""

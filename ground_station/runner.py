@@ -782,6 +782,14 @@ class ExperimentRunner:
         if self.fence is not None:
             removals.update(dict.fromkeys(self._fence_breaches(now, lead, pos), "geofence"))
         self._removals = {}
+        st = self.coord.settings
+        if not self.coord.enabled:  # the FTCC off decides nothing, but no robot may drive on a lost link or pose
+            link_ages = self.coord.link_ages(now, self.fnames)
+            for name in self.fnames:
+                if mocap_ages[name] > st.mocap_timeout_s:
+                    removals.setdefault(name, "mocap_loss")
+                elif link_ages[name] > st.link_timeout_s:
+                    removals.setdefault(name, "link_loss")
         decisions = self.coord.control_tick(
             now, dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw), removals=removals
         )
@@ -791,6 +799,8 @@ class ExperimentRunner:
             if name not in self.stop_sent:
                 self._stop(name, now, why)
         self.active = self.coord.active_mask()
+        if not self.coord.enabled and n:  # and a robot whose pose is stale holds still (zero wheels), as on hold
+            self.active = self.active & (np.array([mocap_ages[f] for f in self.fnames]) <= st.mocap_hold_s)
         self.slots = self.coord.slots_array()
 
         # --- leader reference (re-planned), held in place while its rigid body is not tracked

@@ -263,3 +263,30 @@ def test_campaign_seeds_that_did_not_reach_the_new_formation(tmp_path: Path, see
         if f.get("status") != "removed":
             assert f["max_error_m_last_window"] < 0.03, (name, f)
     assert summary["min_ground_separation_m"] >= safety_distance(runner)
+
+
+@pytest.mark.slow
+def test_with_the_ftcc_off_a_lost_robot_still_holds_then_stops(tmp_path: Path) -> None:
+    """The FTCC off decides nothing (no re-assignment), but a robot whose pose is stale gets zero wheels
+    instead of commands computed from its frozen estimate, and a robot lost for good (pose or link) is
+    stopped."""
+    import json
+
+    from ground_station.logread import LogScan
+
+    off = ["ftcc.enabled=false", "duration_s=30"]
+    summary, runner = run("paper_mocap_dropout_short.yaml", tmp_path / "short", [*off, "outputs.mcap=true"])
+    assert not decisions(summary) and set(runner.stop_sent.values()) == {"exit"}  # held, then on; stopped at the end
+    hold_s = runner.coord.settings.mocap_hold_s
+    wheels = [
+        (msg.log_time / 1e9, json.loads(msg.data))
+        for _s, ch, msg in LogScan(tmp_path / "short" / "log.mcap")
+        if ch.topic == "/command/f1"
+    ]
+    stale = [w for t, w in wheels if 25.0 + hold_s + 0.03 < t < 25.3]  # the outage is 25.0-25.3 s
+    assert stale and all(w["right_radps"] == 0.0 == w["left_radps"] for w in stale)
+    assert any(w["right_radps"] != 0.0 for t, w in wheels if 25.5 < t < 27.0)  # tracking again after it
+    summary, runner = run("paper_mocap_dropout_long.yaml", tmp_path / "long", off)
+    assert not decisions(summary) and runner.stop_sent == {"f2": "mocap_loss", "leader": "exit", "f1": "exit"}
+    summary, runner = run("paper_lost_heartbeat.yaml", tmp_path / "link", off)
+    assert not decisions(summary) and runner.stop_sent == {"f2": "link_loss", "leader": "exit", "f1": "exit"}
