@@ -7,6 +7,7 @@ Exit codes: 0 success; 1 run failed (replay: commands differ); 2 bad configurati
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import logging
 import math
@@ -16,7 +17,7 @@ import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from .config import ConfigError, ExperimentConfig, config_warnings, load_config
 from .control_channel import COMMANDS
@@ -106,11 +107,7 @@ def _ask_operator() -> bool:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from drivers.base import DriverError
-
-    from .arming import ArmRefused
-    from .runner import ExperimentRunner, FleetStartError, PreflightRefused, default_run_dir
-    from .termination import Terminated, signals_as_interrupt
+    from .runner import default_run_dir
 
     overrides = list(args.set or [])
     if args.realtime:
@@ -125,11 +122,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _print_warnings(cfg)
     run_dir = Path(args.out) if args.out else default_run_dir(cfg)
     refusal = _claim_run_dir(run_dir, args.overwrite)
-    if refusal:
-        print(f"error: {refusal}", file=sys.stderr)
+    hold = None if refusal else _hold_run_dir(run_dir)
+    if hold is None:
+        print(f"error: {refusal or _running_in(run_dir)}", file=sys.stderr)
         return 2
+    try:
+        return _run_in(args, cfg, run_dir, overrides)
+    finally:
+        hold.close()  # the lock goes with it
+        (run_dir / RUNNING).unlink(missing_ok=True)
+
+
+def _run_in(args: argparse.Namespace, cfg: ExperimentConfig, run_dir: Path, overrides: list[str]) -> int:
+    """``run`` in the run directory it holds (:func:`_hold_run_dir`)."""
     from rich.live import Live
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from drivers.base import DriverError
+
+    from .arming import ArmRefused
+    from .runner import ExperimentRunner, PreflightRefused, StartRefused
+    from .termination import Terminated, signals_as_interrupt
 
     interactive = sys.stderr.isatty() and not args.quiet
     status_view = interactive and cfg.mode == "realtime"
@@ -145,7 +158,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.view is not None:
         from .liveview import LiveView
 
-        live = LiveView(port=args.view).start()
+        try:
+            live = LiveView(port=args.view).start()
+        except RuntimeError as exc:  # the port is taken
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
         prog.console.print(f"live view: connect Foxglove to {live.url} (layout: config/foxglove/layout.json)")
     try:
         runner = ExperimentRunner(cfg, run_dir, config_path=Path(args.file), overrides=overrides, liveview=live)
@@ -192,7 +209,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except ArmRefused as exc:
         print(f"error: {exc} (see {run_dir / 'events.jsonl'})", file=sys.stderr)
         return 4
-    except (FleetStartError, DriverError) as exc:  # a port in use, a link that cannot open or fails
+    except (StartRefused, DriverError) as exc:  # a port in use, a link that cannot open or fails
         moved = "every vehicle was sent a stop" if runner.loop_started else "nothing was moved"
         print(f"error: {exc} ({moved}; outputs in {run_dir}/)", file=sys.stderr)
         return 2 if not runner.loop_started else 1
@@ -206,13 +223,48 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+RUNNING = ".running"
+"""A run directory's lock file: held (``flock``) by the process running in it, removed when it ends."""
+
+
+def _hold_run_dir(run_dir: Path) -> IO[str] | None:
+    """Lock ``run_dir`` for this process's run (:data:`RUNNING`); None if another process holds it."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fh = open(run_dir / RUNNING, "a+")  # noqa: SIM115 - held for the run, closed by the caller
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        return None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"{os.getpid()}\n")
+    fh.flush()
+    return fh
+
+
+def _running_in(run_dir: Path) -> str:
+    """Why ``run_dir`` may not be used if a process holds it (its lock), else ""."""
+    lock = run_dir / RUNNING
+    if not lock.exists():
+        return ""
+    fh = _hold_run_dir(run_dir)
+    if fh is not None:  # left by a run that died: nobody holds it
+        fh.close()
+        return ""
+    pid = lock.read_text().strip() or "?"
+    return f"a run is still going in {run_dir} (pid {pid}): stop it (ctl estop / land) or wait for it to end"
+
+
 def _claim_run_dir(run_dir: Path, overwrite: bool) -> str:
     """Make sure a run never overwrites another's records: ``run_dir`` must be new or empty; with
     ``overwrite``, a previous run in it (it holds ``config.json`` or ``events.jsonl``) is deleted first.
     Returns why not ("" if the directory may be used)."""
     if run_dir.exists() and not run_dir.is_dir():
         return f"--out {run_dir} is a file, not a directory"
-    held = sorted(p.name for p in run_dir.iterdir()) if run_dir.is_dir() else []
+    if busy := _running_in(run_dir) if run_dir.is_dir() else "":  # never delete a run that is going on
+        return busy
+    held = sorted(p.name for p in run_dir.iterdir() if p.name != RUNNING) if run_dir.is_dir() else []
     if not held:
         return ""
     listed = ", ".join(held[:4]) + (", …" if len(held) > 4 else "")
@@ -322,6 +374,11 @@ def _port(text: str) -> int:
     return int(_number(text, lambda v: v.is_integer() and 0 <= v <= 65535, "a port 0..65535 (0: a free one)"))
 
 
+def _seconds(text: str) -> float:
+    """A duration > 0 [s]."""
+    return _number(text, lambda v: 0 < v < math.inf, "a duration > 0 s")
+
+
 def _tolerance(text: str) -> float:
     """``replay --tolerance``: a finite difference ≥ 0."""
     return _number(text, lambda v: 0 <= v < math.inf, "a finite difference >= 0")
@@ -393,7 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pb.add_argument("file")
     pb.add_argument("--vehicle", action="append", metavar="NAME", help="only this vehicle (repeatable)")
-    pb.add_argument("--seconds", type=float, default=3.0, help="how long to watch (default 3 s: 3 heartbeats)")
+    pb.add_argument("--seconds", type=_seconds, default=3.0, help="how long to watch (default 3 s: 3 heartbeats)")
     pb.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a config value")
     pb.add_argument("--no-mocap", action="store_true", help="the vehicle links only")
     pb.add_argument("--json", action="store_true", help="one JSON object per check (links: with their counters)")

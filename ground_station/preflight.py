@@ -94,9 +94,12 @@ class IdLocks:
 
     def __init__(self) -> None:
         self.files: list[IO[str]] = []
+        self.held: set[str] = set()
 
     def acquire(self, ident: str) -> str | None:
-        """Lock ``ident``; returns None, or the reason it is held."""
+        """Lock ``ident``; returns None, or the reason it is held. Again for one held already: None."""
+        if ident in self.held:
+            return None
         LOCK_DIR.mkdir(parents=True, exist_ok=True)
         path = LOCK_DIR / (ident.replace("/", "_").replace(":", "_") + ".lock")
         fh = open(path, "a+")  # noqa: SIM115 - held until release()
@@ -112,6 +115,7 @@ class IdLocks:
         fh.write(str(os.getpid()))
         fh.flush()
         self.files.append(fh)
+        self.held.add(ident)
         return None
 
     def release(self) -> None:
@@ -119,6 +123,7 @@ class IdLocks:
             fcntl.flock(fh, fcntl.LOCK_UN)
             fh.close()
         self.files.clear()
+        self.held.clear()
 
 
 def static_checks(cfg: ExperimentConfig, locks: IdLocks | None) -> list[Check]:

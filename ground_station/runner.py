@@ -102,7 +102,11 @@ class PreflightRefused(RuntimeError):
     """Preflight said no-go (or the operator declined); the message is the go/no-go table."""
 
 
-class FleetStartError(RuntimeError):
+class StartRefused(RuntimeError):
+    """The run was refused before anything was started or opened (its vehicles are another run's)."""
+
+
+class FleetStartError(StartRefused):
     """The spawned simulated fleet did not start (a port in use, a child that died): nothing moved."""
 
 
@@ -1230,13 +1234,31 @@ class ExperimentRunner:
         pf = self.cfg.realtime.preflight
         return pf.enabled if pf.enabled is not None else not self.cfg.realtime.spawn_fleet
 
+    def _lock_identities(self) -> None:
+        """Real time, first of all: lock every identity the vehicles occupy (endpoints, ids, rigid bodies:
+        :func:`preflight.identities`) for this process, so that a second ground station on this machine
+        for the same vehicles is refused before its fleet or its links start. (A second loopback
+        testbed's fleet, started before any check, joined the first run's links and pose feed: its
+        vehicles' reports and start poses reached the first run for 0.9 s.)"""
+        from . import preflight as pf
+
+        self.locks = pf.IdLocks()
+        held = [
+            f"{name}: {ident} {why}"
+            for name, idents in pf.identities(self.cfg).items()
+            for ident in idents
+            if (why := self.locks.acquire(ident)) is not None
+        ]
+        if held:
+            raise StartRefused("another ground station drives these vehicles: " + "; ".join(held))
+
     def _preflight(self) -> None:
         """Go/no-go before anything moves; raises :class:`PreflightRefused` on a no-go or a refusal."""
         from . import preflight as pf
 
         c = self.cfg.realtime.preflight
         self.preflight_started = self.clock.now()
-        self.locks = pf.IdLocks()
+        self.locks = self.locks or pf.IdLocks()  # held since the start (_lock_identities)
         checks = pf.static_checks(self.cfg, self.locks) + pf.live_checks(
             self, c.window_s, c.min_mocap_rate_hz, c.max_jump_m, c.max_age_s
         )
@@ -1454,10 +1476,14 @@ class ExperimentRunner:
     def _drain_until(self, t_s: float) -> None:
         """Real time, before the loop: read the reports (heartbeats, FDD reports) while waiting for
         ``t_s``, the last time :data:`PRESTART_DRAIN_S` before it. Left queued, the first tick found
-        them all (101 messages after a spawned fleet's start: tick 0 took 10 ms, an overrun)."""
+        them all (101 messages after a spawned fleet's start: tick 0 took 10 ms, an overrun). The
+        operator's commands are taken meanwhile too: an e-stop sent while the run waits for t = 0
+        stops everything at once (read only from the first tick, it came seconds late, or not at all
+        once older than the control channel's 5 s limit)."""
         last = t_s - PRESTART_DRAIN_S
-        while (now := self.clock.now()) < last:
+        while (now := self.clock.now()) < last and not self.aborted:
             self._drain_reports(now)
+            self._operator(now)
             self.clock.sleep_until(min(last, now + 0.01))
 
     def _drain_reports(self, now: float, supervise: bool = True) -> None:
@@ -1489,6 +1515,8 @@ class ExperimentRunner:
         steps = cfg.physics_steps_per_inner() if self.lockstep else 0
         reason: StopReason = "exit"
         try:
+            if not self.lockstep:
+                self._lock_identities()
             if not self.lockstep and cfg.realtime.spawn_fleet:
                 self._spawn_fleet()
             self.mocap.open()
@@ -1526,7 +1554,8 @@ class ExperimentRunner:
                 if late > 0:
                     self.log.event(late, "late_start", level=3, late_s=round(late, 3))
                 self._drain_until(0.0)
-                self.clock.sleep_until(0.0)
+                if not self.aborted:
+                    self.clock.sleep_until(0.0)
             elif not self.lockstep:
                 self._drain_reports(self.clock.now())  # what arrived while arming and scheduling
             # With a spawned fleet the tick grid starts at the shared t = 0 exactly (the fleet's fault

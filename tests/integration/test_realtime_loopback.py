@@ -576,3 +576,63 @@ def test_a_link_that_cannot_open_refuses_the_run_with_a_message_not_a_traceback(
     assert "Traceback" not in err
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [e["type"] for e in summary["events"] if e["type"] in ("start", "error")] == ["error"]  # no loop
+
+
+def test_a_second_ground_station_for_the_same_vehicles_is_refused_before_its_fleet_starts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The vehicles' identities are locked first thing: held by another ground station (here a lock on
+    the leader's rigid body), the run is refused with exit 2 before any fleet process or link starts
+    (a second testbed's fleet used to join the first run's links and feed it its vehicles' poses)."""
+    from ground_station.preflight import IdLocks
+
+    other = IdLocks()
+    assert other.acquire("rigid-body:1") is None
+    try:
+        rc = main(["run", str(EXP / "paper_case1_hil.yaml"), "--out", str(tmp_path), "-q", "--yes",
+                   "--set", "outputs.figures=false"])  # fmt: skip
+    finally:
+        other.release()
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "another ground station drives these vehicles: leader: rigid-body:1 held by" in err
+    assert not list(tmp_path.glob("fleet-*.log"))  # no fleet process was started
+
+
+def test_an_estop_while_the_run_waits_for_t0_stops_it_before_the_loop(tmp_path: Path) -> None:
+    """The control channel is open from arming on; an e-stop sent while the run waits for t = 0 (a
+    spawned fleet's start delay) is taken at once: nothing flies (it was taken only at the first tick,
+    seconds later, and dropped once older than the channel's 5 s limit)."""
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from ground_station.runner import ExperimentRunner
+
+    overrides = ["duration_s=10", "outputs.figures=false", "realtime.start_delay_s=12"]
+    cfg = load_config(EXP / "paper_case1_hil.yaml", overrides)
+    runner = ExperimentRunner(cfg, tmp_path, config_path=EXP / "paper_case1_hil.yaml", overrides=overrides)
+    answer: list[str] = []
+    sent_at: list[float] = []
+
+    def operator() -> None:
+        deadline = time.monotonic() + 30.0
+        while not (tmp_path / "control.json").exists():  # the channel opens once every vehicle is armed
+            if time.monotonic() > deadline:
+                return
+            time.sleep(0.05)
+        sent_at.append(runner.clock.now())
+        answer.append(subprocess.run([sys.executable, "-m", "ground_station.cli", "ctl", "estop", "--run",
+                                      str(tmp_path)], capture_output=True, text=True).stdout)  # fmt: skip
+
+    th = threading.Thread(target=operator)
+    th.start()
+    summary = runner.run()
+    th.join()
+    assert answer and '"ok": true' in answer[0], answer
+    assert sent_at[0] < -1.0  # sent well before t = 0
+    (ev,) = [e for e in summary["events"] if e["type"] == "operator_command"]
+    assert ev["cmd"] == "estop" and ev["t_s"] < 0.0  # taken before t = 0
+    assert summary["loop"]["ticks"] == 0  # not one tick ran: nothing was commanded to move
+    assert set(runner.stop_sent.values()) == {"estop"}

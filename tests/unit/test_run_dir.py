@@ -68,3 +68,32 @@ def test_runs_started_in_the_same_second_get_their_own_directories(
     third = default_run_dir(cfg)
     assert first.name == "paper_nominal-20270115T080000Z"
     assert (second.name, third.name) == (first.name + "-2", first.name + "-3")
+
+
+def test_overwrite_never_deletes_a_run_that_is_still_going(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A run holds its directory (``.running``, locked) while it runs: another ``run --overwrite`` into it
+    is refused and deletes nothing; once the run has ended (its lock gone, or left by one that died),
+    the directory may be replaced."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    assert main(["run", str(PAPER), "--out", str(out), *QUICK]) == 0
+    assert not (out / ".running").exists()  # removed at the end
+    before = {p.name for p in out.iterdir()}
+    holder = subprocess.Popen(  # a process holding the directory as a running ground station does
+        [sys.executable, "-c", "import sys; from ground_station.cli import _hold_run_dir; "
+         f"h = _hold_run_dir(__import__('pathlib').Path({str(out)!r})); print('held', flush=True); sys.stdin.read()"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        capsys.readouterr()
+        assert main(["run", str(PAPER), "--out", str(out), "--overwrite", *QUICK]) == 2
+        err = capsys.readouterr().err
+        assert f"a run is still going in {out} (pid {holder.pid})" in err
+        assert {p.name for p in out.iterdir()} == before | {".running"}  # nothing deleted
+    finally:
+        holder.communicate("")  # it exits: its lock goes with it
+    assert (out / ".running").exists()  # left behind, as by a run that was killed
+    assert main(["run", str(PAPER), "--out", str(out), "--overwrite", *QUICK]) == 0
