@@ -1265,11 +1265,27 @@ def config_warnings(cfg: ExperimentConfig) -> list[tuple[str, str]]:
     when += [(f"simulation.link_outages[{i}].start_s", o.start_s) for i, o in enumerate(s.link_outages)]
     when += [(f"simulation.miswired[{i}].t_s", m.t_s) for i, m in enumerate(s.miswired)]
     when += [(f"simulation.batteries[{i}].drop_at_s", b.drop_at_s) for i, b in enumerate(s.batteries)]
-    return [
+    out = [
         (path, f"at {t:g} s, not before the end of the run (duration_s = {end:g} s): it never happens")
         for path, t in when
         if t is not None and t >= end
     ]
+    hold: float = settings_from_dict(_supervisor_settings(), cfg.ftcc.supervisor, "ftcc.supervisor").mocap_hold_s
+    if cfg.mocap.source.startswith("sim:") and s.mocap.latency_s >= hold:
+        out.append(
+            (
+                "simulation.mocap.latency_s",
+                f"{s.mocap.latency_s:g} s is not below ftcc.supervisor.mocap_hold_s ({hold:g} s): every pose "
+                "arrives too old to steer by, so every vehicle is held all the time",
+            )
+        )
+    return out
+
+
+def _supervisor_settings() -> type:
+    from .ftcc.supervisor import SupervisorSettings
+
+    return SupervisorSettings
 
 
 def settings_sections() -> dict[str, type]:
@@ -1292,6 +1308,14 @@ def settings_sections() -> dict[str, type]:
 def _is_multiple(big: float, small: float) -> bool:
     r = big / small
     return abs(r - round(r)) < 1e-9 and round(r) >= 1
+
+
+def _numeric_field(cls: type, name: str) -> bool:
+    """Whether settings field ``name`` of ``cls`` holds a number (``float | None``) rather than text."""
+    import typing
+
+    hint = typing.get_type_hints(cls).get(name)
+    return any(a in (int, float) for a in typing.get_args(hint) or (hint,))
 
 
 def settings_from_dict(cls: type[T], values: Mapping[str, Any], path: str, base: T | None = None) -> T:
@@ -1320,8 +1344,14 @@ def settings_from_dict(cls: type[T], values: Mapping[str, Any], path: str, base:
             if not isinstance(v, bool):
                 issues.append((f"{path}.{k}", f"must be true or false (got {v!r})"))
             kwargs[k] = v
+        elif default is None and not _numeric_field(cls, k):
+            if v is not None and not isinstance(v, str):
+                issues.append((f"{path}.{k}", f"must be text or null (got {v!r})"))
+            kwargs[k] = v
         elif isinstance(default, (int, float)) or default is None:
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
+            if v is None and default is None:
+                pass  # a number or null (its meaning says what null does)
+            elif isinstance(v, bool) or not isinstance(v, (int, float)):
                 issues.append((f"{path}.{k}", f"must be a number (got {v!r})"))
             elif not math.isfinite(v):
                 issues.append((f"{path}.{k}", "must be finite"))

@@ -63,6 +63,8 @@ class TeamCoordinator:
         self.settings: supervisor.SupervisorSettings = settings_from_dict(
             supervisor.SupervisorSettings, f.supervisor, "ftcc.supervisor", supervisor.SupervisorSettings()
         )
+        if self.settings.leader is None:  # the leader's own FDD reports count: a severe fault aborts the mission
+            self.settings = replace(self.settings, leader=leader_name)
         self.shapes = ShapeLibrary.from_config(
             {n: [[s.distance_m, s.angle_deg] for s in shape] for n, shape in cfg.formation.shapes.items()}
         )
@@ -139,7 +141,8 @@ class TeamCoordinator:
             self.last_rx[msg.vehicle] = now_s
         if isinstance(msg, FaultReport):
             self.counters.reports_received += 1
-            self.queue.append(msg)
+            if self.enabled:  # off: nobody screens them (the log has them); kept, they grew without bound
+                self.queue.append(msg)
         return event
 
     def link_ages(self, now_s: float, among: Collection[str] | None = None) -> dict[str, float]:

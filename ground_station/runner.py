@@ -102,6 +102,12 @@ class PreflightRefused(RuntimeError):
     """Preflight said no-go (or the operator declined); the message is the go/no-go table."""
 
 
+LEADER_ALT_ERROR_ABORT_M = 0.5
+"""In flight (3 s after the take-off), the leader this far [m] from its altitude reference …"""
+LEADER_ALT_ERROR_ABORT_S = 1.0
+"""… for this long [s] aborts the mission (the flights here stay within 1 mm; a crash is metres)."""
+
+
 class StartRefused(RuntimeError):
     """The run was refused before anything was started or opened (its vehicles are another run's)."""
 
@@ -442,6 +448,7 @@ class ExperimentRunner:
         self.skipped_ticks = 0
         self.seq = 0
         self.takeoff_done_t = cfg.trajectory.takeoff_start_s + cfg.trajectory.takeoff_duration_s
+        self._alt_bad_since: float | None = None  # since when the leader is off its altitude (abort)
         self.alt_err_after_takeoff = 0.0
         self.stop_sent: dict[str, StopReason] = {}
         # vehicle → (the reason of its latest stop, control ticks it is still repeated for)
@@ -885,7 +892,16 @@ class ExperimentRunner:
         else:
             self._pending_record = (now, lead, ref, pos, vel, np.zeros((0, 2)), np.zeros((0, 2)))
         if now >= self.takeoff_done_t + 3.0 and self.leader_hold_xyz is None:
-            self.alt_err_after_takeoff = max(self.alt_err_after_takeoff, abs(lead.pos_m[2] - ref.pos_m[2]))
+            alt_err = abs(lead.pos_m[2] - ref.pos_m[2])
+            self.alt_err_after_takeoff = max(self.alt_err_after_takeoff, alt_err)
+            # a leader that cannot hold its height (motors too weak: a fault its FDD calls degraded) is
+            # going down: the mission is over before it lands among the robots
+            if alt_err <= LEADER_ALT_ERROR_ABORT_M or self.landing_since is not None:
+                self._alt_bad_since = None
+            elif self._alt_bad_since is None:
+                self._alt_bad_since = now
+            elif now - self._alt_bad_since >= LEADER_ALT_ERROR_ABORT_S:
+                self._abort(now, "fault", f"leader {alt_err:.2f} m off its altitude for {LEADER_ALT_ERROR_ABORT_S:g} s")
         return ref
 
     def _publish_live(
@@ -1013,6 +1029,12 @@ class ExperimentRunner:
             info.pop(key, None)
         level = 3 if d.decision in ("reassign", "degrade", "hold", "abort", "rejoin") else 2
         self.log.event(d.t_s, "decision", d.vehicle, level=level, **info)
+        if d.decision == "abort":  # the leader removed (its severe fault): the mission is over, all stop
+            cause = next(iter(d.removed.values()), "fault")
+            reason = cast(StopReason, cause) if cause in STOP_REASONS else "fault"
+            gamma = "" if d.gamma is None else f", γ {d.gamma:.2f}"
+            self._abort(now, reason, f"leader removed ({cause}{gamma})")
+            return
         for name, cause in d.removed.items():
             if name not in self.stop_sent:  # a removal's cause is its stop's reason (fault, link_loss, …)
                 self._stop(name, now, cast(StopReason, cause) if cause in STOP_REASONS else "fault")

@@ -403,6 +403,8 @@ class SimWorld:
             ob.gamma_change_t = now
             if f.vehicle in self.ugv_index and self.ground is not None:
                 self.ground.set_loss(self.ugv_index[f.vehicle], f.gamma[0], f.gamma[1])
+            elif f.vehicle in self.uav_index and self.quad is not None:  # its motors lose thrust
+                self.quad.set_motor_effectiveness(self.uav_index[f.vehicle], [1.0 - g for g in f.gamma])
         for s, port, ob in self._vehicle_ends:
             if port is None or not ob.link_up:
                 continue

@@ -290,3 +290,26 @@ def test_with_the_ftcc_off_a_lost_robot_still_holds_then_stops(tmp_path: Path) -
     assert not decisions(summary) and runner.stop_sent == {"f2": "mocap_loss", "leader": "exit", "f1": "exit"}
     summary, runner = run("paper_lost_heartbeat.yaml", tmp_path / "link", off)
     assert not decisions(summary) and runner.stop_sent == {"f2": "link_loss", "leader": "exit", "f1": "exit"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("gamma", "message"), [(0.9, "leader removed (fault, γ 0.9"), (0.3, "off its altitude for 1 s")]
+)
+def test_a_fault_on_the_leaders_motors_is_simulated_and_ends_the_mission(
+    gamma: float, message: str, tmp_path: Path
+) -> None:
+    """The leader's motors lose effectiveness at 15 s (the simulator applies it; it was only reported):
+    a severe fault (its own FDD, γ ≥ γ̂) aborts the mission; a degraded one it cannot fly with (it
+    sinks) is degraded first, then aborted once it is 0.5 m off its altitude for 1 s."""
+    fault = f"simulation.faults=[{{t_s: 15, vehicle: leader, gamma: [{gamma}, {gamma}, {gamma}, {gamma}]}}]"
+    summary, runner = run("paper_nominal.yaml", tmp_path, [fault, "duration_s=30"])
+    (abort,) = [e for e in summary["events"] if e["type"] == "abort"]
+    assert message in abort["message"] and 15.0 < abort["t_s"] < 20.0, abort
+    assert set(runner.stop_sent.values()) == {"fault"}
+    kinds = {(d["decision"], d["vehicle"]) for d in decisions(summary)}
+    assert kinds == ({("abort", "leader")} if gamma >= 0.7 else {("degrade", "leader")})
+    world = runner.world
+    assert world is not None and world.quad is not None
+    thrust = world.quad._eff8[world.uav_index["leader"], 0:4] / world.quad._k_thrust  # the effectiveness set
+    assert thrust == pytest.approx([1.0 - gamma] * 4)

@@ -106,6 +106,15 @@ def test_the_team_and_its_links_are_checked() -> None:
     assert found["controller.mpc.dt_s"] == "must be a number (got 'abc')"
 
 
+def test_settings_that_may_be_null_take_their_own_type() -> None:
+    """``ftcc.supervisor.leader`` is text or null, ``obstacle_clearance_m`` a number or null."""
+    cfg = load_config(PAPER, ["ftcc.supervisor.leader=leader", "ftcc.supervisor.obstacle_clearance_m=null"])
+    assert cfg.ftcc.supervisor == {"leader": "leader", "obstacle_clearance_m": None}
+    found = dict(issues_of(["ftcc.supervisor.leader=3", "ftcc.supervisor.obstacle_clearance_m=near"]))
+    assert found["ftcc.supervisor.leader"] == "must be text or null (got 3)"
+    assert found["ftcc.supervisor.obstacle_clearance_m"] == "must be a number (got 'near')"
+
+
 def test_what_a_run_would_never_see_is_a_warning() -> None:
     from ground_station.config import config_warnings
 
@@ -114,6 +123,8 @@ def test_what_a_run_would_never_see_is_a_warning() -> None:
         ("simulation.faults[0].t_s", "at 70 s, not before the end of the run (duration_s = 60 s): it never happens")
     ]
     assert config_warnings(load_config(PAPER)) == []
+    ((path, why),) = config_warnings(load_config(PAPER, ["simulation.mocap.latency_s=0.1"]))
+    assert path == "simulation.mocap.latency_s" and "not below ftcc.supervisor.mocap_hold_s (0.1 s)" in why
 
 
 def test_inconsistent_rates_are_refused() -> None:
