@@ -190,9 +190,12 @@ def test_a_leader_mocap_dropout_under_the_timeout_hovers_blind_then_resumes(tmp_
 @pytest.mark.slow
 def test_the_leaders_link_going_silent_aborts_the_mission(tmp_path: Path) -> None:
     """Nothing heard from the leader after 10 s: the mission is aborted for link_loss once the link
-    timeout has passed (its stop cannot get through; its own watchdog lands it)."""
+    timeout has passed (its stop cannot get through; its own watchdog lands it). The timeout is 1.5 s
+    here: with the default 4.5 s, the leader's watchdog landing (from 10.5 s) makes it 0.5 m low first,
+    and that aborts the mission (below)."""
     cut = "simulation.link_outages=[{vehicle: leader, start_s: 10.0, end_s: 1000.0}]"
-    summary, runner = run("paper_lost_heartbeat.yaml", tmp_path, [cut, "duration_s=30"])
+    timeout = ["ftcc.supervisor.link_timeout_s=1.5"]
+    summary, runner = run("paper_lost_heartbeat.yaml", tmp_path, [cut, "duration_s=30", *timeout])
     (abort,) = [e for e in summary["events"] if e["type"] == "abort"]
     assert abort["vehicle"] == "leader" and "not heard from" in abort["message"]
     timeout = runner.coord.settings.link_timeout_s
@@ -201,6 +204,12 @@ def test_the_leaders_link_going_silent_aborts_the_mission(tmp_path: Path) -> Non
     world = runner.world
     assert world is not None and world.onboard["leader"].stopped  # its watchdog: no commands got through
     assert runner.stop_sent["f1"] == "link_loss"
+    # the default timeout: the leader, landed by its own watchdog, is off its altitude first
+    summary, runner = run("paper_lost_heartbeat.yaml", tmp_path / "default", [cut, "duration_s=30"])
+    (abort,) = [e for e in summary["events"] if e["type"] == "abort"]
+    assert "off its altitude for 1 s" in abort["message"] and 11.0 < abort["t_s"] < 10.0 + 4.5, (
+        abort
+    )  # before the link timeout
 
 
 def run_campaign_scenario(
