@@ -1244,6 +1244,16 @@ def uav_gains(cfg: ExperimentConfig) -> Any:
     return settings_from_dict(UavGains, cfg.controller.uav, "controller.uav", UavGains())
 
 
+def supervisor_settings(cfg: ExperimentConfig) -> Any:
+    """The supervisor's thresholds and timeouts (:class:`ground_station.ftcc.supervisor.SupervisorSettings`);
+    its ``leader`` is the formation's unless set, so that the leader's own FDD reports count (a severe
+    fault on its motors aborts the mission)."""
+    from .ftcc.supervisor import SupervisorSettings
+
+    s = settings_from_dict(SupervisorSettings, cfg.ftcc.supervisor, "ftcc.supervisor", SupervisorSettings())
+    return s if s.leader is not None else dataclasses.replace(s, leader=cfg.formation.leader)
+
+
 def mpc_settings(cfg: ExperimentConfig) -> Any:
     """The followers' MPC settings (:class:`ground_station.control.ugv.MpcSettings`), ``dt_s`` = control period."""
     from .control.ugv import MpcSettings
@@ -1270,7 +1280,7 @@ def config_warnings(cfg: ExperimentConfig) -> list[tuple[str, str]]:
         for path, t in when
         if t is not None and t >= end
     ]
-    hold: float = settings_from_dict(_supervisor_settings(), cfg.ftcc.supervisor, "ftcc.supervisor").mocap_hold_s
+    hold: float = supervisor_settings(cfg).mocap_hold_s
     if cfg.mocap.source.startswith("sim:") and s.mocap.latency_s >= hold:
         out.append(
             (
@@ -1280,12 +1290,6 @@ def config_warnings(cfg: ExperimentConfig) -> list[tuple[str, str]]:
             )
         )
     return out
-
-
-def _supervisor_settings() -> type:
-    from .ftcc.supervisor import SupervisorSettings
-
-    return SupervisorSettings
 
 
 def settings_sections() -> dict[str, type]:

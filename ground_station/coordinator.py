@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import ExperimentConfig, settings_from_dict
+from .config import ExperimentConfig, settings_from_dict, supervisor_settings
 from .ftcc import collision, kernels, replanner, supervisor
 from .ftcc.shapes import ShapeLibrary, Slot
 from .messages import FaultReport, VehicleMessage
@@ -60,11 +60,7 @@ class TeamCoordinator:
         self._follower_set = frozenset(self.followers)
         self._wheels_healthy = np.ones((len(self.followers), 2))  # wheel_effectiveness starts from a copy
         self.leader = leader_name
-        self.settings: supervisor.SupervisorSettings = settings_from_dict(
-            supervisor.SupervisorSettings, f.supervisor, "ftcc.supervisor", supervisor.SupervisorSettings()
-        )
-        if self.settings.leader is None:  # the leader's own FDD reports count: a severe fault aborts the mission
-            self.settings = replace(self.settings, leader=leader_name)
+        self.settings: supervisor.SupervisorSettings = supervisor_settings(cfg)
         self.shapes = ShapeLibrary.from_config(
             {n: [[s.distance_m, s.angle_deg] for s in shape] for n, shape in cfg.formation.shapes.items()}
         )

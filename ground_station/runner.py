@@ -57,8 +57,9 @@ from .control import uav as uavc
 from .control import uav_kernel
 from .control import ugv as ugvc
 from .coordinator import TeamCoordinator
-from .estimation import PoseTracker
+from .estimation import BodyEstimate, PoseTracker
 from .ftcc import kernels as ftcc_kernels
+from .ftcc.supervisor import loss_cause
 from .gc_pauses import GcWatch
 from .geofence import Geofence
 from .messages import (
@@ -379,8 +380,6 @@ class ExperimentRunner:
         self.fl_settings = ugvc.FlSettings(xi_min_mps=cfg.controller.xi_min_mps)
         self.limits = command_limits(cfg)
         self.coord = TeamCoordinator(cfg, self.fnames, leader.name)
-        # the leader's pose older than this: its motors get blind_pwm instead of the inner loop's output
-        self._leader_blind_s = self.coord.settings.mocap_hold_s
         self._follower_ids = [v.rigid_body_id for v in self.followers]
         self.slots = self.coord.slots_array()
         self.active = self.coord.active_mask()
@@ -766,8 +765,7 @@ class ExperimentRunner:
 
     # ------------------------------------------------------------------ the tick
     def _leader_estimate(self, now: float) -> uavc.UavEstimate:
-        e = self.tracker.estimate(self.body_of[self.leader_name], now)
-        return uavc.UavEstimate(e.pos_m, e.vel_mps, e.euler_rad, e.euler_rate_radps)
+        return _as_uav(self.tracker.estimate(self._leader_body, now))
 
     def _outer_tick(self, now: float, k: int) -> uavc.UavReference:
         lead = self._leader_estimate(now)
@@ -794,13 +792,11 @@ class ExperimentRunner:
             removals.update(dict.fromkeys(self._fence_breaches(now, lead, pos), "geofence"))
         self._removals = {}
         st = self.coord.settings
+        link_ages = self.coord.link_ages(now)
         if not self.coord.enabled:  # the FTCC off decides nothing, but no robot may drive on a lost link or pose
-            link_ages = self.coord.link_ages(now, self.fnames)
             for name in self.fnames:
-                if mocap_ages[name] > st.mocap_timeout_s:
-                    removals.setdefault(name, "mocap_loss")
-                elif link_ages[name] > st.link_timeout_s:
-                    removals.setdefault(name, "link_loss")
+                if (lost := loss_cause(st, link_ages[name], mocap_ages[name])) is not None:
+                    removals.setdefault(name, cast(StopReason, lost))
         decisions = self.coord.control_tick(
             now, dt, pos, mocap_ages, (lead.pos_m[0], lead.pos_m[1], yaw), removals=removals
         )
@@ -827,15 +823,14 @@ class ExperimentRunner:
             ref = uavc.UavReference((self.leader_hold_xyz[0], self.leader_hold_xyz[1], z), yaw_rad=r.yaw_rad)
             if z == 0.0 and lead.pos_m[2] < 0.05:
                 self._landed(now)
-        leader_age = mocap_ages[self.leader_name]
-        if leader_age > self.coord.settings.mocap_timeout_s:
-            self._abort(now, "mocap_loss", f"leader rigid body lost for {leader_age:.2f} s")
-            return ref
-        # the leader's link, as the supervisor watches the followers' (with the FTCC off too): the
-        # mission cannot go on without it; its stop may not get through, its own watchdog lands it
-        link_age = self.coord.link_ages(now, (self.leader_name,))[self.leader_name]
-        if link_age > self.coord.settings.link_timeout_s:
-            self._abort(now, "link_loss", f"leader not heard from for {link_age:.2f} s")
+        # the leader lost, by the supervisor's rule for the followers (with the FTCC off too): the mission
+        # cannot go on without it (on a lost link its stop may not get through: its own watchdog lands it)
+        leader_age, link_age = mocap_ages[self.leader_name], link_ages[self.leader_name]
+        if (cause := loss_cause(st, link_age, leader_age)) is not None:
+            if cause == "link_loss":
+                self._abort(now, "link_loss", f"leader not heard from for {link_age:.2f} s")
+            else:
+                self._abort(now, "mocap_loss", f"leader rigid body lost for {leader_age:.2f} s")
             return ref
         if self.landing_since is not None:
             pass
@@ -1178,11 +1173,10 @@ class ExperimentRunner:
                     self.ref = self._outer_tick(now, k)
                 if not self.aborted:
                     e = self.tracker.estimate(self._leader_body, now)
-                    if e.age_s > self._leader_blind_s:  # its pose is lost: no loop can close (blind_pwm)
+                    if e.age_s > self.coord.settings.mocap_hold_s:  # its pose is lost: no loop can close
                         pwm = uavc.blind_pwm(self.uav_params, e.pos_m[2])
                     else:
-                        lead = uavc.UavEstimate(e.pos_m, e.vel_mps, e.euler_rad, e.euler_rate_radps)
-                        pwm, self.uav_state = uavc.inner_step(self.uav_design, self.uav_state, lead, self.ref)
+                        pwm, self.uav_state = uavc.inner_step(self.uav_design, self.uav_state, _as_uav(e), self.ref)
                     self._send(MotorPwmCommand(self.leader_name, now, pwm, self._next_seq()))
             self._commands_out = (self.wall.now(), self.clock.now())
             # Reports (FDD, heartbeats, acks) after the commands: decoding them is off the path from
@@ -1729,6 +1723,11 @@ def report_payload(msg: LinkReport) -> dict[str, Any]:
     if isinstance(msg, ArmAck):
         return {"type": "arm_ack", "t_s": msg.t_s, "armed": msg.armed, "accepted": msg.accepted, "seq": msg.seq}
     return {"type": "telemetry", "t_s": msg.t_s, "values": [list(kv) for kv in msg.values]}
+
+
+def _as_uav(e: BodyEstimate) -> uavc.UavEstimate:
+    """A rigid body's estimate as the UAV controller takes it."""
+    return uavc.UavEstimate(e.pos_m, e.vel_mps, e.euler_rad, e.euler_rate_radps)
 
 
 def _euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:

@@ -289,6 +289,11 @@ _SET_BY_THE_LOADER = {
         "1 / `controller.rate_hz`",
         "the model step [s]: the control period; if given, it must equal 1 / ``controller.rate_hz``.",
     ),
+    "ftcc.supervisor.leader": (
+        "`formation.leader`",
+        "the vehicle whose own FDD reports the supervisor watches as the leader's: a severe fault on its"
+        " motors aborts the mission, a degraded one slows it.",
+    ),
 }
 """Settings keys whose default the loader sets from other keys: (default shown, meaning)."""
 

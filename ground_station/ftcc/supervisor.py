@@ -632,6 +632,18 @@ def _report_order(r: FaultReport) -> tuple[float, int]:
     return r.t_s, r.seq
 
 
+def loss_cause(settings: SupervisorSettings, link_age_s: float | None, mocap_age_s: float | None) -> str | None:
+    """Why a vehicle counts as lost (``link_loss``: nothing heard for longer than ``link_timeout_s``;
+    ``mocap_loss``: its rigid body untracked for longer than ``mocap_timeout_s``), or None; an age
+    not given is not checked. The supervisor's rule, and the runner's for the leader and with the
+    FTCC off."""
+    if link_age_s is not None and link_age_s > settings.link_timeout_s:
+        return CAUSE_LINK_LOSS
+    if mocap_age_s is not None and mocap_age_s > settings.mocap_timeout_s:
+        return CAUSE_MOCAP_LOSS
+    return None
+
+
 def supervisor_step(
     settings: SupervisorSettings,
     state: SupervisorState,
@@ -687,15 +699,12 @@ def supervisor_step(
         if name in removals:
             remove(name, removals[name], None)
             continue
-        link_age = link_ages_s.get(name)
-        if link_age is not None and link_age > s.link_timeout_s:
-            remove(name, CAUSE_LINK_LOSS, None)
-            continue
         mocap_age = mocap_ages_s.get(name)
+        why_lost = loss_cause(s, link_ages_s.get(name), mocap_age)
+        if why_lost is not None:
+            remove(name, why_lost, None)
+            continue
         if mocap_age is not None:
-            if mocap_age > s.mocap_timeout_s:
-                remove(name, CAUSE_MOCAP_LOSS, None)
-                continue
             if mocap_age > s.mocap_hold_s and not vs.hold:
                 vs = replace(vs, hold=True, cause=CAUSE_MOCAP_DROPOUT, changed_t_s=now_s)
                 decisions.append(Decision(now_s, name, "hold", None, CAUSE_MOCAP_DROPOUT, state.slot_map))

@@ -21,7 +21,7 @@ def test_every_section_and_free_form_mapping_is_listed_with_its_defaults() -> No
     # a nested settings dataclass: its parent's default instance gives the values
     assert "| number | 2.0 |" in rows["`controller.uav.altitude.lam_ps`"]
     assert "| number | 10.0 |" in rows["`controller.uav.attitude.lam_ps`"]
-    assert "| string or null | null |" in rows["`ftcc.supervisor.leader`"]
+    assert "| string or null | `formation.leader` |" in rows["`ftcc.supervisor.leader`"]  # set by the loader
     assert "**required**" in rows["`duration_s`"]
     for section in ("`vehicles[] (kind: uav)`", "`vehicles[] (kind: ugv)`", "`trajectory.path (type: circle)`"):
         assert f"## {section}" in text
